@@ -1,0 +1,163 @@
+import json
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from tirl_envs import demos, protocol, robot
+from tirl_envs.expert import expert_plan, min_jerk, along_path, power_warp
+from tirl_envs import kinematics
+from tirl_envs.rollout import PlanFollower, run_episode
+from tirl_envs.tasks import task_for
+
+ENV_IDS = ["TIRL-Place-v0", "TIRL-PegHole-v0"]
+
+
+def test_context_sizes_and_durations():
+    a = demos.context_specs("a", 0)
+    assert len(a) == 4 and {s["duration"] for s in a} == {4.0}
+    assert all(np.linalg.norm(s["goal_offset"]) <= 0.01 for s in a)
+    b = demos.context_specs("b", 0)
+    assert len(b) == 4 and all(np.all(s["goal_offset"] == 0) for s in b)
+    assert sorted(2.8 <= s["duration"] <= 3.2 for s in b) == [False, False, True, True]
+    assert sum(4.8 <= s["duration"] <= 5.2 for s in b) == 2
+    c = demos.context_specs("c", 0)
+    assert len(c) == 12 and sum(s["duration"] < 4 for s in c) == 6
+    assert all(np.linalg.norm(s["goal_offset"]) <= 0.01 for s in c)
+    with pytest.raises(ValueError, match="known"):
+        demos.context_specs("d", 0)
+
+
+def test_collect_is_deterministic_and_succeeds():
+    d1 = demos.collect("TIRL-Place-v0", "b", seed=5)
+    d2 = demos.collect("TIRL-Place-v0", "b", seed=5)
+    assert len(d1) == 4
+    for x, y in zip(d1, d2):
+        np.testing.assert_array_equal(x.keypoints, y.keypoints)
+        np.testing.assert_array_equal(x.actions, y.actions)
+    assert all(d.success for d in d1)
+    d3 = demos.collect("TIRL-Place-v0", "b", seed=6)
+    assert d3[0].duration != d1[0].duration
+    d = d1[0]
+    T = d.horizon
+    assert T == round(d.duration * 5)
+    assert d.joint_positions.shape == (T + 1, 7) and d.keypoints.shape == (T + 1, 2, 3)
+    assert d.actions.shape == (T, 7) and d.goal.shape == (2, 3)
+
+
+def test_warp_changes_speed_profile_not_length():
+    fast_start, _ = expert_plan("TIRL-Place-v0", 4.0, (0, 0), power_warp(0.7))
+    slow_start, _ = expert_plan("TIRL-Place-v0", 4.0, (0, 0), power_warp(1.4))
+    assert fast_start.shape == slow_start.shape
+    np.testing.assert_allclose(fast_start[-1], slow_start[-1], atol=1e-6)
+    # after a quarter of the time the fast-start demo has moved further
+    assert np.abs(fast_start[5] - fast_start[0]).sum() > np.abs(slow_start[5] - slow_start[0]).sum()
+    with pytest.raises(ValueError, match="monotone"):
+        expert_plan("TIRL-Place-v0", 4.0, (0, 0), lambda u: 1 - u)
+
+
+def test_save_load_roundtrip(tmp_path):
+    ds = demos.collect("TIRL-PegHole-v0", "b", seed=0)[:2]
+    path = tmp_path / "d.npz"
+    demos.save(ds, path)
+    back = demos.load(path)
+    assert len(back) == 2
+    for x, y in zip(ds, back):
+        np.testing.assert_array_equal(x.keypoints, y.keypoints)
+        assert (x.env_id, x.duration, x.success, x.warp, x.env_kwargs) == (y.env_id, y.duration, y.success, y.warp, y.env_kwargs)
+    assert not list(tmp_path.glob(".tmp-*"))  # atomic write leaves no temp file
+
+
+def test_load_rejects_corrupt_and_foreign_files(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip at all")
+    with pytest.raises(ValueError, match="not a readable tirl demos file"):
+        demos.load(bad)
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, x=np.zeros(3))
+    with pytest.raises(ValueError, match="no __meta__"):
+        demos.load(foreign)
+    other = tmp_path / "other.npz"
+    np.savez(other, __meta__=np.frombuffer(json.dumps({"format": "minari"}).encode(), dtype=np.uint8))
+    with pytest.raises(ValueError, match="format"):
+        demos.load(other)
+    pickled = tmp_path / "pickled.npz"
+    np.savez(pickled, __meta__=np.array([{"a": 1}], dtype=object))
+    with pytest.raises(ValueError):
+        demos.load(pickled)
+    # a truncated real file
+    good = tmp_path / "good.npz"
+    demos.save(demos.collect("TIRL-Place-v0", "a", seed=0)[:1], good)
+    trunc = tmp_path / "trunc.npz"
+    trunc.write_bytes(good.read_bytes()[: len(good.read_bytes()) // 2])
+    with pytest.raises(ValueError):
+        demos.load(trunc)
+
+
+def test_validate_names_the_problem():
+    d = demos.collect("TIRL-Place-v0", "a", seed=0)[0]
+    d.keypoints = d.keypoints.copy()
+    d.keypoints[3, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="keypoints contains NaN"):
+        demos.validate(d)
+
+
+def test_test_tasks_grid_and_determinism():
+    tasks = protocol.test_tasks("TIRL-Place-v0", seed=0)
+    assert len(tasks) == 150
+    assert {t.duration for t in tasks} == {2.0, 3.0, 4.0, 5.0, 6.0}
+    for t in tasks:
+        assert np.linalg.norm(t.goal_offset) == pytest.approx(t.bin_cm / 100)
+    assert tasks == protocol.test_tasks("TIRL-Place-v0", seed=0)
+    assert tasks != protocol.test_tasks("TIRL-Place-v0", seed=1)
+    with pytest.raises(ValueError, match="duration"):
+        protocol.test_tasks("TIRL-Place-v0", durations=[0.2])
+
+
+def test_execute_expert_plan_and_bad_plans():
+    task = protocol.Task(3.0, (0.02, -0.01), 3.0)
+    plan, _ = expert_plan("TIRL-Place-v0", task.duration, task.goal_offset)
+    res = protocol.execute("TIRL-Place-v0", task, plan)
+    assert res.success and res.final_distance < 0.005
+    assert res.keypoints.shape == (16, 2, 3) and res.speed_error < 1e-5
+    with pytest.raises(ValueError, match="shape"):
+        protocol.execute("TIRL-Place-v0", task, plan[:-1])
+    with pytest.raises(ValueError, match="START_Q"):
+        protocol.execute("TIRL-Place-v0", task, plan + 0.1)
+    with pytest.raises(ValueError, match="exactly one"):
+        protocol.execute("TIRL-Place-v0", task)
+    # a policy can be executed the same way; standing still is slow and fails
+    still = protocol.execute("TIRL-Place-v0", task, policy=lambda obs: np.zeros(7))
+    assert not still.success and still.speed_error > res.speed_error
+
+
+def _naive_plan(env_id, task):
+    T = round(task.duration * 5)
+    wp = task_for(env_id).expert_waypoints(np.asarray(task.goal_offset))[[0, -1]]  # straight at the target
+    tips = along_path(wp, min_jerk(np.linspace(0, 1, T + 1)))
+    q = kinematics.solve_ik(tips - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1], robot.EE_DOWN, robot.START_Q)
+    q[0] = robot.START_Q
+    return q
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_naive_straight_move_fails_on_most_tasks(env_id):
+    tasks = protocol.test_tasks(env_id, seed=0, goals_per_bin=2)  # 30 tasks over every duration and bin
+    env = gym.make(env_id)
+    results = [protocol.execute(env_id, t, _naive_plan(env_id, t), env=env) for t in tasks]
+    env.close()
+    assert sum(r.success for r in results) <= 0.2 * len(results)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_expert_succeeds_on_every_protocol_task(env_id):
+    env = gym.make(env_id)
+    failures = []
+    for t in protocol.test_tasks(env_id, seed=0):
+        d = demos.expert_demo(env_id, t.duration, t.goal_offset, env=env)
+        if not d.success:
+            failures.append((t, d.final_distance))
+    env.close()
+    assert not failures, failures

@@ -1,0 +1,191 @@
+"""API tests over every registered TIRL env id (in the style of Gymnasium's tests/envs/test_envs.py)."""
+import gymnasium as gym
+import numpy as np
+import pybullet as p
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import tirl_envs
+from tirl_envs import kinematics, robot
+
+ENV_IDS = sorted(tirl_envs.ENVS)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("duration", [1.0, 2.0, 6.0])
+def test_check_env(env_id, duration):
+    env = gym.make(env_id, duration=duration)
+    check_env(env.unwrapped, skip_render_check=True)
+    assert env.unwrapped.horizon == round(duration * 5.0)
+    env.close()
+
+
+def _rollout(env_id, seed, n=8):
+    env = gym.make(env_id, duration=2.0)
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    out = [obs["observation"]]
+    for _ in range(n):
+        obs, r, term, trunc, info = env.step(rng.uniform(-0.1, 0.1, 7))
+        out.append(np.concatenate([obs["observation"], [r]]))
+    env.close()
+    return out
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_same_seed_same_rollout(env_id):
+    a, b = _rollout(env_id, 3), _rollout(env_id, 3)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_truncates_at_horizon_and_info_keys_are_stable(env_id):
+    env = gym.make(env_id, duration=1.0)
+    _, info0 = env.reset()
+    keys = set(info0)
+    for t in range(5):
+        _, _, term, trunc, info = env.step(np.zeros(7))
+        assert set(info) == keys and not term
+        assert trunc == (t == 4)
+    assert {"is_success", "distance", "grasp_intact"} <= keys
+    env.close()
+
+
+def test_task_terms_in_info():
+    env = gym.make("TIRL-PegHole-v0")
+    _, info = env.reset()
+    assert "insertion_depth" in info and info["insertion_depth"] == 0.0
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_reset_options_override_duration_and_goal(env_id):
+    env = gym.make(env_id, duration=4.0)
+    obs, _ = env.reset(options={"duration": 2.0, "goal_offset": (0.03, 0.0)})
+    assert env.unwrapped.horizon == 10
+    obs2, _ = env.reset()
+    assert env.unwrapped.horizon == 20
+    np.testing.assert_allclose(obs["desired_goal"][0] - obs2["desired_goal"][0], 0.03, atol=1e-6)
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_compute_reward_is_vectorised_and_matches_step(env_id):
+    env = gym.make(env_id)
+    env.reset()
+    ach, des, rew = [], [], []
+    for _ in range(3):
+        obs, r, *_ = env.step(np.full(7, 0.05))
+        ach.append(obs["achieved_goal"]), des.append(obs["desired_goal"]), rew.append(r)
+    batch = env.unwrapped.compute_reward(np.array(ach), np.array(des), {})
+    assert batch.shape == (3,)
+    np.testing.assert_allclose(batch, rew, atol=1e-6)
+    env.close()
+
+
+def test_envs_in_one_process_do_not_interfere():
+    solo = _rollout("TIRL-Place-v0", 1)
+    a = gym.make("TIRL-Place-v0", duration=2.0)
+    b = gym.make("TIRL-Place-v0", duration=2.0)
+    oa, _ = a.reset(seed=1)
+    b.reset(seed=2)
+    rng = np.random.default_rng(1)
+    got = [oa["observation"]]
+    for _ in range(8):
+        b.step(np.full(7, -0.2))  # interleave a different episode in the other env
+        oa, r, *_ = a.step(rng.uniform(-0.1, 0.1, 7))
+        got.append(np.concatenate([oa["observation"], [r]]))
+    for x, y in zip(got, solo):
+        np.testing.assert_array_equal(x, y)
+    client = a.unwrapped._backend._client
+    a.close()
+    assert not p.isConnected(client)
+    b.close()
+
+
+def test_render_rgb_array():
+    env = gym.make("TIRL-Place-v0", render_mode="rgb_array")
+    env.reset()
+    img = env.render()
+    assert img.shape == (240, 320, 3) and img.dtype == np.uint8 and img.std() > 5
+    env.close()
+
+
+# --- the robot facts and the kinematic model -----------------------------------------------------
+def test_robot_facts_match_urdf():
+    c = p.connect(p.DIRECT)
+    try:
+        body = p.loadURDF(robot.URDF_PATH, useFixedBase=True, physicsClientId=c)
+        infos = [p.getJointInfo(body, j, physicsClientId=c) for j in range(robot.N_JOINTS)]
+        assert tuple(i[1].decode() for i in infos) == robot.JOINT_NAMES
+        assert infos[robot.EE_LINK_INDEX][12].decode() == robot.EE_LINK
+        np.testing.assert_allclose([i[8] for i in infos], robot.JOINT_LOWER, atol=1e-9)
+        np.testing.assert_allclose([i[9] for i in infos], robot.JOINT_UPPER, atol=1e-9)
+    finally:
+        p.disconnect(c)
+
+
+def test_start_configuration_fk():
+    import torch
+    pos, rot = kinematics.ee_pose(torch.as_tensor(robot.START_Q))
+    np.testing.assert_allclose(pos.numpy(), robot.START_EE_POSITION, atol=1e-6)
+    np.testing.assert_allclose(rot.numpy(), robot.EE_DOWN, atol=1e-6)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_fk_model_matches_simulator_keypoints_in_free_motion(env_id):
+    env = gym.make(env_id, duration=3.0)
+    _, info = env.reset()
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(15):
+        _, _, _, _, info = env.step(rng.uniform(-0.08, 0.08, 7) + np.array([0, 0, 0, 0.05, 0, -0.05, 0]))
+        model = kinematics.keypoints_np(info["joint_positions"])
+        worst = max(worst, np.linalg.norm(model - info["keypoints"], axis=-1).max())
+        assert info["grasp_intact"]
+    assert worst < 1e-3, f"FK model differs from the simulator by {worst * 1000:.2f} mm"
+    env.close()
+
+
+# --- bad input -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kwargs, match", [
+    ({"duration": 0.0}, "duration"), ({"duration": -1.0}, "duration"), ({"duration": float("nan")}, "duration"),
+    ({"duration": 11.0}, r"\[1.0, 10.0\]"), ({"duration": "fast"}, "duration"),
+    ({"goal_offset": (0.1,)}, "shape"), ({"goal_offset": (0.0, 0.0, 0.0)}, "shape"),
+    ({"goal_offset": (0.09, 0.0)}, "0.08"), ({"goal_offset": (np.nan, 0.0)}, "finite"),
+    ({"control_hz": 7.0}, "whole number"), ({"control_hz": 0.0}, "whole number"),
+])
+def test_bad_constructor_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make("TIRL-Place-v0", **kwargs)
+
+
+def test_bad_render_mode():
+    from tirl_envs.envs.place import PlaceEnv
+    with pytest.raises(ValueError, match="render_mode"):
+        PlaceEnv(render_mode="human")
+
+
+def test_bad_reset_options():
+    env = gym.make("TIRL-Place-v0")
+    with pytest.raises(ValueError, match="duration"):
+        env.reset(options={"duration": 0.5})
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(options={"speed": 2})
+    env.close()
+
+
+@pytest.mark.parametrize("action, match", [
+    (np.zeros(6), "shape"), (np.zeros((7, 1)), "shape"),
+    (np.array([np.nan] + [0.0] * 6), "finite"), (np.array([np.inf] + [0.0] * 6), "finite"),
+])
+def test_bad_actions_are_rejected_and_env_stays_usable(action, match):
+    env = gym.make("TIRL-PegHole-v0", duration=1.0)
+    env.reset(seed=0)
+    env.step(np.zeros(7))
+    with pytest.raises(ValueError, match=match):
+        env.step(action)
+    _, _, _, _, info = env.step(np.zeros(7))  # the rejected action did not count as a step
+    assert np.isfinite(info["distance"]) and env.unwrapped._t == 2
+    env.close()

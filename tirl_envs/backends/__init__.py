@@ -1,0 +1,5 @@
+"""Physics backends. The env talks to physics only through ``Backend``; PyBullet is the one shipped."""
+from tirl_envs.backends.base import Backend
+from tirl_envs.backends.pybullet_backend import PyBulletBackend
+
+__all__ = ["Backend", "PyBulletBackend"]

@@ -1,0 +1,114 @@
+"""PyBullet backend: DIRECT mode (headless), 240 Hz physics, one physics client per instance."""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+from tirl_envs import robot
+from tirl_envs.tasks import Box, keypoints_in_object_frame
+
+#: The grasp is a fixed constraint whose force is bounded: a blocked object slips instead of passing through.
+GRASP_MAX_FORCE = 30.0  # N
+#: If the object is this far from where the grasp holds it, the grasp has failed and is released.
+GRASP_SLIP_LIMIT = 0.01  # m
+JOINT_MAX_FORCE = 300.0  # N m, the URDF's effort limit
+HELD_MASS = 0.1  # kg
+
+
+class PyBulletBackend:
+    def __init__(self) -> None:
+        self._client = p.connect(p.DIRECT)
+        self._c = {"physicsClientId": self._client}
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), **self._c)
+        p.setGravity(0, 0, -9.81, **self._c)
+        p.setTimeStep(1.0 / robot.PHYSICS_HZ, **self._c)
+        p.loadURDF("plane.urdf", **self._c)
+        self.robot_id = p.loadURDF(robot.URDF_PATH, useFixedBase=True, **self._c)
+        self._joints = list(range(robot.N_JOINTS))
+        self._fixture_ids: list[int] = []
+        self.held_id = -1
+        self._grasp = -1
+        self._kp_local = keypoints_in_object_frame()
+        self._grasp_pos = (0.0, 0.0, robot.HELD_CENTRE_OFFSET)
+
+    # -- scene -------------------------------------------------------------------------------------
+    def build(self, fixtures: Sequence[Box], held_half_extents, held_rgba) -> None:
+        for box in fixtures:
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=box.half_extents, **self._c)
+            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=box.half_extents, rgbaColor=box.rgba, **self._c)
+            body = p.createMultiBody(0.0, col, vis, basePosition=box.centre, **self._c)
+            p.changeDynamics(body, -1, lateralFriction=0.6, **self._c)
+            self._fixture_ids.append(body)
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=held_half_extents, **self._c)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=held_half_extents, rgbaColor=held_rgba, **self._c)
+        self.held_id = p.createMultiBody(HELD_MASS, col, vis, basePosition=(0, 0, 1), **self._c)
+        p.changeDynamics(self.held_id, -1, lateralFriction=0.6, **self._c)
+        for link in range(-1, robot.N_JOINTS):  # the grasped object never collides with the arm itself
+            p.setCollisionFilterPair(self.robot_id, self.held_id, link, -1, 0, **self._c)
+
+    def reset(self, q: np.ndarray, fixtures: Sequence[Box]) -> None:
+        for body, box in zip(self._fixture_ids, fixtures, strict=True):
+            p.resetBasePositionAndOrientation(body, box.centre, (0, 0, 0, 1), **self._c)
+        for j in self._joints:
+            p.resetJointState(self.robot_id, j, float(q[j]), 0.0, **self._c)
+        self.set_joint_targets(q)
+        if self._grasp >= 0:
+            p.removeConstraint(self._grasp, **self._c)
+        ls = p.getLinkState(self.robot_id, robot.EE_LINK_INDEX, computeForwardKinematics=True, **self._c)
+        pos, orn = p.multiplyTransforms(ls[4], ls[5], self._grasp_pos, (0, 0, 0, 1))
+        p.resetBasePositionAndOrientation(self.held_id, pos, orn, **self._c)
+        p.resetBaseVelocity(self.held_id, (0, 0, 0), (0, 0, 0), **self._c)
+        # Constraint frames are relative to the link's centre of mass, not its URDF frame.
+        inv_pos, inv_orn = p.invertTransform(ls[2], ls[3])
+        frame_pos, frame_orn = p.multiplyTransforms(inv_pos, inv_orn, self._grasp_pos, (0, 0, 0, 1))
+        self._grasp = p.createConstraint(self.robot_id, robot.EE_LINK_INDEX, self.held_id, -1, p.JOINT_FIXED,
+                                         (0, 0, 0), frame_pos, (0, 0, 0), parentFrameOrientation=frame_orn,
+                                         **self._c)
+        p.changeConstraint(self._grasp, maxForce=GRASP_MAX_FORCE, **self._c)
+
+    # -- control -----------------------------------------------------------------------------------
+    def set_joint_targets(self, q_target: np.ndarray) -> None:
+        p.setJointMotorControlArray(self.robot_id, self._joints, p.POSITION_CONTROL,
+                                    targetPositions=[float(v) for v in q_target],
+                                    forces=[JOINT_MAX_FORCE] * robot.N_JOINTS, **self._c)
+
+    def step(self, n_substeps: int) -> None:
+        for _ in range(n_substeps):
+            p.stepSimulation(**self._c)
+        if self._grasp >= 0 and self._slip() > GRASP_SLIP_LIMIT:
+            p.removeConstraint(self._grasp, **self._c)
+            self._grasp = -1
+
+    def _slip(self) -> float:
+        ls = p.getLinkState(self.robot_id, robot.EE_LINK_INDEX, computeForwardKinematics=True, **self._c)
+        held_at, _ = p.multiplyTransforms(ls[4], ls[5], self._grasp_pos, (0, 0, 0, 1))
+        pos, _ = p.getBasePositionAndOrientation(self.held_id, **self._c)
+        return float(np.linalg.norm(np.subtract(pos, held_at)))
+
+    # -- state -------------------------------------------------------------------------------------
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        states = p.getJointStates(self.robot_id, self._joints, **self._c)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def held_keypoints(self) -> np.ndarray:
+        pos, orn = p.getBasePositionAndOrientation(self.held_id, **self._c)
+        rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        return np.asarray(pos)[None, :] + self._kp_local @ rot.T
+
+    @property
+    def grasp_intact(self) -> bool:
+        return self._grasp >= 0
+
+    def render(self, width: int, height: int, target) -> np.ndarray:
+        view = p.computeViewMatrixFromYawPitchRoll(target, 1.1, 50, -30, 0, 2, **self._c)
+        proj = p.computeProjectionMatrixFOV(50, width / height, 0.05, 5.0, **self._c)
+        img = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER, **self._c)
+        return np.asarray(img[2], dtype=np.uint8).reshape(height, width, 4)[..., :3].copy()
+
+    def close(self) -> None:
+        if self._client >= 0:
+            p.disconnect(**self._c)
+            self._client = -1

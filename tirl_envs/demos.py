@@ -1,0 +1,199 @@
+"""Expert demonstrations: the ``Demo`` record, the paper's training contexts, and npz storage.
+
+Units are SI throughout: metres, seconds, radians.
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+
+from tirl_envs import __version__, check_env_id, robot
+from tirl_envs.expert import Warp, expert_plan, power_warp
+from tirl_envs.rollout import PlanFollower, run_episode
+
+FORMAT = "tirl-demos"
+FORMAT_VERSION = 1
+CONTEXTS = ("a", "b", "c")
+_ARRAYS = ("joint_positions", "joint_velocities", "keypoints", "actions", "goal")
+
+
+@dataclass
+class Demo:
+    """One expert episode as the simulator executed it. T = horizon, K = keypoints.
+
+    joint_positions (T+1, 7) rad; joint_velocities (T+1, 7) rad/s; keypoints (T+1, K, 3) m;
+    actions (T, 7) rad (joint-position deltas as applied); goal (K, 3) m, the target keypoints.
+    """
+    env_id: str
+    env_kwargs: dict
+    seed: int
+    duration: float
+    control_hz: float
+    goal: np.ndarray
+    success: bool
+    joint_positions: np.ndarray
+    joint_velocities: np.ndarray
+    keypoints: np.ndarray
+    actions: np.ndarray
+    warp: str = "none"
+    final_distance: float = field(default=float("nan"))
+
+    @property
+    def horizon(self) -> int:
+        return len(self.actions)
+
+
+def expert_demo(env_id: str, duration: float, goal_offset=(0.0, 0.0), seed: int = 0,
+                warp: Warp | None = None, *, warp_name: str | None = None, env=None) -> Demo:
+    """Plan the expert's motion with IK and execute it in physics; the record is what the simulator did."""
+    check_env_id(env_id)
+    kwargs = {"duration": float(duration), "goal_offset": [float(v) for v in goal_offset]}
+    plan, _ = expert_plan(env_id, duration, goal_offset, warp)
+    own = env is None
+    env = env if env is not None else gym.make(env_id, **kwargs)
+    try:
+        traj = run_episode(env, PlanFollower(plan, env.unwrapped.max_delta), seed=seed,
+                           options={"duration": float(duration), "goal_offset": kwargs["goal_offset"]})
+        base = env.unwrapped
+        return Demo(env_id=env_id, env_kwargs=kwargs, seed=int(seed), duration=float(duration),
+                    control_hz=base.control_hz, goal=base.desired_keypoints,
+                    success=bool(traj.final_info["is_success"]), joint_positions=traj.joint_positions,
+                    joint_velocities=traj.joint_velocities, keypoints=traj.keypoints, actions=traj.actions,
+                    warp=warp_name or ("none" if warp is None else "custom"),
+                    final_distance=float(traj.final_info["distance"]))
+    finally:
+        if own:
+            env.close()
+
+
+def _goal_in_disc(rng: np.random.Generator, radius: float) -> np.ndarray:
+    r, a = radius * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+    return np.array([r * np.cos(a), r * np.sin(a)])
+
+
+def context_specs(context: str, seed: int) -> list[dict]:
+    """The paper's training contexts (Sec. IV-B), as (duration, goal_offset, warp gamma) specs.
+
+    a: 4 time-aligned demos (4 s, no warp), goals uniform within 1 cm of the centre.
+    b: the centre goal, 4 misaligned demos: 2 lasting U(2.8, 3.2) s and 2 lasting U(4.8, 5.2) s.
+    c: 12 misaligned demos (6 of each duration group) for goals within 1 cm.
+    Misaligned demos also get a mild power time-warp, gamma ~ U(0.85, 1.15), so demos of one length
+    differ in speed profile too.
+    """
+    if context not in CONTEXTS:
+        raise ValueError(f"unknown context {context!r}; known: {list(CONTEXTS)}")
+    rng = np.random.default_rng([seed, ord(context)])
+    if context == "a":
+        return [{"duration": 4.0, "goal_offset": _goal_in_disc(rng, 0.01), "gamma": 1.0} for _ in range(4)]
+    n_per_group = 2 if context == "b" else 6
+    specs = []
+    for lo, hi in ((2.8, 3.2), (4.8, 5.2)):
+        for _ in range(n_per_group):
+            offset = np.zeros(2) if context == "b" else _goal_in_disc(rng, 0.01)
+            specs.append({"duration": float(rng.uniform(lo, hi)), "goal_offset": offset,
+                          "gamma": float(rng.uniform(0.85, 1.15))})
+    return specs
+
+
+def collect(env_id: str, context: str, seed: int = 0) -> list[Demo]:
+    """Expert demos for one of the paper's training contexts; the same seed gives the same demos."""
+    check_env_id(env_id)
+    specs = context_specs(context, seed)
+    env = gym.make(env_id)
+    try:
+        return [expert_demo(env_id, s["duration"], s["goal_offset"], seed=seed + i,
+                            warp=None if s["gamma"] == 1.0 else power_warp(s["gamma"]),
+                            warp_name="none" if s["gamma"] == 1.0 else f"power({s['gamma']:.4f})", env=env)
+                for i, s in enumerate(specs)]
+    finally:
+        env.close()
+
+
+# -- storage: npz arrays + JSON metadata, never pickle ---------------------------------------------
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write to a temporary file beside ``path`` and rename it into place."""
+    path = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=os.path.basename(path))
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save(demos: list[Demo], path: str | os.PathLike) -> None:
+    if not demos:
+        raise ValueError("save() needs at least one demo")
+    arrays, meta = {}, []
+    for i, d in enumerate(demos):
+        for name in _ARRAYS:
+            arrays[f"{i}/{name}"] = np.asarray(getattr(d, name), dtype=np.float64)
+        meta.append({"env_id": d.env_id, "env_kwargs": d.env_kwargs, "seed": d.seed, "duration": d.duration,
+                     "control_hz": d.control_hz, "success": d.success, "warp": d.warp,
+                     "final_distance": d.final_distance})
+    header = {"format": FORMAT, "format_version": FORMAT_VERSION, "tirl_version": __version__, "demos": meta,
+              "keypoint_offsets": robot.KEYPOINT_OFFSETS.tolist()}
+    arrays["__meta__"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load(path: str | os.PathLike) -> list[Demo]:
+    """Load demos written by ``save``. Raises ValueError for a corrupt or foreign file."""
+    try:
+        with np.load(os.fspath(path), allow_pickle=False) as z:
+            files = dict(z.items())
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # zip, npy or pickle-refusal errors all mean "not our file"
+        raise ValueError(f"{path}: not a readable tirl demos file ({type(e).__name__}: {e})") from None
+    if "__meta__" not in files:
+        raise ValueError(f"{path}: not a tirl demos file (no __meta__ entry)")
+    try:
+        header = json.loads(files.pop("__meta__").tobytes().decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: corrupt metadata ({e})") from None
+    if header.get("format") != FORMAT:
+        raise ValueError(f"{path}: format is {header.get('format')!r}, expected {FORMAT!r}")
+    if header.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: format version {header.get('format_version')!r}; this tirl reads {FORMAT_VERSION}")
+    demos = []
+    for i, m in enumerate(header["demos"]):
+        try:
+            arr = {name: files[f"{i}/{name}"] for name in _ARRAYS}
+        except KeyError as e:
+            raise ValueError(f"{path}: demo {i} is missing array {e}") from None
+        demo = Demo(**m, **arr)
+        validate(demo, where=f"{path}: demo {i}")
+        demos.append(demo)
+    return demos
+
+
+def validate(demo: Demo, where: str = "demo") -> None:
+    """Check shapes and values; raises ValueError naming what is wrong."""
+    T = len(demo.actions)
+    k = demo.goal.shape[0] if demo.goal.ndim == 2 else -1
+    expected = {"joint_positions": (T + 1, robot.N_JOINTS), "joint_velocities": (T + 1, robot.N_JOINTS),
+                "keypoints": (T + 1, k, 3), "actions": (T, robot.N_JOINTS), "goal": (k, 3)}
+    if T < 1:
+        raise ValueError(f"{where}: has length 0; a demo needs at least one action")
+    for name, shape in expected.items():
+        a = np.asarray(getattr(demo, name))
+        if a.shape != shape:
+            raise ValueError(f"{where}: {name} has shape {a.shape}, expected {shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{where}: {name} contains NaN or inf")

@@ -1,0 +1,180 @@
+"""Shared machinery of the TIRL envs: argument checks, the control loop, observations and rewards.
+
+Each concrete env (``place.py``, ``peg_hole.py``) only picks its task and documents it.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from tirl_envs import robot
+from tirl_envs.backends import PyBulletBackend
+from tirl_envs.tasks import Task, keypoint_distance
+
+DURATION_RANGE = (1.0, 10.0)  # s
+MAX_GOAL_OFFSET = 0.08  # m
+#: The joint speed limit that bounds an action: ``max_delta = MAX_JOINT_SPEED / control_hz``.
+MAX_JOINT_SPEED = 2.0  # rad/s
+
+
+def check_duration(duration: Any) -> float:
+    try:
+        d = float(duration)
+    except (TypeError, ValueError):
+        raise ValueError(f"duration must be a number of seconds in {list(DURATION_RANGE)}, got {duration!r}") from None
+    if not math.isfinite(d) or not DURATION_RANGE[0] <= d <= DURATION_RANGE[1]:
+        raise ValueError(f"duration must be a finite number of seconds in {list(DURATION_RANGE)}, got {duration!r}")
+    return d
+
+
+def check_goal_offset(goal_offset: Any) -> np.ndarray:
+    try:
+        g = np.asarray(goal_offset, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"goal_offset must be (dx, dy) in metres, got {goal_offset!r}") from None
+    if g.shape != (2,):
+        raise ValueError(f"goal_offset must have shape (2,) = (dx, dy) in metres, got shape {g.shape}")
+    if not np.all(np.isfinite(g)) or np.linalg.norm(g) > MAX_GOAL_OFFSET + 1e-12:
+        raise ValueError(f"goal_offset must be finite with norm <= {MAX_GOAL_OFFSET} m, got {g.tolist()}")
+    return g
+
+
+def check_control_hz(control_hz: Any) -> tuple[float, int]:
+    try:
+        hz = float(control_hz)
+    except (TypeError, ValueError):
+        raise ValueError(f"control_hz must be a number that divides {robot.PHYSICS_HZ:g} Hz, got {control_hz!r}") from None
+    ratio = robot.PHYSICS_HZ / hz if hz > 0 and math.isfinite(hz) else float("nan")
+    if not math.isfinite(ratio) or ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+        raise ValueError(f"control_hz must give a whole number of {robot.PHYSICS_HZ:g} Hz physics substeps "
+                         f"(e.g. 1, 2, 4, 5, 10, 20), got {control_hz!r}")
+    return hz, int(round(ratio))
+
+
+def horizon_for(duration: float, control_hz: float) -> int:
+    """Number of control steps in an episode of ``duration`` seconds."""
+    return int(round(duration * control_hz))
+
+
+class TIRLEnv(gym.Env):
+    """Base class; see the env cards in ``place.py`` and ``peg_hole.py``."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": robot.CONTROL_HZ}
+
+    def __init__(self, task: Task, *, duration: float = 4.0, goal_offset=(0.0, 0.0),
+                 control_hz: float = robot.CONTROL_HZ, render_mode: str | None = None) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.task = task
+        self.render_mode = render_mode
+        self.duration = check_duration(duration)
+        self.goal_offset = check_goal_offset(goal_offset)
+        self.control_hz, self.substeps = check_control_hz(control_hz)
+        self.metadata = {**self.metadata, "render_fps": self.control_hz}
+        self.max_delta = MAX_JOINT_SPEED / self.control_hz
+        self.action_space = spaces.Box(-self.max_delta, self.max_delta, shape=(robot.N_JOINTS,), dtype=np.float32)
+        kd = robot.KEYPOINT_DIM
+        obs_dim = 2 * robot.N_JOINTS + kd + 1
+        # Bounds: joint limits, a generous joint-speed bound, a 3 m workspace cube and phase in [0, 1].
+        low = np.concatenate([robot.JOINT_LOWER, np.full(robot.N_JOINTS, -50.0), np.full(kd, -3.0), [0.0]])
+        high = np.concatenate([robot.JOINT_UPPER, np.full(robot.N_JOINTS, 50.0), np.full(kd, 3.0), [1.0]])
+        assert low.shape == (obs_dim,)
+        goal_box = spaces.Box(-3.0, 3.0, shape=(kd,), dtype=np.float32)
+        self.observation_space = spaces.Dict({
+            "observation": spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32),
+            "achieved_goal": goal_box, "desired_goal": goal_box,
+        })
+        self._backend = PyBulletBackend()
+        self._backend.build(task.fixtures(self.goal_offset), task.held_half_extents, task.held_rgba)
+        self._episode_duration = self.duration
+        self._episode_offset = self.goal_offset
+        self._t = 0
+        self._q_cmd = robot.START_Q.copy()
+        self._desired = task.desired_keypoints(self.goal_offset)
+
+    # -- episode parameters ------------------------------------------------------------------------
+    @property
+    def horizon(self) -> int:
+        """Control steps in the current episode: ``round(duration * control_hz)``."""
+        return horizon_for(self._episode_duration, self.control_hz)
+
+    @property
+    def episode_duration(self) -> float:
+        return self._episode_duration
+
+    @property
+    def episode_goal_offset(self) -> np.ndarray:
+        return self._episode_offset.copy()
+
+    @property
+    def desired_keypoints(self) -> np.ndarray:
+        return self._desired.copy()
+
+    # -- gym API -----------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"goal_offset", "duration"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: 'goal_offset', 'duration'")
+        self._episode_duration = check_duration(options.get("duration", self.duration))
+        self._episode_offset = check_goal_offset(options.get("goal_offset", self.goal_offset))
+        self._desired = self.task.desired_keypoints(self._episode_offset)
+        self._t = 0
+        self._q_cmd = robot.START_Q.copy()
+        self._backend.reset(self._q_cmd, self.task.fixtures(self._episode_offset))
+        return self._observe()
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (robot.N_JOINTS,):
+            raise ValueError(f"action must have shape ({robot.N_JOINTS},) joint-position deltas (rad), got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite (no NaN or inf), got {a.tolist()}")
+        if self._t >= self.horizon:
+            raise RuntimeError("step() called after the episode ended; call reset()")
+        # Out-of-range deltas are clipped to the action box, like a joint speed limit.
+        a = np.clip(a, -self.max_delta, self.max_delta)
+        self._q_cmd = robot.clamp_to_limits(self._q_cmd + a)
+        self._backend.set_joint_targets(self._q_cmd)
+        self._backend.step(self.substeps)
+        self._t += 1
+        obs, info = self._observe()
+        reward = -info["distance"]
+        return obs, reward, False, self._t >= self.horizon, info
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
+        """Dense reward −distance (m), vectorised over leading dimensions of (…, K*3) goals."""
+        return -keypoint_distance(achieved_goal, desired_goal)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        xy = self.task.target_xy(self._episode_offset)
+        return self._backend.render(320, 240, (0.45 * xy[0] + 0.2, 0.5 * xy[1], 0.25))
+
+    def close(self):
+        self._backend.close()
+
+    # -- internals ---------------------------------------------------------------------------------
+    def _observe(self):
+        q, qd = self._backend.joint_state()
+        kp = self._backend.held_keypoints()
+        phase = self._t / self.horizon
+        obs = {
+            "observation": np.clip(np.concatenate([q, qd, kp.ravel(), [phase]]).astype(np.float32),
+                                   self.observation_space["observation"].low,
+                                   self.observation_space["observation"].high),
+            "achieved_goal": kp.ravel().astype(np.float32),
+            "desired_goal": self._desired.ravel().astype(np.float32),
+        }
+        info = self.task.evaluate(kp, self._episode_offset, self._backend.grasp_intact)
+        info["phase"] = phase
+        info["keypoints"] = kp
+        info["joint_positions"] = q
+        info["joint_velocities"] = qd
+        return obs, info

@@ -1,0 +1,52 @@
+"""TIRL-PegHole-v0: insert a held square peg into a hole with 3 mm clearance per side."""
+from __future__ import annotations
+
+from tirl_envs import robot
+from tirl_envs.envs.base import TIRLEnv
+from tirl_envs.tasks import peg_hole_task
+
+
+class PegHoleEnv(TIRLEnv):
+    """
+    ## Description
+    A Kuka iiwa 7-DoF arm (PyBullet, 240 Hz physics) holds a 2.4 x 2.4 x 8 cm peg by a force-bounded grasp
+    above a block (top at z = 0.12 m) with a 3 x 3 cm, 5 cm deep square hole built from primitive boxes.
+    The hole is to the robot's right. The strategy: **move above the hole, then descend**. A straight move
+    at the hole lands the peg on the block's top, where it jams, slips out of the grasp and falls.
+    The block moves with ``goal_offset``.
+
+    ## Action Space
+    ``Box(-max_delta, max_delta, (7,), float32)``: joint-position deltas (rad) added to the commanded joint
+    targets, clamped to the URDF limits; ``max_delta = 2.0 rad/s / control_hz``. Larger finite deltas are clipped.
+
+    ## Observation Space
+    | key | shape | content |
+    |---|---|---|
+    | ``observation`` | (21,) | joint positions (7), joint velocities (7), keypoints (6, m), phase t/T |
+    | ``achieved_goal`` | (6,) | the peg's 2 axis keypoints (top, tip), metres |
+    | ``desired_goal`` | (6,) | those keypoints with the peg 4 cm deep in the hole, upright |
+
+    ## Rewards
+    Dense: ``-distance``, the mean keypoint distance (m). ``compute_reward`` is vectorised.
+
+    ## Starting State
+    ``robot.START_Q`` (flange down at (0.45, 0, 0.40) m). Deterministic.
+
+    ## Episode End
+    Truncates after ``horizon = round(duration * control_hz)`` steps. ``info["is_success"]``: the peg's tip
+    is inside the hole at least 3 cm below its rim (``insertion_depth``) and the peg is within 0.15 rad of
+    upright (``tilt``). ``info`` also has ``distance``, ``grasp_intact``, ``phase``, ``keypoints`` and
+    ``joint_positions`` at every step.
+
+    ## Arguments
+    As for TIRL-Place-v0: ``duration`` in [1, 10] s, ``|goal_offset| <= 0.08`` m, ``control_hz`` dividing 240,
+    ``render_mode`` None or ``"rgb_array"``; reset options ``duration`` and ``goal_offset``.
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    def __init__(self, *, duration: float = 4.0, goal_offset=(0.0, 0.0), control_hz: float = robot.CONTROL_HZ,
+                 render_mode: str | None = None) -> None:
+        super().__init__(peg_hole_task(), duration=duration, goal_offset=goal_offset, control_hz=control_hz,
+                         render_mode=render_mode)

@@ -1,0 +1,92 @@
+"""The paper's meta-test protocol (Sec. IV-C): test tasks, and executing a plan or policy on them."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from tirl_envs import check_env_id
+from tirl_envs.envs.base import check_duration, check_goal_offset
+from tirl_envs.expert import expert_plan
+from tirl_envs.rollout import PlanFollower, run_episode
+
+PAPER_DURATIONS = (2.0, 3.0, 4.0, 5.0, 6.0)  # s
+PAPER_BINS_CM = (1.0, 3.0, 5.0)
+PAPER_GOALS_PER_BIN = 10
+
+
+@dataclass(frozen=True)
+class Task:
+    duration: float  # s
+    goal_offset: tuple[float, float]  # m, from the task's goal centre
+    bin_cm: float  # distance of the goal from the centre, cm
+
+
+@dataclass
+class EpisodeResult:
+    task: Task
+    final_distance: float  # m, mean keypoint distance at the last step
+    success: bool
+    keypoints: np.ndarray  # (T+1, K, 3) m, executed
+    speed_error: float  # m^2, MSE of executed keypoints vs the expert's at this task and duration
+    final_info: dict
+
+
+def test_tasks(env_id: str, seed: int = 0, *, durations: Sequence[float] = PAPER_DURATIONS,
+               bins_cm: Sequence[float] = PAPER_BINS_CM, goals_per_bin: int = PAPER_GOALS_PER_BIN) -> list[Task]:
+    """Meta-test tasks: every duration x bin, each with its own ``goals_per_bin`` goals at exactly
+    ``bin_cm`` from the centre in a uniformly random direction. 150 tasks by default."""
+    check_env_id(env_id)
+    if goals_per_bin < 1:
+        raise ValueError(f"goals_per_bin must be >= 1, got {goals_per_bin}")
+    for d in durations:
+        check_duration(d)
+    tasks = []
+    rng = np.random.default_rng([seed, 7])
+    for d in durations:
+        for b in bins_cm:
+            for _ in range(goals_per_bin):
+                angle = rng.uniform(0, 2 * np.pi)
+                offset = check_goal_offset(b / 100 * np.array([np.cos(angle), np.sin(angle)]))
+                tasks.append(Task(float(d), (float(offset[0]), float(offset[1])), float(b)))
+    return tasks
+
+
+@lru_cache(maxsize=4096)
+def _expert_keypoints(env_id: str, duration: float, goal_offset: tuple[float, float]) -> np.ndarray:
+    return expert_plan(env_id, duration, goal_offset)[1]
+
+
+def expert_keypoints(env_id: str, task: Task) -> np.ndarray:
+    """The expert's (unwarped) keypoint trajectory (T+1, K, 3) for a task: the target speed."""
+    return _expert_keypoints(env_id, float(task.duration), tuple(task.goal_offset)).copy()
+
+
+def execute(env_id: str, task: Task, joint_plan: np.ndarray | None = None, *,
+            policy: Callable[[dict], np.ndarray] | None = None, env=None) -> EpisodeResult:
+    """Execute a joint plan (T+1, 7), or a policy obs -> action, on one task in physics."""
+    check_env_id(env_id)
+    if (joint_plan is None) == (policy is None):
+        raise ValueError("give exactly one of joint_plan or policy")
+    own = env is None
+    env = env if env is not None else gym.make(env_id, duration=task.duration, goal_offset=task.goal_offset)
+    try:
+        options = {"duration": task.duration, "goal_offset": task.goal_offset}
+        if joint_plan is not None:
+            horizon = int(round(task.duration * env.unwrapped.control_hz))
+            plan = np.asarray(joint_plan, dtype=np.float64)
+            if plan.ndim != 2 or len(plan) != horizon + 1:
+                raise ValueError(f"joint plan for a {task.duration} s task must have shape ({horizon + 1}, 7), "
+                                 f"got {plan.shape}")
+            policy = PlanFollower(plan, env.unwrapped.max_delta)
+        traj = run_episode(env, policy, options=options)
+    finally:
+        if own:
+            env.close()
+    ref = expert_keypoints(env_id, task)
+    speed_error = float(np.mean((traj.keypoints - ref) ** 2))
+    info = traj.final_info
+    return EpisodeResult(task, float(info["distance"]), bool(info["is_success"]), traj.keypoints, speed_error, info)

@@ -1,0 +1,60 @@
+"""Run one episode of a TIRL env under a joint plan or a policy, recording what the simulator did."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from tirl_envs import robot
+
+Policy = Callable[[dict], np.ndarray]
+
+
+@dataclass
+class Trajectory:
+    joint_positions: np.ndarray  # (T+1, 7) rad, measured
+    joint_velocities: np.ndarray  # (T+1, 7) rad/s, measured
+    keypoints: np.ndarray  # (T+1, K, 3) m, from the simulated object
+    actions: np.ndarray  # (T, 7) rad, as applied (after clipping)
+    final_info: dict
+
+
+class PlanFollower:
+    """A policy that tracks a joint plan (T+1, 7) open loop: each action moves the commanded target to the
+    next plan point, clipped to the action box, so clipping never accumulates drift."""
+
+    def __init__(self, plan: np.ndarray, max_delta: float) -> None:
+        plan = np.asarray(plan, dtype=np.float64)
+        if plan.ndim != 2 or plan.shape[1] != robot.N_JOINTS or len(plan) < 2:
+            raise ValueError(f"joint plan must have shape (T+1, {robot.N_JOINTS}) with T >= 1, got {plan.shape}")
+        if not np.all(np.isfinite(plan)):
+            raise ValueError("joint plan contains NaN or inf")
+        if np.abs(plan[0] - robot.START_Q).max() > 1e-3:
+            raise ValueError("joint plan must start at robot.START_Q (the env's start configuration); "
+                             f"max difference is {np.abs(plan[0] - robot.START_Q).max():.4f} rad")
+        self.plan, self.max_delta = plan, max_delta
+        self._cmd = robot.START_Q.copy()
+        self._t = 0
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        a = np.clip(self.plan[self._t + 1] - self._cmd, -self.max_delta, self.max_delta)
+        self._cmd = robot.clamp_to_limits(self._cmd + a)
+        self._t += 1
+        return a
+
+
+def run_episode(env, policy: Policy, *, seed: int | None = None, options: dict | None = None) -> Trajectory:
+    obs, info = env.reset(seed=seed, options=options)
+    max_delta = env.unwrapped.max_delta
+    qs, qds, kps, acts = [info["joint_positions"]], [info["joint_velocities"]], [info["keypoints"]], []
+    done = False
+    while not done:
+        a = np.clip(np.asarray(policy(obs), dtype=np.float64), -max_delta, max_delta)
+        obs, _, terminated, truncated, info = env.step(a)
+        done = terminated or truncated
+        acts.append(a)
+        qs.append(info["joint_positions"])
+        qds.append(info["joint_velocities"])
+        kps.append(info["keypoints"])
+    return Trajectory(np.array(qs), np.array(qds), np.array(kps), np.array(acts), info)

@@ -1,0 +1,182 @@
+"""Task definitions: scene geometry, target keypoints, success checks and expert waypoints.
+
+Pure NumPy: nothing here knows about the physics engine, so a second backend (MuJoCo) reuses it.
+All positions are in metres in the world frame; the robot base is at the origin, the floor at z = 0.
+A task's fixtures and target move together with ``goal_offset`` (dx, dy), so the geometry that makes
+the task strategy-sensitive is the same for every goal.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tirl_envs import robot
+
+#: Object-frame offsets of the keypoints (the object's frame is its centre, axes as the flange).
+_KEYPOINTS_IN_OBJECT = robot.KEYPOINT_OFFSETS - np.array([0.0, 0.0, robot.HELD_CENTRE_OFFSET])
+
+
+@dataclass(frozen=True)
+class Box:
+    """A static box: centre (3,), half extents (3,), colour. Its centre moves with the goal offset."""
+    centre: tuple[float, float, float]
+    half_extents: tuple[float, float, float]
+    rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.65, 1.0)
+
+
+def keypoints_in_object_frame() -> np.ndarray:
+    return _KEYPOINTS_IN_OBJECT.copy()
+
+
+def start_keypoints() -> np.ndarray:
+    """Keypoints (K, 3) at ``robot.START_Q`` (flange down at ``robot.START_EE_POSITION``)."""
+    return robot.keypoints_from_pose(robot.START_EE_POSITION, robot.EE_DOWN)
+
+
+def upright_keypoints(tip: np.ndarray) -> np.ndarray:
+    """Keypoints (K, 3) of the held object hanging straight down with its tip at ``tip`` (3,)."""
+    return robot.keypoints_from_pose(np.asarray(tip) - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1], robot.EE_DOWN)
+
+
+@dataclass(frozen=True)
+class Task:
+    """What a task is made of. Subclasses set the geometry and the success rule."""
+    name: str
+    goal_centre: np.ndarray  # (2,) xy of the target for goal_offset = (0, 0)
+    target_tip_z: float  # height of the held object's tip at the target
+    held_half_extents: tuple[float, float, float]
+    held_rgba: tuple[float, float, float, float] = (0.85, 0.35, 0.2, 1.0)
+    fixtures_at_centre: tuple[Box, ...] = field(default_factory=tuple)
+
+    def target_xy(self, goal_offset) -> np.ndarray:
+        return self.goal_centre + np.asarray(goal_offset, dtype=np.float64)
+
+    def desired_keypoints(self, goal_offset) -> np.ndarray:
+        """Target keypoints (K, 3) for this goal."""
+        xy = self.target_xy(goal_offset)
+        return upright_keypoints(np.array([xy[0], xy[1], self.target_tip_z]))
+
+    def fixtures(self, goal_offset) -> list[Box]:
+        dx, dy = np.asarray(goal_offset, dtype=np.float64)
+        return [Box((b.centre[0] + dx, b.centre[1] + dy, b.centre[2]), b.half_extents, b.rgba)
+                for b in self.fixtures_at_centre]
+
+    def expert_waypoints(self, goal_offset) -> np.ndarray:
+        """Tip waypoints (N, 3) of the demonstrated strategy: move at the start height above the target, then down."""
+        start_tip = start_keypoints()[-1]
+        target_tip = self.desired_keypoints(goal_offset)[-1]
+        above = np.array([target_tip[0], target_tip[1], start_tip[2]])
+        return np.stack([start_tip, above, target_tip])
+
+    def evaluate(self, keypoints: np.ndarray, goal_offset, grasp_intact: bool) -> dict[str, float | bool]:
+        """Success and task terms for keypoints (K, 3). Same keys at every step."""
+        raise NotImplementedError
+
+
+def keypoint_distance(achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
+    """Mean Euclidean distance over keypoints; inputs (..., K*3) or (..., K, 3), output (...)."""
+    a = np.asarray(achieved, dtype=np.float64)
+    d = np.asarray(desired, dtype=np.float64)
+    a = a.reshape(*a.shape[:-1], -1, 3) if a.shape[-1] != 3 else a
+    d = d.reshape(*d.shape[:-1], -1, 3) if d.shape[-1] != 3 else d
+    return np.linalg.norm(a - d, axis=-1).mean(axis=-1)
+
+
+def _tilt(keypoints: np.ndarray) -> float:
+    axis = keypoints[-1] - keypoints[0]
+    return float(np.arccos(np.clip(-axis[2] / (np.linalg.norm(axis) + 1e-12), -1.0, 1.0)))
+
+
+# --- Place: a bin whose near wall blocks a straight move; only "forward first, then down" works. ---
+_BIN_FLOOR_Z = 0.10
+_BIN_WALL_TOP = 0.18
+_PLACE_CENTRE = np.array([0.65, 0.0])
+_WALL_T = 0.01  # half thickness
+
+
+def _bin(cx: float, cy: float) -> tuple[Box, ...]:
+    inner_back, inner_front, half_y = cx - 0.05, cx + 0.11, 0.11
+    mid_x, half_x = (inner_back + inner_front) / 2, (inner_front - inner_back) / 2
+    wall_h = (_BIN_WALL_TOP - _BIN_FLOOR_Z) / 2
+    wall_z = _BIN_FLOOR_Z + wall_h
+    grey, blue = (0.55, 0.55, 0.6, 1.0), (0.3, 0.45, 0.75, 1.0)
+    return (
+        Box((mid_x, cy, _BIN_FLOOR_Z / 2), (half_x + 2 * _WALL_T, half_y + 2 * _WALL_T, _BIN_FLOOR_Z / 2), grey),
+        Box((inner_back - _WALL_T, cy, wall_z), (_WALL_T, half_y + 2 * _WALL_T, wall_h), blue),  # near wall
+        Box((inner_front + _WALL_T, cy, wall_z), (_WALL_T, half_y + 2 * _WALL_T, wall_h), blue),
+        Box((mid_x, cy - half_y - _WALL_T, wall_z), (half_x, _WALL_T, wall_h), blue),
+        Box((mid_x, cy + half_y + _WALL_T, wall_z), (half_x, _WALL_T, wall_h), blue),
+    )
+
+
+@dataclass(frozen=True)
+class PlaceTask(Task):
+    success_radius: float = 0.02
+
+    def evaluate(self, keypoints, goal_offset, grasp_intact):
+        dist = float(keypoint_distance(keypoints, self.desired_keypoints(goal_offset)))
+        return {"distance": dist, "grasp_intact": bool(grasp_intact), "tilt": _tilt(keypoints),
+                "is_success": bool(grasp_intact and dist < self.success_radius)}
+
+
+def place_task() -> PlaceTask:
+    return PlaceTask(name="place", goal_centre=_PLACE_CENTRE.copy(), target_tip_z=_BIN_FLOOR_Z + 0.003,
+                     held_half_extents=(0.02, 0.02, robot.HELD_LENGTH / 2),
+                     fixtures_at_centre=_bin(*_PLACE_CENTRE))
+
+
+# --- PegHole: a block with a square hole, 3 mm clearance per side; move above the hole, then descend. ---
+_BLOCK_TOP = 0.12
+_HOLE_DEPTH = 0.05
+_HOLE_HALF = 0.015
+_PEG_HALF = 0.012
+_PEG_CENTRE = np.array([0.55, -0.20])
+
+
+def _holed_block(cx: float, cy: float) -> tuple[Box, ...]:
+    outer, h = 0.08, _BLOCK_TOP - _HOLE_DEPTH
+    ring_z, ring_h = h + _HOLE_DEPTH / 2, _HOLE_DEPTH / 2
+    side = (outer - _HOLE_HALF) / 2
+    off = _HOLE_HALF + side
+    c = (0.35, 0.6, 0.4, 1.0)
+    return (
+        Box((cx, cy, h / 2), (outer, outer, h / 2), (0.5, 0.5, 0.5, 1.0)),
+        Box((cx - off, cy, ring_z), (side, outer, ring_h), c),
+        Box((cx + off, cy, ring_z), (side, outer, ring_h), c),
+        Box((cx, cy - off, ring_z), (_HOLE_HALF, side, ring_h), c),
+        Box((cx, cy + off, ring_z), (_HOLE_HALF, side, ring_h), c),
+    )
+
+
+@dataclass(frozen=True)
+class PegHoleTask(Task):
+    required_depth: float = 0.03
+    max_tilt: float = 0.15  # rad
+
+    def evaluate(self, keypoints, goal_offset, grasp_intact):
+        xy = self.target_xy(goal_offset)
+        tip = keypoints[-1]
+        inside = bool(np.all(np.abs(tip[:2] - xy) <= _HOLE_HALF))
+        depth = float(max(0.0, _BLOCK_TOP - tip[2])) if inside else 0.0
+        tilt = _tilt(keypoints)
+        dist = float(keypoint_distance(keypoints, self.desired_keypoints(goal_offset)))
+        return {"distance": dist, "grasp_intact": bool(grasp_intact), "tilt": tilt, "insertion_depth": depth,
+                "is_success": bool(depth >= self.required_depth and tilt <= self.max_tilt)}
+
+
+def peg_hole_task() -> PegHoleTask:
+    return PegHoleTask(name="peg_hole", goal_centre=_PEG_CENTRE.copy(),
+                       target_tip_z=_BLOCK_TOP - _HOLE_DEPTH + 0.01,
+                       held_half_extents=(_PEG_HALF, _PEG_HALF, robot.HELD_LENGTH / 2),
+                       held_rgba=(0.9, 0.75, 0.2, 1.0), fixtures_at_centre=_holed_block(*_PEG_CENTRE))
+
+
+_TASKS = {"TIRL-Place-v0": place_task, "TIRL-PegHole-v0": peg_hole_task}
+
+
+def task_for(env_id: str) -> Task:
+    """The task behind a registered env id."""
+    if env_id not in _TASKS:
+        raise ValueError(f"unknown env id {env_id!r}; known: {sorted(_TASKS)}")
+    return _TASKS[env_id]()
