@@ -26,9 +26,16 @@ def chain(dtype: torch.dtype = torch.float64) -> pk.SerialChain:
 
 
 def ee_pose(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Flange pose for joints q (..., 7): position (..., 3) and rotation (..., 3, 3). Differentiable."""
+    """Flange pose for joints q (..., 7): position (..., 3) and rotation (..., 3, 3).
+
+    Twice differentiable: pytorch-kinematics' default analytical backward does not support
+    higher-order gradients (gradgradcheck fails), and bi-level training differentiates through a
+    gradient step, so FK runs with ``analytical_grad=False`` (plain autograd through the chain).
+    """
     shape = q.shape[:-1]
-    m = chain(q.dtype).forward_kinematics(q.reshape(-1, robot.N_JOINTS)).get_matrix()
+    c = chain(q.dtype)
+    frames = c.forward_kinematics_tensor(q.reshape(-1, robot.N_JOINTS), analytical_grad=False)
+    m = frames[c._serial_eef_frame_idx]
     return m[:, :3, 3].reshape(*shape, 3), m[:, :3, :3].reshape(*shape, 3, 3)
 
 

@@ -1,5 +1,83 @@
-"""Subcommands beyond ``tirl demos``; filled in as the trainer, benchmark and RL parts land."""
+"""``tirl train``, ``tirl eval``, ``tirl bench`` and ``tirl rl``."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def cmd_train(args) -> int:
+    from tirl_envs import demos as demos_mod
+    from tirl_envs.demos import atomic_write_bytes
+    from tirl_irl.fit import fit
+    train = demos_mod.load(args.demos) if args.demos else demos_mod.collect(args.env, args.context, args.seed)
+    if train[0].env_id != args.env:
+        raise ValueError(f"--demos come from {train[0].env_id!r} but --env is {args.env!r}")
+    held = demos_mod.collect(args.env, args.context, args.seed + 1000) if args.heldout else None
+    cost, hist = fit(args.cost, train, epochs=args.epochs, inner_steps=args.inner_steps, inner_lr=args.inner_lr,
+                     outer_lr=args.outer_lr, inner_optimizer=args.inner_optimizer,
+                     dtw_reference=args.dtw_reference, heldout=held, seed=args.seed, progress=True)
+    cost.training_info.update({"context": args.context, "demos": args.demos})
+    cost.save(args.out)
+    metrics = {"cost": cost.name, "env_id": args.env, "base_horizon": cost.base_horizon,
+               "final_train_loss": hist.train_loss[-1] if hist.train_loss else None,
+               "final_heldout_loss": hist.heldout_loss[-1] if hist.heldout_loss else None,
+               "training": cost.training_info, **hist.to_dict()}
+    atomic_write_bytes(Path(args.out) / "metrics.json", json.dumps(metrics, indent=2).encode())
+    print(f"trained {cost.name} on {len(train)} demos of {args.env}: IRL loss "
+          f"{hist.train_loss[0] if hist.train_loss else float('nan'):.3f} -> {metrics['final_train_loss'] or float('nan'):.3f} cm^2"
+          + (f", held-out {hist.heldout_loss[-1]:.3f}" if hist.heldout_loss else "") + f"; wrote {args.out}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from tirl_envs import protocol
+    from tirl_envs.demos import atomic_write_bytes
+    from tirl_irl import load_cost
+    from tirl_irl.evaluate import evaluate, format_table, report
+    cost = load_cost(args.checkpoint)
+    env_id = args.env or cost.env_id
+    if env_id is None:
+        raise ValueError("the checkpoint names no env; pass --env")
+    tasks = protocol.test_tasks(env_id, args.seed, durations=args.durations, bins_cm=args.bins,
+                                goals_per_bin=args.goals_per_bin)
+    rep = report(evaluate(cost, env_id, tasks, steps=args.steps, lr=args.lr))
+    rep.update({"checkpoint": str(args.checkpoint), "env_id": env_id, "cost": cost.name, "seed": args.seed})
+    print(format_table("duration", rep["by_duration"], " s"))
+    print()
+    print(format_table("goal bin", rep["by_bin"], " cm"))
+    s = rep["summary"]
+    print(f"\nall {s['n']} tasks: {s['final_distance_cm_mean']:.2f} cm, {100 * s['success_rate']:.1f}% success")
+    if args.json:
+        atomic_write_bytes(args.json, json.dumps(rep, indent=2).encode())
+    return 0
 
 
 def add_commands(sub, floats) -> None:
-    return None
+    from tirl_irl.costs import COST_NAMES
+    t = sub.add_parser("train", help="learn a cost from demos by bi-level IRL")
+    t.add_argument("--env", default="TIRL-Place-v0")
+    t.add_argument("--cost", default="lambda-rbf", choices=COST_NAMES)
+    t.add_argument("--context", default="c", choices=["a", "b", "c"])
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--demos", default=None, help="train on this demos .npz instead of collecting")
+    t.add_argument("--epochs", type=int, default=None)
+    t.add_argument("--inner-steps", type=int, default=None)
+    t.add_argument("--inner-lr", type=float, default=None)
+    t.add_argument("--outer-lr", type=float, default=None)
+    t.add_argument("--inner-optimizer", default="sgd", help="sgd (fast path) or a torch.optim name via higher")
+    t.add_argument("--dtw-reference", default="slowest", choices=["slowest", "cv"])
+    t.add_argument("--heldout", action="store_true", help="also track IRL loss on held-out demos (seed + 1000)")
+    t.add_argument("--out", required=True)
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("eval", help="plan with a trained cost on the paper's test tasks and execute in physics")
+    e.add_argument("--checkpoint", required=True)
+    e.add_argument("--env", default=None, help="defaults to the checkpoint's env")
+    e.add_argument("--durations", type=floats, default=[2.0, 3.0, 4.0, 5.0, 6.0])
+    e.add_argument("--bins", type=floats, default=[1.0, 3.0, 5.0])
+    e.add_argument("--goals-per-bin", type=int, default=10)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--steps", type=int, default=None, help="inner steps at test time (default: as trained)")
+    e.add_argument("--lr", type=float, default=None)
+    e.add_argument("--json", default=None)
+    e.set_defaults(func=cmd_eval)

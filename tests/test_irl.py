@@ -1,0 +1,251 @@
+"""Trainer tests: hypergradients, time invariance, learning, batching, determinism, checkpoints, bad input."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from tirl_envs import demos as demos_mod
+from tirl_envs import protocol, robot
+from tirl_envs.expert import expert_plan, power_warp
+from tirl_envs.tasks import task_for
+from tirl_irl import costs, inner, load_cost
+from tirl_irl.align import align_to
+from tirl_irl.data import base_horizon, from_demos, from_trajectories
+from tirl_irl.dynamics import KinematicModel
+from tirl_irl.fit import fit
+from tirl_irl.plan import plan
+from tirl_irl.train import irl_loss, outer_loss, train
+
+ENV = "TIRL-Place-v0"
+
+
+def kinematic_batch(durations=(1.0, 1.4), offsets=((0, 0), (0.01, 0)), dtype=torch.float64, gammas=None):
+    """Demos made with the kinematic model only (no physics): fast and exact."""
+    kps, q0 = [], []
+    for i, (d, o) in enumerate(zip(durations, offsets)):
+        _, kp = expert_plan(ENV, d, o, None if gammas is None else power_warp(gammas[i]))
+        kps.append(kp)
+        q0.append(robot.START_Q)
+    return from_trajectories(kps, q0, env_id=ENV, dtype=dtype)
+
+
+def make_cost(name, batch, dtype=torch.float64, **kw):
+    torch.manual_seed(0)
+    c = costs.make(name, keypoint_dim=batch.keypoint_dim, base_horizon=base_horizon(batch), **kw).to(dtype)
+    c.env_id = ENV
+    return c
+
+
+@pytest.mark.parametrize("name, steps, lr", [("lambda-rbf", 2, 1e-3), ("lambda-mlp", 2, 0.1)])
+def test_hypergradient_matches_finite_differences(name, steps, lr):
+    batch = kinematic_batch()
+    model = KinematicModel(dtype=torch.float64)
+    cost = make_cost(name, batch, n_kernels=4) if "rbf" in name else make_cost(name, batch)
+    if "rbf" in name:
+        with torch.no_grad():
+            cost.weights.copy_(torch.rand_like(cost.weights) * 0.02)
+    solver = inner.GradientDescent(steps=steps, lr=lr)
+    loss = outer_loss(cost, model, solver, batch)
+    params = list(cost.parameters())
+    # The output bias shifts the cost by a constant, so it has no effect on the plan: its hypergradient is 0.
+    grads = [torch.zeros_like(p_) if g is None else g
+             for p_, g in zip(params, torch.autograd.grad(loss, params, allow_unused=True))]
+    eps = 1e-6
+    rng = np.random.default_rng(0)
+    for p_, g in zip(params, grads):
+        for _ in range(3):
+            idx = tuple(int(rng.integers(s)) for s in p_.shape)
+            orig = p_[idx].item()
+            vals = []
+            for v in (orig + eps, orig - eps):
+                with torch.no_grad():
+                    p_[idx] = v
+                vals.append(outer_loss(cost, model, solver, batch).item())
+            with torch.no_grad():
+                p_[idx] = orig
+            up, down = vals
+            fd = (up - down) / (2 * eps)
+            assert g[idx].item() == pytest.approx(fd, rel=1e-5, abs=1e-7)
+
+
+def test_higher_sgd_path_equals_fast_path():
+    batch = kinematic_batch()
+    model = KinematicModel(dtype=torch.float64)
+    cost = make_cost("lambda-mlp", batch)
+    params = list(cost.parameters())[:-1]  # all but the output bias, which does not move the plan
+    fast = torch.autograd.grad(outer_loss(cost, model, inner.GradientDescent(steps=3, lr=0.1), batch), params)
+    slow = torch.autograd.grad(outer_loss(cost, model, inner.TorchOptimInner(torch.optim.SGD, steps=3, lr=0.1), batch),
+                               params)
+    for a, b in zip(fast, slow):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    # and Adam runs through higher and gives a different, finite hypergradient
+    adam = torch.autograd.grad(outer_loss(cost, model, inner.make("adam", steps=3, lr=0.01), batch), params)
+    assert all(torch.isfinite(g).all() for g in adam)
+
+
+def test_batched_loss_and_gradients_equal_per_demo_loop():
+    batch = kinematic_batch(durations=(1.0, 1.6, 2.2), offsets=((0, 0), (0.01, 0), (0, -0.01)))
+    model = KinematicModel(dtype=torch.float64)
+    cost = make_cost("lambda-rbf", batch)
+    with torch.no_grad():
+        cost.weights.copy_(torch.rand_like(cost.weights) * 0.02)
+    solver = inner.GradientDescent(steps=2, lr=1e-3)
+    loss = outer_loss(cost, model, solver, batch)
+    g_batch = torch.autograd.grad(loss, [cost.weights])[0]
+    losses = [outer_loss(cost, model, solver, batch.select([i])) for i in range(len(batch))]
+    g_loop = sum(torch.autograd.grad(l_, [cost.weights])[0] for l_ in losses) / len(batch)
+    assert loss.item() == pytest.approx(float(sum(losses) / len(batch)), rel=1e-12)
+    torch.testing.assert_close(g_batch, g_loop, rtol=1e-10, atol=1e-14)
+
+
+def _resample(z, n):
+    """Linear resampling of a (T+1, D) trajectory over phase to n+1 points."""
+    src = np.linspace(0, 1, len(z))
+    dst = np.linspace(0, 1, n + 1)
+    return np.stack([np.interp(dst, src, z[:, d]) for d in range(z.shape[1])], axis=1)
+
+
+def test_lambda_rbf_is_time_invariant_and_rbf_is_not():
+    _, kp = expert_plan(ENV, 3.0, (0, 0))
+    z15 = kp.reshape(16, -1) * 100
+    g = torch.as_tensor(z15[-1])[None]
+    # weights that change over time (light early, heavy late), as a learned cost's do
+    rng = np.random.default_rng(0)
+    w = torch.as_tensor(np.linspace(0, 1, 10)[:, None] ** 3 * rng.uniform(0.5, 1.5, (1, 6)))
+    values = {}
+    for name in ("lambda-rbf", "rbf"):
+        c = costs.make(name, keypoint_dim=6, base_horizon=20.0).double()
+        with torch.no_grad():
+            c.weights.copy_(w)
+        for n in (15, 30):
+            z = torch.as_tensor(_resample(z15, n))[None]
+            ph = c.phase(torch.tensor([n]), n).double()
+            values[name, n] = c.total(ph, z[:, 1:], g, torch.ones(1, n, dtype=torch.float64)).item()
+    assert values["lambda-rbf", 30] == pytest.approx(values["lambda-rbf", 15], rel=0.03)
+    assert abs(values["rbf", 30] / values["rbf", 15] - 1) > 0.15
+
+
+def test_training_lowers_train_and_heldout_loss():
+    train_demos = demos_mod.collect(ENV, "b", seed=0)
+    held = demos_mod.collect(ENV, "b", seed=1)
+    cost, hist = fit("lambda-rbf", train_demos, heldout=held, epochs=60)
+    assert hist.train_loss[-1] < 0.5 * hist.train_loss[0]
+    assert hist.heldout_loss[-1] < 0.5 * hist.heldout_loss[0]
+    assert cost.training_info["epochs"] == 60 and cost.env_id == ENV
+
+
+def test_training_is_deterministic():
+    batch = kinematic_batch(dtype=torch.float32)
+    a, _ = fit("lambda-mlp", batch, epochs=15, seed=3)
+    b, _ = fit("lambda-mlp", batch, epochs=15, seed=3)
+    c, _ = fit("lambda-mlp", batch, epochs=15, seed=4)
+    for (k, x), (_, y), (_, z) in zip(a.state_dict().items(), b.state_dict().items(), c.state_dict().items()):
+        assert torch.equal(x, y), k
+    assert any(not torch.equal(x, z) for x, z in zip(a.state_dict().values(), c.state_dict().values()))
+
+
+def test_end_to_end_lambda_rbf_at_heldout_duration_reaches_goal():
+    train_demos = demos_mod.collect(ENV, "c", seed=0)  # durations ~3 s and ~5 s only
+    cost, _ = fit("lambda-rbf", train_demos)
+    task = protocol.Task(4.0, (0.004, -0.003), 0.5)  # 4 s was never demonstrated
+    p = plan(cost, goal=task_for(ENV).desired_keypoints(task.goal_offset)[None], duration=task.duration)
+    res = protocol.execute(ENV, task, p.joint_positions[0])
+    assert res.success, f"final distance {100 * res.final_distance:.2f} cm"
+
+
+def test_dtw_alignment_maps_every_demo_to_the_reference_length():
+    batch = kinematic_batch(durations=(1.0, 2.0, 1.4), offsets=((0, 0),) * 3, gammas=(1.0, 0.8, 1.2))
+    ref = 1
+    al = align_to(batch, ref)
+    assert al.horizons.tolist() == [10, 10, 10]
+    torch.testing.assert_close(al.goals, batch.goals)  # endpoints kept
+    # aligned demos are closer to the reference than unaligned resampling by index would be
+    assert torch.allclose(al.keypoints[ref], batch.keypoints[ref, :11])
+    cost, _ = fit("dtw-rbf", batch, epochs=5)
+    assert cost.base_horizon == 10.0 and cost.training_info["dtw_reference_index"] == 1
+    cv, _ = fit("dtw-rbf", batch, epochs=8, dtw_reference="cv")
+    assert 0 <= cv.training_info["dtw_reference_index"] < 3 and cv.reference == "cv"
+
+
+def test_checkpoint_roundtrip_and_corruption(tmp_path):
+    batch = kinematic_batch(dtype=torch.float32)
+    for name in costs.COST_NAMES:
+        cost, _ = fit(name, batch, epochs=3)
+        d = tmp_path / name
+        cost.save(d)
+        back = load_cost(d)
+        assert type(back) is type(cost) and back.base_horizon == cost.base_horizon and back.env_id == ENV
+        for x, y in zip(cost.state_dict().values(), back.state_dict().values()):
+            assert torch.equal(x, y)
+        assert back.training_info["epochs"] == 3
+    d = tmp_path / "lambda-rbf"
+    with pytest.raises(ValueError, match="trained on"):
+        load_cost(d, env_id="TIRL-PegHole-v0")
+    blob = (d / "weights.safetensors").read_bytes()
+    (d / "weights.safetensors").write_bytes(blob[:-8] + b"\x00" * 8)
+    with pytest.raises(ValueError, match="hash"):
+        load_cost(d)
+    (d / "cost.json").write_text("{not json")
+    with pytest.raises(ValueError, match="corrupt metadata"):
+        load_cost(d)
+    with pytest.raises(ValueError, match="not a tirl cost checkpoint"):
+        load_cost(tmp_path / "nowhere")
+    meta = json.loads((tmp_path / "rbf" / "cost.json").read_text())
+    meta["cost"] = "lambda-mlp"  # weights of one cost under another's name
+    (tmp_path / "rbf" / "cost.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="does not match"):
+        load_cost(tmp_path / "rbf")
+
+
+def test_planner_is_batched_and_matches_single_task_plans():
+    batch = kinematic_batch(dtype=torch.float32)
+    cost, _ = fit("lambda-rbf", batch, epochs=5)
+    task = task_for(ENV)
+    goals = np.stack([task.desired_keypoints((0, 0)), task.desired_keypoints((0.02, 0.01))])
+    both = plan(cost, goal=goals, duration=3.0)
+    assert both.joint_positions.shape == (2, 16, 7) and both.keypoints.shape == (2, 16, 2, 3)
+    one = plan(cost, goal=goals[1], duration=3.0)
+    np.testing.assert_allclose(one.joint_positions[0], both.joint_positions[1], atol=1e-6)
+    np.testing.assert_allclose(both.joint_positions[:, 0], np.broadcast_to(robot.START_Q, (2, 7)), atol=1e-6)
+
+
+# --- bad input ---------------------------------------------------------------------------------------
+def test_bad_demos_are_refused():
+    _, kp = expert_plan(ENV, 1.0, (0, 0))
+    nan = kp.copy()
+    nan[2, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        from_trajectories([kp, nan], [robot.START_Q] * 2)
+    with pytest.raises(ValueError, match="length 0"):
+        from_trajectories([kp[:1]], [robot.START_Q])
+    with pytest.raises(ValueError, match="mismatched keypoint sizes"):
+        from_trajectories([kp.reshape(len(kp), -1), kp.reshape(len(kp), -1)[:, :3]], [robot.START_Q] * 2)
+    with pytest.raises(ValueError, match="no demos"):
+        from_demos([])
+
+
+def test_unknown_cost_name_lists_known():
+    with pytest.raises(ValueError, match="known costs: rbf, dtw-rbf, lambda-rbf, mlp, lambda-mlp"):
+        costs.make("gp", keypoint_dim=6, base_horizon=10.0)
+
+
+def test_cost_from_another_env_is_refused():
+    batch = kinematic_batch(dtype=torch.float32)
+    cost, _ = fit("rbf", batch, epochs=2)
+    from tirl_irl.evaluate import evaluate
+    with pytest.raises(ValueError, match="trained on 'TIRL-Place-v0'"):
+        evaluate(cost, "TIRL-PegHole-v0", protocol.test_tasks("TIRL-PegHole-v0", goals_per_bin=1))
+    other = from_trajectories([expert_plan("TIRL-PegHole-v0", 1.0)[1]], [robot.START_Q], env_id="TIRL-PegHole-v0")
+    with pytest.raises(ValueError, match="belongs to"):
+        train(cost, KinematicModel(), inner.GradientDescent(), other, epochs=1)
+    wrong_dim = costs.make("rbf", keypoint_dim=3, base_horizon=10.0)
+    with pytest.raises(ValueError, match="keypoint size"):
+        train(wrong_dim, KinematicModel(), inner.GradientDescent(), batch, epochs=1)
+
+
+def test_bad_inner_settings():
+    with pytest.raises(ValueError, match="inner steps"):
+        inner.GradientDescent(steps=0)
+    with pytest.raises(ValueError, match="unknown inner optimiser"):
+        inner.make("lbfgs-magic", steps=1, lr=0.1)

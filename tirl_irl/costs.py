@@ -1,0 +1,187 @@
+"""Learnable costs C_phi. One narrow interface for all five.
+
+    cost(phase (B, T), z (B, T, D), goal (B, D), mask (B, T)) -> per-step cost (B, T)
+    cost.total(...)  -> masked mean over t, (B,)
+
+``z`` and ``goal`` are keypoints in cm (``tirl_irl.dynamics``). ``phase`` is the cost's time input,
+made by ``cost.phase(horizons, n_steps)`` for steps x = 1..T of each trajectory:
+
+* time-invariant costs (``lambda-rbf``, ``lambda-mlp``) get lambda * x with lambda = |tau_base| / |tau|;
+* the baselines (``rbf``, ``dtw-rbf``) get the absolute step index x; ``mlp`` ignores time.
+
+|tau_base| (``base_horizon``) is the mean horizon, in steps, of the training demos, stored with the cost.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+COST_NAMES = ("rbf", "dtw-rbf", "lambda-rbf", "mlp", "lambda-mlp")
+
+
+def step_index(horizons: torch.Tensor, n_steps: int) -> torch.Tensor:
+    """x = 1..n_steps for every row, (B, n_steps)."""
+    return torch.arange(1, n_steps + 1, dtype=torch.get_default_dtype()).expand(len(horizons), n_steps)
+
+
+class Cost(nn.Module):
+    """Base of all costs: the phase rule, the masked mean and the metadata a checkpoint stores."""
+
+    name: str = ""
+    uses_lambda: bool = False
+
+    def __init__(self, *, keypoint_dim: int, base_horizon: float) -> None:
+        super().__init__()
+        if keypoint_dim < 1:
+            raise ValueError(f"keypoint_dim must be >= 1, got {keypoint_dim}")
+        if not (math.isfinite(base_horizon) and base_horizon > 0):
+            raise ValueError(f"base_horizon must be a positive number of steps, got {base_horizon}")
+        self.keypoint_dim = int(keypoint_dim)
+        self.base_horizon = float(base_horizon)
+        self.env_id: str | None = None
+        self.training_info: dict = {}
+
+    def hyperparameters(self) -> dict:
+        return {}
+
+    def save(self, directory) -> None:
+        """Write a checkpoint (safetensors weights + JSON metadata) atomically; see ``tirl_irl.checkpoint``."""
+        from tirl_irl.checkpoint import save
+        save(self, directory)
+
+    def phase(self, horizons: torch.Tensor, n_steps: int) -> torch.Tensor:
+        x = step_index(horizons, n_steps).to(horizons.device)
+        if not self.uses_lambda:
+            return x
+        lam = self.base_horizon / horizons.to(x.dtype)
+        return lam[:, None] * x
+
+    def check_inputs(self, phase, z, goal, mask) -> None:
+        B, T = phase.shape
+        if z.shape != (B, T, self.keypoint_dim):
+            raise ValueError(f"z must have shape (B={B}, T={T}, D={self.keypoint_dim}), got {tuple(z.shape)}")
+        if goal.shape != (B, self.keypoint_dim):
+            raise ValueError(f"goal must have shape (B={B}, D={self.keypoint_dim}), got {tuple(goal.shape)}")
+        if mask.shape != (B, T):
+            raise ValueError(f"mask must have shape (B={B}, T={T}), got {tuple(mask.shape)}")
+
+    def total(self, phase, z, goal, mask) -> torch.Tensor:
+        """The scalar cost of each trajectory: masked mean over t, (B,)."""
+        per_step = self(phase, z, goal, mask)
+        return (per_step * mask).sum(1) / mask.sum(1).clamp_min(1)
+
+
+class RBFCost(Cost):
+    """C = mean_t sum_d (K w)[t, d] (z - g)^2[t, d], Gaussian kernels K over the time input.
+
+    Centres are linearly spaced over [0, |tau_base|]; the width sigma equals the centre spacing, so each
+    kernel overlaps its neighbours (a kernel is at exp(-1/2) ~ 0.61 at its neighbour's centre).
+    Weights start at 0.01 (as in the earlier code) and are not constrained positive.
+    """
+
+    name = "rbf"
+
+    def __init__(self, *, keypoint_dim: int, base_horizon: float, n_kernels: int = 10,
+                 init_weight: float = 0.01) -> None:
+        super().__init__(keypoint_dim=keypoint_dim, base_horizon=base_horizon)
+        if n_kernels < 2:
+            raise ValueError(f"n_kernels must be >= 2, got {n_kernels}")
+        self.n_kernels, self.init_weight = int(n_kernels), float(init_weight)
+        self.register_buffer("centres", torch.linspace(0.0, self.base_horizon, n_kernels))
+        self.width = self.base_horizon / (n_kernels - 1)
+        self.weights = nn.Parameter(torch.full((n_kernels, keypoint_dim), init_weight))
+
+    def hyperparameters(self) -> dict:
+        return {"n_kernels": self.n_kernels, "init_weight": self.init_weight}
+
+    def kernels(self, phase: torch.Tensor) -> torch.Tensor:
+        """(B, T, n_kernels) kernel activations."""
+        return torch.exp(-0.5 * ((phase[..., None] - self.centres) / self.width) ** 2)
+
+    def step_weights(self, phase: torch.Tensor) -> torch.Tensor:
+        """Per-step, per-coordinate weights (K w), (B, T, D)."""
+        return self.kernels(phase) @ self.weights
+
+    def forward(self, phase, z, goal, mask):
+        self.check_inputs(phase, z, goal, mask)
+        return (self.step_weights(phase) * (z - goal[:, None]) ** 2).sum(-1)
+
+
+class LambdaRBFCost(RBFCost):
+    """lambda-RBF (the paper's Eq. 2): the RBF cost with its kernels over the phase lambda * x."""
+
+    name = "lambda-rbf"
+    uses_lambda = True
+
+
+class DTWRBFCost(RBFCost):
+    """DTW-RBF: the RBF cost trained on demos aligned by DTW to a reference (see ``tirl_irl.align``)."""
+
+    name = "dtw-rbf"
+
+    def __init__(self, *, keypoint_dim: int, base_horizon: float, n_kernels: int = 10,
+                 init_weight: float = 0.01, reference: str = "slowest") -> None:
+        super().__init__(keypoint_dim=keypoint_dim, base_horizon=base_horizon, n_kernels=n_kernels,
+                         init_weight=init_weight)
+        if reference not in ("slowest", "cv"):
+            raise ValueError(f"dtw reference must be 'slowest' or 'cv', got {reference!r}")
+        self.reference = reference
+
+    def hyperparameters(self) -> dict:
+        return {**super().hyperparameters(), "reference": self.reference}
+
+
+class MLPCost(Cost):
+    """sigma_phi((z - g)^2): one hidden layer of 16 with a sigmoid, a scalar per step (the paper's MLP).
+
+    The squared errors enter as cm^2 / 1000, a choice of ours (the paper is silent) made on training loss
+    so the paper's inner lr 0.3 is stable and the sigmoid is not saturated by errors of tens of cm.
+    """
+
+    name = "mlp"
+    feature_scale = 0.001
+
+    def __init__(self, *, keypoint_dim: int, base_horizon: float, hidden: int = 16) -> None:
+        super().__init__(keypoint_dim=keypoint_dim, base_horizon=base_horizon)
+        self.hidden = int(hidden)
+        self.net = nn.Sequential(nn.Linear(keypoint_dim + int(self.uses_lambda), hidden), nn.Sigmoid(),
+                                 nn.Linear(hidden, 1))
+
+    def hyperparameters(self) -> dict:
+        return {"hidden": self.hidden}
+
+    def features(self, phase, z, goal) -> torch.Tensor:
+        return self.feature_scale * (z - goal[:, None]) ** 2
+
+    def forward(self, phase, z, goal, mask):
+        self.check_inputs(phase, z, goal, mask)
+        return self.net(self.features(phase, z, goal))[..., 0]
+
+
+class LambdaMLPCost(MLPCost):
+    """lambda-MLP (the paper's Eq. 3): lambda * x appended to the MLP's input (size D + 1).
+
+    lambda * x enters divided by |tau_base| (so it runs over [0, 1]); a fixed scale, our choice.
+    """
+
+    name = "lambda-mlp"
+    uses_lambda = True
+
+    def features(self, phase, z, goal):
+        return torch.cat([super().features(phase, z, goal), phase[..., None] / self.base_horizon], dim=-1)
+
+
+_COSTS: dict[str, type[Cost]] = {c.name: c for c in (RBFCost, DTWRBFCost, LambdaRBFCost, MLPCost, LambdaMLPCost)}
+
+
+def make(name: str, **kwargs) -> Cost:
+    """Build a cost by name: one of ``COST_NAMES``."""
+    if name not in _COSTS:
+        raise ValueError(f"unknown cost {name!r}; known costs: {', '.join(COST_NAMES)}")
+    return _COSTS[name](**kwargs)
+
+
+def is_structured(cost: Cost) -> bool:
+    return isinstance(cost, RBFCost)

@@ -1,0 +1,61 @@
+"""The known kinematic model of the arm, differentiable and batched.
+
+    q[t+1] = clamp(q[t] + u[t], joint limits),   z[t] = keypoints(FK(q[t]))
+
+FK is pytorch-kinematics on ``tirl_envs.robot.URDF_PATH`` with the keypoint offsets of ``tirl_envs.robot``
+(one source of truth). Keypoints are returned in **centimetres** (``UNITS_PER_METRE = 100``), as in the
+earlier model-based IRL code: squared distances of a few cm then have magnitude ~1-1000, which keeps the
+inner-loop gradients and the IRL loss well scaled for the paper's learning rates.
+
+The trainer and the planner receive a model object, so a learned dynamics model with the same
+``rollout`` signature can be dropped in.
+"""
+from __future__ import annotations
+
+from typing import Protocol
+
+import torch
+
+from tirl_envs import kinematics, robot
+
+UNITS_PER_METRE = 100.0
+
+
+class DynamicsModel(Protocol):
+    keypoint_dim: int
+
+    def rollout(self, q0: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """q0 (B, 7), actions (B, T, 7) -> keypoints (B, T+1, D) in cm and joints (B, T+1, 7)."""
+
+
+class KinematicModel:
+    """Joint-delta kinematics of the Kuka iiwa with the held object's keypoints as the state z."""
+
+    keypoint_dim: int = robot.KEYPOINT_DIM
+
+    def __init__(self, *, dtype: torch.dtype = torch.float32) -> None:
+        self.dtype = dtype
+        self.lower = torch.as_tensor(robot.JOINT_LOWER, dtype=dtype)
+        self.upper = torch.as_tensor(robot.JOINT_UPPER, dtype=dtype)
+
+    def start(self, batch: int) -> torch.Tensor:
+        """The env's start configuration, (B, 7)."""
+        return torch.as_tensor(robot.START_Q, dtype=self.dtype).expand(batch, robot.N_JOINTS).clone()
+
+    def joints(self, q0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Joint trajectory (B, T+1, 7). Clamping zeroes the gradient at a limit, as torch.where would."""
+        qs = [q0]
+        for t in range(actions.shape[1]):
+            qs.append(torch.clamp(qs[-1] + actions[:, t], self.lower, self.upper))
+        return torch.stack(qs, dim=1)
+
+    def keypoints(self, q: torch.Tensor) -> torch.Tensor:
+        """Keypoints (..., D) in cm for joints (..., 7)."""
+        kp = kinematics.keypoints(q)
+        return UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1)
+
+    def rollout(self, q0: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if actions.ndim != 3 or actions.shape[-1] != robot.N_JOINTS:
+            raise ValueError(f"actions must have shape (B, T, {robot.N_JOINTS}), got {tuple(actions.shape)}")
+        q = self.joints(q0, actions)
+        return self.keypoints(q), q

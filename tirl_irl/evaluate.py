@@ -1,0 +1,71 @@
+"""Evaluate a cost on protocol tasks: plan through the model, execute the plan in physics, summarise."""
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from tirl_envs import protocol
+from tirl_envs.tasks import task_for
+from tirl_irl.costs import Cost
+from tirl_irl.plan import plan
+
+
+def episode_row(result: protocol.EpisodeResult) -> dict:
+    t = result.task
+    return {"duration": t.duration, "bin_cm": t.bin_cm, "goal_offset": list(t.goal_offset),
+            "final_distance": result.final_distance, "success": result.success, "speed_error": result.speed_error}
+
+
+def summarise(rows: Sequence[dict]) -> dict:
+    """Means over episodes: final distance in cm, success rate in [0, 1], speed error in m^2."""
+    if not rows:
+        return {"final_distance_cm_mean": float("nan"), "success_rate": float("nan"),
+                "speed_error_mean": float("nan"), "n": 0}
+    return {"final_distance_cm_mean": 100 * float(np.mean([r["final_distance"] for r in rows])),
+            "success_rate": float(np.mean([r["success"] for r in rows])),
+            "speed_error_mean": float(np.mean([r["speed_error"] for r in rows])), "n": len(rows)}
+
+
+def group(rows: Sequence[dict], key: str) -> dict[str, dict]:
+    groups: dict[float, list] = defaultdict(list)
+    for r in rows:
+        groups[r[key]].append(r)
+    return {f"{k:g}": summarise(v) for k, v in sorted(groups.items())}
+
+
+def evaluate(cost: Cost, env_id: str, tasks: Sequence[protocol.Task], *, steps: int | None = None,
+             lr: float | None = None) -> list[protocol.EpisodeResult]:
+    """Plan every task (batched per duration) and execute each plan in one env instance."""
+    if cost.env_id is not None and cost.env_id != env_id:
+        raise ValueError(f"this cost was trained on {cost.env_id!r}; evaluating it on {env_id!r} is refused")
+    task = task_for(env_id)
+    by_duration: dict[float, list[int]] = defaultdict(list)
+    for i, t in enumerate(tasks):
+        by_duration[t.duration].append(i)
+    plans: dict[int, np.ndarray] = {}
+    for duration, idx in by_duration.items():
+        goals = np.stack([task.desired_keypoints(tasks[i].goal_offset) for i in idx])
+        p = plan(cost, goal=goals, duration=duration, steps=steps, lr=lr)
+        plans.update({i: p.joint_positions[j] for j, i in enumerate(idx)})
+    env = gym.make(env_id)
+    try:
+        return [protocol.execute(env_id, t, plans[i], env=env) for i, t in enumerate(tasks)]
+    finally:
+        env.close()
+
+
+def report(results: Sequence[protocol.EpisodeResult]) -> dict:
+    rows = [episode_row(r) for r in results]
+    return {"summary": summarise(rows), "by_duration": group(rows, "duration"), "by_bin": group(rows, "bin_cm"),
+            "episodes": rows}
+
+
+def format_table(title: str, groups: dict[str, dict], unit: str) -> str:
+    lines = [f"{title:>10} | {'dist cm':>8} | {'success':>7} | {'speed err cm^2':>14} | {'n':>4}"]
+    for k, s in groups.items():
+        lines.append(f"{k + unit:>10} | {s['final_distance_cm_mean']:8.2f} | {100 * s['success_rate']:6.1f}% | "
+                     f"{1e4 * s['speed_error_mean']:14.3f} | {s['n']:4d}")
+    return "\n".join(lines)

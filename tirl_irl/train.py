@@ -1,0 +1,119 @@
+"""Bi-level model-based IRL (the paper's Algorithm 2), batched over demos of different lengths.
+
+For each demo: goal = its final keypoints, lambda = |tau_base| / T_demo, actions start at zero. The inner
+solver takes K steps on the actions under the current cost, keeping the graph; the outer loop takes an
+Adam step on the cost's parameters to lower the IRL loss, the MSE (cm^2) between planned and demo keypoints
+over that demo's own horizon.
+
+One epoch is one outer step on the mean IRL loss over all training demos, computed in one padded batch
+(the paper steps once per demo; batching is what makes the loop fast, see ``benchmarks/perf_train.py``).
+
+Defaults (``defaults_for``): outer lr 1e-3 (paper). MLP costs: 5 inner steps, inner lr 0.3, 1000 epochs
+(paper). Structured costs: 1 inner step (paper); inner lr 1e-3 (the earlier code's value) and 1000 epochs (the paper
+is silent), picked from training-loss curves on the training demos only.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from tirl_irl.costs import Cost, DTWRBFCost, is_structured
+from tirl_irl.data import DemoBatch
+from tirl_irl.dynamics import DynamicsModel
+from tirl_irl.plan import optimise
+
+
+def defaults_for(cost: Cost) -> dict:
+    if is_structured(cost):
+        return {"epochs": 1000, "inner_steps": 1, "inner_lr": 1e-3, "outer_lr": 1e-3}
+    return {"epochs": 1000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-3}
+
+
+def irl_loss(z_pred: torch.Tensor, batch: DemoBatch) -> torch.Tensor:
+    """Per-demo IRL loss (B,): mean over steps 1..T_i and coordinates of (z_pred - z_demo)^2, cm^2."""
+    per_step = ((z_pred[:, 1:] - batch.keypoints[:, 1:]) ** 2).mean(-1)
+    return (per_step * batch.mask).sum(1) / batch.mask.sum(1)
+
+
+def outer_loss(cost: Cost, model: DynamicsModel, solver, batch: DemoBatch) -> torch.Tensor:
+    """Mean IRL loss of the plans made through the (differentiable) inner loop."""
+    z, _, _ = optimise(cost, model, solver, batch.q0, batch.goals, batch.horizons, batch.mask, create_graph=True)
+    return irl_loss(z, batch).mean()
+
+
+def evaluate_loss(cost: Cost, model: DynamicsModel, solver, batch: DemoBatch) -> float:
+    """IRL loss of plans on (e.g. held-out) demos; no outer graph is kept."""
+    with torch.enable_grad():
+        z, _, _ = optimise(cost, model, solver, batch.q0, batch.goals, batch.horizons, batch.mask,
+                           create_graph=False)
+    return float(irl_loss(z.detach(), batch).mean())
+
+
+@dataclass
+class History:
+    train_loss: list[float] = field(default_factory=list)
+    heldout_loss: list[float] = field(default_factory=list)
+    heldout_epochs: list[int] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"train_loss": self.train_loss, "heldout_loss": self.heldout_loss,
+                "heldout_epochs": self.heldout_epochs}
+
+
+def check_batch(cost: Cost, batch: DemoBatch, what: str = "demos") -> None:
+    if batch.keypoint_dim != cost.keypoint_dim:
+        raise ValueError(f"{what} have keypoint size {batch.keypoint_dim}, the cost expects {cost.keypoint_dim}")
+    if cost.env_id is not None and batch.env_id is not None and batch.env_id != cost.env_id:
+        raise ValueError(f"{what} come from {batch.env_id!r} but the cost belongs to {cost.env_id!r}")
+
+
+def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs: int, outer_lr: float = 1e-3,
+          heldout: DemoBatch | None = None, eval_every: int = 10, seed: int = 0, progress: bool = False) -> History:
+    """Train ``cost`` in place on ``demos`` (already aligned for dtw-rbf; see ``fit``). Deterministic per seed."""
+    if epochs < 0:
+        raise ValueError(f"epochs must be >= 0, got {epochs}")
+    check_batch(cost, demos)
+    if heldout is not None:
+        check_batch(cost, heldout, "held-out demos")
+    torch.manual_seed(seed)
+    opt = torch.optim.Adam(cost.parameters(), lr=outer_lr)
+    hist = History()
+    bar = tqdm(range(epochs), desc=f"train {cost.name}", disable=not progress, leave=False, mininterval=0.5)
+    for epoch in bar:
+        opt.zero_grad(set_to_none=True)
+        loss = outer_loss(cost, model, solver, demos)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"IRL loss became {loss.item()} at epoch {epoch}; lower the inner lr")
+        loss.backward()
+        opt.step()
+        hist.train_loss.append(float(loss.detach()))
+        if heldout is not None and (epoch % eval_every == 0 or epoch == epochs - 1):
+            hist.heldout_loss.append(evaluate_loss(cost, model, solver, heldout))
+            hist.heldout_epochs.append(epoch)
+        bar.set_postfix(loss=f"{hist.train_loss[-1]:.3f}")
+    return hist
+
+
+def choose_dtw_reference(cost_factory, model, solver, demos: DemoBatch, *, epochs: int, outer_lr: float,
+                         seed: int) -> int:
+    """Cross-validated DTW reference: for each candidate, 2-fold train on aligned demos, score held-out IRL loss."""
+    from tirl_irl.align import align_to
+    n = len(demos)
+    if n < 2:
+        return 0
+    rng = np.random.default_rng(seed)
+    folds = np.array_split(rng.permutation(n), 2)
+    scores = []
+    for ref in range(n):
+        aligned = align_to(demos, ref)
+        total = 0.0
+        for k in range(2):
+            tr, te = folds[1 - k], folds[k]
+            c = cost_factory(float(aligned.horizons[0]))
+            train(c, model, solver, aligned.select(tr), epochs=epochs, outer_lr=outer_lr, seed=seed)
+            total += evaluate_loss(c, model, solver, aligned.select(te))
+        scores.append(total)
+    return int(np.argmin(scores))
