@@ -25,18 +25,65 @@ def chain(dtype: torch.dtype = torch.float64) -> pk.SerialChain:
     return c.to(dtype=dtype)
 
 
+@lru_cache(maxsize=4)
+def _serial_parameters(dtype: torch.dtype) -> dict[str, torch.Tensor]:
+    """The chain as per-joint fixed transforms (rotation (J,3,3), translation (J,3)), joint axes (J,3) as
+    skew matrices, the driving joint indices, and a fixed tail; read from pytorch-kinematics' parse of the
+    URDF (consecutive fixed frames are merged)."""
+    c = chain(dtype)
+    parents, static = c._direct_parent_idx.tolist(), c._static_offsets
+    path, f = [], c._serial_eef_frame_idx
+    while f >= 0:
+        path.append(f)
+        f = parents[f]
+    rots, trans, skews, index, acc = [], [], [], [], torch.eye(4, dtype=dtype)
+    for f in reversed(path):
+        acc = acc @ static[f]
+        kind = int(c.joint_type_indices[f])
+        if kind == 1:  # revolute
+            j = int(c._joint_indices_clamped[f])
+            a = c.axes[j]
+            skews.append(torch.tensor([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]], dtype=dtype))
+            rots.append(acc[:3, :3].clone())
+            trans.append(acc[:3, 3].clone())
+            index.append(j)
+            acc = torch.eye(4, dtype=dtype)
+        elif kind != 0:
+            raise RuntimeError("only revolute and fixed joints are supported")
+    k = torch.stack(skews)
+    return {"fixed_r": torch.stack(rots), "fixed_p": torch.stack(trans), "skew": k, "skew2": k @ k,
+            "index": torch.tensor(index), "tail_r": acc[:3, :3].clone(), "tail_p": acc[:3, 3].clone()}
+
+
 def ee_pose(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Flange pose for joints q (..., 7): position (..., 3) and rotation (..., 3, 3).
 
-    Twice differentiable: pytorch-kinematics' default analytical backward does not support
-    higher-order gradients (gradgradcheck fails), and bi-level training differentiates through a
-    gradient step, so FK runs with ``analytical_grad=False`` (plain autograd through the chain).
+    The chain's parameters come from pytorch-kinematics (``chain``); the product of joint transforms
+    is written out here because (a) pytorch-kinematics 0.10's default analytical backward does not
+    support higher-order gradients, which bi-level training needs, and (b) a plain serial product is
+    several times faster than its general tree traversal. Tests check it against
+    ``chain().forward_kinematics`` to 1e-10 m.
     """
     shape = q.shape[:-1]
-    c = chain(q.dtype)
-    frames = c.forward_kinematics_tensor(q.reshape(-1, robot.N_JOINTS), analytical_grad=False)
-    m = frames[c._serial_eef_frame_idx]
-    return m[:, :3, 3].reshape(*shape, 3), m[:, :3, :3].reshape(*shape, 3, 3)
+    prm = _serial_parameters(q.dtype)
+    angles = q.reshape(-1, robot.N_JOINTS)[:, prm["index"]]
+    s, c = torch.sin(angles)[..., None, None], torch.cos(angles)[..., None, None]
+    # every joint's local transform at once: fixed offset, then Rodrigues' rotation about its axis
+    local = prm["fixed_r"] @ (torch.eye(3, dtype=q.dtype) + s * prm["skew"] + (1 - c) * prm["skew2"])
+    rot = local[:, 0]
+    pos = prm["fixed_p"][0].expand(len(angles), 3)
+    for j in range(1, local.shape[1]):
+        pos = pos + rot @ prm["fixed_p"][j]
+        rot = rot @ local[:, j]
+    pos = pos + rot @ prm["tail_p"]
+    rot = rot @ prm["tail_r"]
+    return pos.reshape(*shape, 3), rot.reshape(*shape, 3, 3)
+
+
+def ee_pose_reference(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Flange pose by pytorch-kinematics' own ``forward_kinematics`` (for tests and IK checks)."""
+    m = chain(q.dtype).forward_kinematics(q.reshape(-1, robot.N_JOINTS)).get_matrix()
+    return m[:, :3, 3].reshape(*q.shape[:-1], 3), m[:, :3, :3].reshape(*q.shape[:-1], 3, 3)
 
 
 def keypoints(q: torch.Tensor) -> torch.Tensor:

@@ -44,6 +44,9 @@ class KinematicModel:
 
     def joints(self, q0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Joint trajectory (B, T+1, 7). Clamping zeroes the gradient at a limit, as torch.where would."""
+        free = torch.cat([q0[:, None], q0[:, None] + torch.cumsum(actions, dim=1)], dim=1)
+        if bool(((free > self.lower) & (free < self.upper)).all()):
+            return free  # no limit reached: identical values and gradients to the clamped recursion, faster
         qs = [q0]
         for t in range(actions.shape[1]):
             qs.append(torch.clamp(qs[-1] + actions[:, t], self.lower, self.upper))
