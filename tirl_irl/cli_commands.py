@@ -52,6 +52,11 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from benchmarks.run import main
+    return main(args)
+
+
 def add_commands(sub, floats) -> None:
     from tirl_irl.costs import COST_NAMES
     t = sub.add_parser("train", help="learn a cost from demos by bi-level IRL")
@@ -81,3 +86,25 @@ def add_commands(sub, floats) -> None:
     e.add_argument("--lr", type=float, default=None)
     e.add_argument("--json", default=None)
     e.set_defaults(func=cmd_eval)
+
+    def strs(text):
+        return tuple(v.strip() for v in text.split(",") if v.strip())
+
+    def ints(text):
+        return tuple(int(v) for v in strs(text))
+
+    b = sub.add_parser("bench", help="run the paper's experiment grid and write the leaderboard and plots")
+    b.add_argument("--preset", default="quick", help="quick (default), paper or micro")
+    b.add_argument("--envs", type=strs, default=None)
+    b.add_argument("--costs", type=strs, default=None)
+    b.add_argument("--contexts", type=strs, default=None)
+    b.add_argument("--seeds", type=ints, default=None)
+    b.add_argument("--epochs-structured", type=int, default=None)
+    b.add_argument("--epochs-mlp", type=int, default=None)
+    b.add_argument("--durations", type=lambda s: tuple(floats(s)), default=None)
+    b.add_argument("--bins", type=lambda s: tuple(floats(s)), default=None)
+    b.add_argument("--goals-per-bin", type=int, default=None)
+    b.add_argument("--workers", type=int, default=None, help="processes (default: the number of cores)")
+    b.add_argument("--out", default=None, help="results directory (default results/<preset>)")
+    b.add_argument("--no-progress", action="store_true")
+    b.set_defaults(func=cmd_bench)

@@ -1,0 +1,217 @@
+"""The experiment grid: env x cost x context x seed, each cell trained and evaluated, resumable.
+
+Results directory layout (every file written atomically):
+
+    manifest.json          format, tirl version, preset
+    demos/<env>__<ctx>__s<seed>.npz   cached training demos
+    cells/<cell>.json      one finished cell: config hash, metrics, history, wall times, episode rows
+    cells/<cell>/cost/     the trained cost's checkpoint
+    episodes.jsonl         every evaluated episode, with its cell keys and task fields
+    cells.json             per-cell training metrics and wall times
+    leaderboard.md/.json, *.png
+
+A rerun on the same directory skips cells whose file exists with the same config, so a killed run loses
+at most the cells in flight. Each cell is deterministic and single-threaded, so results do not depend on
+the worker count.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from benchmarks.presets import Preset
+from tirl_envs import demos as demos_mod
+from tirl_envs import protocol
+from tirl_envs.demos import atomic_write_bytes
+from tirl_irl import __version__
+
+RESULTS_FORMAT = "tirl-bench"
+RESULTS_FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Cell:
+    env: str
+    cost: str
+    context: str
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.env}__{self.cost}__{self.context}__s{self.seed}"
+
+
+def cells_of(preset: Preset) -> list[Cell]:
+    return [Cell(e, c, x, s) for e in preset.envs for x in preset.contexts for s in preset.seeds for c in preset.costs]
+
+
+def cell_config(cell: Cell, preset: Preset) -> dict:
+    """Everything that determines a cell's result."""
+    return {"cell": cell.__dict__, "epochs": preset.epochs_for(cell.cost), "durations": list(preset.durations),
+            "bins_cm": list(preset.bins_cm), "goals_per_bin": preset.goals_per_bin, "task_seed": preset.task_seed,
+            "eval_train": preset.eval_train, "tirl_version": __version__}
+
+
+def config_hash(cfg: dict) -> str:
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def write_json(path: Path, obj) -> None:
+    atomic_write_bytes(path, json.dumps(obj, indent=1).encode())
+
+
+def training_demos(results: Path, env: str, context: str, seed: int) -> list:
+    """Demos for (env, context, seed), cached in the results directory."""
+    path = results / "demos" / f"{env}__{context}__s{seed}.npz"
+    if path.exists():
+        try:
+            return demos_mod.load(path)
+        except ValueError:
+            pass  # a damaged cache is rebuilt
+    ds = demos_mod.collect(env, context, seed)
+    demos_mod.save(ds, path)
+    return ds
+
+
+def _rows(cell: Cell, split: str, results) -> list[dict]:
+    from tirl_irl.evaluate import episode_row
+    return [{"env": cell.env, "cost": cell.cost, "context": cell.context, "seed": cell.seed, "split": split,
+             **episode_row(r)} for r in results]
+
+
+def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
+    """Train and evaluate one cell; write its file; return its record. Single-threaded and deterministic."""
+    from tirl_irl.evaluate import evaluate, summarise
+    from tirl_irl.fit import fit
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        t0 = time.perf_counter()
+        train = training_demos(results, cell.env, cell.context, cell.seed)
+        t_demos = time.perf_counter() - t0
+        cost, hist = fit(cell.cost, train, epochs=preset.epochs_for(cell.cost), seed=cell.seed)
+        t_train = time.perf_counter() - t0 - t_demos
+        cost.training_info.update({"context": cell.context})
+        cost.save(results / "cells" / cell.key / "cost")
+        tasks = protocol.test_tasks(cell.env, preset.task_seed, durations=preset.durations,
+                                    bins_cm=preset.bins_cm, goals_per_bin=preset.goals_per_bin)
+        rows = _rows(cell, "test", evaluate(cost, cell.env, tasks))
+        if preset.eval_train:
+            train_tasks = [protocol.Task(d.duration, tuple(d.env_kwargs["goal_offset"]),
+                                         round(100 * float(np.linalg.norm(d.env_kwargs["goal_offset"])), 2))
+                           for d in train]
+            rows += _rows(cell, "train", evaluate(cost, cell.env, train_tasks))
+        t_eval = time.perf_counter() - t0 - t_demos - t_train
+        cfg = cell_config(cell, preset)
+        record = {"key": cell.key, **cell.__dict__, "config_hash": config_hash(cfg), "config": cfg,
+                  "training": cost.training_info, "base_horizon": cost.base_horizon,
+                  "train_loss": hist.train_loss,
+                  "test": summarise([r for r in rows if r["split"] == "test"]),
+                  "train": summarise([r for r in rows if r["split"] == "train"]),
+                  "wall_time_s": {"demos": t_demos, "train": t_train, "eval": t_eval,
+                                  "total": time.perf_counter() - t0},
+                  "rows": rows}
+        write_json(results / "cells" / f"{cell.key}.json", record)
+        return record
+    finally:
+        torch.set_num_threads(threads)
+
+
+def load_finished(results: Path, cell: Cell, preset: Preset) -> dict | None:
+    path = results / "cells" / f"{cell.key}.json"
+    if not path.exists():
+        return None
+    try:
+        rec = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return None  # a damaged cell file is recomputed
+    return rec if rec.get("config_hash") == config_hash(cell_config(cell, preset)) else None
+
+
+def check_manifest(results: Path, preset: Preset) -> None:
+    path = results / "manifest.json"
+    if path.exists():
+        try:
+            m = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise ValueError(f"{path}: corrupt manifest; use another results directory") from None
+        if m.get("format") != RESULTS_FORMAT or m.get("format_version") != RESULTS_FORMAT_VERSION:
+            raise ValueError(f"{results} was written by an incompatible version (format {m.get('format')!r} "
+                             f"v{m.get('format_version')!r}, tirl {m.get('tirl_version')!r}); this tirl writes "
+                             f"{RESULTS_FORMAT!r} v{RESULTS_FORMAT_VERSION}. Use another --out directory.")
+    write_json(path, {"format": RESULTS_FORMAT, "format_version": RESULTS_FORMAT_VERSION,
+                      "tirl_version": __version__, "preset": preset.to_dict()})
+
+
+def run(preset: Preset, results: str | os.PathLike, *, workers: int = 1, progress: bool = True,
+        max_cells: int | None = None) -> list[dict]:
+    """Run (or resume) every cell of the preset; returns the cell records in grid order.
+
+    ``max_cells`` stops after computing that many new cells (used to test resuming)."""
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    results = Path(results)
+    results.mkdir(parents=True, exist_ok=True)
+    check_manifest(results, preset)
+    cells = cells_of(preset)
+    records = {c.key: load_finished(results, c, preset) for c in cells}
+    todo = [c for c in cells if records[c.key] is None]
+    if max_cells is not None:
+        todo = todo[:max_cells]
+    bar = tqdm(total=len(cells), initial=len(cells) - len(todo) if max_cells is None else 0,
+               desc="cells", disable=not progress, unit="cell")
+    if workers == 1 or len(todo) <= 1:
+        for c in todo:
+            records[c.key] = run_cell(c, preset, results)
+            bar.update()
+    else:
+        import multiprocessing as mp
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(run_cell, c, preset, results): c for c in todo}
+            for f in as_completed(futures):
+                records[futures[f].key] = f.result()
+                bar.update()
+    bar.close()
+    done = [records[c.key] for c in cells if records[c.key] is not None]
+    write_outputs(results, done)
+    return done
+
+
+def write_outputs(results: Path, records: list[dict], *, plots: bool = True) -> None:
+    """episodes.jsonl, cells.json, the leaderboard and the plots, from finished cell records."""
+    from benchmarks import leaderboard
+    rows = [row for rec in records for row in rec["rows"]]
+    atomic_write_bytes(results / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in rows).encode())
+    write_json(results / "cells.json", [{k: v for k, v in rec.items() if k != "rows"} for rec in records])
+    if not records:
+        return
+    lb = leaderboard.write(results, rows, records)
+    if plots:
+        from benchmarks import plots as plots_mod
+        plots_mod.write_all(results, rows, records, lb["headline_context"])
+
+
+def main(args) -> int:
+    """``tirl bench``: the preset, overridden by flags, run into ``--out``."""
+    from benchmarks import presets
+    p = presets.get(args.preset)
+    p = presets.override(p, envs=args.envs, costs=args.costs, contexts=args.contexts, seeds=args.seeds,
+                         epochs_structured=args.epochs_structured, epochs_mlp=args.epochs_mlp,
+                         durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin)
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    out = Path(args.out or f"results/{p.name}")
+    t0 = time.perf_counter()
+    records = run(p, out, workers=workers, progress=not args.no_progress)
+    wall = time.perf_counter() - t0
+    print((out / "leaderboard.md").read_text())
+    print(f"{len(records)} cells in {out} ({wall / 60:.1f} min wall with {workers} workers)")
+    return 0
