@@ -19,10 +19,13 @@ _KEYPOINTS_IN_OBJECT = robot.KEYPOINT_OFFSETS - np.array([0.0, 0.0, robot.HELD_C
 
 @dataclass(frozen=True)
 class Box:
-    """A static box: centre (3,), half extents (3,), colour. Its centre moves with the goal offset."""
+    """A static box: centre (3,), half extents (3,), colour, and orientation as roll-pitch-yaw (rad).
+    Its centre moves with the goal offset."""
     centre: tuple[float, float, float]
     half_extents: tuple[float, float, float]
     rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.65, 1.0)
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    friction: float = 0.6
 
 
 def keypoints_in_object_frame() -> np.ndarray:
@@ -59,7 +62,7 @@ class Task:
 
     def fixtures(self, goal_offset) -> list[Box]:
         dx, dy = np.asarray(goal_offset, dtype=np.float64)
-        return [Box((b.centre[0] + dx, b.centre[1] + dy, b.centre[2]), b.half_extents, b.rgba)
+        return [Box((b.centre[0] + dx, b.centre[1] + dy, b.centre[2]), b.half_extents, b.rgba, b.rpy, b.friction)
                 for b in self.fixtures_at_centre]
 
     def expert_waypoints(self, goal_offset) -> np.ndarray:
@@ -126,12 +129,15 @@ def place_task() -> PlaceTask:
                      fixtures_at_centre=_bin(*_PLACE_CENTRE))
 
 
-# --- PegHole: a block with a square hole, 3 mm clearance per side; move above the hole, then descend. ---
+# --- PegHole: a block with a square hole, 3 mm clearance per side and a 45-degree chamfer (2 cm wide) at its
+# mouth that guides a nearly aligned peg in; move above the hole, then descend. ---
 _BLOCK_TOP = 0.12
 _HOLE_DEPTH = 0.05
 _HOLE_HALF = 0.015
 _PEG_HALF = 0.012
-_PEG_CENTRE = np.array([0.55, -0.20])
+_CHAMFER = 0.02  # width and height of the 45-degree funnel at the hole's mouth
+_CHAMFER_FRICTION = 0.1  # a smooth chamfer lets a peg that lands on it slide in
+_PEG_CENTRE = np.array([0.55, -0.25])
 
 
 def _holed_block(cx: float, cy: float) -> tuple[Box, ...]:
@@ -139,14 +145,26 @@ def _holed_block(cx: float, cy: float) -> tuple[Box, ...]:
     ring_z, ring_h = h + _HOLE_DEPTH / 2, _HOLE_DEPTH / 2
     side = (outer - _HOLE_HALF) / 2
     off = _HOLE_HALF + side
-    c = (0.35, 0.6, 0.4, 1.0)
-    return (
+    c, funnel = (0.35, 0.6, 0.4, 1.0), (0.3, 0.5, 0.35, 1.0)
+    boxes = [
         Box((cx, cy, h / 2), (outer, outer, h / 2), (0.5, 0.5, 0.5, 1.0)),
         Box((cx - off, cy, ring_z), (side, outer, ring_h), c),
         Box((cx + off, cy, ring_z), (side, outer, ring_h), c),
         Box((cx, cy - off, ring_z), (_HOLE_HALF, side, ring_h), c),
         Box((cx, cy + off, ring_z), (_HOLE_HALF, side, ring_h), c),
-    )
+    ]
+    # Chamfer plates: inner face from the hole's edge at the block top, 45 degrees up and out.
+    t, half_slope = 0.004, _CHAMFER * np.sqrt(2) / 2
+    mid_r, mid_z = _HOLE_HALF + _CHAMFER / 2, _BLOCK_TOP + _CHAMFER / 2
+    back = t / np.sqrt(2)  # the plate's centre sits half a thickness behind its inner face
+    span = _HOLE_HALF + _CHAMFER + t
+    for sign in (-1.0, 1.0):
+        r = mid_r + back
+        boxes.append(Box((cx + sign * r, cy, mid_z - back), (half_slope, span, t), funnel,
+                         (0.0, -np.pi / 4 if sign > 0 else -3 * np.pi / 4, 0.0), _CHAMFER_FRICTION))
+        boxes.append(Box((cx, cy + sign * r, mid_z - back), (span, half_slope, t), funnel,
+                         (np.pi / 4 if sign > 0 else 3 * np.pi / 4, 0.0, 0.0), _CHAMFER_FRICTION))
+    return tuple(boxes)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from tirl_envs.tasks import Box, keypoints_in_object_frame
 #: The grasp is a fixed constraint whose force is bounded: a blocked object slips instead of passing through.
 GRASP_MAX_FORCE = 30.0  # N
 #: If the object is this far from where the grasp holds it, the grasp has failed and is released.
-GRASP_SLIP_LIMIT = 0.01  # m
+GRASP_SLIP_LIMIT = 0.03  # m; below it a guided object may slide in the grasp (the chamfer's compliance)
 JOINT_MAX_FORCE = 300.0  # N m, the URDF's effort limit
 HELD_MASS = 0.1  # kg
 
@@ -39,8 +39,9 @@ class PyBulletBackend:
         for box in fixtures:
             col = p.createCollisionShape(p.GEOM_BOX, halfExtents=box.half_extents, **self._c)
             vis = p.createVisualShape(p.GEOM_BOX, halfExtents=box.half_extents, rgbaColor=box.rgba, **self._c)
-            body = p.createMultiBody(0.0, col, vis, basePosition=box.centre, **self._c)
-            p.changeDynamics(body, -1, lateralFriction=0.6, **self._c)
+            body = p.createMultiBody(0.0, col, vis, basePosition=box.centre,
+                                     baseOrientation=p.getQuaternionFromEuler(box.rpy), **self._c)
+            p.changeDynamics(body, -1, lateralFriction=box.friction, **self._c)
             self._fixture_ids.append(body)
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=held_half_extents, **self._c)
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=held_half_extents, rgbaColor=held_rgba, **self._c)
@@ -51,7 +52,7 @@ class PyBulletBackend:
 
     def reset(self, q: np.ndarray, fixtures: Sequence[Box]) -> None:
         for body, box in zip(self._fixture_ids, fixtures, strict=True):
-            p.resetBasePositionAndOrientation(body, box.centre, (0, 0, 0, 1), **self._c)
+            p.resetBasePositionAndOrientation(body, box.centre, p.getQuaternionFromEuler(box.rpy), **self._c)
         for j in self._joints:
             p.resetJointState(self.robot_id, j, float(q[j]), 0.0, **self._c)
         self.set_joint_targets(q)
@@ -103,7 +104,7 @@ class PyBulletBackend:
         return self._grasp >= 0
 
     def render(self, width: int, height: int, target) -> np.ndarray:
-        view = p.computeViewMatrixFromYawPitchRoll(target, 1.1, 50, -30, 0, 2, **self._c)
+        view = p.computeViewMatrixFromYawPitchRoll(target, 0.75, 35, -25, 0, 2, **self._c)
         proj = p.computeProjectionMatrixFOV(50, width / height, 0.05, 5.0, **self._c)
         img = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER, **self._c)
         return np.asarray(img[2], dtype=np.uint8).reshape(height, width, 4)[..., :3].copy()

@@ -155,7 +155,8 @@ class TIRLEnv(gym.Env):
         if self.render_mode != "rgb_array":
             return None
         xy = self.task.target_xy(self._episode_offset)
-        return self._backend.render(320, 240, (0.45 * xy[0] + 0.2, 0.5 * xy[1], 0.25))
+        # look at the middle of the start (0.45, 0, 0.3) and the target
+        return self._backend.render(320, 240, (0.5 * (0.45 + xy[0]), 0.5 * xy[1], 0.2))
 
     def close(self):
         self._backend.close()

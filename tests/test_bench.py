@@ -1,0 +1,95 @@
+"""The benchmark pipeline on the micro preset, resume, statistics and argument checks."""
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks import presets, run as bench
+from benchmarks.stats import iqm, iqm_with_ci, mean_std, probability_of_improvement
+from tirl_irl.cli import main as cli_main
+
+MICRO = presets.get("micro")
+OUTPUTS = ["manifest.json", "episodes.jsonl", "cells.json", "leaderboard.md", "leaderboard.json", "by_bin.png",
+           "speed_by_duration.png", "training_loss.png", "lambda_rbf_weights_place.png",
+           "planned_trajectories_place.png"]
+
+
+@pytest.fixture(scope="module")
+def micro_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("micro")
+    records = bench.run(MICRO, out, workers=1, progress=False)
+    return out, records
+
+
+def test_micro_pipeline_writes_every_file(micro_run):
+    out, records = micro_run
+    for name in OUTPUTS:
+        assert (out / name).stat().st_size > 0, name
+    assert len(records) == 2
+    rows = [json.loads(l_) for l_ in (out / "episodes.jsonl").read_text().splitlines()]
+    n_test = len(MICRO.durations) * len(MICRO.bins_cm) * MICRO.goals_per_bin
+    assert sum(r["split"] == "test" for r in rows) == 2 * n_test
+    assert {"env", "cost", "context", "seed", "duration", "bin_cm", "goal_offset", "final_distance", "success",
+            "speed_error"} <= set(rows[0])
+    lb = json.loads((out / "leaderboard.json").read_text())
+    place = lb["envs"]["TIRL-Place-v0"]
+    # the leaderboard's headline number is the mean of the episodes it summarises
+    for cost in ("rbf", "lambda-rbf"):
+        mine = [r["final_distance"] for r in rows if r["cost"] == cost and r["split"] == "test"]
+        assert place["test"][cost][0] == pytest.approx(100 * np.mean(mine))
+    assert "lambda-rbf > rbf" in place["probability_of_improvement"]
+    md = (out / "leaderboard.md").read_text()
+    assert "Table I" in md and "paper" in md and "IQM" in md
+
+
+def test_resume_skips_finished_cells_and_equals_uninterrupted_run(micro_run, tmp_path, monkeypatch):
+    full_dir, _ = micro_run
+    part = tmp_path / "part"
+    bench.run(MICRO, part, workers=1, progress=False, max_cells=1)  # "killed" after the first cell
+    first = sorted((part / "cells").glob("*.json"))
+    assert len(first) == 1
+    before = first[0].read_bytes()
+    computed = []
+    real = bench.run_cell
+    monkeypatch.setattr(bench, "run_cell", lambda cell, *a, **k: computed.append(cell.key) or real(cell, *a, **k))
+    bench.run(MICRO, part, workers=1, progress=False)
+    assert len(computed) == 1 and computed[0] not in first[0].name
+    assert first[0].read_bytes() == before
+    assert (part / "episodes.jsonl").read_text() == (full_dir / "episodes.jsonl").read_text()
+
+
+def test_results_do_not_depend_on_worker_count(micro_run, tmp_path):
+    full_dir, _ = micro_run
+    bench.run(MICRO, tmp_path, workers=2, progress=False)
+    assert (tmp_path / "episodes.jsonl").read_text() == (full_dir / "episodes.jsonl").read_text()
+
+
+def test_statistics_on_hand_made_numbers():
+    m, s = mean_std([1.0, 2.0, 3.0, 4.0])
+    assert m == 2.5 and s == pytest.approx(np.sqrt(5 / 3))
+    assert mean_std([7.0]) == (7.0, 0.0)
+    assert iqm([1, 2, 3, 4, 5, 6, 7, 100]) == pytest.approx((3 + 4 + 5 + 6) / 4)
+    scores = {"a": np.array([[1.0, 2, 3, 4], [5, 6, 7, 8]]), "b": np.zeros((2, 4))}
+    est = iqm_with_ci(scores, reps=200)
+    assert est["a"][0] == pytest.approx(4.5) and est["a"][1] <= 4.5 <= est["a"][2]
+    assert est["b"] == (0.0, 0.0, 0.0)
+    assert probability_of_improvement(scores["a"], scores["b"]) == 1.0
+    assert probability_of_improvement(scores["a"], scores["b"], higher_is_better=False) == 0.0
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--preset", "huge"], "unknown preset"),
+    (["--preset", "micro", "--costs", "gp"], "unknown cost"),
+    (["--preset", "micro", "--envs", "CartPole-v1"], "unknown env"),
+    (["--preset", "micro", "--workers", "0"], "workers must be >= 1"),
+])
+def test_bad_bench_arguments(argv, match, capsys, tmp_path):
+    assert cli_main(["bench", *argv, "--out", str(tmp_path / "r"), "--no-progress"]) == 2
+    assert match in capsys.readouterr().err
+
+
+def test_incompatible_results_directory_is_refused(tmp_path):
+    (tmp_path / "manifest.json").write_text(json.dumps({"format": "tirl-bench", "format_version": 0,
+                                                        "tirl_version": "0.0.1"}))
+    with pytest.raises(ValueError, match="incompatible version"):
+        bench.run(MICRO, tmp_path, progress=False)
