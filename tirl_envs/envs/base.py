@@ -103,6 +103,11 @@ class TIRLEnv(gym.Env):
         return horizon_for(self._episode_duration, self.control_hz)
 
     @property
+    def elapsed_steps(self) -> int:
+        """Control steps taken in the current episode."""
+        return self._t
+
+    @property
     def episode_duration(self) -> float:
         return self._episode_duration
 
@@ -175,6 +180,7 @@ class TIRLEnv(gym.Env):
         }
         info = self.task.evaluate(kp, self._episode_offset, self._backend.grasp_intact)
         info["phase"] = phase
+        info["horizon"] = self.horizon
         info["keypoints"] = kp
         info["joint_positions"] = q
         info["joint_velocities"] = qd

@@ -35,8 +35,8 @@ class PegHoleEnv(TIRLEnv):
     ## Episode End
     Truncates after ``horizon = round(duration * control_hz)`` steps. ``info["is_success"]``: the peg's tip
     is inside the hole at least 3 cm below its rim (``insertion_depth``) and the peg is within 0.15 rad of
-    upright (``tilt``). ``info`` also has ``distance``, ``grasp_intact``, ``phase``, ``keypoints`` and
-    ``joint_positions`` at every step.
+    upright (``tilt``). ``info`` also has ``distance``, ``grasp_intact``, ``phase``, ``horizon``, ``keypoints``,
+    ``joint_positions`` and ``joint_velocities`` at every step.
 
     ## Arguments
     As for TIRL-Place-v0: ``duration`` in [1, 10] s, ``|goal_offset| <= 0.08`` m, ``control_hz`` dividing 240,

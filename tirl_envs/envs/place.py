@@ -40,7 +40,8 @@ class PlaceEnv(TIRLEnv):
     ## Episode End
     Never terminates; truncates after ``horizon = round(duration * control_hz)`` steps.
     ``info["is_success"]``: the grasp is intact and ``distance < 0.02`` m. ``info`` also has ``distance``,
-    ``grasp_intact``, ``tilt`` (rad), ``phase``, ``keypoints`` and ``joint_positions`` at every step.
+    ``grasp_intact``, ``tilt`` (rad), ``phase``, ``horizon``, ``keypoints``, ``joint_positions`` and
+    ``joint_velocities`` at every step.
 
     ## Arguments
     ``gym.make("TIRL-Place-v0", duration=4.0, goal_offset=(0, 0), control_hz=5.0, render_mode=None)``;
