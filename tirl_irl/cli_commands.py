@@ -57,6 +57,11 @@ def cmd_bench(args) -> int:
     return main(args)
 
 
+def cmd_rl(args) -> int:
+    from benchmarks.rl import main
+    return main(args)
+
+
 def add_commands(sub, floats) -> None:
     from tirl_irl.costs import COST_NAMES
     t = sub.add_parser("train", help="learn a cost from demos by bi-level IRL")
@@ -108,3 +113,13 @@ def add_commands(sub, floats) -> None:
     b.add_argument("--out", default=None, help="results directory (default results/<preset>)")
     b.add_argument("--no-progress", action="store_true")
     b.set_defaults(func=cmd_bench)
+
+    r = sub.add_parser("rl", help="train SB3 agents on the env reward and on learned lambda-rbf / rbf rewards")
+    r.add_argument("--preset", default="quick", help="quick (default) or full")
+    r.add_argument("--env", default=None)
+    r.add_argument("--algo", default=None, choices=["sac", "ppo"])
+    r.add_argument("--timesteps", type=int, default=None)
+    r.add_argument("--seed", type=int, default=None)
+    r.add_argument("--out", default=None)
+    r.add_argument("--no-progress", action="store_true")
+    r.set_defaults(func=cmd_rl)
