@@ -113,7 +113,7 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
               "|---|---|" + "---|" * len(costs)]
         for env, e in envs.items():
             for x in sorted(next(iter(e["by_context"].values()))):
-                L.append(f"| {env} | {x} | " + " | ".join(_fmt(e["by_context"][c].get(x)) for c in costs if c in e["by_context"]) + " |")
+                L.append(f"| {env} | {x} | " + " | ".join(_fmt(e["by_context"].get(c, {}).get(x)) for c in costs) + " |")
     L += ["", "## Per goal bin (Tables III and IV)", ""]
     for env, e in envs.items():
         bins = sorted({b for c in e["by_bin"].values() for b in c}, key=float)

@@ -249,3 +249,11 @@ def test_bad_inner_settings():
         inner.GradientDescent(steps=0)
     with pytest.raises(ValueError, match="unknown inner optimiser"):
         inner.make("lbfgs-magic", steps=1, lr=0.1)
+
+
+def test_only_time_invariant_costs_scale_their_inner_step_by_lambda():
+    horizons = torch.tensor([10, 20, 40])
+    for name in costs.COST_NAMES:
+        c = costs.make(name, keypoint_dim=6, base_horizon=20.0)
+        expected = [2.0, 1.0, 0.5] if c.uses_lambda else [1.0, 1.0, 1.0]
+        assert c.step_scale(horizons).tolist() == expected, name

@@ -58,6 +58,18 @@ class Cost(nn.Module):
         lam = self.base_horizon / horizons.to(x.dtype)
         return lam[:, None] * x
 
+    def step_scale(self, horizons: torch.Tensor) -> torch.Tensor:
+        """Per-trajectory factor on the inner gradient step (B,): lambda for time-invariant costs, 1 otherwise.
+
+        With joint-delta actions, one gradient step of a mean-over-t cost moves the arm by an amount that
+        grows with the horizon T; scaling by lambda = |tau_base| / T makes the motion depend on the phase
+        only. It is part of the lambda mechanism (our choice; the paper does not discuss step sizes), so the
+        baselines keep the paper's plain step and never see lambda.
+        """
+        if not self.uses_lambda:
+            return torch.ones(len(horizons))
+        return self.base_horizon / horizons.to(torch.get_default_dtype())
+
     def check_inputs(self, phase, z, goal, mask) -> None:
         B, T = phase.shape
         if z.shape != (B, T, self.keypoint_dim):

@@ -4,11 +4,8 @@
 sum is a step on each. With ``create_graph=True`` the steps stay differentiable w.r.t. the cost's
 parameters (the bi-level outer gradient flows through them).
 
-``step_scale`` (B,) multiplies each trajectory's gradient; the trainer and planner pass lambda =
-|tau_base| / T. Why: with joint-delta actions, one gradient step of a mean-over-t cost moves the arm by an
-amount that grows linearly with the horizon T; scaling by lambda makes the displacement profile
-depend on the phase only. This is our choice (the paper does not discuss step scaling); it is applied
-identically to every cost, baselines included.
+``step_scale`` (B,) multiplies each trajectory's gradient: ``Cost.step_scale`` gives lambda =
+|tau_base| / T for the time-invariant costs and 1 for the baselines (see its docstring for why).
 """
 from __future__ import annotations
 

@@ -22,7 +22,7 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
     """Inner loop from zero actions; returns planned keypoints (B, T+1, D), joints (B, T+1, 7), actions."""
     B, T = mask.shape
     phase = cost.phase(horizons, T).to(goals.dtype)
-    step_scale = cost.base_horizon / horizons.to(goals.dtype)  # lambda; see tirl_irl.inner
+    step_scale = cost.step_scale(horizons).to(goals.dtype)  # lambda for lambda-costs, else 1
 
     def objective(u):
         z, _ = model.rollout(q0, u)
