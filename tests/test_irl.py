@@ -95,7 +95,7 @@ def test_batched_loss_and_gradients_equal_per_demo_loop():
     g_batch = torch.autograd.grad(loss, [cost.weights])[0]
     losses = [outer_loss(cost, model, solver, batch.select([i])) for i in range(len(batch))]
     g_loop = sum(torch.autograd.grad(l_, [cost.weights])[0] for l_ in losses) / len(batch)
-    assert loss.item() == pytest.approx(float(sum(losses) / len(batch)), rel=1e-12)
+    assert loss.item() == pytest.approx(float(sum(losses).detach()) / len(batch), rel=1e-12)
     torch.testing.assert_close(g_batch, g_loop, rtol=1e-10, atol=1e-14)
 
 
