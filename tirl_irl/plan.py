@@ -30,6 +30,11 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
 
     u0 = torch.zeros(B, T, robot.N_JOINTS, dtype=goals.dtype)
     u = solver.solve(objective, u0, step_scale, create_graph=create_graph)
+    if not create_graph:  # planning only: the final rollout needs no graph
+        u = u.detach()
+        with torch.no_grad():
+            z, q = model.rollout(q0, u)
+        return z, q, u
     z, q = model.rollout(q0, u)
     return z, q, u
 
