@@ -74,7 +74,7 @@ def main(argv=None) -> None:
         if name == "dtw-rbf":
             continue  # the same computation as rbf once the demos are aligned
         b, l_ = epoch_times(batch, name, args.repeats)
-        steps = defaults_for(costs.make(name, keypoint_dim=6, base_horizon=1.0))["inner_steps"]
+        steps = defaults_for(name)["inner_steps"]
         print(f"{name:>11} | {steps:11d} | {1e3 * b:10.1f} | {1e3 * l_:16.1f} | {l_ / b:7.1f}x")
 
     cost = costs.make("lambda-mlp", keypoint_dim=6, base_horizon=20.0)

@@ -1,8 +1,7 @@
 """The benchmark's figures (matplotlib, PNG), written next to the leaderboard."""
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from pathlib import Path
 
 import matplotlib
@@ -13,6 +12,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from benchmarks.leaderboard import Table, metric_of  # noqa: E402
+from tirl_envs.demos import atomic_write_bytes  # noqa: E402
 from tirl_envs.expert import expert_plan  # noqa: E402
 from tirl_envs.tasks import task_for  # noqa: E402
 
@@ -21,11 +21,10 @@ COLOURS = {"rbf": "tab:blue", "dtw-rbf": "tab:purple", "lambda-rbf": "tab:orange
 
 
 def _save(fig, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     plt.close(fig)
-    os.replace(tmp, path)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _ci(values) -> tuple[float, float]:

@@ -16,6 +16,7 @@ import numpy as np
 from tirl_envs import __version__, check_env_id, robot
 from tirl_envs.expert import Warp, expert_plan, power_warp
 from tirl_envs.rollout import PlanFollower, run_episode
+from tirl_envs.tasks import goal_in_disc
 
 FORMAT = "tirl-demos"
 FORMAT_VERSION = 1
@@ -72,11 +73,6 @@ def expert_demo(env_id: str, duration: float, goal_offset=(0.0, 0.0), seed: int 
             env.close()
 
 
-def _goal_in_disc(rng: np.random.Generator, radius: float) -> np.ndarray:
-    r, a = radius * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
-    return np.array([r * np.cos(a), r * np.sin(a)])
-
-
 def context_specs(context: str, seed: int) -> list[dict]:
     """The paper's training contexts (Sec. IV-B), as (duration, goal_offset, warp gamma) specs.
 
@@ -90,12 +86,12 @@ def context_specs(context: str, seed: int) -> list[dict]:
         raise ValueError(f"unknown context {context!r}; known: {list(CONTEXTS)}")
     rng = np.random.default_rng([seed, ord(context)])
     if context == "a":
-        return [{"duration": 4.0, "goal_offset": _goal_in_disc(rng, 0.01), "gamma": 1.0} for _ in range(4)]
+        return [{"duration": 4.0, "goal_offset": goal_in_disc(rng, 0.01), "gamma": 1.0} for _ in range(4)]
     n_per_group = 2 if context == "b" else 6
     specs = []
     for lo, hi in ((2.8, 3.2), (4.8, 5.2)):
         for _ in range(n_per_group):
-            offset = np.zeros(2) if context == "b" else _goal_in_disc(rng, 0.01)
+            offset = np.zeros(2) if context == "b" else goal_in_disc(rng, 0.01)
             specs.append({"duration": float(rng.uniform(lo, hi)), "goal_offset": offset,
                           "gamma": float(rng.uniform(0.85, 1.15))})
     return specs

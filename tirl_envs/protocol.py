@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 
 from tirl_envs import check_env_id
-from tirl_envs.envs.base import check_duration, check_goal_offset
+from tirl_envs.envs.base import check_duration, check_goal_offset, horizon_for
 from tirl_envs.expert import expert_plan
 from tirl_envs.rollout import PlanFollower, run_episode
 
@@ -76,7 +76,7 @@ def execute(env_id: str, task: Task, joint_plan: np.ndarray | None = None, *,
     try:
         options = {"duration": task.duration, "goal_offset": task.goal_offset}
         if joint_plan is not None:
-            horizon = int(round(task.duration * env.unwrapped.control_hz))
+            horizon = horizon_for(task.duration, env.unwrapped.control_hz)
             plan = np.asarray(joint_plan, dtype=np.float64)
             if plan.ndim != 2 or len(plan) != horizon + 1:
                 raise ValueError(f"joint plan for a {task.duration} s task must have shape ({horizon + 1}, 7), "

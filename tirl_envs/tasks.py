@@ -77,6 +77,12 @@ class Task:
         raise NotImplementedError
 
 
+def goal_in_disc(rng: np.random.Generator, radius: float) -> np.ndarray:
+    """A goal offset (2,) drawn uniformly from the disc of ``radius`` metres around the centre."""
+    r, a = radius * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+    return np.array([r * np.cos(a), r * np.sin(a)])
+
+
 def keypoint_distance(achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
     """Mean Euclidean distance over keypoints; inputs (..., K*3) or (..., K, 3), output (...)."""
     a = np.asarray(achieved, dtype=np.float64)

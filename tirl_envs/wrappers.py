@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 import gymnasium as gym
-import numpy as np
 
 from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_duration
+from tirl_envs.tasks import goal_in_disc
 
 
 class RandomTaskReset(gym.Wrapper):
@@ -25,7 +25,6 @@ class RandomTaskReset(gym.Wrapper):
         if seed is not None:
             self.env.reset(seed=seed)  # seed the generator before drawing from it
         rng = self.env.unwrapped.np_random
-        r, a = self.goal_radius * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
-        drawn = {"duration": float(rng.uniform(*self.durations)),
-                 "goal_offset": (float(r * np.cos(a)), float(r * np.sin(a)))}
+        offset = goal_in_disc(rng, self.goal_radius)
+        drawn = {"duration": float(rng.uniform(*self.durations)), "goal_offset": tuple(float(v) for v in offset)}
         return self.env.reset(options={**drawn, **(options or {})})

@@ -190,10 +190,17 @@ _COSTS: dict[str, type[Cost]] = {c.name: c for c in (RBFCost, DTWRBFCost, Lambda
 
 def make(name: str, **kwargs) -> Cost:
     """Build a cost by name: one of ``COST_NAMES``."""
+    return cost_class(name)(**kwargs)
+
+
+def is_structured(cost: Cost | str) -> bool:
+    """True for the RBF (linear-in-weights) costs; takes a cost or a cost name."""
+    if isinstance(cost, str):
+        return issubclass(cost_class(cost), RBFCost)
+    return isinstance(cost, RBFCost)
+
+
+def cost_class(name: str) -> type[Cost]:
     if name not in _COSTS:
         raise ValueError(f"unknown cost {name!r}; known costs: {', '.join(COST_NAMES)}")
-    return _COSTS[name](**kwargs)
-
-
-def is_structured(cost: Cost) -> bool:
-    return isinstance(cost, RBFCost)
+    return _COSTS[name]

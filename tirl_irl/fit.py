@@ -28,8 +28,7 @@ def fit(cost_name: str, demos: Sequence, *, epochs: int | None = None, inner_ste
     if held is not None and held.env_id != batch.env_id:
         raise ValueError(f"held-out demos come from {held.env_id!r}, training demos from {batch.env_id!r}")
     torch.manual_seed(seed)
-    probe = costs_mod.make(cost_name, keypoint_dim=batch.keypoint_dim, base_horizon=1.0, **(cost_kwargs or {}))
-    d = defaults_for(probe)
+    d = defaults_for(cost_name)  # also rejects an unknown name before any work
     cfg = {"epochs": d["epochs"] if epochs is None else int(epochs),
            "inner_steps": d["inner_steps"] if inner_steps is None else int(inner_steps),
            "inner_lr": d["inner_lr"] if inner_lr is None else float(inner_lr),
@@ -38,7 +37,7 @@ def fit(cost_name: str, demos: Sequence, *, epochs: int | None = None, inner_ste
     solver = inner.make(inner_optimizer, steps=cfg["inner_steps"], lr=cfg["inner_lr"])
     model = KinematicModel(dtype=batch.keypoints.dtype)
     kwargs = dict(cost_kwargs or {})
-    if isinstance(probe, DTWRBFCost):
+    if issubclass(costs_mod.cost_class(cost_name), DTWRBFCost):
         kwargs["reference"] = dtw_reference
         if dtw_reference == "cv":
             factory = lambda base: costs_mod.make(cost_name, keypoint_dim=batch.keypoint_dim, base_horizon=base,

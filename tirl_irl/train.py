@@ -26,7 +26,8 @@ from tirl_irl.dynamics import DynamicsModel
 from tirl_irl.plan import optimise
 
 
-def defaults_for(cost: Cost) -> dict:
+def defaults_for(cost: Cost | str) -> dict:
+    """Default epochs, inner steps and learning rates for a cost or cost name."""
     if is_structured(cost):
         return {"epochs": 1000, "inner_steps": 1, "inner_lr": 1e-3, "outer_lr": 1e-3}
     return {"epochs": 1000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-3}
