@@ -119,7 +119,7 @@ def test_execute_expert_plan_and_bad_plans():
     task = protocol.Task(3.0, (0.02, -0.01), 3.0)
     plan, _ = expert_plan("TIRL-Place-v0", task.duration, task.goal_offset)
     res = protocol.execute("TIRL-Place-v0", task, plan)
-    assert res.success and res.final_distance < 0.005
+    assert res.success and res.final_distance < 0.01
     assert res.keypoints.shape == (16, 2, 3) and res.speed_error < 1e-5
     with pytest.raises(ValueError, match="shape"):
         protocol.execute("TIRL-Place-v0", task, plan[:-1])

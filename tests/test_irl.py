@@ -22,12 +22,13 @@ ENV = "TIRL-Place-v0"
 
 def kinematic_batch(durations=(1.0, 1.4), offsets=((0, 0), (0.01, 0)), dtype=torch.float64, gammas=None):
     """Demos made with the kinematic model only (no physics): fast and exact."""
-    kps, q0 = [], []
+    kps, q0, joints = [], [], []
     for i, (d, o) in enumerate(zip(durations, offsets)):
-        _, kp = expert_plan(ENV, d, o, None if gammas is None else power_warp(gammas[i]))
+        q, kp = expert_plan(ENV, d, o, None if gammas is None else power_warp(gammas[i]))
         kps.append(kp)
         q0.append(robot.START_Q)
-    return from_trajectories(kps, q0, env_id=ENV, dtype=dtype)
+        joints.append(q)
+    return from_trajectories(kps, q0, env_id=ENV, dtype=dtype, joints=joints)
 
 
 def make_cost(name, batch, dtype=torch.float64, **kw):

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 #: id -> entry point. The envs truncate themselves at their horizon; no registry max_episode_steps.
 ENVS: dict[str, str] = {

@@ -51,10 +51,13 @@ class Demo:
 
 
 def expert_demo(env_id: str, duration: float, goal_offset=(0.0, 0.0), seed: int = 0,
-                warp: Warp | None = None, *, warp_name: str | None = None, env=None) -> Demo:
-    """Plan the expert's motion with IK and execute it in physics; the record is what the simulator did."""
+                warp: Warp | None = None, *, warp_name: str | None = None, env=None,
+                env_kwargs: dict | None = None) -> Demo:
+    """Plan the expert's motion with IK and execute it in physics; the record is what the simulator did.
+
+    ``env_kwargs`` (e.g. ``{"compliant": False}``) go to ``gym.make`` and are recorded in ``Demo.env_kwargs``."""
     check_env_id(env_id)
-    kwargs = {"duration": float(duration), "goal_offset": [float(v) for v in goal_offset]}
+    kwargs = {**(env_kwargs or {}), "duration": float(duration), "goal_offset": [float(v) for v in goal_offset]}
     plan, _ = expert_plan(env_id, duration, goal_offset, warp)
     own = env is None
     env = env if env is not None else gym.make(env_id, **kwargs)
@@ -97,15 +100,16 @@ def context_specs(context: str, seed: int) -> list[dict]:
     return specs
 
 
-def collect(env_id: str, context: str, seed: int = 0) -> list[Demo]:
+def collect(env_id: str, context: str, seed: int = 0, *, env_kwargs: dict | None = None) -> list[Demo]:
     """Expert demos for one of the paper's training contexts; the same seed gives the same demos."""
     check_env_id(env_id)
     specs = context_specs(context, seed)
-    env = gym.make(env_id)
+    env = gym.make(env_id, **(env_kwargs or {}))
     try:
         return [expert_demo(env_id, s["duration"], s["goal_offset"], seed=seed + i,
                             warp=None if s["gamma"] == 1.0 else power_warp(s["gamma"]),
-                            warp_name="none" if s["gamma"] == 1.0 else f"power({s['gamma']:.4f})", env=env)
+                            warp_name="none" if s["gamma"] == 1.0 else f"power({s['gamma']:.4f})", env=env,
+                            env_kwargs=env_kwargs)
                 for i, s in enumerate(specs)]
     finally:
         env.close()

@@ -8,10 +8,11 @@ from typing import Callable, Sequence
 import gymnasium as gym
 import numpy as np
 
-from tirl_envs import check_env_id
+from tirl_envs import check_env_id, kinematics
 from tirl_envs.envs.base import check_duration, check_goal_offset, horizon_for
 from tirl_envs.expert import expert_plan
 from tirl_envs.rollout import PlanFollower, run_episode
+from tirl_envs.tasks import keypoint_distance, task_for
 
 PAPER_DURATIONS = (2.0, 3.0, 4.0, 5.0, 6.0)  # s
 PAPER_BINS_CM = (1.0, 3.0, 5.0)
@@ -33,6 +34,9 @@ class EpisodeResult:
     keypoints: np.ndarray  # (T+1, K, 3) m, executed
     speed_error: float  # m^2, MSE of executed keypoints vs the expert's at this task and duration
     final_info: dict
+    #: m, mean keypoint distance of the plan's last state in the kinematic model (NaN for a policy): what
+    #: the paper's appendix measures, before physics.
+    planned_distance: float = float("nan")
 
 
 def test_tasks(env_id: str, seed: int = 0, *, durations: Sequence[float] = PAPER_DURATIONS,
@@ -66,13 +70,17 @@ def expert_keypoints(env_id: str, task: Task) -> np.ndarray:
 
 
 def execute(env_id: str, task: Task, joint_plan: np.ndarray | None = None, *,
-            policy: Callable[[dict], np.ndarray] | None = None, env=None) -> EpisodeResult:
-    """Execute a joint plan (T+1, 7), or a policy obs -> action, on one task in physics."""
+            policy: Callable[[dict], np.ndarray] | None = None, env=None,
+            env_kwargs: dict | None = None) -> EpisodeResult:
+    """Execute a joint plan (T+1, 7), or a policy obs -> action, on one task in physics.
+
+    ``env`` reuses an env instance; otherwise one is made with ``env_kwargs`` (e.g. ``{"compliant": False}``)."""
     check_env_id(env_id)
     if (joint_plan is None) == (policy is None):
         raise ValueError("give exactly one of joint_plan or policy")
     own = env is None
-    env = env if env is not None else gym.make(env_id, duration=task.duration, goal_offset=task.goal_offset)
+    env = env if env is not None else gym.make(env_id, **(env_kwargs or {}), duration=task.duration,
+                                               goal_offset=task.goal_offset)
     try:
         options = {"duration": task.duration, "goal_offset": task.goal_offset}
         if joint_plan is not None:
@@ -89,4 +97,9 @@ def execute(env_id: str, task: Task, joint_plan: np.ndarray | None = None, *,
     ref = expert_keypoints(env_id, task)
     speed_error = float(np.mean((traj.keypoints - ref) ** 2))
     info = traj.final_info
-    return EpisodeResult(task, float(info["distance"]), bool(info["is_success"]), traj.keypoints, speed_error, info)
+    planned = float("nan")
+    if joint_plan is not None:
+        desired = task_for(env_id).desired_keypoints(task.goal_offset)
+        planned = float(keypoint_distance(kinematics.keypoints_np(plan[-1]), desired))
+    return EpisodeResult(task, float(info["distance"]), bool(info["is_success"]), traj.keypoints, speed_error, info,
+                         planned)

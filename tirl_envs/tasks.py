@@ -99,7 +99,7 @@ def _tilt(keypoints: np.ndarray) -> float:
 
 # --- Place: a bin whose near wall blocks a straight move; only "forward first, then down" works. ---
 _BIN_FLOOR_Z = 0.10
-_BIN_WALL_TOP = 0.18
+_BIN_WALL_TOP = 0.22
 _PLACE_CENTRE = np.array([0.65, 0.0])
 _WALL_T = 0.01  # half thickness
 
@@ -143,6 +143,9 @@ _HOLE_HALF = 0.015
 _PEG_HALF = 0.012
 _CHAMFER = 0.02  # width and height of the 45-degree funnel at the hole's mouth
 _CHAMFER_FRICTION = 0.1  # a smooth chamfer lets a peg that lands on it slide in
+#: The chamfer's face meets the block top this far inside the hole's edge, so no flat ledge is left at the rim
+#: where a peg a few mm off axis could come to rest (it would then tip over when let go).
+_CHAMFER_INSET = 0.0015
 _PEG_CENTRE = np.array([0.55, -0.25])
 
 
@@ -161,7 +164,7 @@ def _holed_block(cx: float, cy: float) -> tuple[Box, ...]:
     ]
     # Chamfer plates: inner face from the hole's edge at the block top, 45 degrees up and out.
     t, half_slope = 0.004, _CHAMFER * np.sqrt(2) / 2
-    mid_r, mid_z = _HOLE_HALF + _CHAMFER / 2, _BLOCK_TOP + _CHAMFER / 2
+    mid_r, mid_z = _HOLE_HALF - _CHAMFER_INSET + _CHAMFER / 2, _BLOCK_TOP + _CHAMFER / 2
     back = t / np.sqrt(2)  # the plate's centre sits half a thickness behind its inner face
     span = _HOLE_HALF + _CHAMFER + t
     for sign in (-1.0, 1.0):

@@ -1,7 +1,7 @@
 """tirl_irl: learning time-invariant costs by bi-level model-based IRL, planning, and learned rewards."""
 from __future__ import annotations
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 
 def load_cost(directory, *, env_id=None):

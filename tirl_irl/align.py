@@ -21,7 +21,7 @@ def align_to(batch: DemoBatch, reference: int) -> DemoBatch:
     """
     ref_T = int(batch.horizons[reference])
     ref = batch.keypoints[reference, : ref_T + 1].double().numpy()
-    out = []
+    out, joints = [], []
     for i in range(len(batch)):
         Ti = int(batch.horizons[i])
         q = batch.keypoints[i, : Ti + 1].double().numpy()
@@ -30,7 +30,10 @@ def align_to(batch: DemoBatch, reference: int) -> DemoBatch:
         for qi, rj in zip(al.index1, al.index2):
             idx[rj] = max(idx[rj], qi)
         out.append(q[idx])
+        if batch.joints is not None:
+            joints.append(batch.joints[i, idx])
     kp = torch.as_tensor(np.stack(out), dtype=batch.keypoints.dtype)
     B = len(batch)
     return DemoBatch(kp, torch.ones(B, ref_T, dtype=batch.mask.dtype), torch.full((B,), ref_T),
-                     kp[:, -1].clone(), batch.q0.clone(), batch.env_id)
+                     kp[:, -1].clone(), batch.q0.clone(), batch.env_id,
+                     torch.stack(joints) if joints else None)

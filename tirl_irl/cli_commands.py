@@ -1,6 +1,7 @@
 """``tirl train``, ``tirl eval``, ``tirl bench`` and ``tirl rl``."""
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -13,9 +14,11 @@ def cmd_train(args) -> int:
     if train[0].env_id != args.env:
         raise ValueError(f"--demos come from {train[0].env_id!r} but --env is {args.env!r}")
     held = demos_mod.collect(args.env, args.context, args.seed + 1000) if args.heldout else None
-    cost, hist = fit(args.cost, train, epochs=args.epochs, inner_steps=args.inner_steps, inner_lr=args.inner_lr,
-                     outer_lr=args.outer_lr, inner_optimizer=args.inner_optimizer,
-                     dtw_reference=args.dtw_reference, heldout=held, seed=args.seed, progress=True)
+    cost, hist = fit(args.cost, train, inner=args.inner, settings=args.settings, epochs=args.epochs,
+                     inner_steps=args.inner_steps, inner_lr=args.inner_lr, outer_lr=args.outer_lr,
+                     lr_decay=args.lr_decay, inner_optimizer=args.inner_optimizer, damping=args.damping,
+                     line_search=args.line_search, dtw_reference=args.dtw_reference, heldout=held, seed=args.seed,
+                     progress=True)
     cost.training_info.update({"context": args.context, "demos": args.demos})
     cost.save(args.out)
     metrics = {"cost": cost.name, "env_id": args.env, "base_horizon": cost.base_horizon,
@@ -40,13 +43,15 @@ def cmd_eval(args) -> int:
         raise ValueError("the checkpoint names no env; pass --env")
     tasks = protocol.test_tasks(env_id, args.seed, durations=args.durations, bins_cm=args.bins,
                                 goals_per_bin=args.goals_per_bin)
-    rep = report(evaluate(cost, env_id, tasks, steps=args.steps, lr=args.lr))
+    rep = report(evaluate(cost, env_id, tasks, steps=args.steps, lr=args.lr, inner=args.inner,
+                          force_inner=args.force_inner))
     rep.update({"checkpoint": str(args.checkpoint), "env_id": env_id, "cost": cost.name, "seed": args.seed})
     print(format_table("duration", rep["by_duration"], " s"))
     print()
     print(format_table("goal bin", rep["by_bin"], " cm"))
     s = rep["summary"]
-    print(f"\nall {s['n']} tasks: {s['final_distance_cm_mean']:.2f} cm, {100 * s['success_rate']:.1f}% success")
+    print(f"\nall {s['n']} tasks: {s['final_distance_cm_mean']:.2f} cm executed "
+          f"({s['planned_distance_cm_mean']:.2f} cm planned, in the model), {100 * s['success_rate']:.1f}% success")
     if args.json:
         atomic_write_bytes(args.json, json.dumps(rep, indent=2).encode())
     return 0
@@ -64,17 +69,31 @@ def cmd_rl(args) -> int:
 
 def add_commands(sub, floats) -> None:
     from tirl_irl.costs import COST_NAMES
+    from tirl_irl.rules import INNER_RULES, SETTINGS_PROFILES
+    inner_help = ("inner update rule: gn (damped Gauss-Newton, ours) or paper (the paper's gradient step) "
+                  "(default: %(default)s)")
     t = sub.add_parser("train", help="learn a cost from demos by bi-level IRL")
     t.add_argument("--env", default="TIRL-Place-v0")
     t.add_argument("--cost", default="lambda-rbf", choices=COST_NAMES)
     t.add_argument("--context", default="c", choices=["a", "b", "c"])
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--demos", default=None, help="train on this demos .npz instead of collecting")
-    t.add_argument("--epochs", type=int, default=None)
-    t.add_argument("--inner-steps", type=int, default=None)
-    t.add_argument("--inner-lr", type=float, default=None)
-    t.add_argument("--outer-lr", type=float, default=None)
-    t.add_argument("--inner-optimizer", default="sgd", help="sgd (fast path) or a torch.optim name via higher")
+    t.add_argument("--inner", default="gn", choices=INNER_RULES, help=inner_help)
+    t.add_argument("--settings", default=None, choices=SETTINGS_PROFILES,
+                   help="training settings: tuned (ours, from training-loss curves) or paper (the paper's); "
+                        "default: tuned under gn, paper under the paper rule")
+    t.add_argument("--epochs", type=int, default=None, help="outer steps (default: from --inner/--settings)")
+    t.add_argument("--inner-steps", type=int, default=None, help="inner steps (default: from --inner/--settings)")
+    t.add_argument("--inner-lr", type=float, default=None, help="inner step size (default: from --inner/--settings)")
+    t.add_argument("--outer-lr", type=float, default=None, help="outer Adam lr (default: from --inner/--settings)")
+    t.add_argument("--lr-decay", type=float, default=None,
+                   help="the outer lr decays exponentially to this fraction over training (default: from settings)")
+    t.add_argument("--damping", type=float, default=None,
+                   help="gn only: damping as a fraction of the largest eigenvalue of J^T J (default 1e-3)")
+    t.add_argument("--line-search", default=None, action=argparse.BooleanOptionalAction,
+                   help="gn only: halve each inner step until the cost does not rise (default: on for MLP costs)")
+    t.add_argument("--inner-optimizer", default=None,
+                   help="paper rule only: sgd (fast path, default) or a torch.optim name run through higher")
     t.add_argument("--dtw-reference", default="slowest", choices=["slowest", "cv"])
     t.add_argument("--heldout", action="store_true", help="also track IRL loss on held-out demos (seed + 1000)")
     t.add_argument("--out", required=True)
@@ -87,8 +106,12 @@ def add_commands(sub, floats) -> None:
     e.add_argument("--bins", type=floats, default=[1.0, 3.0, 5.0])
     e.add_argument("--goals-per-bin", type=int, default=10)
     e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--inner", default=None, choices=INNER_RULES,
+                   help="inner rule to plan with (default: the one the cost was trained with)")
+    e.add_argument("--force-inner", action="store_true",
+                   help="allow --inner to differ from the rule the cost was trained with")
     e.add_argument("--steps", type=int, default=None, help="inner steps at test time (default: as trained)")
-    e.add_argument("--lr", type=float, default=None)
+    e.add_argument("--lr", type=float, default=None, help="inner step size at test time (default: as trained)")
     e.add_argument("--json", default=None)
     e.set_defaults(func=cmd_eval)
 

@@ -15,7 +15,8 @@ class DemoBatch:
     """B trajectories padded to T = max horizon.
 
     keypoints (B, T+1, D) cm (padding repeats the last state); mask (B, T) marks steps 1..T_i;
-    horizons (B,) steps; goals (B, D) cm = each demo's final keypoints; q0 (B, 7) rad.
+    horizons (B,) steps; goals (B, D) cm = each demo's final keypoints; q0 (B, 7) rad;
+    joints (B, T+1, 7) rad, padded like the keypoints, or None when only keypoints are known.
     """
     keypoints: torch.Tensor
     mask: torch.Tensor
@@ -23,6 +24,7 @@ class DemoBatch:
     goals: torch.Tensor
     q0: torch.Tensor
     env_id: str | None = None
+    joints: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.horizons)
@@ -39,12 +41,22 @@ class DemoBatch:
         i = torch.as_tensor(list(idx), dtype=torch.long)
         T = int(self.horizons[i].max())
         return DemoBatch(self.keypoints[i, : T + 1], self.mask[i, :T], self.horizons[i], self.goals[i], self.q0[i],
-                         self.env_id)
+                         self.env_id, None if self.joints is None else self.joints[i, : T + 1])
+
+
+def _pad(trajs: list[np.ndarray], T: int) -> np.ndarray:
+    """Stack (T_i+1, D) arrays into (B, T+1, D), repeating each one's last row."""
+    out = np.zeros((len(trajs), T + 1, trajs[0].shape[1]))
+    for i, a in enumerate(trajs):
+        out[i, : len(a)] = a
+        out[i, len(a):] = a[-1]
+    return out
 
 
 def from_trajectories(keypoints_m: Sequence[np.ndarray], q0: Sequence[np.ndarray], *, env_id: str | None = None,
-                      dtype: torch.dtype = torch.float32) -> DemoBatch:
-    """Batch keypoint trajectories, each (T_i+1, K, 3) or (T_i+1, D) in metres, with start joints (7,)."""
+                      dtype: torch.dtype = torch.float32, joints: Sequence[np.ndarray] | None = None) -> DemoBatch:
+    """Batch keypoint trajectories, each (T_i+1, K, 3) or (T_i+1, D) in metres, with start joints (7,)
+    and optionally the joint trajectories (T_i+1, 7) rad."""
     if len(keypoints_m) == 0:
         raise ValueError("no demos given; need at least one")
     trajs = []
@@ -61,18 +73,23 @@ def from_trajectories(keypoints_m: Sequence[np.ndarray], q0: Sequence[np.ndarray
         raise ValueError(f"demos have mismatched keypoint sizes {sorted(dims)}; all must share one D")
     horizons = [len(a) - 1 for a in trajs]
     T, D = max(horizons), dims.pop()
-    kp = np.zeros((len(trajs), T + 1, D))
+    kp = _pad(trajs, T)
     mask = np.zeros((len(trajs), T))
-    for i, a in enumerate(trajs):
-        kp[i, : len(a)] = a
-        kp[i, len(a):] = a[-1]
-        mask[i, : len(a) - 1] = 1.0
+    for i, h in enumerate(horizons):
+        mask[i, :h] = 1.0
     q = np.asarray(q0, dtype=np.float64)
     if q.shape != (len(trajs), 7) or not np.all(np.isfinite(q)):
         raise ValueError(f"q0 must be finite with shape ({len(trajs)}, 7), got {q.shape}")
+    js = None
+    if joints is not None:
+        js = [np.asarray(j, dtype=np.float64) for j in joints]
+        if len(js) != len(trajs) or any(j.shape != (h + 1, 7) or not np.all(np.isfinite(j))
+                                        for j, h in zip(js, horizons)):
+            raise ValueError("joints must be one finite (T_i+1, 7) array per demo, matching its keypoints")
+        js = torch.as_tensor(_pad(js, T), dtype=dtype)
     kp_t = torch.as_tensor(kp * UNITS_PER_METRE, dtype=dtype)
     return DemoBatch(kp_t, torch.as_tensor(mask, dtype=dtype), torch.as_tensor(horizons), kp_t[
-        torch.arange(len(trajs)), torch.as_tensor(horizons)].clone(), torch.as_tensor(q, dtype=dtype), env_id)
+        torch.arange(len(trajs)), torch.as_tensor(horizons)].clone(), torch.as_tensor(q, dtype=dtype), env_id, js)
 
 
 def from_demos(demos: Sequence, *, dtype: torch.dtype = torch.float32) -> DemoBatch:
@@ -83,7 +100,7 @@ def from_demos(demos: Sequence, *, dtype: torch.dtype = torch.float32) -> DemoBa
     if len(envs) != 1:
         raise ValueError(f"demos come from several envs {sorted(envs)}; train on one env at a time")
     return from_trajectories([d.keypoints for d in demos], [d.joint_positions[0] for d in demos],
-                             env_id=envs.pop(), dtype=dtype)
+                             env_id=envs.pop(), dtype=dtype, joints=[d.joint_positions for d in demos])
 
 
 def base_horizon(batch: DemoBatch) -> float:

@@ -16,15 +16,18 @@ from tirl_irl.plan import plan
 def episode_row(result: protocol.EpisodeResult) -> dict:
     t = result.task
     return {"duration": t.duration, "bin_cm": t.bin_cm, "goal_offset": list(t.goal_offset),
-            "final_distance": result.final_distance, "success": result.success, "speed_error": result.speed_error}
+            "final_distance": result.final_distance, "planned_distance": result.planned_distance,
+            "success": result.success, "speed_error": result.speed_error}
 
 
 def summarise(rows: Sequence[dict]) -> dict:
-    """Means over episodes: final distance in cm, success rate in [0, 1], speed error in m^2."""
+    """Means over episodes: executed and planned (kinematic model) final distance in cm, success rate in
+    [0, 1], speed error in m^2."""
     if not rows:
-        return {"final_distance_cm_mean": float("nan"), "success_rate": float("nan"),
-                "speed_error_mean": float("nan"), "n": 0}
+        return {"final_distance_cm_mean": float("nan"), "planned_distance_cm_mean": float("nan"),
+                "success_rate": float("nan"), "speed_error_mean": float("nan"), "n": 0}
     return {"final_distance_cm_mean": 100 * float(np.mean([r["final_distance"] for r in rows])),
+            "planned_distance_cm_mean": 100 * float(np.mean([r.get("planned_distance", np.nan) for r in rows])),
             "success_rate": float(np.mean([r["success"] for r in rows])),
             "speed_error_mean": float(np.mean([r["speed_error"] for r in rows])), "n": len(rows)}
 
@@ -37,8 +40,12 @@ def group(rows: Sequence[dict], key: str) -> dict[str, dict]:
 
 
 def evaluate(cost: Cost, env_id: str, tasks: Sequence[protocol.Task], *, steps: int | None = None,
-             lr: float | None = None) -> list[protocol.EpisodeResult]:
-    """Plan every task (batched per duration) and execute each plan in one env instance."""
+             lr: float | None = None, inner: str | None = None, force_inner: bool = False,
+             env_kwargs: dict | None = None) -> list[protocol.EpisodeResult]:
+    """Plan every task (batched per duration) and execute each plan in one env instance.
+
+    ``inner``/``force_inner``/``steps``/``lr`` go to ``plan``; ``env_kwargs`` (e.g. ``{"compliant": False}``)
+    to ``gym.make``."""
     if cost.env_id is not None and cost.env_id != env_id:
         raise ValueError(f"this cost was trained on {cost.env_id!r}; evaluating it on {env_id!r} is refused")
     task = task_for(env_id)
@@ -48,9 +55,9 @@ def evaluate(cost: Cost, env_id: str, tasks: Sequence[protocol.Task], *, steps: 
     plans: dict[int, np.ndarray] = {}
     for duration, idx in by_duration.items():
         goals = np.stack([task.desired_keypoints(tasks[i].goal_offset) for i in idx])
-        p = plan(cost, goal=goals, duration=duration, steps=steps, lr=lr)
+        p = plan(cost, goal=goals, duration=duration, steps=steps, lr=lr, inner=inner, force_inner=force_inner)
         plans.update({i: p.joint_positions[j] for j, i in enumerate(idx)})
-    env = gym.make(env_id)
+    env = gym.make(env_id, **(env_kwargs or {}))
     try:
         return [protocol.execute(env_id, t, plans[i], env=env) for i, t in enumerate(tasks)]
     finally:

@@ -1,6 +1,6 @@
 """Inner solvers: a few optimisation steps on the action sequence under the current cost.
 
-``objective(u)`` returns each trajectory's cost (B,); trajectories are independent, so the step on their
+``problem.value(u)`` returns each trajectory's cost (B,); trajectories are independent, so the step on their
 sum is a step on each. With ``create_graph=True`` the steps stay differentiable w.r.t. the cost's
 parameters (the bi-level outer gradient flows through them).
 
@@ -15,7 +15,16 @@ from typing import Callable
 import higher
 import torch
 
-Objective = Callable[[torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class Problem:
+    """An inner problem: ``rollout(u) -> (z (B, T+1, D), q)`` through the model, ``cost(z) -> (B,)``."""
+    rollout: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+    cost: Callable[[torch.Tensor], torch.Tensor]
+
+    def value(self, u: torch.Tensor) -> torch.Tensor:
+        return self.cost(self.rollout(u)[0])
 
 
 @dataclass(frozen=True)
@@ -27,12 +36,12 @@ class GradientDescent:
     def __post_init__(self):
         _check(self.steps, self.lr)
 
-    def solve(self, objective: Objective, u0: torch.Tensor, step_scale: torch.Tensor, *,
+    def solve(self, problem: Problem, u0: torch.Tensor, step_scale: torch.Tensor, *,
               create_graph: bool) -> torch.Tensor:
         u = u0 if u0.requires_grad else u0.clone().requires_grad_(True)
         scale = step_scale.to(u.dtype).reshape(-1, *[1] * (u.ndim - 1))
         for _ in range(self.steps):
-            (g,) = torch.autograd.grad(objective(u).sum(), u, create_graph=create_graph)
+            (g,) = torch.autograd.grad(problem.value(u).sum(), u, create_graph=create_graph)
             u = u - self.lr * scale * g
             if not create_graph:
                 u = u.detach().requires_grad_(True)
@@ -50,7 +59,7 @@ class TorchOptimInner:
     def __post_init__(self):
         _check(self.steps, self.lr)
 
-    def solve(self, objective: Objective, u0: torch.Tensor, step_scale: torch.Tensor, *,
+    def solve(self, problem: Problem, u0: torch.Tensor, step_scale: torch.Tensor, *,
               create_graph: bool) -> torch.Tensor:
         u = u0.detach().clone().requires_grad_(True)
         opt = self.optimizer([u], lr=self.lr, **self.kwargs)
@@ -58,9 +67,68 @@ class TorchOptimInner:
         scale = step_scale.to(u.dtype).reshape(-1, *[1] * (u.ndim - 1))
         params = [u]
         for _ in range(self.steps):
-            params = diffopt.step(objective(params[0]).sum(), params=params,
+            params = diffopt.step(problem.value(params[0]).sum(), params=params,
                                   grad_callback=lambda grads: [g * scale for g in grads])
         return params[0]
+
+
+@dataclass(frozen=True)
+class GaussNewton:
+    """Gauss-Newton steps in keypoint space, mapped to joints by a fixed damped pseudo-inverse M (7, D).
+
+    With g_t = dC/dz_t (B, T, D) at the current actions, the joint-space direction of step t's state is
+    M g_t, M = (J^T J + mu I)^-1 J^T for the keypoint Jacobian J (D, 7) at a reference pose (see
+    ``tirl_irl.rules``); an action u_s moves every later state, so its direction is the sum of those of
+    steps s+1..T. The update is ``u <- u - lr * s * direction``. A plain gradient step uses J(q_t)^T in place
+    of M, which moves the keypoints mostly along J's stiff directions; M moves them along -dC/dz itself.
+    M is fixed, so the step is linear in dC/dz and the hypergradient flows through it.
+
+    ``line_search``: per trajectory the step is halved (up to ``max_halvings`` times) until the objective
+    does not increase; the chosen factor is a constant for the outer gradient. It keeps a multi-step loop
+    stable on costs that are not quadratic.
+    """
+    pinv: torch.Tensor = field(compare=False)
+    steps: int = 1
+    lr: float = 8.0
+    line_search: bool = False
+    max_halvings: int = 6
+
+    def __post_init__(self):
+        _check(self.steps, self.lr)
+        if self.pinv.ndim != 2 or self.pinv.shape[0] != 7:
+            raise ValueError(f"pinv must be (7, D), got {tuple(self.pinv.shape)}")
+
+    def solve(self, problem: "Problem", u0: torch.Tensor, step_scale: torch.Tensor, *,
+              create_graph: bool) -> torch.Tensor:
+        u = u0 if u0.requires_grad else u0.clone().requires_grad_(True)
+        scale = step_scale.to(u.dtype).reshape(-1, *[1] * (u.ndim - 1))
+        M = self.pinv.to(u.dtype)
+        for _ in range(self.steps):
+            z, _ = problem.rollout(u)
+            if not z.requires_grad:
+                z = z.requires_grad_(True)
+            value = problem.cost(z)
+            (gz,) = torch.autograd.grad(value.sum(), z, create_graph=create_graph)
+            gq = gz[:, 1:] @ M.T  # (B, T, 7): joint direction of states 1..T
+            step = self.lr * scale * torch.flip(torch.cumsum(torch.flip(gq, [1]), 1), [1])
+            if self.line_search:
+                step = step * self._factors(problem, u.detach(), step.detach(), value.detach())
+            u = u - step
+            if not create_graph:
+                u = u.detach().requires_grad_(True)
+        return u
+
+    def _factors(self, problem, u, step, value) -> torch.Tensor:
+        """Per-trajectory step factors 2^-k (B, 1, 1): the largest tried that does not raise the objective."""
+        factor = torch.ones(len(u), dtype=u.dtype)
+        todo = torch.ones(len(u), dtype=torch.bool)
+        with torch.no_grad():
+            for _ in range(self.max_halvings):
+                todo = todo & ~(problem.value(u - factor[:, None, None] * step) <= value)
+                if not todo.any():
+                    break
+                factor = torch.where(todo, factor * 0.5, factor)
+        return factor[:, None, None]
 
 
 def _check(steps: int, lr: float) -> None:

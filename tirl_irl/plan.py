@@ -8,13 +8,10 @@ import torch
 
 from tirl_envs import robot
 from tirl_envs.envs.base import check_control_hz, check_duration, horizon_for
-from tirl_irl.costs import Cost, is_structured
+from tirl_irl import rules
+from tirl_irl.costs import Cost
 from tirl_irl.dynamics import UNITS_PER_METRE, DynamicsModel, KinematicModel
-from tirl_irl.inner import GradientDescent
-
-#: The paper's test-time inner steps: 1 for the structured (RBF) costs, 5 for the MLP costs.
-PAPER_STEPS_STRUCTURED = 1
-PAPER_STEPS_MLP = 5
+from tirl_irl.inner import Problem
 
 
 def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: torch.Tensor,
@@ -24,12 +21,10 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
     phase = cost.phase(horizons, T).to(goals.dtype)
     step_scale = cost.step_scale(horizons).to(goals.dtype)  # lambda for lambda-costs, else 1
 
-    def objective(u):
-        z, _ = model.rollout(q0, u)
-        return cost.total(phase, z[:, 1:], goals, mask)
-
+    problem = Problem(rollout=lambda u: model.rollout(q0, u),
+                      cost=lambda z: cost.total(phase, z[:, 1:], goals, mask))
     u0 = torch.zeros(B, T, robot.N_JOINTS, dtype=goals.dtype)
-    u = solver.solve(objective, u0, step_scale, create_graph=create_graph)
+    u = solver.solve(problem, u0, step_scale, create_graph=create_graph)
     if not create_graph:  # planning only: the final rollout needs no graph
         u = u.detach()
         with torch.no_grad():
@@ -46,23 +41,37 @@ class Plan:
     actions: np.ndarray  # (B, T, 7) rad
 
 
-def default_solver(cost: Cost, steps: int | None = None, lr: float | None = None) -> GradientDescent:
-    """The settings the cost was trained with (stored in ``cost.training_info``), else the paper's steps."""
-    info = cost.training_info or {}
-    steps = steps if steps is not None else info.get(
-        "inner_steps", PAPER_STEPS_STRUCTURED if is_structured(cost) else PAPER_STEPS_MLP)
-    lr = lr if lr is not None else info.get("inner_lr")
-    if lr is None:
-        raise ValueError("this cost has no recorded inner lr (it was never trained); pass lr explicitly")
-    return GradientDescent(steps=int(steps), lr=float(lr))
+def planning_settings(cost: Cost, *, inner: str | None = None, force_inner: bool = False,
+                      steps: int | None = None, lr: float | None = None) -> dict:
+    """The inner settings to plan with: those the cost was trained with (``cost.training_info``).
+
+    Planning under another rule than the training one is refused unless ``force_inner=True``; then that
+    rule's defaults apply (for ``gn``, with the reference pose stored in the checkpoint, if any).
+    """
+    info = dict(cost.training_info or {})
+    if "inner_lr" not in info:
+        raise ValueError("this cost has no recorded training settings (it was never trained); train it with fit()")
+    trained = info.get("inner_rule", "paper")  # checkpoints from before the rules existed used the paper's step
+    if inner is not None and rules.check_rule(inner) != trained:
+        if not force_inner:
+            raise ValueError(f"this cost was trained with the {trained!r} inner rule; planning it with {inner!r} "
+                             f"is refused unless you say so (force_inner=True, or --force-inner on the CLI)")
+        d = rules.defaults_for(cost.name, inner)
+        info = {**info, "inner_rule": inner, **{k: d[k] for k in ("inner_steps", "inner_lr")},
+                **({"damping": d["damping"], "line_search": d["line_search"]} if inner == "gn" else {})}
+    info.update({k: v for k, v in (("inner_steps", steps), ("inner_lr", lr)) if v is not None})
+    return info
 
 
 def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, duration: float = 4.0,
-         control_hz: float = robot.CONTROL_HZ, steps: int | None = None, lr: float | None = None) -> Plan:
+         control_hz: float = robot.CONTROL_HZ, steps: int | None = None, lr: float | None = None,
+         inner: str | None = None, force_inner: bool = False) -> Plan:
     """Plan joint trajectories for goals (B, K, 3) or (B, K*3) in metres (the env's ``desired_goal``).
 
-    q0 (B, 7) or (7,) defaults to ``robot.START_Q``. ``steps`` and ``lr`` default to the training settings.
+    q0 (B, 7) or (7,) defaults to ``robot.START_Q``. The inner rule (``"gn"`` or ``"paper"``), ``steps`` and
+    ``lr`` default to the training settings; see ``planning_settings``.
     """
+    solver = rules.solver_for(planning_settings(cost, inner=inner, force_inner=force_inner, steps=steps, lr=lr))
     dtype = next(cost.parameters()).dtype
     model = model or KinematicModel(dtype=dtype)
     if goal is None:
@@ -79,7 +88,7 @@ def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, dur
     T = horizon_for(check_duration(duration), hz)
     horizons = torch.full((B,), T)
     with torch.enable_grad():
-        z, qs, u = optimise(cost, model, default_solver(cost, steps, lr), torch.as_tensor(q.copy(), dtype=dtype),
+        z, qs, u = optimise(cost, model, solver, torch.as_tensor(q.copy(), dtype=dtype),
                             torch.as_tensor(g * UNITS_PER_METRE, dtype=dtype), horizons,
                             torch.ones(B, T, dtype=dtype), create_graph=False)
     kp = z.detach().numpy().astype(np.float64) / UNITS_PER_METRE

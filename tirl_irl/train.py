@@ -8,9 +8,8 @@ over that demo's own horizon.
 One epoch is one outer step on the mean IRL loss over all training demos, computed in one padded batch
 (the paper steps once per demo; batching is what makes the loop fast, see ``benchmarks/perf_train.py``).
 
-Defaults (``defaults_for``): outer lr 1e-3 (paper). MLP costs: 5 inner steps, inner lr 0.3, 1000 epochs
-(paper). Structured costs: 1 inner step (paper); inner lr 1e-3 (the earlier code's value) and 1000 epochs (the paper
-is silent), picked from training-loss curves on the training demos only.
+The settings per cost and inner rule live in ``tirl_irl.rules.defaults_for``. ``lr_decay`` is an
+exponential schedule: the outer lr falls smoothly to ``lr_decay`` times its start over the epochs.
 """
 from __future__ import annotations
 
@@ -20,17 +19,10 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from tirl_irl.costs import Cost, DTWRBFCost, is_structured
+from tirl_irl.costs import Cost
 from tirl_irl.data import DemoBatch
 from tirl_irl.dynamics import DynamicsModel
 from tirl_irl.plan import optimise
-
-
-def defaults_for(cost: Cost | str) -> dict:
-    """Default epochs, inner steps and learning rates for a cost or cost name."""
-    if is_structured(cost):
-        return {"epochs": 1000, "inner_steps": 1, "inner_lr": 1e-3, "outer_lr": 1e-3}
-    return {"epochs": 1000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-3}
 
 
 def irl_loss(z_pred: torch.Tensor, batch: DemoBatch) -> torch.Tensor:
@@ -72,15 +64,19 @@ def check_batch(cost: Cost, batch: DemoBatch, what: str = "demos") -> None:
 
 
 def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs: int, outer_lr: float = 1e-3,
-          heldout: DemoBatch | None = None, eval_every: int = 10, seed: int = 0, progress: bool = False) -> History:
+          lr_decay: float = 1.0, heldout: DemoBatch | None = None, eval_every: int = 10, seed: int = 0,
+          progress: bool = False) -> History:
     """Train ``cost`` in place on ``demos`` (already aligned for dtw-rbf; see ``fit``). Deterministic per seed."""
     if epochs < 0:
         raise ValueError(f"epochs must be >= 0, got {epochs}")
+    if not 0 < lr_decay <= 1:
+        raise ValueError(f"lr_decay must be in (0, 1], got {lr_decay!r}")
     check_batch(cost, demos)
     if heldout is not None:
         check_batch(cost, heldout, "held-out demos")
     torch.manual_seed(seed)
     opt = torch.optim.Adam(cost.parameters(), lr=outer_lr)
+    gamma = lr_decay ** (1.0 / max(epochs, 1))
     hist = History()
     bar = tqdm(range(epochs), desc=f"train {cost.name}", disable=not progress, leave=False, mininterval=0.5)
     for epoch in bar:
@@ -90,6 +86,9 @@ def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs:
             raise FloatingPointError(f"IRL loss became {loss.item()} at epoch {epoch}; lower the inner lr")
         loss.backward()
         opt.step()
+        if gamma != 1.0:
+            for group in opt.param_groups:
+                group["lr"] *= gamma
         hist.train_loss.append(float(loss.detach()))
         if heldout is not None and (epoch % eval_every == 0 or epoch == epochs - 1):
             hist.heldout_loss.append(evaluate_loss(cost, model, solver, heldout))
@@ -98,7 +97,7 @@ def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs:
     return hist
 
 
-def choose_dtw_reference(cost_factory, model, solver, demos: DemoBatch, *, epochs: int, outer_lr: float,
+def choose_dtw_reference(cost_factory, model, solver_factory, demos: DemoBatch, *, epochs: int, outer_lr: float,
                          seed: int) -> int:
     """Cross-validated DTW reference: for each candidate, 2-fold train on aligned demos, score held-out IRL loss."""
     from tirl_irl.align import align_to
@@ -114,6 +113,7 @@ def choose_dtw_reference(cost_factory, model, solver, demos: DemoBatch, *, epoch
         for k in range(2):
             tr, te = folds[1 - k], folds[k]
             c = cost_factory(float(aligned.horizons[0]))
+            solver = solver_factory(aligned.select(tr))  # its reference pose from the training fold only
             train(c, model, solver, aligned.select(tr), epochs=epochs, outer_lr=outer_lr, seed=seed)
             total += evaluate_loss(c, model, solver, aligned.select(te))
         scores.append(total)

@@ -6,11 +6,34 @@ would implement the same methods; tasks, success checks and the expert do not de
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol, Sequence
 
 import numpy as np
 
 from tirl_envs.tasks import Box
+
+
+@dataclass(frozen=True)
+class Compliance:
+    """How the arm and the grasp yield to contact.
+
+    ``joint_position_gain``: the joint position servo's gain (PyBullet's ``positionGain``; its default is 0.1,
+    stiff); ``joint_max_force``: its torque bound (N m); ``grasp_max_force``: the grasp constraint's force bound
+    (N); ``grasp_slip_limit``: how far (m) the object may slide in the grasp before it is let go.
+    """
+    joint_position_gain: float
+    joint_max_force: float
+    grasp_max_force: float
+    grasp_slip_limit: float
+
+
+#: The first build: a stiff servo that pushes on until the grasp (30 N) has slipped 3 cm and lets go.
+STIFF = Compliance(joint_position_gain=0.1, joint_max_force=300.0, grasp_max_force=30.0, grasp_slip_limit=0.03)
+#: The default: a compliant grasp (a soft-fingered or compliant-wrist hold) that yields at 5 N, so a peg pressed
+#: against the chamfer slides sideways into the hole instead of jamming. Lower servo gains were tried and made
+#: insertion worse (they only add tracking lag in PyBullet's position servo).
+COMPLIANT = Compliance(joint_position_gain=0.1, joint_max_force=300.0, grasp_max_force=5.0, grasp_slip_limit=0.03)
 
 
 class Backend(Protocol):

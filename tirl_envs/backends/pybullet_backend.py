@@ -8,18 +8,18 @@ import pybullet as p
 import pybullet_data
 
 from tirl_envs import robot
+from tirl_envs.backends.base import COMPLIANT, Compliance
 from tirl_envs.tasks import Box, keypoints_in_object_frame
 
-#: The grasp is a fixed constraint whose force is bounded: a blocked object slips instead of passing through.
-GRASP_MAX_FORCE = 30.0  # N
-#: If the object is this far from where the grasp holds it, the grasp has failed and is released.
-GRASP_SLIP_LIMIT = 0.03  # m; below it a guided object may slide in the grasp (the chamfer's compliance)
-JOINT_MAX_FORCE = 300.0  # N m, the URDF's effort limit
 HELD_MASS = 0.1  # kg
 
 
 class PyBulletBackend:
-    def __init__(self) -> None:
+    """The grasp is a fixed constraint whose force is bounded, so a blocked object slips instead of passing
+    through; once it is ``compliance.grasp_slip_limit`` from where the grasp holds it, it is let go."""
+
+    def __init__(self, compliance: Compliance = COMPLIANT) -> None:
+        self.compliance = compliance
         self._client = p.connect(p.DIRECT)
         self._c = {"physicsClientId": self._client}
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), **self._c)
@@ -68,18 +68,20 @@ class PyBulletBackend:
         self._grasp = p.createConstraint(self.robot_id, robot.EE_LINK_INDEX, self.held_id, -1, p.JOINT_FIXED,
                                          (0, 0, 0), frame_pos, (0, 0, 0), parentFrameOrientation=frame_orn,
                                          **self._c)
-        p.changeConstraint(self._grasp, maxForce=GRASP_MAX_FORCE, **self._c)
+        p.changeConstraint(self._grasp, maxForce=self.compliance.grasp_max_force, **self._c)
 
     # -- control -----------------------------------------------------------------------------------
     def set_joint_targets(self, q_target: np.ndarray) -> None:
         p.setJointMotorControlArray(self.robot_id, self._joints, p.POSITION_CONTROL,
                                     targetPositions=[float(v) for v in q_target],
-                                    forces=[JOINT_MAX_FORCE] * robot.N_JOINTS, **self._c)
+                                    forces=[self.compliance.joint_max_force] * robot.N_JOINTS,
+                                    positionGains=[self.compliance.joint_position_gain] * robot.N_JOINTS,
+                                    **self._c)
 
     def step(self, n_substeps: int) -> None:
         for _ in range(n_substeps):
             p.stepSimulation(**self._c)
-        if self._grasp >= 0 and self._slip() > GRASP_SLIP_LIMIT:
+        if self._grasp >= 0 and self._slip() > self.compliance.grasp_slip_limit:
             p.removeConstraint(self._grasp, **self._c)
             self._grasp = -1
 

@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from tirl_envs import robot
-from tirl_envs.backends import PyBulletBackend
+from tirl_envs.backends import COMPLIANT, STIFF, PyBulletBackend
 from tirl_envs.tasks import Task, keypoint_distance
 
 DURATION_RANGE = (1.0, 10.0)  # s
@@ -66,9 +66,14 @@ class TIRLEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": robot.CONTROL_HZ}
 
     def __init__(self, task: Task, *, duration: float = 4.0, goal_offset=(0.0, 0.0),
-                 control_hz: float = robot.CONTROL_HZ, render_mode: str | None = None) -> None:
+                 control_hz: float = robot.CONTROL_HZ, compliant: bool = True,
+                 render_mode: str | None = None) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not isinstance(compliant, (bool, np.bool_)):
+            raise ValueError(f"compliant must be True (soft servo, the default) or False (the stiff first build), "
+                             f"got {compliant!r}")
+        self.compliant = bool(compliant)
         self.task = task
         self.render_mode = render_mode
         self.duration = check_duration(duration)
@@ -88,7 +93,7 @@ class TIRLEnv(gym.Env):
             "observation": spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32),
             "achieved_goal": goal_box, "desired_goal": goal_box,
         })
-        self._backend = PyBulletBackend()
+        self._backend = PyBulletBackend(COMPLIANT if self.compliant else STIFF)
         self._backend.build(task.fixtures(self.goal_offset), task.held_half_extents, task.held_rgba)
         self._episode_duration = self.duration
         self._episode_offset = self.goal_offset

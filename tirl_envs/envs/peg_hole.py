@@ -47,6 +47,6 @@ class PegHoleEnv(TIRLEnv):
     """
 
     def __init__(self, *, duration: float = 4.0, goal_offset=(0.0, 0.0), control_hz: float = robot.CONTROL_HZ,
-                 render_mode: str | None = None) -> None:
+                 compliant: bool = True, render_mode: str | None = None) -> None:
         super().__init__(peg_hole_task(), duration=duration, goal_offset=goal_offset, control_hz=control_hz,
-                         render_mode=render_mode)
+                         compliant=compliant, render_mode=render_mode)

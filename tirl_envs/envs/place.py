@@ -53,6 +53,6 @@ class PlaceEnv(TIRLEnv):
     """
 
     def __init__(self, *, duration: float = 4.0, goal_offset=(0.0, 0.0), control_hz: float = robot.CONTROL_HZ,
-                 render_mode: str | None = None) -> None:
+                 compliant: bool = True, render_mode: str | None = None) -> None:
         super().__init__(place_task(), duration=duration, goal_offset=goal_offset, control_hz=control_hz,
-                         render_mode=render_mode)
+                         compliant=compliant, render_mode=render_mode)

@@ -1,0 +1,156 @@
+"""Training-loss curves behind the tuned settings of ``tirl_irl.rules`` (training demos only).
+
+For each env, cost and inner rule, every candidate setting is trained for ``--epochs`` epochs on the
+context-c demos of seed 0 and its IRL training loss is recorded at every epoch. Nothing here looks at
+test tasks or physics. The choice rule, applied per (env, cost, rule) and then agreed across envs:
+
+* the candidate with the lowest final training loss;
+* its epochs: the full budget if the loss still fell by more than 10% over its last two thirds, else a third.
+
+    python -m benchmarks.train_curves --out results/train_curves      # ~20 min on 2 cores
+
+Writes ``curves.json``, ``train_curves.md`` (the table) and ``train_curves.png`` (the curves).
+"""
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tirl_envs import demos as demos_mod
+from tirl_envs.demos import atomic_write_bytes
+
+ENVS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
+COSTS = ("rbf", "dtw-rbf", "lambda-rbf", "mlp", "lambda-mlp")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    rule: str
+    kind: str  # "structured" or "mlp"
+    settings: dict = field(hash=False)
+
+    @property
+    def label(self) -> str:
+        return ", ".join(f"{k}={v}" for k, v in self.settings.items())
+
+
+CANDIDATES = [
+    *(Candidate("paper", "structured", {"inner_lr": 1e-3, "outer_lr": lr}) for lr in (1e-3, 1e-2)),
+    *(Candidate("gn", "structured", {"inner_lr": ilr, "outer_lr": lr})
+      for ilr, lr in ((8.0, 1e-3), (8.0, 1e-2), (4.0, 1e-3), (16.0, 1e-3))),
+    *(Candidate("paper", "mlp", {"inner_steps": 5, "inner_lr": 0.3, "outer_lr": lr}) for lr in (1e-3, 1e-2, 3e-2)),
+    *(Candidate("gn", "mlp", {"inner_steps": k, "inner_lr": ilr, "outer_lr": lr})
+      for k, ilr, lr in ((5, 3.0, 1e-3), (5, 3.0, 1e-2), (5, 3.0, 3e-2), (5, 8.0, 1e-2), (1, 8.0, 1e-2))),
+]
+
+
+def _run(job) -> dict:
+    import torch
+    torch.set_num_threads(1)
+    from tirl_irl.fit import fit
+    env, cost, cand, epochs, demo_path = job
+    train = demos_mod.load(demo_path)
+    t0 = time.perf_counter()
+    _, hist = fit(cost, train, inner=cand.rule, settings="tuned", epochs=epochs, lr_decay=1.0, seed=0,
+                  **cand.settings)
+    return {"env": env, "cost": cost, "rule": cand.rule, "settings": cand.settings, "label": cand.label,
+            "loss": hist.train_loss, "wall_s": time.perf_counter() - t0}
+
+
+def choose(curves: list[dict]) -> dict:
+    """Per (env, cost, rule): the lowest final loss, and its epochs (see the module docstring)."""
+    best = {}
+    for c in curves:
+        key = (c["env"], c["cost"], c["rule"])
+        if key not in best or c["loss"][-1] < best[key]["loss"][-1]:
+            best[key] = c
+    out = {}
+    for key, c in best.items():
+        n = len(c["loss"])
+        still_falling = c["loss"][-1] < 0.9 * c["loss"][n // 3 - 1]
+        out["|".join(key)] = {"settings": c["settings"], "epochs": n if still_falling else n // 3,
+                              "final_loss": c["loss"][-1], "loss_at_third": c["loss"][n // 3 - 1]}
+    return out
+
+
+def plot(curves: list[dict], path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(len(ENVS), len(COSTS), figsize=(4 * len(COSTS), 3.2 * len(ENVS)), squeeze=False)
+    for i, env in enumerate(ENVS):
+        for j, cost in enumerate(COSTS):
+            ax = axes[i][j]
+            for c in curves:
+                if c["env"] == env and c["cost"] == cost:
+                    ax.plot(c["loss"], ls="-" if c["rule"] == "gn" else "--", lw=1, label=f"{c['rule']}: {c['label']}")
+            ax.set_yscale("log")
+            ax.set_title(f"{env.split('-')[1]} {cost}", fontsize=9)
+            ax.set_xlabel("epoch")
+            if j == 0:
+                ax.set_ylabel("training IRL loss (cm²)")
+            ax.legend(fontsize=5)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def to_markdown(curves: list[dict], chosen: dict) -> str:
+    L = ["# Training-loss curves behind the tuned settings", "",
+         "Context c, seed 0, training demos only. Final training IRL loss (cm²) of each candidate; "
+         "the chosen one per (env, cost, rule) in bold.", "",
+         "| env | cost | rule | candidate | loss at 1/3 | final loss | wall s |", "|---|---|---|---|---|---|---|"]
+    for c in curves:
+        key = "|".join((c["env"], c["cost"], c["rule"]))
+        mark = "**" if chosen[key]["settings"] == c["settings"] else ""
+        n = len(c["loss"])
+        L.append(f"| {c['env']} | {c['cost']} | {c['rule']} | {mark}{c['label']}{mark} | {c['loss'][n // 3 - 1]:.3f} | "
+                 f"{c['loss'][-1]:.3f} | {c['wall_s']:.0f} |")
+    L += ["", "Chosen epochs: the full budget if the loss still fell by more than 10% over its last two thirds.", ""]
+    for key, v in chosen.items():
+        L.append(f"- {key.replace('|', ' / ')}: {v['settings']}, {v['epochs']} epochs (final loss {v['final_loss']:.3f})")
+    return "\n".join(L) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="results/train_curves", help="output directory (default %(default)s)")
+    ap.add_argument("--epochs", type=int, default=3000, help="epochs per candidate (default %(default)s)")
+    ap.add_argument("--workers", type=int, default=2, help="processes (default %(default)s)")
+    ap.add_argument("--envs", default=",".join(ENVS), help="comma-separated env ids (default: both)")
+    ap.add_argument("--costs", default=",".join(COSTS), help="comma-separated costs (default: all five)")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = []
+    from tirl_irl.costs import is_structured
+    for env in args.envs.split(","):
+        path = out / f"demos_{env}_c_s0.npz"
+        if not path.exists():
+            demos_mod.save(demos_mod.collect(env, "c", 0), path)
+        for cost in args.costs.split(","):
+            kind = "structured" if is_structured(cost) else "mlp"
+            jobs += [(env, cost, cand, args.epochs, str(path)) for cand in CANDIDATES if cand.kind == kind]
+    import multiprocessing as mp
+    with ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("spawn")) as pool:
+        curves = []
+        for res in pool.map(_run, jobs):
+            curves.append(res)
+            print(f"{res['env']} {res['cost']} {res['rule']} {res['label']}: loss {res['loss'][0]:.2f} -> "
+                  f"{res['loss'][-1]:.3f} ({res['wall_s']:.0f} s)", flush=True)
+    chosen = choose(curves)
+    atomic_write_bytes(out / "curves.json", json.dumps({"curves": curves, "chosen": chosen}).encode())
+    atomic_write_bytes(out / "train_curves.md", to_markdown(curves, chosen).encode())
+    plot(curves, out / "train_curves.png")
+    print(to_markdown(curves, chosen))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,116 @@
+"""Inner update rules: the settings each rule trains with, and the solver it builds. One place for both.
+
+* ``paper`` — the paper's plain gradient step on the actions (``inner.GradientDescent``, or any
+  ``torch.optim`` optimiser through higher with ``inner_optimizer``).
+* ``gn`` (ours, the default) — a damped Gauss-Newton step (``inner.GaussNewton``): the cost's gradient in
+  keypoint space is mapped to joints by ``(J^T J + mu I)^-1 J^T``, J the keypoint Jacobian at a *reference
+  pose*, the mean mid-trajectory joint configuration of the training demos; ``mu = damping * max eig(J^T J)``.
+
+Why: at the start pose the squared singular values of J span 0 ... 8000 (cm/rad)^2, so a gradient step
+J^T dC/dz moves the keypoints mostly along the two or three stiff directions and hardly at all along the
+rest (the held object's tilt, and part of the forward response): a 1 cm forward goal change gets ~2.7 cm of
+forward and ~1.8 cm of vertical tip motion. The Gauss-Newton step moves the keypoints along -dC/dz itself,
+so one step from zero actions answers a goal change with a matching change of the planned keypoints.
+
+A rule's settings are a plain dict (``cost.training_info`` stores it in the checkpoint), so the planner
+rebuilds exactly the solver that the cost was trained with.
+"""
+from __future__ import annotations
+
+import torch
+
+from tirl_irl import inner
+from tirl_irl.costs import is_structured
+from tirl_irl.data import DemoBatch
+from tirl_irl.dynamics import KinematicModel
+
+INNER_RULES = ("gn", "paper")
+DEFAULT_RULE = "gn"
+
+
+def check_rule(rule: str) -> str:
+    if rule not in INNER_RULES:
+        raise ValueError(f"unknown inner rule {rule!r}; known: {', '.join(INNER_RULES)} "
+                         f"(gn = Gauss-Newton, ours and the default; paper = the paper's gradient step)")
+    return rule
+
+
+SETTINGS_PROFILES = ("tuned", "paper")
+
+
+def default_profile(rule: str) -> str:
+    """``gn`` trains with our tuned settings; ``paper`` with the paper's own, so ``inner="paper"`` alone
+    reproduces the paper's setting."""
+    return "tuned" if check_rule(rule) == "gn" else "paper"
+
+
+def defaults_for(cost_name: str, rule: str = DEFAULT_RULE, profile: str | None = None) -> dict:
+    """Training settings for a cost under an inner rule and a settings profile.
+
+    ``paper``: the paper's settings: 1000 epochs at outer lr 1e-3 (one batched outer step per epoch);
+    RBF costs 1 inner step, MLP costs 5 (lr 0.3 under the paper rule). The RBF inner lr 1e-3 is the earlier
+    code's (the paper is silent). Under ``gn`` the same epochs and outer lr with the Gauss-Newton step.
+    ``tuned`` (ours): chosen per cost and rule from training-loss curves on training demos only; the curves
+    are made by ``python -m benchmarks.train_curves`` (see docs/train_curves.md).
+    """
+    check_rule(rule)
+    profile = default_profile(rule) if profile is None else profile
+    if profile not in SETTINGS_PROFILES:
+        raise ValueError(f"unknown settings profile {profile!r}; known: {', '.join(SETTINGS_PROFILES)}")
+    kind = "structured" if is_structured(cost_name) else "mlp"
+    return {"settings": profile, **_SETTINGS[rule, profile, kind]}
+
+
+_GN = {"damping": 1e-3}
+_SETTINGS = {
+    ("paper", "paper", "structured"): {"epochs": 1000, "inner_steps": 1, "inner_lr": 1e-3, "outer_lr": 1e-3,
+                                       "lr_decay": 1.0},
+    ("paper", "paper", "mlp"): {"epochs": 1000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-3, "lr_decay": 1.0},
+    ("paper", "tuned", "structured"): {"epochs": 1000, "inner_steps": 1, "inner_lr": 1e-3, "outer_lr": 1e-3,
+                                       "lr_decay": 1.0},
+    ("paper", "tuned", "mlp"): {"epochs": 3000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-2, "lr_decay": 1.0},
+    ("gn", "paper", "structured"): {"epochs": 1000, "inner_steps": 1, "inner_lr": 8.0, "outer_lr": 1e-3,
+                                    "lr_decay": 1.0, "line_search": False, **_GN},
+    ("gn", "paper", "mlp"): {"epochs": 1000, "inner_steps": 5, "inner_lr": 3.0, "outer_lr": 1e-3, "lr_decay": 1.0,
+                             "line_search": True, **_GN},
+    ("gn", "tuned", "structured"): {"epochs": 3000, "inner_steps": 1, "inner_lr": 8.0, "outer_lr": 1e-3,
+                                    "lr_decay": 1.0, "line_search": False, **_GN},
+    ("gn", "tuned", "mlp"): {"epochs": 3000, "inner_steps": 5, "inner_lr": 3.0, "outer_lr": 1e-2, "lr_decay": 1.0,
+                             "line_search": True, **_GN},
+}
+
+
+def reference_pose(batch: DemoBatch) -> torch.Tensor:
+    """Mean over the training demos of the joint configuration at each demo's middle step, (7,)."""
+    if batch.joints is None:
+        raise ValueError("the Gauss-Newton rule needs the demos' joint positions (DemoBatch.joints)")
+    mid = torch.div(batch.horizons, 2, rounding_mode="floor")
+    return batch.joints[torch.arange(len(batch)), mid].double().mean(0)
+
+
+def keypoint_jacobian(q: torch.Tensor) -> torch.Tensor:
+    """Jacobian (D, 7) of the model's keypoints (cm) at joints q (7,), float64."""
+    model = KinematicModel(dtype=torch.float64)
+    return torch.autograd.functional.jacobian(model.keypoints, torch.as_tensor(q, dtype=torch.float64))
+
+
+def damped_pinv(q_ref, damping: float) -> torch.Tensor:
+    """(J^T J + mu I)^-1 J^T at ``q_ref``, mu = damping * largest eigenvalue of J^T J: (7, D) float64."""
+    if not damping > 0:
+        raise ValueError(f"damping must be > 0, got {damping!r}")
+    J = keypoint_jacobian(torch.as_tensor(q_ref, dtype=torch.float64))
+    jtj = J.T @ J
+    mu = damping * torch.linalg.eigvalsh(jtj).max()
+    return torch.linalg.solve(jtj + mu * torch.eye(jtj.shape[0], dtype=torch.float64), J.T)
+
+
+def solver_for(settings: dict):
+    """The inner solver described by a settings dict (``cost.training_info``)."""
+    rule = check_rule(settings.get("inner_rule", "paper"))
+    steps, lr = int(settings["inner_steps"]), float(settings["inner_lr"])
+    if rule == "paper":
+        return inner.make(settings.get("inner_optimizer", "sgd"), steps=steps, lr=lr)
+    if "reference_q" not in settings:
+        raise ValueError("Gauss-Newton settings need 'reference_q' (the reference pose from the training demos)")
+    return inner.GaussNewton(damped_pinv(settings["reference_q"], float(settings["damping"])), steps=steps,
+                             lr=lr, line_search=bool(settings.get("line_search", False)))
