@@ -1,4 +1,9 @@
-"""leaderboard.md and leaderboard.json from the cells of a benchmark run."""
+"""leaderboard.md and leaderboard.json from the cells of a benchmark run.
+
+Rows are *methods*: a cost under a variant (inner rule / settings [/ stiff]), e.g. ``lambda-rbf [gn/tuned]``,
+and the naive movers' floor rows, e.g. ``joint-line [naive]``. Next to each executed number stands the plan's
+own final distance in the kinematic model (the paper's appendix measures the last planned state).
+"""
 from __future__ import annotations
 
 import json
@@ -26,133 +31,200 @@ def _value(rows, env) -> float:
     return m["scale"] * float(np.mean([float(r[m["field"]]) for r in rows])) if rows else float("nan")
 
 
+def _planned(rows) -> float:
+    return 100.0 * float(np.mean([float(r.get("planned_distance", np.nan)) for r in rows])) if rows else float("nan")
+
+
 def _fmt(ms) -> str:
     return "–" if ms is None or np.isnan(ms[0]) else f"{ms[0]:.2f} ({ms[1]:.2f})"
 
 
+def method_of(row: dict) -> str:
+    """The row's method name (rows from before variants existed are the cost alone)."""
+    return row.get("method", row["cost"])
+
+
 class Table:
-    """Indexes rows by (env, cost, context, seed, split) for the aggregations below."""
+    """Indexes rows by (env, method, context, seed, split) for the aggregations below."""
 
     def __init__(self, rows: list[dict]):
         self.by = defaultdict(list)
+        self.cost_of, self.variant_of = {}, {}
         for r in rows:
-            self.by[r["env"], r["cost"], r["context"], r["seed"], r["split"]].append(r)
+            m = method_of(r)
+            self.by[r["env"], m, r["context"], r["seed"], r["split"]].append(r)
+            self.cost_of[m], self.variant_of[m] = r["cost"], r.get("variant", "")
         self.envs = sorted({k[0] for k in self.by}, key=lambda e: ("PegHole" in e, e))
-        self.costs = [c for c in paper_numbers.COSTS if any(k[1] == c for k in self.by)]
+        self.methods = list(dict.fromkeys(method_of(r) for r in rows))  # grid order: variants, then costs
         self.contexts = sorted({k[2] for k in self.by})
         self.seeds = sorted({k[3] for k in self.by})
+        self.variants = list(dict.fromkeys(self.variant_of[m] for m in self.methods))
 
-    def per_seed(self, env, cost, context, split="test", where=lambda r: True, value=None) -> list[float]:
+    def seeds_of(self, env, method, context, split):
+        return [s for s in self.seeds if self.by.get((env, method, context, s, split))]
+
+    def per_seed(self, env, method, context, split="test", where=lambda r: True, value=None) -> list[float]:
         """One number per seed: the env's metric (or ``value(rows)``) over that seed's matching rows."""
         out = []
         for s in self.seeds:
-            rows = [r for r in self.by.get((env, cost, context, s, split), []) if where(r)]
+            rows = [r for r in self.by.get((env, method, context, s, split), []) if where(r)]
             if rows:
                 out.append(_value(rows, env) if value is None else value(rows))
         return out
 
-    def groups(self, env, cost, context, split="test") -> np.ndarray:
+    def groups(self, env, method, context, split="test") -> np.ndarray:
         """(n_seeds, n_groups) metric per (duration, bin) group: the 'tasks' for IQM and P(improvement)."""
-        keys = sorted({(r["duration"], r["bin_cm"]) for s in self.seeds
-                       for r in self.by.get((env, cost, context, s, split), [])})
-        mat = [[_value([r for r in self.by.get((env, cost, context, s, split), [])
-                        if (r["duration"], r["bin_cm"]) == k], env) for k in keys] for s in self.seeds
-               if self.by.get((env, cost, context, s, split))]
-        return np.array(mat)
+        seeds = self.seeds_of(env, method, context, split)
+        keys = sorted({(r["duration"], r["bin_cm"]) for s in seeds for r in self.by[env, method, context, s, split]})
+        return np.array([[_value([r for r in self.by[env, method, context, s, split]
+                                  if (r["duration"], r["bin_cm"]) == k], env) for k in keys] for s in seeds])
+
+    def twin(self, method: str) -> str | None:
+        """The non-λ twin of a λ method under the same variant."""
+        base = TWINS.get(self.cost_of.get(method))
+        if base is None:
+            return None
+        name = method.replace(self.cost_of[method], base, 1)
+        return name if name in self.cost_of else None
 
 
 def build(rows: list[dict], records: list[dict]) -> dict:
-    t = Table([r for r in rows])
+    t = Table(rows)
     headline = "c" if "c" in t.contexts else t.contexts[0]
-    out = {"headline_context": headline, "seeds": t.seeds, "envs": {}}
+    out = {"headline_context": headline, "seeds": t.seeds, "methods": t.methods, "variants": t.variants,
+           "cost_of": t.cost_of, "variant_of": t.variant_of, "envs": {}}
+    speed = lambda rows: 1e4 * float(np.mean([r["speed_error"] for r in rows]))  # cm^2
     for env in t.envs:
         m = metric_of(env)
-        e = {"metric": m["name"], "higher_is_better": m["higher_is_better"], "test": {}, "train": {},
-             "by_context": {}, "by_bin": {}, "by_duration": {}, "iqm": {}, "probability_of_improvement": {}}
-        for cost in t.costs:
-            e["test"][cost] = mean_std(t.per_seed(env, cost, headline))
-            e["train"][cost] = mean_std(t.per_seed(env, cost, headline, "train"))
-            e["by_context"][cost] = {x: mean_std(t.per_seed(env, cost, x)) for x in t.contexts}
-            bins = sorted({r["bin_cm"] for s in t.seeds for r in t.by.get((env, cost, headline, s, "test"), [])})
-            e["by_bin"][cost] = {f"{b:g}": mean_std(t.per_seed(env, cost, headline, where=lambda r, b=b: r["bin_cm"] == b))
-                                 for b in bins}
-            durs = sorted({r["duration"] for s in t.seeds for r in t.by.get((env, cost, headline, s, "test"), [])})
-            speed = lambda rows: 1e4 * float(np.mean([r["speed_error"] for r in rows]))  # cm^2
-            e["by_duration"][cost] = {
-                f"{d:g}": {"metric": mean_std(t.per_seed(env, cost, headline, where=lambda r, d=d: r["duration"] == d)),
-                           "speed_error_cm2": mean_std(t.per_seed(env, cost, headline, value=speed,
+        e = {"metric": m["name"], "higher_is_better": m["higher_is_better"], "test": {}, "test_planned_cm": {},
+             "train": {}, "train_planned_cm": {}, "by_context": {}, "by_bin": {}, "by_duration": {}, "iqm": {},
+             "probability_of_improvement": {}}
+        for meth in t.methods:
+            if not t.seeds_of(env, meth, headline, "test"):
+                continue
+            e["test"][meth] = mean_std(t.per_seed(env, meth, headline))
+            e["test_planned_cm"][meth] = mean_std(t.per_seed(env, meth, headline, value=_planned))
+            e["train"][meth] = mean_std(t.per_seed(env, meth, headline, "train"))
+            e["train_planned_cm"][meth] = mean_std(t.per_seed(env, meth, headline, "train", value=_planned))
+            e["by_context"][meth] = {x: mean_std(t.per_seed(env, meth, x)) for x in t.contexts}
+            test_rows = [r for s in t.seeds for r in t.by.get((env, meth, headline, s, "test"), [])]
+            e["by_bin"][meth] = {
+                f"{b:g}": {"metric": mean_std(t.per_seed(env, meth, headline, where=lambda r, b=b: r["bin_cm"] == b)),
+                           "planned_cm": mean_std(t.per_seed(env, meth, headline, value=_planned,
+                                                             where=lambda r, b=b: r["bin_cm"] == b))}
+                for b in sorted({r["bin_cm"] for r in test_rows})}
+            e["by_duration"][meth] = {
+                f"{d:g}": {"metric": mean_std(t.per_seed(env, meth, headline, where=lambda r, d=d: r["duration"] == d)),
+                           "speed_error_cm2": mean_std(t.per_seed(env, meth, headline, value=speed,
                                                                   where=lambda r, d=d: r["duration"] == d))}
-                for d in durs}
-        scores = {c: t.groups(env, c, headline) for c in t.costs}
-        scores = {c: v for c, v in scores.items() if v.size}
+                for d in sorted({r["duration"] for r in test_rows})}
+        scores = {meth: t.groups(env, meth, headline) for meth in e["test"]}
+        scores = {k: v for k, v in scores.items() if v.size}
         if scores:
             e["iqm"] = iqm_with_ci(scores)
-        for lam, base in TWINS.items():
-            if lam in scores and base in scores and scores[lam].shape == scores[base].shape:
-                e["probability_of_improvement"][f"{lam} > {base}"] = probability_of_improvement(
-                    scores[lam], scores[base], higher_is_better=m["higher_is_better"])
+        for meth in e["test"]:
+            twin = t.twin(meth)
+            if twin in scores and meth in scores and scores[meth].shape == scores[twin].shape:
+                e["probability_of_improvement"][f"{meth} > {twin}"] = probability_of_improvement(
+                    scores[meth], scores[twin], higher_is_better=m["higher_is_better"])
         out["envs"][env] = e
     out["wall_time_s"] = {"cells_total": float(sum(r["wall_time_s"]["total"] for r in records)),
                           "n_cells": len(records)}
     return out
 
 
+def _env_header(envs: dict, planned: bool = True) -> list[str]:
+    cols = []
+    for env, e in envs.items():
+        cols.append(f"{env.split('-')[1]} {e['metric']}")
+        if planned:
+            cols.append(f"{env.split('-')[1]} planned cm")
+    return ["| method | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+
+
+def _method_rows(lb: dict, test_key: str, planned_key: str | None) -> list[str]:
+    L = []
+    for meth in lb["methods"]:
+        cells = []
+        for e in lb["envs"].values():
+            cells.append(_fmt(e[test_key].get(meth)))
+            if planned_key:
+                cells.append(_fmt(e[planned_key].get(meth)))
+        L.append(f"| {meth} | " + " | ".join(cells) + " |")
+    return L
+
+
 def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") -> str:
     h = lb["headline_context"]
     envs = lb["envs"]
-    costs = [c for c in paper_numbers.COSTS if any(c in e["test"] for e in envs.values())]
     L = [f"# {title}", "", note, "",
          f"Mean (std) over seeds {lb['seeds']}; headline training context **{h}**. Place: mean final distance "
-         "in cm (lower is better); PegHole: success % (higher is better). Test tasks are the paper's meta-test "
-         "protocol (durations x goal bins) executed in PyBullet.", ""]
-    L += ["## Test time (Table I)", "", "| env | " + " | ".join(costs) + " |", "|---|" + "---|" * len(costs)]
-    for env, e in envs.items():
-        L.append(f"| {env} ({e['metric']}) | " + " | ".join(_fmt(e["test"].get(c)) for c in costs) + " |")
+         "in cm (lower is better); PegHole: success % (higher is better); *planned cm*: the mean keypoint "
+         "distance of the plan's last state in the kinematic model, before physics (what the paper's appendix "
+         "measures). Test tasks are the paper's meta-test protocol (durations x goal bins) executed in PyBullet. "
+         "Methods are `cost [inner rule/settings]`: `gn/tuned` is ours (Gauss-Newton inner step, settings from "
+         "training-loss curves), `paper/paper` the paper's setting; `[naive]` rows are the floor: plans with no "
+         "strategy (`tirl_envs.naive`); `/stiff` marks the stiff (non-compliant) env.", ""]
+    L += ["## Test time (Table I)", ""] + _env_header(envs) + _method_rows(lb, "test", "test_planned_cm")
+    if len(lb["variants"]) > 2:
+        L += ["", "## By variant (the ablation)", ""]
+        costs = list(dict.fromkeys(c for c in lb["cost_of"].values()))
+        cols = [(env, c) for env in envs for c in costs]
+        L += ["| variant | " + " | ".join(f"{env.split('-')[1]} {c}" for env, c in cols) + " |",
+              "|---|" + "---|" * len(cols)]
+        for v in lb["variants"]:
+            cells = []
+            for env, c in cols:
+                meth = next((m for m in lb["methods"] if lb["cost_of"][m] == c and lb["variant_of"][m] == v), None)
+                cells.append(_fmt(envs[env]["test"].get(meth)) if meth else "–")
+            L.append(f"| {v} | " + " | ".join(cells) + " |")
     if len({x for e in envs.values() for c in e["by_context"].values() for x in c}) > 1:
-        L += ["", "### By training context", "", "| env | context | " + " | ".join(costs) + " |",
-              "|---|---|" + "---|" * len(costs)]
+        L += ["", "### By training context", ""]
         for env, e in envs.items():
-            for x in sorted(next(iter(e["by_context"].values()))):
-                L.append(f"| {env} | {x} | " + " | ".join(_fmt(e["by_context"].get(c, {}).get(x)) for c in costs) + " |")
-    L += ["", "## Per goal bin (Tables III and IV)", ""]
+            ctxs = sorted({x for c in e["by_context"].values() for x in c})
+            L += [f"**{env}** ({e['metric']})", "", "| method | " + " | ".join(ctxs) + " |", "|---|" + "---|" * len(ctxs)]
+            L += [f"| {meth} | " + " | ".join(_fmt(v.get(x)) for x in ctxs) + " |" for meth, v in e["by_context"].items()]
+            L.append("")
+    L += ["", "## Per goal bin (Tables III and IV): metric, then planned cm", ""]
     for env, e in envs.items():
         bins = sorted({b for c in e["by_bin"].values() for b in c}, key=float)
-        L += [f"**{env}** ({e['metric']})", "", "| bin | " + " | ".join(costs) + " |", "|---|" + "---|" * len(costs)]
-        for b in bins:
-            L.append(f"| {b} cm | " + " | ".join(_fmt(e["by_bin"].get(c, {}).get(b)) for c in costs) + " |")
-        L.append("| avg | " + " | ".join(_fmt(e["test"].get(c)) for c in costs) + " |")
+        L += [f"**{env}** ({e['metric']} / planned cm)", "", "| method | " + " | ".join(f"{b} cm" for b in bins) + " | avg |",
+              "|---|" + "---|" * (len(bins) + 1)]
+        for meth, v in e["by_bin"].items():
+            cells = [("–" if b not in v else f"{v[b]['metric'][0]:.2f} / {v[b]['planned_cm'][0]:.2f}") for b in bins]
+            L.append(f"| {meth} | " + " | ".join(cells) + f" | {_fmt(e['test'].get(meth))} |")
         L.append("")
     L += ["## Per duration: metric and speed error (executed vs the expert's keypoints, cm²)", ""]
     for env, e in envs.items():
         durs = sorted({d for c in e["by_duration"].values() for d in c}, key=float)
-        L += [f"**{env}** ({e['metric']} / speed error cm²)", "", "| duration | " + " | ".join(costs) + " |",
-              "|---|" + "---|" * len(costs)]
-        for d in durs:
-            cells = []
-            for c in costs:
-                v = e["by_duration"].get(c, {}).get(d)
-                cells.append("–" if v is None else f"{v['metric'][0]:.2f} / {v['speed_error_cm2'][0]:.2f}")
-            L.append(f"| {d} s | " + " | ".join(cells) + " |")
+        L += [f"**{env}** ({e['metric']} / speed error cm²)", "", "| method | " + " | ".join(f"{d} s" for d in durs) + " |",
+              "|---|" + "---|" * len(durs)]
+        for meth, v in e["by_duration"].items():
+            cells = [("–" if d not in v else f"{v[d]['metric'][0]:.2f} / {v[d]['speed_error_cm2'][0]:.2f}") for d in durs]
+            L.append(f"| {meth} | " + " | ".join(cells) + " |")
         L.append("")
-    L += ["## Train time (Table II): the training demos' own tasks", "", "| env | " + " | ".join(costs) + " |",
-          "|---|" + "---|" * len(costs)]
-    for env, e in envs.items():
-        L.append(f"| {env} | " + " | ".join(_fmt(e["train"].get(c)) for c in costs) + " |")
+    L += ["## Train time (Table II): the training demos' own tasks", ""] + _env_header(envs) + _method_rows(
+        lb, "train", "train_planned_cm")
     L += ["", "## Robust statistics", "",
           "IQM over (seed x duration-bin group) scores with 95% stratified-bootstrap CIs (rliable, 2000 reps); "
-          "P(improvement) is the probability that the λ cost beats its non-λ twin on a random group.", "",
-          "| env | " + " | ".join(costs) + " |", "|---|" + "---|" * len(costs)]
-    for env, e in envs.items():
-        L.append(f"| {env} IQM [95% CI] | " + " | ".join(
-            "–" if c not in e["iqm"] else f"{e['iqm'][c][0]:.2f} [{e['iqm'][c][1]:.2f}, {e['iqm'][c][2]:.2f}]"
-            for c in costs) + " |")
+          "P(improvement) is the probability that the λ cost beats its non-λ twin (same variant) on a random group.",
+          ""] + _env_header(envs, planned=False)
+    for meth in lb["methods"]:
+        cells = []
+        for e in envs.values():
+            v = e["iqm"].get(meth)
+            cells.append("–" if v is None else f"{v[0]:.2f} [{v[1]:.2f}, {v[2]:.2f}]")
+        L.append(f"| {meth} | " + " | ".join(cells) + " |")
     for env, e in envs.items():
         for k, v in e["probability_of_improvement"].items():
             L.append(f"\n- {env}: P({k}) = {v:.2f}")
     L += ["", "## The paper's own numbers (a different simulator and task build: compare orderings, not decimals)",
-          "", "| env | " + " | ".join(paper_numbers.COSTS) + " |", "|---|" + "---|" * len(paper_numbers.COSTS)]
-    for env, vals in paper_numbers.TEST_TIME.items():
-        L.append(f"| {env} (paper, Table I) | " + " | ".join(_fmt(vals.get(c)) for c in paper_numbers.COSTS) + " |")
+          "", "| cost | " + " | ".join(f"{env.split('-')[1]} Table I" for env in paper_numbers.TEST_TIME)
+          + " | " + " | ".join(f"{env.split('-')[1]} Table II" for env in paper_numbers.TRAIN_TIME) + " |",
+          "|---|" + "---|" * (len(paper_numbers.TEST_TIME) + len(paper_numbers.TRAIN_TIME))]
+    for c in paper_numbers.COSTS:
+        L.append(f"| {c} | " + " | ".join(_fmt(v.get(c)) for v in paper_numbers.TEST_TIME.values()) + " | "
+                 + " | ".join(_fmt(v.get(c)) for v in paper_numbers.TRAIN_TIME.values()) + " |")
     L += ["", f"Compute: {lb['wall_time_s']['n_cells']} cells, {lb['wall_time_s']['cells_total'] / 60:.1f} "
           "CPU-minutes summed over cells.", ""]
     return "\n".join(L)

@@ -17,7 +17,14 @@ from tirl_envs.expert import expert_plan  # noqa: E402
 from tirl_envs.tasks import task_for  # noqa: E402
 
 COLOURS = {"rbf": "tab:blue", "dtw-rbf": "tab:purple", "lambda-rbf": "tab:orange", "mlp": "tab:green",
-           "lambda-mlp": "tab:red"}
+           "lambda-mlp": "tab:red", "cartesian-line": "0.55", "joint-line": "0.3"}
+STYLES = ("-", "--", ":", "-.", (0, (1, 3)))
+
+
+def _main_methods(t: Table) -> list[str]:
+    """The first variant's methods and the naive floor rows (the compliant ones)."""
+    first = next((v for v in t.variants if not v.startswith("naive")), None)
+    return [m for m in t.methods if t.variant_of[m] in (first, "naive")]
 
 
 def _save(fig, path: Path) -> None:
@@ -37,13 +44,14 @@ def by_bin(t: Table, context: str, path: Path) -> None:
     for ax, env in zip(axes[0], t.envs):
         m = metric_of(env)
         bins = sorted({r["bin_cm"] for k, rows in t.by.items() if k[0] == env and k[4] == "test" for r in rows})
-        width = 0.8 / max(1, len(t.costs))
-        for i, c in enumerate(t.costs):
+        methods = _main_methods(t)
+        width = 0.8 / max(1, len(methods))
+        for i, c in enumerate(methods):
             stats = [_ci([m["scale"] * float(r[m["field"]]) for s in t.seeds
                           for r in t.by.get((env, c, context, s, "test"), []) if r["bin_cm"] == b]) for b in bins]
             ax.bar(np.arange(len(bins)) + i * width, [s[0] for s in stats], width, yerr=[s[1] for s in stats],
-                   color=COLOURS.get(c), label=c, capsize=2)
-        ax.set_xticks(np.arange(len(bins)) + width * (len(t.costs) - 1) / 2, [f"{b:g} cm" for b in bins])
+                   color=COLOURS.get(t.cost_of[c]), label=c, capsize=2)
+        ax.set_xticks(np.arange(len(bins)) + width * (len(methods) - 1) / 2, [f"{b:g} cm" for b in bins])
         ax.set_title(f"{env}: {m['name']} by goal bin (context {context})")
         ax.set_ylabel(m["name"])
     axes[0][0].legend(fontsize=8)
@@ -55,11 +63,14 @@ def speed_by_duration(t: Table, context: str, path: Path) -> None:
     fig, axes = plt.subplots(1, len(t.envs), figsize=(5.5 * len(t.envs), 3.6), squeeze=False)
     for ax, env in zip(axes[0], t.envs):
         durs = sorted({r["duration"] for k, rows in t.by.items() if k[0] == env and k[4] == "test" for r in rows})
-        for c in t.costs:
+        for c in t.methods:
+            if t.variant_of[c].startswith("naive"):
+                continue
             stats = [_ci([1e4 * r["speed_error"] for s in t.seeds for r in t.by.get((env, c, context, s, "test"), [])
                           if r["duration"] == d]) for d in durs]
             ax.errorbar(durs, [s[0] for s in stats], yerr=[s[1] for s in stats], marker="o", capsize=2,
-                        color=COLOURS.get(c), label=c)
+                        color=COLOURS.get(t.cost_of[c]), ls=STYLES[t.variants.index(t.variant_of[c]) % len(STYLES)],
+                        label=c)
         ax.set_yscale("log")
         ax.set_xlabel("episode duration (s)")
         ax.set_ylabel("speed error: MSE to expert keypoints (cm²)")
@@ -91,10 +102,14 @@ def lambda_rbf_weights(cost, path: Path, durations=(2.0, 4.0, 6.0), control_hz: 
 def training_curves(records: list[dict], context: str, path: Path) -> None:
     envs = sorted({r["env"] for r in records}, key=lambda e: ("PegHole" in e, e))
     fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 3.4), squeeze=False)
+    variants = list(dict.fromkeys(r.get("variant_label", "") for r in records if r["train_loss"]))
     for ax, env in zip(axes[0], envs):
         for rec in records:
-            if rec["env"] == env and rec["context"] == context and rec["seed"] == min(r["seed"] for r in records):
-                ax.plot(rec["train_loss"], color=COLOURS.get(rec["cost"]), label=rec["cost"])
+            if rec["env"] == env and rec["context"] == context and rec["seed"] == min(r["seed"] for r in records) \
+                    and rec["train_loss"]:
+                v = rec.get("variant_label", "")
+                ax.plot(rec["train_loss"], color=COLOURS.get(rec["cost"]), ls=STYLES[variants.index(v) % len(STYLES)],
+                        label=rec.get("method", rec["cost"]))
         ax.set_yscale("log")
         ax.set_xlabel("epoch (one outer step)")
         ax.set_ylabel("IRL loss (cm²)")
@@ -133,12 +148,13 @@ def write_all(results: Path, rows: list[dict], records: list[dict], context: str
     speed_by_duration(t, context, out[1])
     training_curves(records, context, out[2])
     seed = min(r["seed"] for r in records)
+    main = set(_main_methods(t))
     for env in t.envs:
         loaded = {}
-        for c in t.costs:
-            d = results / "cells" / f"{env}__{c}__{context}__s{seed}" / "cost"
-            if d.exists():
-                loaded[c] = load_cost(d)
+        for rec in records:
+            if rec["env"] == env and rec["context"] == context and rec["seed"] == seed \
+                    and rec.get("method", rec["cost"]) in main and (results / "cells" / rec["key"] / "cost").exists():
+                loaded[rec["cost"]] = load_cost(results / "cells" / rec["key"] / "cost")
         short = env.split("-")[1].lower()
         if "lambda-rbf" in loaded:
             p = results / f"lambda_rbf_weights_{short}.png"

@@ -6,6 +6,46 @@ from dataclasses import dataclass
 
 from tirl_envs import ENVS
 from tirl_irl.costs import COST_NAMES
+from tirl_irl.rules import INNER_RULES, SETTINGS_PROFILES, default_profile
+
+
+@dataclass(frozen=True)
+class Variant:
+    """How a cell is trained and run: the inner rule, the settings profile and the env's compliance.
+
+    ``inner="none"`` marks the naive movers (no cost, no training)."""
+    inner: str = "gn"
+    settings: str = "tuned"
+    compliant: bool = True
+
+    @property
+    def label(self) -> str:
+        base = "naive" if self.inner == "none" else f"{self.inner}/{self.settings}"
+        return base + ("" if self.compliant else "/stiff")
+
+    @property
+    def slug(self) -> str:
+        return self.label.replace("/", "-")
+
+    def validate(self) -> "Variant":
+        if self.inner != "none":
+            if self.inner not in INNER_RULES:
+                raise ValueError(f"unknown inner rule {self.inner!r}; known: {', '.join(INNER_RULES)}")
+            if self.settings not in SETTINGS_PROFILES:
+                raise ValueError(f"unknown settings {self.settings!r}; known: {', '.join(SETTINGS_PROFILES)}")
+        return self
+
+
+def variant_for(rule: str) -> Variant:
+    """A rule with its default settings profile, in the compliant env: ``gn`` -> gn/tuned, ``paper`` -> paper/paper."""
+    return Variant(rule, default_profile(rule), True).validate()
+
+
+#: Ours and the paper's setting, side by side.
+MAIN_VARIANTS = (Variant("gn", "tuned", True), Variant("paper", "paper", True))
+#: Each of inner rule, training settings and compliance switched off in turn, then all together.
+ABLATION_VARIANTS = (Variant("gn", "tuned", True), Variant("paper", "tuned", True), Variant("gn", "paper", True),
+                     Variant("gn", "tuned", False), Variant("paper", "paper", False))
 
 
 @dataclass(frozen=True)
@@ -15,8 +55,10 @@ class Preset:
     costs: tuple[str, ...] = COST_NAMES
     contexts: tuple[str, ...] = ("a", "b", "c")
     seeds: tuple[int, ...] = (0, 1, 2)
-    epochs_structured: int | None = None  # None: tirl_irl.train.defaults_for (1000)
-    epochs_mlp: int | None = None  # None: the paper's 1000
+    variants: tuple[Variant, ...] = MAIN_VARIANTS
+    naive: bool = True  # add the naive movers' floor rows
+    epochs_structured: int | None = None  # None: the variant's settings (tirl_irl.rules.defaults_for)
+    epochs_mlp: int | None = None
     durations: tuple[float, ...] = (2.0, 3.0, 4.0, 5.0, 6.0)
     bins_cm: tuple[float, ...] = (1.0, 3.0, 5.0)
     goals_per_bin: int = 10
@@ -30,6 +72,10 @@ class Preset:
         for c in self.costs:
             if c not in COST_NAMES:
                 raise ValueError(f"unknown cost {c!r}; known: {', '.join(COST_NAMES)}")
+        if not self.variants:
+            raise ValueError("a preset needs at least one variant")
+        for v in self.variants:
+            v.validate()
         for c in self.contexts:
             if c not in ("a", "b", "c"):
                 raise ValueError(f"unknown context {c!r}; known: a, b, c")
@@ -53,8 +99,10 @@ PRESETS: dict[str, Preset] = {
     # What `make bench` runs: one seed, context c, reduced epochs and tasks; a few minutes on 2 cores.
     "quick": Preset(name="quick", contexts=("c",), seeds=(0,), epochs_structured=300, epochs_mlp=300,
                     durations=(2.0, 4.0, 6.0), goals_per_bin=3),
-    # The paper's protocol: 3 seeds, contexts a/b/c, paper epochs, 150 test tasks.
+    # The paper's protocol: 3 seeds, contexts a/b/c, 150 test tasks; ours (gn) beside the paper's setting.
     "paper": Preset(name="paper"),
+    # The ablation: seed 0, context c, both envs, every cost under each variant of ABLATION_VARIANTS.
+    "ablation": Preset(name="ablation", contexts=("c",), seeds=(0,), variants=ABLATION_VARIANTS),
     # For tests: the whole pipeline in well under a minute.
     "micro": Preset(name="micro", envs=("TIRL-Place-v0",), costs=("rbf", "lambda-rbf"), contexts=("b",),
                     seeds=(0,), epochs_structured=5, epochs_mlp=5, durations=(2.0, 4.0), bins_cm=(1.0, 5.0),

@@ -28,10 +28,11 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from benchmarks.presets import Preset
+from benchmarks.presets import Preset, Variant
 from tirl_envs import demos as demos_mod
 from tirl_envs import protocol
 from tirl_envs.demos import atomic_write_bytes
+from tirl_envs.naive import NAIVE_MOVERS
 from tirl_irl import __version__
 
 RESULTS_FORMAT = "tirl-bench"
@@ -41,24 +42,49 @@ RESULTS_FORMAT_VERSION = 1
 @dataclass(frozen=True)
 class Cell:
     env: str
-    cost: str
+    cost: str  # a cost name, or a naive mover (``tirl_envs.naive.NAIVE_MOVERS``)
     context: str
     seed: int
+    variant: Variant = Variant()
 
     @property
     def key(self) -> str:
-        return f"{self.env}__{self.cost}__{self.context}__s{self.seed}"
+        return f"{self.env}__{self.cost}__{self.context}__s{self.seed}__{self.variant.slug}"
+
+    @property
+    def method(self) -> str:
+        """The row name in the leaderboard: the cost and how it was trained."""
+        return f"{self.cost} [{self.variant.label}]"
+
+    @property
+    def naive(self) -> bool:
+        return self.cost in NAIVE_MOVERS
+
+    def to_dict(self) -> dict:
+        return {"env": self.env, "cost": self.cost, "context": self.context, "seed": self.seed,
+                "variant": self.variant.__dict__}
 
 
 def cells_of(preset: Preset) -> list[Cell]:
-    return [Cell(e, c, x, s) for e in preset.envs for x in preset.contexts for s in preset.seeds for c in preset.costs]
+    """Every cost under every variant; then, when ``preset.naive``, the naive movers once per context and
+    compliance (they use no demos and no seed, so the first seed stands for all)."""
+    cells = [Cell(e, c, x, s, v) for v in preset.variants for e in preset.envs for x in preset.contexts
+             for s in preset.seeds for c in preset.costs]
+    if preset.naive:
+        for compliant in dict.fromkeys(v.compliant for v in preset.variants):
+            cells += [Cell(e, m, x, preset.seeds[0], Variant("none", "none", compliant)) for e in preset.envs
+                      for x in preset.contexts for m in NAIVE_MOVERS]
+    return cells
 
 
 def cell_config(cell: Cell, preset: Preset) -> dict:
-    """Everything that determines a cell's result."""
-    return {"cell": cell.__dict__, "epochs": preset.epochs_for(cell.cost), "durations": list(preset.durations),
-            "bins_cm": list(preset.bins_cm), "goals_per_bin": preset.goals_per_bin, "task_seed": preset.task_seed,
-            "eval_train": preset.eval_train, "tirl_version": __version__}
+    """Everything that determines a cell's result, including the resolved training settings."""
+    from tirl_irl.rules import defaults_for
+    settings = None if cell.naive else defaults_for(cell.cost, cell.variant.inner, cell.variant.settings)
+    return {"cell": cell.to_dict(), "epochs": None if cell.naive else preset.epochs_for(cell.cost),
+            "settings": settings, "durations": list(preset.durations), "bins_cm": list(preset.bins_cm),
+            "goals_per_bin": preset.goals_per_bin, "task_seed": preset.task_seed, "eval_train": preset.eval_train,
+            "tirl_version": __version__}
 
 
 def config_hash(cfg: dict) -> str:
@@ -69,52 +95,68 @@ def write_json(path: Path, obj) -> None:
     atomic_write_bytes(path, json.dumps(obj, indent=1).encode())
 
 
-def training_demos(results: Path, env: str, context: str, seed: int) -> list:
-    """Demos for (env, context, seed), cached in the results directory."""
-    path = results / "demos" / f"{env}__{context}__s{seed}.npz"
+def training_demos(results: Path, env: str, context: str, seed: int, compliant: bool = True) -> list:
+    """Demos for (env, context, seed, compliance), cached in the results directory."""
+    path = results / "demos" / f"{env}__{context}__s{seed}{'' if compliant else '__stiff'}.npz"
     if path.exists():
         try:
             return demos_mod.load(path)
         except ValueError:
             pass  # a damaged cache is rebuilt
-    ds = demos_mod.collect(env, context, seed)
+    ds = demos_mod.collect(env, context, seed, env_kwargs={"compliant": compliant})
     demos_mod.save(ds, path)
     return ds
 
 
+def train_tasks(context: str, seed: int) -> list[protocol.Task]:
+    """The training demos' own tasks (Table II), from the context's specs: no physics needed."""
+    return [protocol.Task(s["duration"], tuple(float(v) for v in s["goal_offset"]),
+                          round(100 * float(np.linalg.norm(s["goal_offset"])), 2))
+            for s in demos_mod.context_specs(context, seed)]
+
+
 def _rows(cell: Cell, split: str, results) -> list[dict]:
     from tirl_irl.evaluate import episode_row
-    return [{"env": cell.env, "cost": cell.cost, "context": cell.context, "seed": cell.seed, "split": split,
-             **episode_row(r)} for r in results]
+    return [{"env": cell.env, "cost": cell.cost, "method": cell.method, "variant": cell.variant.label,
+             "context": cell.context, "seed": cell.seed, "split": split, **episode_row(r)} for r in results]
 
 
 def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
     """Train and evaluate one cell; write its file; return its record. Single-threaded and deterministic."""
-    from tirl_irl.evaluate import evaluate, summarise
+    from tirl_irl.evaluate import evaluate, execute_plans, summarise
     from tirl_irl.fit import fit
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         t0 = time.perf_counter()
-        train = training_demos(results, cell.env, cell.context, cell.seed)
-        t_demos = time.perf_counter() - t0
-        cost, hist = fit(cell.cost, train, epochs=preset.epochs_for(cell.cost), seed=cell.seed)
-        t_train = time.perf_counter() - t0 - t_demos
-        cost.training_info.update({"context": cell.context})
-        cost.save(results / "cells" / cell.key / "cost")
+        env_kwargs = {"compliant": cell.variant.compliant}
         tasks = protocol.test_tasks(cell.env, preset.task_seed, durations=preset.durations,
                                     bins_cm=preset.bins_cm, goals_per_bin=preset.goals_per_bin)
-        rows = _rows(cell, "test", evaluate(cost, cell.env, tasks))
-        if preset.eval_train:
-            train_tasks = [protocol.Task(d.duration, tuple(d.env_kwargs["goal_offset"]),
-                                         round(100 * float(np.linalg.norm(d.env_kwargs["goal_offset"])), 2))
-                           for d in train]
-            rows += _rows(cell, "train", evaluate(cost, cell.env, train_tasks))
+        splits = [("test", tasks)] + ([("train", train_tasks(cell.context, cell.seed))] if preset.eval_train else [])
+        if cell.naive:
+            from tirl_envs.naive import naive_plan
+            t_demos = t_train = 0.0
+            cost, hist, rows = None, None, []
+            for split, ts in splits:
+                plans = [naive_plan(cell.env, cell.cost, t.duration, t.goal_offset) for t in ts]
+                rows += _rows(cell, split, execute_plans(cell.env, ts, plans, env_kwargs=env_kwargs))
+        else:
+            train = training_demos(results, cell.env, cell.context, cell.seed, cell.variant.compliant)
+            t_demos = time.perf_counter() - t0
+            cost, hist = fit(cell.cost, train, inner=cell.variant.inner, settings=cell.variant.settings,
+                             epochs=preset.epochs_for(cell.cost), seed=cell.seed)
+            t_train = time.perf_counter() - t0 - t_demos
+            cost.training_info.update({"context": cell.context})
+            cost.save(results / "cells" / cell.key / "cost")
+            rows = [row for split, ts in splits for row in _rows(cell, split,
+                                                                  evaluate(cost, cell.env, ts, env_kwargs=env_kwargs))]
         t_eval = time.perf_counter() - t0 - t_demos - t_train
         cfg = cell_config(cell, preset)
-        record = {"key": cell.key, **cell.__dict__, "config_hash": config_hash(cfg), "config": cfg,
-                  "training": cost.training_info, "base_horizon": cost.base_horizon,
-                  "train_loss": hist.train_loss,
+        record = {"key": cell.key, **cell.to_dict(), "method": cell.method, "variant_label": cell.variant.label,
+                  "config_hash": config_hash(cfg), "config": cfg,
+                  "training": None if cost is None else cost.training_info,
+                  "base_horizon": None if cost is None else cost.base_horizon,
+                  "train_loss": [] if hist is None else hist.train_loss,
                   "test": summarise([r for r in rows if r["split"] == "test"]),
                   "train": summarise([r for r in rows if r["split"] == "train"]),
                   "wall_time_s": {"demos": t_demos, "train": t_train, "eval": t_eval,
@@ -204,8 +246,9 @@ def main(args) -> int:
     """``tirl bench``: the preset, overridden by flags, run into ``--out``."""
     from benchmarks import presets
     p = presets.get(args.preset)
+    variants = None if args.inner is None else tuple(presets.variant_for(r) for r in args.inner)
     p = presets.override(p, envs=args.envs, costs=args.costs, contexts=args.contexts, seeds=args.seeds,
-                         epochs_structured=args.epochs_structured, epochs_mlp=args.epochs_mlp,
+                         variants=variants, epochs_structured=args.epochs_structured, epochs_mlp=args.epochs_mlp,
                          durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     out = Path(args.out or f"results/{p.name}")

@@ -4,8 +4,10 @@ For each env, cost and inner rule, every candidate setting is trained for ``--ep
 context-c demos of seed 0 and its IRL training loss is recorded at every epoch. Nothing here looks at
 test tasks or physics. The choice rule, applied per (env, cost, rule) and then agreed across envs:
 
-* the candidate with the lowest final training loss;
-* its epochs: the full budget if the loss still fell by more than 10% over its last two thirds, else a third.
+* per (cost, rule), the candidate with the lowest final training loss relative to the best candidate of each
+  env, averaged over the envs (one setting serves both envs);
+* its epochs: the full budget if, on any env, the loss still fell by more than 10% over its last two thirds,
+  else a third of it.
 
     python -m benchmarks.train_curves --out results/train_curves      # ~20 min on 2 cores
 
@@ -63,18 +65,25 @@ def _run(job) -> dict:
 
 
 def choose(curves: list[dict]) -> dict:
-    """Per (env, cost, rule): the lowest final loss, and its epochs (see the module docstring)."""
-    best = {}
+    """Per (cost, rule): the chosen settings and epochs (see the module docstring)."""
+    best_in_env = {}
     for c in curves:
-        key = (c["env"], c["cost"], c["rule"])
-        if key not in best or c["loss"][-1] < best[key]["loss"][-1]:
-            best[key] = c
+        k = (c["env"], c["cost"], c["rule"])
+        best_in_env[k] = min(best_in_env.get(k, float("inf")), c["loss"][-1])
+    groups: dict = {}
+    for c in curves:
+        groups.setdefault((c["cost"], c["rule"]), {}).setdefault(c["label"], []).append(c)
     out = {}
-    for key, c in best.items():
-        n = len(c["loss"])
-        still_falling = c["loss"][-1] < 0.9 * c["loss"][n // 3 - 1]
-        out["|".join(key)] = {"settings": c["settings"], "epochs": n if still_falling else n // 3,
-                              "final_loss": c["loss"][-1], "loss_at_third": c["loss"][n // 3 - 1]}
+    for (cost, rule), by_label in groups.items():
+        score = {lab: sum(c["loss"][-1] / best_in_env[c["env"], cost, rule] for c in cs) / len(cs)
+                 for lab, cs in by_label.items()}
+        label = min(score, key=score.get)
+        chosen = by_label[label]
+        n = len(chosen[0]["loss"])
+        still_falling = any(c["loss"][-1] < 0.9 * c["loss"][n // 3 - 1] for c in chosen)
+        out[f"{cost}|{rule}"] = {"settings": chosen[0]["settings"], "epochs": n if still_falling else n // 3,
+                                 "relative_score": score[label],
+                                 "final_loss": {c["env"]: c["loss"][-1] for c in chosen}}
     return out
 
 
@@ -104,17 +113,17 @@ def plot(curves: list[dict], path: Path) -> None:
 def to_markdown(curves: list[dict], chosen: dict) -> str:
     L = ["# Training-loss curves behind the tuned settings", "",
          "Context c, seed 0, training demos only. Final training IRL loss (cm²) of each candidate; "
-         "the chosen one per (env, cost, rule) in bold.", "",
+         "the chosen one per (cost, rule) in bold.", "",
          "| env | cost | rule | candidate | loss at 1/3 | final loss | wall s |", "|---|---|---|---|---|---|---|"]
     for c in curves:
-        key = "|".join((c["env"], c["cost"], c["rule"]))
-        mark = "**" if chosen[key]["settings"] == c["settings"] else ""
+        mark = "**" if chosen[f"{c['cost']}|{c['rule']}"]["settings"] == c["settings"] else ""
         n = len(c["loss"])
         L.append(f"| {c['env']} | {c['cost']} | {c['rule']} | {mark}{c['label']}{mark} | {c['loss'][n // 3 - 1]:.3f} | "
                  f"{c['loss'][-1]:.3f} | {c['wall_s']:.0f} |")
     L += ["", "Chosen epochs: the full budget if the loss still fell by more than 10% over its last two thirds.", ""]
     for key, v in chosen.items():
-        L.append(f"- {key.replace('|', ' / ')}: {v['settings']}, {v['epochs']} epochs (final loss {v['final_loss']:.3f})")
+        losses = ", ".join(f"{e.split('-')[1]} {v_:.3f}" for e, v_ in v["final_loss"].items())
+        L.append(f"- {key.replace('|', ' / ')}: {v['settings']}, {v['epochs']} epochs (final loss {losses})")
     return "\n".join(L) + "\n"
 
 
@@ -125,9 +134,12 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="processes (default %(default)s)")
     ap.add_argument("--envs", default=",".join(ENVS), help="comma-separated env ids (default: both)")
     ap.add_argument("--costs", default=",".join(COSTS), help="comma-separated costs (default: all five)")
+    ap.add_argument("--replot", action="store_true", help="only remake the table and plot from --out/curves.json")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.replot:
+        return _write(out, json.loads((out / "curves.json").read_text())["curves"])
     jobs = []
     from tirl_irl.costs import is_structured
     for env in args.envs.split(","):
@@ -144,6 +156,10 @@ def main(argv=None) -> int:
             curves.append(res)
             print(f"{res['env']} {res['cost']} {res['rule']} {res['label']}: loss {res['loss'][0]:.2f} -> "
                   f"{res['loss'][-1]:.3f} ({res['wall_s']:.0f} s)", flush=True)
+    return _write(out, curves)
+
+
+def _write(out: Path, curves: list[dict]) -> int:
     chosen = choose(curves)
     atomic_write_bytes(out / "curves.json", json.dumps({"curves": curves, "chosen": chosen}).encode())
     atomic_write_bytes(out / "train_curves.md", to_markdown(curves, chosen).encode())

@@ -25,21 +25,30 @@ def test_micro_pipeline_writes_every_file(micro_run):
     out, records = micro_run
     for name in OUTPUTS:
         assert (out / name).stat().st_size > 0, name
-    assert len(records) == 2
+    # 2 costs x 2 variants (gn/tuned, paper/paper), plus the 2 naive movers
+    assert len(records) == 6
     rows = [json.loads(l_) for l_ in (out / "episodes.jsonl").read_text().splitlines()]
     n_test = len(MICRO.durations) * len(MICRO.bins_cm) * MICRO.goals_per_bin
-    assert sum(r["split"] == "test" for r in rows) == 2 * n_test
-    assert {"env", "cost", "context", "seed", "duration", "bin_cm", "goal_offset", "final_distance", "success",
-            "speed_error"} <= set(rows[0])
+    assert sum(r["split"] == "test" for r in rows) == 6 * n_test
+    assert {"env", "cost", "method", "variant", "context", "seed", "duration", "bin_cm", "goal_offset",
+            "final_distance", "planned_distance", "success", "speed_error"} <= set(rows[0])
     lb = json.loads((out / "leaderboard.json").read_text())
     place = lb["envs"]["TIRL-Place-v0"]
-    # the leaderboard's headline number is the mean of the episodes it summarises
-    for cost in ("rbf", "lambda-rbf"):
-        mine = [r["final_distance"] for r in rows if r["cost"] == cost and r["split"] == "test"]
-        assert place["test"][cost][0] == pytest.approx(100 * np.mean(mine))
-    assert "lambda-rbf > rbf" in place["probability_of_improvement"]
+    assert lb["methods"] == ["rbf [gn/tuned]", "lambda-rbf [gn/tuned]", "rbf [paper/paper]", "lambda-rbf [paper/paper]",
+                             "cartesian-line [naive]", "joint-line [naive]"]
+    # the leaderboard's numbers are the means of the episodes they summarise
+    for method in lb["methods"]:
+        mine = [r for r in rows if r["method"] == method and r["split"] == "test"]
+        assert place["test"][method][0] == pytest.approx(100 * np.mean([r["final_distance"] for r in mine]))
+        assert place["test_planned_cm"][method][0] == pytest.approx(100 * np.mean([r["planned_distance"] for r in mine]))
+    # the naive movers reach the goal in the model and miss it in physics
+    for mover in ("cartesian-line [naive]", "joint-line [naive]"):
+        assert place["test_planned_cm"][mover][0] < 0.5 and place["test"][mover][0] > 5.0
+    # the cost cells record the rule they were trained with
+    assert {r["training"]["inner_rule"] for r in records if r["training"]} == {"gn", "paper"}
+    assert "lambda-rbf [gn/tuned] > rbf [gn/tuned]" in place["probability_of_improvement"]
     md = (out / "leaderboard.md").read_text()
-    assert "Table I" in md and "paper" in md and "IQM" in md
+    assert "Table I" in md and "paper" in md and "IQM" in md and "joint-line [naive]" in md
 
 
 def test_resume_skips_finished_cells_and_equals_uninterrupted_run(micro_run, tmp_path, monkeypatch):
@@ -53,7 +62,7 @@ def test_resume_skips_finished_cells_and_equals_uninterrupted_run(micro_run, tmp
     real = bench.run_cell
     monkeypatch.setattr(bench, "run_cell", lambda cell, *a, **k: computed.append(cell.key) or real(cell, *a, **k))
     bench.run(MICRO, part, workers=1, progress=False)
-    assert len(computed) == 1 and computed[0] not in first[0].name
+    assert len(computed) == 5 and all(c not in first[0].name for c in computed)
     assert first[0].read_bytes() == before
     assert (part / "episodes.jsonl").read_text() == (full_dir / "episodes.jsonl").read_text()
 

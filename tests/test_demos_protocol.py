@@ -9,6 +9,7 @@ from tirl_envs import demos, protocol, robot
 from tirl_envs.expert import expert_plan, min_jerk, along_path, power_warp
 from tirl_envs import kinematics
 from tirl_envs.rollout import PlanFollower, run_episode
+from tirl_envs.naive import NAIVE_MOVERS, naive_plan
 from tirl_envs.tasks import task_for
 
 ENV_IDS = ["TIRL-Place-v0", "TIRL-PegHole-v0"]
@@ -132,22 +133,50 @@ def test_execute_expert_plan_and_bad_plans():
     assert not still.success and still.speed_error > res.speed_error
 
 
-def _naive_plan(env_id, task):
-    T = round(task.duration * 5)
-    wp = task_for(env_id).expert_waypoints(np.asarray(task.goal_offset))[[0, -1]]  # straight at the target
-    tips = along_path(wp, min_jerk(np.linspace(0, 1, T + 1)))
-    q = kinematics.solve_ik(tips - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1], robot.EE_DOWN, robot.START_Q)
-    q[0] = robot.START_Q
-    return q
-
-
 @pytest.mark.parametrize("env_id", ENV_IDS)
-def test_naive_straight_move_fails_on_most_tasks(env_id):
-    tasks = protocol.test_tasks(env_id, seed=0, goals_per_bin=2)  # 30 tasks over every duration and bin
+@pytest.mark.parametrize("mover", NAIVE_MOVERS)
+def test_each_naive_mover_reaches_the_goal_in_the_model_and_fails_in_physics(env_id, mover):
+    tasks = protocol.test_tasks(env_id, seed=0, goals_per_bin=1)  # 15 tasks over every duration and bin
     env = gym.make(env_id)
-    results = [protocol.execute(env_id, t, _naive_plan(env_id, t), env=env) for t in tasks]
+    results = [protocol.execute(env_id, t, naive_plan(env_id, mover, t.duration, t.goal_offset), env=env)
+               for t in tasks]
     env.close()
+    assert all(r.planned_distance < 0.005 for r in results)  # no strategy, but the right goal
     assert sum(r.success for r in results) <= 0.2 * len(results)
+
+
+def test_naive_mover_names_are_checked():
+    with pytest.raises(ValueError, match="unknown naive mover 'teleport'; known: cartesian-line, joint-line"):
+        naive_plan("TIRL-Place-v0", "teleport", 2.0)
+
+
+def _off_axis_successes(compliant: bool, miss_m: float, n: int = 6) -> int:
+    """Expert plans aimed ``miss_m`` off the hole's axis, executed in the compliant or the stiff PegHole."""
+    env = gym.make("TIRL-PegHole-v0", compliant=compliant)
+    wins = 0
+    for i in range(n):
+        angle = 2 * np.pi * i / n
+        miss = miss_m * np.array([np.cos(angle), np.sin(angle)])
+        task = protocol.Task((2.0, 4.0)[i % 2], (0.0, 0.0), 0.0)
+        wins += protocol.execute("TIRL-PegHole-v0", task, expert_plan("TIRL-PegHole-v0", task.duration, miss)[0],
+                                 env=env).success
+    env.close()
+    return wins
+
+
+def test_compliant_peg_hole_forgives_a_plan_that_misses_the_axis_and_the_stiff_one_does_not():
+    assert _off_axis_successes(True, 0.016) == 6
+    assert _off_axis_successes(False, 0.016) <= 3
+
+
+@pytest.mark.parametrize("compliant", [True, False])
+def test_expert_succeeds_on_sampled_tasks_in_both_compliance_settings(compliant):
+    env = gym.make("TIRL-PegHole-v0", compliant=compliant)
+    for t in protocol.test_tasks("TIRL-PegHole-v0", seed=3, goals_per_bin=1):
+        assert demos.expert_demo("TIRL-PegHole-v0", t.duration, t.goal_offset, env=env).success, t
+    env.close()
+    with pytest.raises(ValueError, match="compliant must be True"):
+        gym.make("TIRL-PegHole-v0", compliant="yes")
 
 
 @pytest.mark.slow

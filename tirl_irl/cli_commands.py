@@ -122,7 +122,10 @@ def add_commands(sub, floats) -> None:
         return tuple(int(v) for v in strs(text))
 
     b = sub.add_parser("bench", help="run the paper's experiment grid and write the leaderboard and plots")
-    b.add_argument("--preset", default="quick", help="quick (default), paper or micro")
+    b.add_argument("--preset", default="quick", help="quick (default), paper, ablation or micro")
+    b.add_argument("--inner", type=strs, default=None,
+                   help="comma-separated inner rules, each a variant with its default settings: gn (ours, tuned "
+                        "settings) and/or paper (the paper's setting); default: the preset's variants (gn,paper)")
     b.add_argument("--envs", type=strs, default=None)
     b.add_argument("--costs", type=strs, default=None)
     b.add_argument("--contexts", type=strs, default=None)

@@ -57,9 +57,17 @@ def evaluate(cost: Cost, env_id: str, tasks: Sequence[protocol.Task], *, steps: 
         goals = np.stack([task.desired_keypoints(tasks[i].goal_offset) for i in idx])
         p = plan(cost, goal=goals, duration=duration, steps=steps, lr=lr, inner=inner, force_inner=force_inner)
         plans.update({i: p.joint_positions[j] for j, i in enumerate(idx)})
+    return execute_plans(env_id, tasks, [plans[i] for i in range(len(tasks))], env_kwargs=env_kwargs)
+
+
+def execute_plans(env_id: str, tasks: Sequence[protocol.Task], plans: Sequence[np.ndarray], *,
+                  env_kwargs: dict | None = None) -> list[protocol.EpisodeResult]:
+    """Execute one joint plan per task in physics, in one env instance."""
+    if len(plans) != len(tasks):
+        raise ValueError(f"got {len(plans)} plans for {len(tasks)} tasks; give one plan per task")
     env = gym.make(env_id, **(env_kwargs or {}))
     try:
-        return [protocol.execute(env_id, t, plans[i], env=env) for i, t in enumerate(tasks)]
+        return [protocol.execute(env_id, t, p, env=env) for t, p in zip(tasks, plans)]
     finally:
         env.close()
 

@@ -1,0 +1,136 @@
+"""Inner update rules: the Gauss-Newton step, its hypergradient, its reference pose, and rule bookkeeping."""
+import numpy as np
+import pytest
+import torch
+
+from tests.test_irl import ENV, kinematic_batch, make_cost
+from tirl_envs import protocol, robot
+from tirl_envs.tasks import task_for
+from tirl_irl import inner, load_cost, rules
+from tirl_irl.dynamics import KinematicModel
+from tirl_irl.evaluate import evaluate
+from tirl_irl.fit import fit
+from tirl_irl.plan import optimise, plan
+from tirl_irl.train import outer_loss
+
+
+def _gn(batch, steps=1, lr=8.0, line_search=False):
+    return inner.GaussNewton(rules.damped_pinv(rules.reference_pose(batch), 1e-3), steps=steps, lr=lr,
+                             line_search=line_search)
+
+
+@pytest.mark.parametrize("name, steps", [("lambda-rbf", 1), ("lambda-rbf", 2), ("lambda-mlp", 2)])
+def test_gauss_newton_hypergradient_matches_finite_differences(name, steps):
+    batch = kinematic_batch()
+    model = KinematicModel(dtype=torch.float64)
+    cost = make_cost(name, batch, n_kernels=4) if "rbf" in name else make_cost(name, batch)
+    if "rbf" in name:
+        with torch.no_grad():
+            cost.weights.copy_(torch.rand_like(cost.weights) * 0.02)
+    solver = _gn(batch, steps=steps, lr=2.0 if "rbf" in name else 0.5)
+    params = [p_ for p_ in cost.parameters()]
+    grads = [torch.zeros_like(p_) if g is None else g for p_, g in
+             zip(params, torch.autograd.grad(outer_loss(cost, model, solver, batch), params, allow_unused=True))]
+    assert max(float(g.abs().max()) for g in grads) > 0
+    eps, rng = 1e-6, np.random.default_rng(1)
+    for p_, g in zip(params, grads):
+        for _ in range(3):
+            idx = tuple(int(rng.integers(s)) for s in p_.shape)
+            orig = p_[idx].item()
+            vals = []
+            for v in (orig + eps, orig - eps):
+                with torch.no_grad():
+                    p_[idx] = v
+                vals.append(outer_loss(cost, model, solver, batch).item())
+            with torch.no_grad():
+                p_[idx] = orig
+            assert g[idx].item() == pytest.approx((vals[0] - vals[1]) / (2 * eps), rel=1e-5, abs=1e-7)
+
+
+def test_gauss_newton_step_moves_the_keypoints_towards_the_goal_where_the_gradient_step_does_not():
+    batch = kinematic_batch()
+    model = KinematicModel(dtype=torch.float64)
+    cost = make_cost("lambda-rbf", batch)
+    with torch.no_grad():
+        cost.weights.fill_(0.01)
+    q0 = model.start(1)
+    z0 = model.keypoints(q0)[0]
+    goal = z0 + torch.tensor([1.0, 0.0, 0.0] * 2, dtype=torch.float64)  # the held object 1 cm forward
+    T = 20
+    cosines = {}
+    for rule, solver in (("gn", _gn(batch)), ("paper", inner.GradientDescent(steps=1, lr=1e-3))):
+        z, _, _ = optimise(cost, model, solver, q0, goal[None], torch.tensor([T]), torch.ones(1, T,
+                           dtype=torch.float64), create_graph=False)
+        move = z[0, -1] - z0
+        cosines[rule] = float(move @ (goal - z0) / (move.norm() * (goal - z0).norm()))
+    assert cosines["gn"] > 0.99
+    assert cosines["paper"] < 0.9  # the gradient step also lifts/drops the object (J^T is ill-conditioned)
+
+
+def test_line_search_never_raises_the_inner_objective():
+    batch = kinematic_batch()
+    model = KinematicModel(dtype=torch.float64)
+    cost = make_cost("lambda-mlp", batch)
+    big = _gn(batch, steps=3, lr=50.0, line_search=True)
+    T = batch.n_steps
+    phase = cost.phase(batch.horizons, T).double()
+    value = lambda u: cost.total(phase, model.rollout(batch.q0, u)[0][:, 1:], batch.goals, batch.mask)
+    u0 = torch.zeros(len(batch), T, 7, dtype=torch.float64)
+    prev = value(u0)
+    for k in range(1, 4):
+        z, _, u = optimise(cost, model, inner.GaussNewton(big.pinv, steps=k, lr=50.0, line_search=True),
+                           batch.q0, batch.goals, batch.horizons, batch.mask, create_graph=False)
+        now = value(u).detach()
+        assert torch.all(now <= prev + 1e-12)
+        prev = now
+
+
+def test_reference_pose_comes_from_the_training_demos_only(tmp_path):
+    batch = kinematic_batch(durations=(1.0, 1.6), offsets=((0, 0), (0.01, 0)), dtype=torch.float32)
+    mids = [batch.joints[i, int(h) // 2].numpy() for i, h in enumerate(batch.horizons)]
+    np.testing.assert_allclose(rules.reference_pose(batch).numpy(), np.mean(mids, axis=0), atol=1e-6)
+    cost, _ = fit("lambda-rbf", batch, epochs=5)
+    assert cost.training_info["inner_rule"] == "gn"
+    np.testing.assert_allclose(cost.training_info["reference_q"], np.mean(mids, axis=0), atol=1e-6)
+    cost.save(tmp_path / "a")
+    before = {p.name: p.read_bytes() for p in (tmp_path / "a").iterdir()}
+    # planning and evaluating on two different task sets changes nothing in the trained cost
+    for tasks in (protocol.test_tasks(ENV, 0, durations=(2.0,), bins_cm=(1.0,), goals_per_bin=1),
+                  protocol.test_tasks(ENV, 5, durations=(6.0,), bins_cm=(5.0,), goals_per_bin=1)):
+        evaluate(cost, ENV, tasks)
+        cost.save(tmp_path / "a")
+        assert {p.name: p.read_bytes() for p in (tmp_path / "a").iterdir()} == before
+    # and the checkpoint plans exactly as the trained cost does
+    goal = task_for(ENV).desired_keypoints((0.01, 0.0))[None]
+    np.testing.assert_array_equal(plan(cost, goal=goal, duration=3.0).joint_positions,
+                                  plan(load_cost(tmp_path / "a"), goal=goal, duration=3.0).joint_positions)
+
+
+def test_rule_names_and_mismatched_rules_are_refused():
+    batch = kinematic_batch(dtype=torch.float32)
+    with pytest.raises(ValueError, match="unknown inner rule 'newton'; known: gn, paper"):
+        fit("lambda-rbf", batch, inner="newton", epochs=1)
+    with pytest.raises(ValueError, match="do not apply to the 'gn' rule"):
+        fit("lambda-rbf", batch, inner="gn", inner_optimizer="adam", epochs=1)
+    gn, _ = fit("lambda-rbf", batch, epochs=2)
+    paper, _ = fit("lambda-rbf", batch, inner="paper", epochs=2)
+    assert paper.training_info["inner_rule"] == "paper" and paper.training_info["settings"] == "paper"
+    assert paper.training_info["inner_lr"] == 1e-3 and "reference_q" not in paper.training_info
+    goal = task_for(ENV).desired_keypoints((0, 0))[None]
+    with pytest.raises(ValueError, match="trained with the 'gn' inner rule; planning it with 'paper' is refused"):
+        plan(gn, goal=goal, inner="paper")
+    forced = plan(gn, goal=goal, inner="paper", force_inner=True)
+    assert not np.allclose(forced.joint_positions, plan(gn, goal=goal).joint_positions)
+    with pytest.raises(ValueError, match="reference_q"):  # a paper-trained cost has no reference pose
+        plan(paper, goal=goal, inner="gn", force_inner=True)
+    with pytest.raises(ValueError, match="unknown settings profile"):
+        rules.defaults_for("rbf", "gn", "fast")
+
+
+def test_settings_differ_by_rule_and_profile_and_are_recorded():
+    batch = kinematic_batch(dtype=torch.float32)
+    assert rules.defaults_for("lambda-rbf", "gn") != rules.defaults_for("lambda-rbf", "paper")
+    cost, _ = fit("lambda-mlp", batch, epochs=2, settings="paper")
+    info = cost.training_info
+    assert info["settings"] == "paper" and info["outer_lr"] == 1e-3 and info["inner_rule"] == "gn"
+    assert len(info["reference_q"]) == robot.N_JOINTS
