@@ -200,3 +200,95 @@ def test_serial_fk_matches_pytorch_kinematics_and_is_twice_differentiable():
     torch.testing.assert_close(r1, r2, atol=1e-10, rtol=0)
     q0 = torch.as_tensor(robot.START_Q)[None].requires_grad_(True)
     assert torch.autograd.gradgradcheck(kinematics.keypoints, (q0,))
+
+
+# --- hardening: resources, copies, bad input ------------------------------------------------------
+def test_unclosed_envs_free_their_physics_clients_when_collected():
+    import gc
+    clients = []
+    for _ in range(20):
+        env = gym.make("TIRL-Place-v0")
+        clients.append(env.unwrapped._backend._client)
+        del env
+    gc.collect()
+    assert not any(p.isConnected(physicsClientId=c) for c in clients)
+
+
+@pytest.mark.parametrize("how", ["copy", "deepcopy", "pickle"])
+def test_copies_are_independent_envs(how):
+    import copy
+    import pickle
+    env = gym.make("TIRL-Place-v0", duration=2.0, goal_offset=(0.01, 0.0))
+    env.reset(seed=0)
+    before = env.unwrapped._backend.joint_state()[0]
+    other = {"copy": copy.copy, "deepcopy": copy.deepcopy,
+             "pickle": lambda e: pickle.loads(pickle.dumps(e))}[how](env.unwrapped)
+    assert other._backend._client != env.unwrapped._backend._client
+    assert other.duration == 2.0 and tuple(other.goal_offset) == (0.01, 0.0)
+    other.reset(seed=0)
+    other.step(np.full(7, 0.2))
+    other.close()
+    np.testing.assert_array_equal(env.unwrapped._backend.joint_state()[0], before)  # untouched by the copy
+    env.step(np.zeros(7))  # and still connected
+    env.close()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"duration": 1.0, "control_hz": 0.5}, "gives 0 control steps"),
+    ({"duration": 1.0, "control_hz": 1e-9}, "gives 0 control steps"),
+    ({"control_hz": 7.0}, "whole number of 240 Hz physics substeps"),
+    ({"duration": "3"}, "duration must be a real number"),
+    ({"duration": True}, "duration must be a real number"),
+    ({"goal_offset": ("0.01", "0")}, "goal_offset must be two real numbers"),
+    ({"compliant": 1}, "compliant must be True"),
+])
+def test_bad_constructor_arguments_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make("TIRL-Place-v0", **kwargs)
+
+
+def test_a_refused_reset_leaves_the_env_as_it_was():
+    env = gym.make("TIRL-Place-v0", duration=4.0, control_hz=0.5, goal_offset=(0.0, 0.0))
+    env.reset()
+    with pytest.raises(ValueError, match="gives 0 control steps"):
+        env.reset(options={"duration": 1.0})
+    with pytest.raises(ValueError, match="norm <= 0.08"):
+        env.reset(options={"duration": 2.0, "goal_offset": (1, 1)})
+    assert env.unwrapped.episode_duration == 4.0 and env.unwrapped.horizon == 2
+    env.close()
+
+
+@pytest.mark.parametrize("action", ["left", {"a": 1}, np.ones(7, dtype=bool), np.ones(7) * 1j, None])
+def test_non_numeric_actions_are_refused_and_do_not_count(action):
+    env = gym.make("TIRL-Place-v0", duration=1.0)
+    env.reset()
+    with pytest.raises(ValueError, match="action must be 7 real numbers"):
+        env.step(action)
+    assert env.unwrapped.elapsed_steps == 0
+    env.close()
+
+
+def test_a_closed_env_says_so():
+    env = gym.make("TIRL-Place-v0")
+    env.reset()
+    env.close()
+    for call in (env.reset, lambda: env.step(np.zeros(7)), env.unwrapped.render):
+        with pytest.raises(gym.error.ClosedEnvironmentError, match="closed PlaceEnv"):
+            call()
+    env.close()  # closing twice is harmless
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_sb3_env_checker_and_exact_compute_reward(env_id):
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+    env = gym.make(env_id)
+    with pytest.warns(UserWarning):  # SB3 recommends a [-1, 1] action box; ours is in rad per step
+        sb3_check_env(env.unwrapped)
+    obs, info = env.reset()
+    ach, des, rew = [], [], []
+    for _ in range(4):
+        obs, r, *_, info = env.step(np.full(7, 0.05))
+        assert env.unwrapped.compute_reward(obs["achieved_goal"], obs["desired_goal"], info) == r
+        ach.append(obs["achieved_goal"]), des.append(obs["desired_goal"]), rew.append(r)
+    np.testing.assert_array_equal(env.unwrapped.compute_reward(np.array(ach), np.array(des), {}), rew)
+    env.close()

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import weakref
+
 import numpy as np
 import pybullet as p
 import pybullet_data
@@ -22,6 +24,9 @@ class PyBulletBackend:
         self.compliance = compliance
         self._client = p.connect(p.DIRECT)
         self._c = {"physicsClientId": self._client}
+        # frees the physics client when the backend is garbage-collected or the interpreter exits, even if
+        # nobody calls close()
+        self._finalizer = weakref.finalize(self, _disconnect, self._client)
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), **self._c)
         p.setGravity(0, 0, -9.81, **self._c)
         p.setTimeStep(1.0 / robot.PHYSICS_HZ, **self._c)
@@ -111,7 +116,14 @@ class PyBulletBackend:
         img = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER, **self._c)
         return np.asarray(img[2], dtype=np.uint8).reshape(height, width, 4)[..., :3].copy()
 
+    @property
+    def closed(self) -> bool:
+        return not self._finalizer.alive
+
     def close(self) -> None:
-        if self._client >= 0:
-            p.disconnect(**self._c)
-            self._client = -1
+        self._finalizer()
+
+
+def _disconnect(client: int) -> None:
+    if p.isConnected(physicsClientId=client):
+        p.disconnect(physicsClientId=client)

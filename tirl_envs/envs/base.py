@@ -5,6 +5,7 @@ Each concrete env (``place.py``, ``peg_hole.py``) only picks its task and docume
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 import gymnasium as gym
@@ -21,11 +22,16 @@ MAX_GOAL_OFFSET = 0.08  # m
 MAX_JOINT_SPEED = 2.0  # rad/s
 
 
+def _is_real(x: Any) -> bool:
+    """A real number: Python or NumPy int/float, not a bool, a string or a complex number."""
+    return isinstance(x, (numbers.Real, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+
 def check_duration(duration: Any) -> float:
-    try:
-        d = float(duration)
-    except (TypeError, ValueError):
-        raise ValueError(f"duration must be a number of seconds in {list(DURATION_RANGE)}, got {duration!r}") from None
+    if not _is_real(duration):
+        raise ValueError(f"duration must be a real number of seconds in {list(DURATION_RANGE)} (not a string or "
+                         f"bool), got {duration!r}")
+    d = float(duration)
     if not math.isfinite(d) or not DURATION_RANGE[0] <= d <= DURATION_RANGE[1]:
         raise ValueError(f"duration must be a finite number of seconds in {list(DURATION_RANGE)}, got {duration!r}")
     return d
@@ -33,9 +39,12 @@ def check_duration(duration: Any) -> float:
 
 def check_goal_offset(goal_offset: Any) -> np.ndarray:
     try:
-        g = np.asarray(goal_offset, dtype=np.float64)
+        raw = np.asarray(goal_offset)
     except (TypeError, ValueError):
         raise ValueError(f"goal_offset must be (dx, dy) in metres, got {goal_offset!r}") from None
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"goal_offset must be two real numbers (dx, dy) in metres, got {goal_offset!r}")
+    g = raw.astype(np.float64)
     if g.shape != (2,):
         raise ValueError(f"goal_offset must have shape (2,) = (dx, dy) in metres, got shape {g.shape}")
     if not np.all(np.isfinite(g)) or np.linalg.norm(g) > MAX_GOAL_OFFSET + 1e-12:
@@ -44,10 +53,9 @@ def check_goal_offset(goal_offset: Any) -> np.ndarray:
 
 
 def check_control_hz(control_hz: Any) -> tuple[float, int]:
-    try:
-        hz = float(control_hz)
-    except (TypeError, ValueError):
-        raise ValueError(f"control_hz must be a number that divides {robot.PHYSICS_HZ:g} Hz, got {control_hz!r}") from None
+    if not _is_real(control_hz):
+        raise ValueError(f"control_hz must be a real number that divides {robot.PHYSICS_HZ:g} Hz, got {control_hz!r}")
+    hz = float(control_hz)
     ratio = robot.PHYSICS_HZ / hz if hz > 0 and math.isfinite(hz) else float("nan")
     if not math.isfinite(ratio) or ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
         raise ValueError(f"control_hz must give a whole number of {robot.PHYSICS_HZ:g} Hz physics substeps "
@@ -56,8 +64,33 @@ def check_control_hz(control_hz: Any) -> tuple[float, int]:
 
 
 def horizon_for(duration: float, control_hz: float) -> int:
-    """Number of control steps in an episode of ``duration`` seconds."""
-    return int(round(duration * control_hz))
+    """Number of control steps in an episode of ``duration`` seconds: ``round(duration * control_hz)`` >= 1."""
+    horizon = int(round(duration * control_hz))
+    if horizon < 1:
+        raise ValueError(f"duration {duration:g} s at control_hz {control_hz:g} gives {horizon} control steps; an "
+                         f"episode needs at least 1 (duration >= {0.5 / control_hz:g} s at this rate)")
+    return horizon
+
+
+def check_action(action: Any) -> np.ndarray:
+    """Joint deltas (7,) as float64; refuses strings, bools, complex numbers, wrong shapes and NaN/inf."""
+    try:
+        raw = np.asarray(action)
+    except (TypeError, ValueError):
+        raw = np.asarray(None)
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"action must be {robot.N_JOINTS} real numbers (joint-position deltas in rad); got "
+                         f"{type(action).__name__} of dtype {raw.dtype}")
+    a = raw.astype(np.float64)
+    if a.shape != (robot.N_JOINTS,):
+        raise ValueError(f"action must have shape ({robot.N_JOINTS},) joint-position deltas (rad), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action must be finite (no NaN or inf), got {a.tolist()}")
+    return a
+
+
+def _rebuild(cls, kwargs):
+    return cls(**kwargs)
 
 
 class TIRLEnv(gym.Env):
@@ -71,14 +104,18 @@ class TIRLEnv(gym.Env):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not isinstance(compliant, (bool, np.bool_)):
-            raise ValueError(f"compliant must be True (soft servo, the default) or False (the stiff first build), "
-                             f"got {compliant!r}")
+            raise ValueError(f"compliant must be True (the compliant 5 N grasp, the default) or False (the stiff "
+                             f"30 N grasp of the first build), got {compliant!r}")
         self.compliant = bool(compliant)
         self.task = task
         self.render_mode = render_mode
         self.duration = check_duration(duration)
         self.goal_offset = check_goal_offset(goal_offset)
         self.control_hz, self.substeps = check_control_hz(control_hz)
+        horizon_for(self.duration, self.control_hz)  # refuse a 0-step episode before any work
+        # copies and unpickled envs are rebuilt from these (see __reduce__)
+        self._init_kwargs = {"duration": self.duration, "goal_offset": tuple(self.goal_offset.tolist()),
+                             "control_hz": self.control_hz, "compliant": self.compliant, "render_mode": render_mode}
         self.metadata = {**self.metadata, "render_fps": self.control_hz}
         self.max_delta = MAX_JOINT_SPEED / self.control_hz
         self.action_space = spaces.Box(-self.max_delta, self.max_delta, shape=(robot.N_JOINTS,), dtype=np.float32)
@@ -127,12 +164,18 @@ class TIRLEnv(gym.Env):
     # -- gym API -----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        self._check_open("reset")
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"options must be a dict with keys 'duration' and/or 'goal_offset', got {options!r}")
         options = dict(options or {})
         unknown = set(options) - {"goal_offset", "duration"}
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: 'goal_offset', 'duration'")
-        self._episode_duration = check_duration(options.get("duration", self.duration))
-        self._episode_offset = check_goal_offset(options.get("goal_offset", self.goal_offset))
+        # validate everything first, then apply: a refused reset leaves the env as it was
+        duration = check_duration(options.get("duration", self.duration))
+        horizon_for(duration, self.control_hz)
+        offset = check_goal_offset(options.get("goal_offset", self.goal_offset))
+        self._episode_duration, self._episode_offset = duration, offset
         self._desired = self.task.desired_keypoints(self._episode_offset)
         self._t = 0
         self._q_cmd = robot.START_Q.copy()
@@ -140,11 +183,8 @@ class TIRLEnv(gym.Env):
         return self._observe()
 
     def step(self, action):
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (robot.N_JOINTS,):
-            raise ValueError(f"action must have shape ({robot.N_JOINTS},) joint-position deltas (rad), got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite (no NaN or inf), got {a.tolist()}")
+        self._check_open("step")
+        a = check_action(action)
         if self._t >= self.horizon:
             raise RuntimeError("step() called after the episode ended; call reset()")
         # Out-of-range deltas are clipped to the action box, like a joint speed limit.
@@ -154,7 +194,8 @@ class TIRLEnv(gym.Env):
         self._backend.step(self.substeps)
         self._t += 1
         obs, info = self._observe()
-        reward = -info["distance"]
+        # from the float32 observation, so that compute_reward on it gives exactly this reward (HER relies on it)
+        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
         return obs, reward, False, self._t >= self.horizon, info
 
     def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
@@ -162,6 +203,7 @@ class TIRLEnv(gym.Env):
         return -keypoint_distance(achieved_goal, desired_goal)
 
     def render(self):
+        self._check_open("render")
         if self.render_mode != "rgb_array":
             return None
         xy = self.task.target_xy(self._episode_offset)
@@ -171,7 +213,17 @@ class TIRLEnv(gym.Env):
     def close(self):
         self._backend.close()
 
+    def __reduce__(self):
+        """``copy``, ``deepcopy`` and ``pickle`` give a *new* env built from the same constructor arguments, with
+        its own physics client (call ``reset`` on it); they never share or copy a physics world."""
+        return _rebuild, (type(self), dict(self._init_kwargs))
+
     # -- internals ---------------------------------------------------------------------------------
+    def _check_open(self, what: str) -> None:
+        if self._backend.closed:
+            raise gym.error.ClosedEnvironmentError(f"{what}() called on a closed {type(self).__name__}; make a new "
+                                                   f"env with gym.make")
+
     def _observe(self):
         q, qd = self._backend.joint_state()
         kp = self._backend.held_keypoints()
