@@ -123,6 +123,7 @@ def _rows(cell: Cell, split: str, results) -> list[dict]:
 
 def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
     """Train and evaluate one cell; write its file; return its record. Single-threaded and deterministic."""
+    from tirl_irl import save_cost
     from tirl_irl.evaluate import evaluate, execute_plans, summarise
     from tirl_irl.fit import fit
     threads = torch.get_num_threads()
@@ -147,7 +148,7 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
                              epochs=preset.epochs_for(cell.cost), seed=cell.seed)
             t_train = time.perf_counter() - t0 - t_demos
             cost.training_info.update({"context": cell.context})
-            cost.save(results / "cells" / cell.key / "cost")
+            save_cost(cost, results / "cells" / cell.key / "cost")
             rows = [row for split, ts in splits for row in _rows(cell, split,
                                                                   evaluate(cost, cell.env, ts, env_kwargs=env_kwargs))]
         t_eval = time.perf_counter() - t0 - t_demos - t_train

@@ -190,3 +190,49 @@ def test_expert_succeeds_on_every_protocol_task(env_id):
             failures.append((t, d.final_distance))
     env.close()
     assert not failures, failures
+
+
+def _rewrite_demos(src, dst, header=None, files=None):
+    """Copy a demos file with its JSON header and/or arrays changed by the given functions."""
+    import io
+    with np.load(src) as z:
+        arrays = dict(z.items())
+    text = arrays.pop("__meta__").tobytes().decode()
+    if header is not None:
+        text = header(text)
+    if files is not None:
+        files(arrays)
+    arrays["__meta__"] = np.frombuffer(text.encode(), dtype=np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    dst.write_bytes(buf.getvalue())
+
+
+def _edit(fn):
+    def header(text):
+        h = json.loads(text)
+        return json.dumps(fn(h) or h)
+    return header
+
+
+@pytest.mark.parametrize("case, change, match", [
+    ("extra key", {"header": _edit(lambda h: h["demos"][0].update(extra=1))}, "metadata keys must be exactly"),
+    ("missing key", {"header": _edit(lambda h: h["demos"][0].pop("seed") and None)}, "metadata keys must be exactly"),
+    ("duplicate key", {"header": lambda t: t.replace('"seed":', '"seed": 1, "seed":', 1)}, "duplicate keys"),
+    ("header is a list", {"header": lambda t: "[" + t + "]"}, "header is a list"),
+    ("no demos key", {"header": _edit(lambda h: h.pop("demos") and None)}, "'demos' must be a non-empty list"),
+    ("zero demos", {"header": _edit(lambda h: h.update(demos=[]))}, "'demos' must be a non-empty list"),
+    ("string actions", {"files": lambda f: f.update({"0/actions": f["0/actions"].astype(str)})}, "real numbers"),
+    ("control rate disagrees", {"header": _edit(lambda h: h["demos"][0].update(control_hz=10.0))}, "does not match"),
+    ("keypoint offsets disagree", {"header": _edit(lambda h: h.update(keypoint_offsets=[[0, 0, 0], [0, 0, 0.2]]))},
+     "keypoint offsets"),
+    ("stray array", {"files": lambda f: f.update({"9/actions": f["0/actions"]})}, "belong to no demo"),
+])
+def test_malformed_demo_files_raise_value_error(tmp_path, case, change, match):
+    good = tmp_path / "good.npz"
+    demos.save(demos.collect("TIRL-Place-v0", "b", seed=0)[:2], good)
+    bad = tmp_path / "bad.npz"
+    _rewrite_demos(good, bad, **change)
+    with pytest.raises(ValueError, match=match):
+        demos.load(bad)
+    assert len(demos.load(good)) == 2  # the good file is untouched and still loads

@@ -9,7 +9,7 @@ from tirl_envs import demos as demos_mod
 from tirl_envs import protocol, robot
 from tirl_envs.expert import expert_plan, power_warp
 from tirl_envs.tasks import task_for
-from tirl_irl import costs, inner, load_cost
+from tirl_irl import costs, inner, load_cost, save_cost
 from tirl_irl.align import align_to
 from tirl_irl.data import base_horizon, from_demos, from_trajectories
 from tirl_irl.dynamics import KinematicModel
@@ -174,7 +174,7 @@ def test_checkpoint_roundtrip_and_corruption(tmp_path):
     for name in costs.COST_NAMES:
         cost, _ = fit(name, batch, epochs=3)
         d = tmp_path / name
-        cost.save(d)
+        save_cost(cost, d)
         back = load_cost(d)
         assert type(back) is type(cost) and back.base_horizon == cost.base_horizon and back.env_id == ENV
         for x, y in zip(cost.state_dict().values(), back.state_dict().values()):
@@ -258,3 +258,36 @@ def test_only_time_invariant_costs_scale_their_inner_step_by_lambda():
         c = costs.make(name, keypoint_dim=6, base_horizon=20.0)
         expected = [2.0, 1.0, 0.5] if c.uses_lambda else [1.0, 1.0, 1.0]
         assert c.step_scale(horizons).tolist() == expected, name
+
+
+def test_checkpoint_loader_refuses_foreign_weights_bad_training_and_nan(tmp_path):
+    import hashlib
+    from safetensors.torch import save as st_save
+    batch = kinematic_batch(dtype=torch.float32)
+    cost, _ = fit("lambda-rbf", batch, epochs=2)
+    d = tmp_path / "c"
+
+    def tamper(blob=None, **meta_changes):
+        save_cost(cost, d)
+        meta = json.loads((d / "cost.json").read_text())
+        if blob is not None:
+            (d / "weights.safetensors").write_bytes(blob)
+            meta["weights_sha256"] = hashlib.sha256(blob).hexdigest()  # a consistent-looking forgery
+        meta.update(meta_changes)
+        (d / "cost.json").write_text(json.dumps(meta))
+
+    tamper(blob=b"\x08\x00\x00\x00\x00\x00\x00\x00not-a-safetensors-file")
+    with pytest.raises(ValueError, match="not a readable safetensors file"):
+        load_cost(d)
+    tamper(training=[1])
+    with pytest.raises(ValueError, match="'training' must be an object"):
+        load_cost(d)
+    tamper(training={**cost.training_info, "inner_rule": "magic"})
+    with pytest.raises(ValueError, match="unknown inner rule 'magic'"):
+        load_cost(d)
+    nan = {k: torch.full_like(v, float("nan")) for k, v in cost.state_dict().items()}
+    tamper(blob=st_save(nan))
+    with pytest.raises(ValueError, match="contain NaN or inf"):
+        load_cost(d)
+    save_cost(cost, d)
+    assert load_cost(d).training_info == cost.training_info  # an untampered checkpoint still loads

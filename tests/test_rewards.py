@@ -5,7 +5,7 @@ import pytest
 import torch
 
 import tirl_envs  # noqa: F401
-from tirl_irl import costs, load_cost
+from tirl_irl import costs, load_cost, save_cost
 from tirl_irl.rewards import CostRewardFn, LearnedCostReward, LearnedCostVecReward
 
 ENV = "TIRL-Place-v0"
@@ -70,7 +70,7 @@ def test_duration_change_at_reset_changes_lambda_and_rewards():
 
 def test_saved_and_reloaded_cost_gives_the_same_rewards(tmp_path):
     cost = make_cost("lambda-mlp")
-    cost.save(tmp_path / "c")
+    save_cost(cost, tmp_path / "c")
     again = load_cost(tmp_path / "c")
     a = rollout(LearnedCostReward(gym.make(ENV, duration=1.0), cost), seed=2)[1]
     b = rollout(LearnedCostReward(gym.make(ENV, duration=1.0), again), seed=2)[1]

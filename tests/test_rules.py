@@ -6,7 +6,7 @@ import torch
 from tests.test_irl import ENV, kinematic_batch, make_cost
 from tirl_envs import protocol, robot
 from tirl_envs.tasks import task_for
-from tirl_irl import inner, load_cost, rules
+from tirl_irl import inner, load_cost, rules, save_cost
 from tirl_irl.dynamics import KinematicModel
 from tirl_irl.evaluate import evaluate
 from tirl_irl.fit import fit
@@ -92,13 +92,13 @@ def test_reference_pose_comes_from_the_training_demos_only(tmp_path):
     cost, _ = fit("lambda-rbf", batch, epochs=5)
     assert cost.training_info["inner_rule"] == "gn"
     np.testing.assert_allclose(cost.training_info["reference_q"], np.mean(mids, axis=0), atol=1e-6)
-    cost.save(tmp_path / "a")
+    save_cost(cost, tmp_path / "a")
     before = {p.name: p.read_bytes() for p in (tmp_path / "a").iterdir()}
     # planning and evaluating on two different task sets changes nothing in the trained cost
     for tasks in (protocol.test_tasks(ENV, 0, durations=(2.0,), bins_cm=(1.0,), goals_per_bin=1),
                   protocol.test_tasks(ENV, 5, durations=(6.0,), bins_cm=(5.0,), goals_per_bin=1)):
         evaluate(cost, ENV, tasks)
-        cost.save(tmp_path / "a")
+        save_cost(cost, tmp_path / "a")
         assert {p.name: p.read_bytes() for p in (tmp_path / "a").iterdir()} == before
     # and the checkpoint plans exactly as the trained cost does
     goal = task_for(ENV).desired_keypoints((0.01, 0.0))[None]

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
-from tirl_envs import __version__, check_env_id, robot
+from tirl_envs import ENVS, __version__, check_env_id, robot
 from tirl_envs.expert import Warp, expert_plan, power_warp
 from tirl_envs.rollout import PlanFollower, run_episode
 from tirl_envs.tasks import goal_in_disc
@@ -22,6 +22,8 @@ FORMAT = "tirl-demos"
 FORMAT_VERSION = 1
 CONTEXTS = ("a", "b", "c")
 _ARRAYS = ("joint_positions", "joint_velocities", "keypoints", "actions", "goal")
+#: The metadata keys of one demo in a demos file: exactly these.
+_META_FIELDS = ("env_id", "env_kwargs", "seed", "duration", "control_hz", "success", "warp", "final_distance")
 
 
 @dataclass
@@ -141,9 +143,7 @@ def save(demos: list[Demo], path: str | os.PathLike) -> None:
     for i, d in enumerate(demos):
         for name in _ARRAYS:
             arrays[f"{i}/{name}"] = np.asarray(getattr(d, name), dtype=np.float64)
-        meta.append({"env_id": d.env_id, "env_kwargs": d.env_kwargs, "seed": d.seed, "duration": d.duration,
-                     "control_hz": d.control_hz, "success": d.success, "warp": d.warp,
-                     "final_distance": d.final_distance})
+        meta.append({k: getattr(d, k) for k in _META_FIELDS})
     header = {"format": FORMAT, "format_version": FORMAT_VERSION, "tirl_version": __version__, "demos": meta,
               "keypoint_offsets": robot.KEYPOINT_OFFSETS.tolist()}
     arrays["__meta__"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
@@ -164,23 +164,58 @@ def load(path: str | os.PathLike) -> list[Demo]:
     if "__meta__" not in files:
         raise ValueError(f"{path}: not a tirl demos file (no __meta__ entry)")
     try:
-        header = json.loads(files.pop("__meta__").tobytes().decode())
+        header = json.loads(files.pop("__meta__").tobytes().decode(), object_pairs_hook=_unique_keys)
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"{path}: corrupt metadata ({e})") from None
+    if not isinstance(header, dict):
+        raise ValueError(f"{path}: corrupt metadata (the header is a {type(header).__name__}, not an object)")
     if header.get("format") != FORMAT:
         raise ValueError(f"{path}: format is {header.get('format')!r}, expected {FORMAT!r}")
     if header.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: format version {header.get('format_version')!r}; this tirl reads {FORMAT_VERSION}")
+    offsets = header.get("keypoint_offsets")
+    if offsets is None or np.shape(offsets) != robot.KEYPOINT_OFFSETS.shape or not np.allclose(
+            np.asarray(offsets, dtype=np.float64), robot.KEYPOINT_OFFSETS, atol=1e-12):
+        raise ValueError(f"{path}: recorded keypoint offsets {offsets!r} differ from this tirl's "
+                         f"{robot.KEYPOINT_OFFSETS.tolist()}; the demos were made with another held-object model")
+    metas = header.get("demos")
+    if not isinstance(metas, list) or not metas:
+        raise ValueError(f"{path}: corrupt metadata ('demos' must be a non-empty list, got {type(metas).__name__})")
+    expected = {n for n in _META_FIELDS}
+    extra = {k for k in files if not any(k == f"{i}/{n}" for i in range(len(metas)) for n in _ARRAYS)}
+    if extra:
+        raise ValueError(f"{path}: arrays {sorted(extra)[:5]} belong to no demo in the metadata")
     demos = []
-    for i, m in enumerate(header["demos"]):
+    for i, m in enumerate(metas):
+        where = f"{path}: demo {i}"
+        if not isinstance(m, dict) or set(m) != expected:
+            got = sorted(m) if isinstance(m, dict) else type(m).__name__
+            raise ValueError(f"{where}: metadata keys must be exactly {sorted(expected)}, got {got}")
         try:
             arr = {name: files[f"{i}/{name}"] for name in _ARRAYS}
         except KeyError as e:
-            raise ValueError(f"{path}: demo {i} is missing array {e}") from None
+            raise ValueError(f"{where} is missing array {e}") from None
+        for name, a in arr.items():
+            if a.dtype.kind not in "iuf":
+                raise ValueError(f"{where}: {name} has dtype {a.dtype}; it must hold real numbers")
+        arr = {name: a.astype(np.float64) for name, a in arr.items()}
+        if m["env_id"] not in ENVS:
+            raise ValueError(f"{where}: unknown env id {m['env_id']!r}; known: {sorted(ENVS)}")
+        if not isinstance(m["control_hz"], (int, float)) or not isinstance(m["duration"], (int, float)) or \
+                m["control_hz"] <= 0 or round(m["duration"] * m["control_hz"]) != len(arr["actions"]):
+            raise ValueError(f"{where}: duration {m['duration']!r} s at control_hz {m['control_hz']!r} does not "
+                             f"match its {len(arr['actions'])} actions")
         demo = Demo(**m, **arr)
-        validate(demo, where=f"{path}: demo {i}")
+        validate(demo, where=where)
         demos.append(demo)
     return demos
+
+
+def _unique_keys(pairs):
+    keys = [k for k, _ in pairs]
+    if len(set(keys)) != len(keys):
+        raise json.JSONDecodeError(f"duplicate keys {sorted({k for k in keys if keys.count(k) > 1})}", "", 0)
+    return dict(pairs)
 
 
 def validate(demo: Demo, where: str = "demo") -> None:

@@ -4,6 +4,12 @@ from __future__ import annotations
 __version__ = "0.2.0"
 
 
+def save_cost(cost, directory):
+    """Write a cost checkpoint atomically (see ``tirl_irl.checkpoint``)."""
+    from tirl_irl.checkpoint import save as _save
+    return _save(cost, directory)
+
+
 def load_cost(directory, *, env_id=None):
     """Load a cost checkpoint (see ``tirl_irl.checkpoint``); never unpickles code."""
     from tirl_irl.checkpoint import load_cost as _load

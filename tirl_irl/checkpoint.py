@@ -19,6 +19,7 @@ from tirl_envs.demos import atomic_write_bytes
 from tirl_irl import __version__
 from tirl_irl import costs as costs_mod
 from tirl_irl.costs import Cost
+from tirl_irl.rules import check_settings
 
 FORMAT = "tirl-cost"
 FORMAT_VERSION = 1
@@ -27,6 +28,7 @@ META = "cost.json"
 
 
 def save(cost: Cost, directory: str | os.PathLike) -> Path:
+    """Write a checkpoint (safetensors weights + JSON metadata) atomically; metadata last."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     blob = st_save({k: v.detach().contiguous().cpu() for k, v in cost.state_dict().items()})
@@ -59,13 +61,26 @@ def load_cost(directory: str | os.PathLike, *, env_id: str | None = None) -> Cos
     blob = (d / WEIGHTS).read_bytes()
     if hashlib.sha256(blob).hexdigest() != meta.get("weights_sha256"):
         raise ValueError(f"{d / WEIGHTS}: weights do not match the checkpoint's recorded hash (corrupt or replaced)")
+    training = meta.get("training") or {}
+    if not isinstance(training, dict):
+        raise ValueError(f"{d / META}: 'training' must be an object of training settings, got {training!r}")
+    if not isinstance(meta.get("hyperparameters", {}), dict):
+        raise ValueError(f"{d / META}: 'hyperparameters' must be an object, got {meta.get('hyperparameters')!r}")
+    try:
+        state = st_load(blob)
+    except Exception as e:  # safetensors raises its own SafetensorError for a foreign or damaged file
+        raise ValueError(f"{d / WEIGHTS}: not a readable safetensors file ({type(e).__name__}: {e})") from None
     try:
         cost = costs_mod.make(meta["cost"], keypoint_dim=int(meta["keypoint_dim"]),
                               base_horizon=float(meta["base_horizon"]), **meta.get("hyperparameters", {}))
-        state = st_load(blob)
         cost.load_state_dict(state, strict=True)
-    except (KeyError, TypeError, RuntimeError) as e:
+    except (KeyError, TypeError, RuntimeError, ValueError) as e:
         raise ValueError(f"{d}: checkpoint does not match its cost type ({type(e).__name__}: {e})") from None
+    bad = [k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        raise ValueError(f"{d / WEIGHTS}: weights {bad} contain NaN or inf; the cost cannot be used")
+    if training:
+        check_settings(training, where=str(d / META))
     cost.env_id = meta.get("env_id")
-    cost.training_info = meta.get("training") or {}
+    cost.training_info = training
     return cost

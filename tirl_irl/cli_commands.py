@@ -9,6 +9,7 @@ from pathlib import Path
 def cmd_train(args) -> int:
     from tirl_envs import demos as demos_mod
     from tirl_envs.demos import atomic_write_bytes
+    from tirl_irl import save_cost
     from tirl_irl.fit import fit
     train = demos_mod.load(args.demos) if args.demos else demos_mod.collect(args.env, args.context, args.seed)
     if train[0].env_id != args.env:
@@ -20,7 +21,7 @@ def cmd_train(args) -> int:
                      line_search=args.line_search, dtw_reference=args.dtw_reference, heldout=held, seed=args.seed,
                      progress=True)
     cost.training_info.update({"context": args.context, "demos": args.demos})
-    cost.save(args.out)
+    save_cost(cost, args.out)
     metrics = {"cost": cost.name, "env_id": args.env, "base_horizon": cost.base_horizon,
                "final_train_loss": hist.train_loss[-1] if hist.train_loss else None,
                "final_heldout_loss": hist.heldout_loss[-1] if hist.heldout_loss else None,

@@ -46,11 +46,6 @@ class Cost(nn.Module):
     def hyperparameters(self) -> dict:
         return {}
 
-    def save(self, directory) -> None:
-        """Write a checkpoint (safetensors weights + JSON metadata) atomically; see ``tirl_irl.checkpoint``."""
-        from tirl_irl.checkpoint import save
-        save(self, directory)
-
     def phase(self, horizons: torch.Tensor, n_steps: int) -> torch.Tensor:
         x = step_index(horizons, n_steps).to(horizons.device)
         if not self.uses_lambda:

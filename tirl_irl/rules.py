@@ -104,6 +104,23 @@ def damped_pinv(q_ref, damping: float) -> torch.Tensor:
     return torch.linalg.solve(jtj + mu * torch.eye(jtj.shape[0], dtype=torch.float64), J.T)
 
 
+def check_settings(settings: dict, *, where: str = "training settings") -> None:
+    """Refuse settings a planner could not rebuild a solver from, with a message naming the field."""
+    rule = settings.get("inner_rule", "paper")
+    if rule not in INNER_RULES:
+        raise ValueError(f"{where}: unknown inner rule {rule!r}; known: {', '.join(INNER_RULES)}")
+    for key in ("inner_steps", "inner_lr"):
+        v = settings.get(key)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0:
+            raise ValueError(f"{where}: {key!r} must be a positive number, got {v!r}")
+    if rule == "gn":
+        q = settings.get("reference_q")
+        if not isinstance(q, list) or len(q) != 7 or not all(isinstance(v, (int, float)) for v in q):
+            raise ValueError(f"{where}: 'reference_q' must be 7 joint angles (rad), got {q!r}")
+        if not isinstance(settings.get("damping"), (int, float)) or not settings["damping"] > 0:
+            raise ValueError(f"{where}: 'damping' must be a positive number, got {settings.get('damping')!r}")
+
+
 def solver_for(settings: dict):
     """The inner solver described by a settings dict (``cost.training_info``)."""
     rule = check_rule(settings.get("inner_rule", "paper"))
