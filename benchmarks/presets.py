@@ -5,6 +5,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from tirl_envs import ENVS
+from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_duration
 from tirl_irl.costs import COST_NAMES
 from tirl_irl.rules import INNER_RULES, SETTINGS_PROFILES, default_profile
 
@@ -83,6 +84,13 @@ class Preset:
             raise ValueError("a preset needs at least one env, cost, context and seed")
         if self.goals_per_bin < 1:
             raise ValueError(f"goals_per_bin must be >= 1, got {self.goals_per_bin}")
+        if not self.durations or not self.bins_cm:
+            raise ValueError("a preset needs at least one test duration and one goal bin")
+        for d in self.durations:
+            check_duration(d)
+        for b in self.bins_cm:
+            if not 0 < b <= 100 * MAX_GOAL_OFFSET:
+                raise ValueError(f"goal bins must be in (0, {100 * MAX_GOAL_OFFSET:g}] cm, got {b!r}")
         for v in (self.epochs_structured, self.epochs_mlp):
             if v is not None and v < 1:
                 raise ValueError(f"epochs must be >= 1, got {v}")

@@ -177,6 +177,8 @@ def load_finished(results: Path, cell: Cell, preset: Preset) -> dict | None:
         rec = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError):
         return None  # a damaged cell file is recomputed
+    if not isinstance(rec, dict) or not isinstance(rec.get("rows"), list):
+        return None  # so is one that parses but is not a cell record (e.g. "[]")
     return rec if rec.get("config_hash") == config_hash(cell_config(cell, preset)) else None
 
 

@@ -6,7 +6,7 @@ import pytest
 
 from benchmarks import presets, run as bench
 from benchmarks.stats import iqm, iqm_with_ci, mean_std, probability_of_improvement
-from tirl_irl.cli import main as cli_main
+from benchmarks.cli import main as cli_main
 
 MICRO = presets.get("micro")
 OUTPUTS = ["manifest.json", "episodes.jsonl", "cells.json", "leaderboard.md", "leaderboard.json", "by_bin.png",
@@ -87,14 +87,27 @@ def test_statistics_on_hand_made_numbers():
 
 
 @pytest.mark.parametrize("argv, match", [
-    (["--preset", "huge"], "unknown preset"),
-    (["--preset", "micro", "--costs", "gp"], "unknown cost"),
-    (["--preset", "micro", "--envs", "CartPole-v1"], "unknown env"),
-    (["--preset", "micro", "--workers", "0"], "workers must be >= 1"),
+    (["--preset", "huge"], "invalid choice: 'huge'"),
+    (["--preset", "micro", "--costs", "gp"], "expected comma-separated names from rbf, dtw-rbf"),
+    (["--preset", "micro", "--envs", "CartPole-v1"], "expected comma-separated names from TIRL-Place-v0"),
+    (["--preset", "micro", "--workers", "0"], "expected a whole number >= 1"),
 ])
 def test_bad_bench_arguments(argv, match, capsys, tmp_path):
-    assert cli_main(["bench", *argv, "--out", str(tmp_path / "r"), "--no-progress"]) == 2
-    assert match in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        cli_main(["bench", *argv, "--out", str(tmp_path / "r"), "--no-progress"])
+    assert e.value.code == 2 and match in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()  # refused before any work
+
+
+def test_bad_preset_fields_are_refused_by_the_library_too():
+    with pytest.raises(ValueError, match="unknown cost 'gp'"):
+        presets.override(MICRO, costs=("gp",))
+    with pytest.raises(ValueError, match="duration"):
+        presets.override(MICRO, durations=(0.0,))
+    with pytest.raises(ValueError, match=r"goal bins must be in \(0, 8\] cm"):
+        presets.override(MICRO, bins_cm=(50.0,))
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        bench.run(MICRO, "unused", workers=0)
 
 
 def test_incompatible_results_directory_is_refused(tmp_path):
@@ -102,3 +115,21 @@ def test_incompatible_results_directory_is_refused(tmp_path):
                                                         "tirl_version": "0.0.1"}))
     with pytest.raises(ValueError, match="incompatible version"):
         bench.run(MICRO, tmp_path, progress=False)
+
+
+def test_damaged_demo_cache_and_cell_files_are_rebuilt(micro_run, tmp_path):
+    import shutil
+    full_dir, _ = micro_run
+    work = tmp_path / "r"
+    shutil.copytree(full_dir, work)
+    cache = next((work / "demos").glob("*.npz"))
+    with np.load(cache) as z:
+        arrays = dict(z.items())
+    header = json.loads(arrays["__meta__"].tobytes().decode())
+    header["demos"][0]["extra"] = 1  # a malformed cache
+    arrays["__meta__"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    np.savez(cache, **arrays)
+    cell = next(p for p in (work / "cells").glob("*gn-tuned.json"))
+    cell.write_text("[]")  # parses, but is not a cell record
+    bench.run(MICRO, work, workers=1, progress=False)
+    assert (work / "episodes.jsonl").read_text() == (full_dir / "episodes.jsonl").read_text()

@@ -1,12 +1,13 @@
 """The tirl command end to end on tiny settings."""
 import json
+import re
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
 from tirl_envs.wrappers import RandomTaskReset
-from tirl_irl.cli import main
+from benchmarks.cli import main
 
 
 def test_demos_train_eval_roundtrip(tmp_path, capsys):
@@ -64,3 +65,68 @@ def test_rl_benchmark_smoke(tmp_path):
     for name in ("results.md", "results.json", "learning_curves.png"):
         assert (tmp_path / name).stat().st_size > 0
     assert any((tmp_path / "tensorboard").rglob("events.out.tfevents*"))
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["eval", "--checkpoint", "x", "--durations", ""], "at least one duration"),
+    (["eval", "--checkpoint", "x", "--bins", "-1"], r"goal bins must be cm in \(0, 8\]"),
+    (["train", "--out", "x", "--epochs", "0"], "whole number >= 1"),
+    (["train", "--out", "x", "--outer-lr", "inf"], "finite number > 0"),
+    (["train", "--out", "x", "--demos", "/nonexistent.npz"], "no such file"),
+    (["train", "--out", "x", "--inner", "newton"], "invalid choice: 'newton'"),
+    (["bench", "--durations", "0"], r"durations must be seconds in \[1, 10\]"),
+    (["bench", "--bins", "50"], r"goal bins must be cm in \(0, 8\]"),
+    (["bench", "--inner", "gn,magic"], "expected comma-separated names from gn, paper"),
+])
+def test_bad_cli_arguments_are_refused_before_any_work(argv, match, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    assert re.search(match, capsys.readouterr().err)
+
+
+def test_unusable_output_paths_are_refused_before_any_work(tmp_path, capsys):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    for argv in (["train", "--out", str(a_file)], ["demos", "--out", str(a_file / "d.npz")],
+                 ["bench", "--preset", "micro", "--out", str(a_file)],
+                 ["eval", "--checkpoint", "x", "--json", str(tmp_path)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "is an existing file" in err or "is a directory" in err or "not writable" in err, err
+    assert a_file.read_text() == "x"
+
+
+def test_help_is_fast_and_does_not_import_torch():
+    import subprocess
+    import sys
+    code = "import sys, benchmarks.cli as c; c.build_parser(); print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
+    helps = subprocess.run([sys.executable, "-m", "benchmarks.cli", "train", "--help"], capture_output=True,
+                           text=True, check=True).stdout
+    assert "(default: gn)" in helps and "(default: 1)" in helps
+
+
+def test_thread_policy_training_is_single_threaded_by_default_and_restores_the_setting():
+    import torch
+    from tirl_irl.fit import fit
+    from tests.test_irl import kinematic_batch
+    batch = kinematic_batch(dtype=torch.float32)
+    before = torch.get_num_threads()
+    seen = []
+    real = torch.optim.Adam.step
+
+    def spy(self, *a, **k):
+        seen.append(torch.get_num_threads())
+        return real(self, *a, **k)
+    torch.optim.Adam.step = spy
+    try:
+        one, _ = fit("lambda-rbf", batch, epochs=3)
+        two, _ = fit("lambda-rbf", batch, epochs=3, threads=2)
+    finally:
+        torch.optim.Adam.step = real
+    assert seen == [1, 1, 1, 2, 2, 2] and torch.get_num_threads() == before
+    torch.testing.assert_close(one.weights, two.weights, rtol=1e-5, atol=1e-7)  # same up to summation order
+    with pytest.raises(ValueError, match="threads must be a whole number >= 1"):
+        fit("lambda-rbf", batch, epochs=1, threads=0)

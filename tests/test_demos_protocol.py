@@ -236,3 +236,16 @@ def test_malformed_demo_files_raise_value_error(tmp_path, case, change, match):
     with pytest.raises(ValueError, match=match):
         demos.load(bad)
     assert len(demos.load(good)) == 2  # the good file is untouched and still loads
+
+
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_written_files_get_the_mode_of_an_ordinary_write(tmp_path, umask, mode):
+    import os
+    import stat
+    old = os.umask(umask)
+    try:
+        demos.atomic_write_bytes(tmp_path / "f.json", b"{}")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "f.json").stat().st_mode) == mode
+    assert (tmp_path / "f.json").read_bytes() == b"{}" and not list(tmp_path.glob(".tmp-*"))

@@ -18,7 +18,7 @@ import math
 import torch
 from torch import nn
 
-COST_NAMES = ("rbf", "dtw-rbf", "lambda-rbf", "mlp", "lambda-mlp")
+from tirl_irl.names import COST_NAMES  # noqa: E402  (re-exported)
 
 
 def step_index(horizons: torch.Tensor, n_steps: int) -> torch.Tensor:

@@ -11,6 +11,7 @@ from tirl_irl.align import align_to, slowest
 from tirl_irl.costs import Cost, DTWRBFCost
 from tirl_irl.data import DemoBatch, base_horizon, from_demos
 from tirl_irl.dynamics import KinematicModel
+from tirl_irl.threads import DEFAULT_THREADS, torch_threads
 from tirl_irl.train import History, choose_dtw_reference, train
 
 
@@ -37,16 +38,25 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
         lr_decay: float | None = None, inner_optimizer: str | None = None, damping: float | None = None,
         line_search: bool | None = None, dtw_reference: str = "slowest",
         heldout: Sequence | None = None, seed: int = 0, progress: bool = False,
-        cost_kwargs: dict | None = None) -> tuple[Cost, History]:
+        cost_kwargs: dict | None = None, threads: int = DEFAULT_THREADS) -> tuple[Cost, History]:
     """Train a cost named ``cost_name`` on ``demos`` (``tirl_envs.demos.Demo`` records of one env).
 
     ``inner``: the inner update rule, ``"gn"`` (Gauss-Newton, the default) or ``"paper"`` (the paper's
     gradient step). ``settings``: ``"tuned"`` (ours, the default under gn) or ``"paper"`` (the paper's, the
     default under the paper rule). Unset values take ``rules.defaults_for(cost_name, inner, settings)``. The returned cost
     carries its env id, base horizon and training settings (``cost.training_info``), which its checkpoint
-    stores and ``plan`` reads back.
+    stores and ``plan`` reads back. ``threads``: torch threads while training (see ``tirl_irl.threads``).
     """
     costs_mod.cost_class(cost_name)  # rejects an unknown name before any work
+    with torch_threads(threads):
+        return _fit(cost_name, demos, inner=inner, settings=settings, epochs=epochs, inner_steps=inner_steps,
+                    inner_lr=inner_lr, outer_lr=outer_lr, lr_decay=lr_decay, inner_optimizer=inner_optimizer,
+                    damping=damping, line_search=line_search, dtw_reference=dtw_reference, heldout=heldout,
+                    seed=seed, progress=progress, cost_kwargs=cost_kwargs)
+
+
+def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, outer_lr, lr_decay, inner_optimizer,
+         damping, line_search, dtw_reference, heldout, seed, progress, cost_kwargs):
     batch = demos if isinstance(demos, DemoBatch) else from_demos(demos)
     held = None if heldout is None else (heldout if isinstance(heldout, DemoBatch) else from_demos(heldout))
     if held is not None and held.env_id != batch.env_id:

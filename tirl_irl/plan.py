@@ -12,6 +12,7 @@ from tirl_irl import rules
 from tirl_irl.costs import Cost
 from tirl_irl.dynamics import UNITS_PER_METRE, DynamicsModel, KinematicModel
 from tirl_irl.inner import Problem
+from tirl_irl.threads import DEFAULT_THREADS, torch_threads
 
 
 def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: torch.Tensor,
@@ -65,11 +66,12 @@ def planning_settings(cost: Cost, *, inner: str | None = None, force_inner: bool
 
 def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, duration: float = 4.0,
          control_hz: float = robot.CONTROL_HZ, steps: int | None = None, lr: float | None = None,
-         inner: str | None = None, force_inner: bool = False) -> Plan:
+         inner: str | None = None, force_inner: bool = False, threads: int = DEFAULT_THREADS) -> Plan:
     """Plan joint trajectories for goals (B, K, 3) or (B, K*3) in metres (the env's ``desired_goal``).
 
     q0 (B, 7) or (7,) defaults to ``robot.START_Q``. The inner rule (``"gn"`` or ``"paper"``), ``steps`` and
-    ``lr`` default to the training settings; see ``planning_settings``.
+    ``lr`` default to the training settings; see ``planning_settings``. ``threads``: torch threads while
+    planning (see ``tirl_irl.threads``).
     """
     solver = rules.solver_for(planning_settings(cost, inner=inner, force_inner=force_inner, steps=steps, lr=lr))
     dtype = next(cost.parameters()).dtype
@@ -87,7 +89,7 @@ def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, dur
     hz, _ = check_control_hz(control_hz)
     T = horizon_for(check_duration(duration), hz)
     horizons = torch.full((B,), T)
-    with torch.enable_grad():
+    with torch.enable_grad(), torch_threads(threads):
         z, qs, u = optimise(cost, model, solver, torch.as_tensor(q.copy(), dtype=dtype),
                             torch.as_tensor(g * UNITS_PER_METRE, dtype=dtype), horizons,
                             torch.ones(B, T, dtype=dtype), create_graph=False)

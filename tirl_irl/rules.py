@@ -24,8 +24,7 @@ from tirl_irl.costs import is_structured
 from tirl_irl.data import DemoBatch
 from tirl_irl.dynamics import KinematicModel
 
-INNER_RULES = ("gn", "paper")
-DEFAULT_RULE = "gn"
+from tirl_irl.names import DEFAULT_RULE, INNER_RULES, SETTINGS_PROFILES  # noqa: E402  (re-exported)
 
 
 def check_rule(rule: str) -> str:
@@ -33,9 +32,6 @@ def check_rule(rule: str) -> str:
         raise ValueError(f"unknown inner rule {rule!r}; known: {', '.join(INNER_RULES)} "
                          f"(gn = Gauss-Newton, ours and the default; paper = the paper's gradient step)")
     return rule
-
-
-SETTINGS_PROFILES = ("tuned", "paper")
 
 
 def default_profile(rule: str) -> str:

@@ -1,0 +1,8 @@
+"""The names the CLI and the presets list, kept free of heavy imports so that ``tirl --help`` stays fast.
+
+``tirl_irl.costs`` and ``tirl_irl.rules`` take their names from here (one source of truth)."""
+
+COST_NAMES = ("rbf", "dtw-rbf", "lambda-rbf", "mlp", "lambda-mlp")
+INNER_RULES = ("gn", "paper")
+DEFAULT_RULE = "gn"
+SETTINGS_PROFILES = ("tuned", "paper")
