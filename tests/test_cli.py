@@ -39,8 +39,9 @@ def test_cli_bad_input(tmp_path, capsys):
     assert "come from 'TIRL-PegHole-v0'" in capsys.readouterr().err
     assert main(["eval", "--checkpoint", str(tmp_path / "missing")]) == 2
     assert "not a tirl cost checkpoint" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit, match="2"):
         main(["train", "--cost", "gp", "--out", str(tmp_path / "y")])
+    assert "invalid choice: 'gp'" in capsys.readouterr().err
 
 
 def test_random_task_reset_draws_from_the_seeded_generator():

@@ -85,14 +85,14 @@ def test_load_rejects_corrupt_and_foreign_files(tmp_path):
         demos.load(other)
     pickled = tmp_path / "pickled.npz"
     np.savez(pickled, __meta__=np.array([{"a": 1}], dtype=object))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="not a readable tirl demos file .*allow_pickle=False"):
         demos.load(pickled)
     # a truncated real file
     good = tmp_path / "good.npz"
     demos.save(demos.collect("TIRL-Place-v0", "a", seed=0)[:1], good)
     trunc = tmp_path / "trunc.npz"
     trunc.write_bytes(good.read_bytes()[: len(good.read_bytes()) // 2])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="not a readable tirl demos file"):
         demos.load(trunc)
 
 

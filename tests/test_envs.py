@@ -292,3 +292,33 @@ def test_sb3_env_checker_and_exact_compute_reward(env_id):
         ach.append(obs["achieved_goal"]), des.append(obs["desired_goal"]), rew.append(r)
     np.testing.assert_array_equal(env.unwrapped.compute_reward(np.array(ach), np.array(des), {}), rew)
     env.close()
+
+
+_ROLLOUT_IN_A_PROCESS = """
+import sys, numpy as np, gymnasium as gym
+import tirl_envs
+from tirl_envs.wrappers import RandomTaskReset
+env = RandomTaskReset(gym.make(sys.argv[1]))
+out = []
+for seed in (int(sys.argv[2]), None):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(0)
+    out.append(obs["desired_goal"]); out.append([env.unwrapped.horizon])
+    for _ in range(4):
+        obs, r, *_ = env.step(rng.uniform(-0.1, 0.1, 7))
+        out.append(obs["observation"]); out.append([r])
+sys.stdout.write(np.concatenate([np.ravel(o) for o in out]).astype(np.float64).tobytes().hex())
+"""
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_seeded_tasks_and_rollouts_are_identical_across_processes(env_id):
+    """The seed drives something observable (the task drawn by RandomTaskReset: goal and horizon), and two
+    fresh interpreters given the same seed produce the same bytes; another seed gives another task."""
+    import subprocess
+    import sys
+    run = lambda seed: subprocess.run([sys.executable, "-c", _ROLLOUT_IN_A_PROCESS, env_id, str(seed)],
+                                      capture_output=True, text=True, check=True).stdout
+    a, b, c = run(3), run(3), run(4)
+    assert a == b and len(a) > 100
+    assert a != c

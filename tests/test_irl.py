@@ -46,16 +46,19 @@ def test_hypergradient_matches_finite_differences(name, steps, lr):
     if "rbf" in name:
         with torch.no_grad():
             cost.weights.copy_(torch.rand_like(cost.weights) * 0.02)
-    solver = inner.GradientDescent(steps=steps, lr=lr)
-    loss = outer_loss(cost, model, solver, batch)
+    assert_hypergradient_matches_fd(cost, model, inner.GradientDescent(steps=steps, lr=lr), batch)
+
+
+def assert_hypergradient_matches_fd(cost, model, solver, batch, *, eps=1e-6, rel=1e-5, abs_=1e-7, n=3):
+    """The outer gradient through the inner solver against central finite differences, float64."""
     params = list(cost.parameters())
     # The output bias shifts the cost by a constant, so it has no effect on the plan: its hypergradient is 0.
-    grads = [torch.zeros_like(p_) if g is None else g
-             for p_, g in zip(params, torch.autograd.grad(loss, params, allow_unused=True))]
-    eps = 1e-6
+    grads = [torch.zeros_like(p_) if g is None else g for p_, g in
+             zip(params, torch.autograd.grad(outer_loss(cost, model, solver, batch), params, allow_unused=True))]
+    assert max(float(g.abs().max()) for g in grads) > 0
     rng = np.random.default_rng(0)
     for p_, g in zip(params, grads):
-        for _ in range(3):
+        for _ in range(n):
             idx = tuple(int(rng.integers(s)) for s in p_.shape)
             orig = p_[idx].item()
             vals = []
@@ -65,9 +68,7 @@ def test_hypergradient_matches_finite_differences(name, steps, lr):
                 vals.append(outer_loss(cost, model, solver, batch).item())
             with torch.no_grad():
                 p_[idx] = orig
-            up, down = vals
-            fd = (up - down) / (2 * eps)
-            assert g[idx].item() == pytest.approx(fd, rel=1e-5, abs=1e-7)
+            assert g[idx].item() == pytest.approx((vals[0] - vals[1]) / (2 * eps), rel=rel, abs=abs_)
 
 
 def test_higher_sgd_path_equals_fast_path():
@@ -80,9 +81,11 @@ def test_higher_sgd_path_equals_fast_path():
                                params)
     for a, b in zip(fast, slow):
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
-    # and Adam runs through higher and gives a different, finite hypergradient
-    adam = torch.autograd.grad(outer_loss(cost, model, inner.make("adam", steps=3, lr=0.01), batch), params)
-    assert all(torch.isfinite(g).all() for g in adam)
+    # and Adam through higher gives a different hypergradient, which matches finite differences too
+    adam = inner.make("adam", steps=3, lr=0.01)
+    g_adam = torch.autograd.grad(outer_loss(cost, model, adam, batch), params)
+    assert any(not torch.allclose(a, b) for a, b in zip(g_adam, fast))
+    assert_hypergradient_matches_fd(cost, model, adam, batch, rel=1e-4)
 
 
 def test_batched_loss_and_gradients_equal_per_demo_loop():

@@ -112,8 +112,7 @@ def test_ppo_runs_with_vec_wrapper_and_terminal_rewards_are_right(vec_cls):
     first = CostRewardFn(cost)(None, None, obs, dones, horizons=np.array([5, 5]))
     assert not np.allclose(rews, first)
     model = PPO("MultiInputPolicy", venv, n_steps=128, batch_size=64, n_epochs=1, seed=0, device="cpu")
-    model.learn(256)
-    assert model.num_timesteps >= 256
+    _learn_and_check_buffer(model, CostRewardFn(cost), horizons=5)
     venv.close()
 
 
@@ -121,5 +120,23 @@ def test_ppo_runs_with_gym_wrapper():
     from stable_baselines3 import PPO
     env = LearnedCostReward(gym.make(ENV, duration=2.0), make_cost("lambda-mlp"))
     model = PPO("MultiInputPolicy", env, n_steps=128, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    _learn_and_check_buffer(model, env.reward_fn)
+
+
+def _learn_and_check_buffer(model, reward_fn, horizons=None):
+    """learn(256), then check that the policy changed and that PPO's last rollout stored the learned reward:
+    the reward of step t is -C of the state reached, which the buffer holds as the observation of step t+1."""
+    import torch
+    before = [p_.detach().clone() for p_ in model.policy.parameters()]
     model.learn(256)
-    assert model.num_timesteps >= 256
+    assert any(not torch.equal(a, b) for a, b in zip(before, model.policy.parameters()))
+    buf = model.rollout_buffer
+    n = buf.buffer_size
+    starts = buf.episode_starts  # (n, n_envs): 1 where a new episode began
+    for env_i in range(buf.n_envs):
+        ts = [t for t in range(n - 1) if not starts[t + 1, env_i]]
+        # after training, SB3 has flattened the observations env-major: row env_i * n + t
+        nxt = {k: v[[env_i * n + t + 1 for t in ts]] for k, v in buf.observations.items()}
+        h = None if horizons is None else np.full(len(ts), horizons)
+        np.testing.assert_allclose(buf.rewards[ts, env_i], reward_fn(None, None, nxt, None, horizons=h), rtol=1e-5,
+                                   atol=1e-6)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.test_irl import ENV, kinematic_batch, make_cost
+from tests.test_irl import ENV, assert_hypergradient_matches_fd, kinematic_batch, make_cost
 from tirl_envs import protocol, robot
 from tirl_envs.tasks import task_for
 from tirl_irl import inner, load_cost, rules, save_cost
@@ -27,24 +27,7 @@ def test_gauss_newton_hypergradient_matches_finite_differences(name, steps):
     if "rbf" in name:
         with torch.no_grad():
             cost.weights.copy_(torch.rand_like(cost.weights) * 0.02)
-    solver = _gn(batch, steps=steps, lr=2.0 if "rbf" in name else 0.5)
-    params = [p_ for p_ in cost.parameters()]
-    grads = [torch.zeros_like(p_) if g is None else g for p_, g in
-             zip(params, torch.autograd.grad(outer_loss(cost, model, solver, batch), params, allow_unused=True))]
-    assert max(float(g.abs().max()) for g in grads) > 0
-    eps, rng = 1e-6, np.random.default_rng(1)
-    for p_, g in zip(params, grads):
-        for _ in range(3):
-            idx = tuple(int(rng.integers(s)) for s in p_.shape)
-            orig = p_[idx].item()
-            vals = []
-            for v in (orig + eps, orig - eps):
-                with torch.no_grad():
-                    p_[idx] = v
-                vals.append(outer_loss(cost, model, solver, batch).item())
-            with torch.no_grad():
-                p_[idx] = orig
-            assert g[idx].item() == pytest.approx((vals[0] - vals[1]) / (2 * eps), rel=1e-5, abs=1e-7)
+    assert_hypergradient_matches_fd(cost, model, _gn(batch, steps=steps, lr=2.0 if "rbf" in name else 0.5), batch)
 
 
 def test_gauss_newton_step_moves_the_keypoints_towards_the_goal_where_the_gradient_step_does_not():
