@@ -166,7 +166,7 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
          "training-loss curves), `paper/paper` the paper's setting; `[naive]` rows are the floor: plans with no "
          "strategy (`tirl_envs.naive`); `/stiff` marks the stiff (non-compliant) env.", ""]
     L += ["## Test time (Table I)", ""] + _env_header(envs) + _method_rows(lb, "test", "test_planned_cm")
-    if len(lb["variants"]) > 2:
+    if len([v for v in lb["variants"] if not v.startswith("naive")]) > 2:
         L += ["", "## By variant (the ablation)", ""]
         costs = list(dict.fromkeys(c for c in lb["cost_of"].values()))
         cols = [(env, c) for env in envs for c in costs]

@@ -44,9 +44,8 @@ def variant_for(rule: str) -> Variant:
 
 #: Ours and the paper's setting, side by side.
 MAIN_VARIANTS = (Variant("gn", "tuned", True), Variant("paper", "paper", True))
-#: Each of inner rule, training settings and compliance switched off in turn, then all together.
-ABLATION_VARIANTS = (Variant("gn", "tuned", True), Variant("paper", "tuned", True), Variant("gn", "paper", True),
-                     Variant("gn", "tuned", False), Variant("paper", "paper", False))
+#: Inner rule x training settings x compliance, every combination (ours first, the first build last).
+ABLATION_VARIANTS = tuple(Variant(i, s, c) for c in (True, False) for i in ("gn", "paper") for s in ("tuned", "paper"))
 
 
 @dataclass(frozen=True)
@@ -109,8 +108,9 @@ PRESETS: dict[str, Preset] = {
                     durations=(2.0, 4.0, 6.0), goals_per_bin=3),
     # The paper's protocol: 3 seeds, contexts a/b/c, 150 test tasks; ours (gn) beside the paper's setting.
     "paper": Preset(name="paper"),
-    # The ablation: seed 0, context c, both envs, every cost under each variant of ABLATION_VARIANTS.
-    "ablation": Preset(name="ablation", contexts=("c",), seeds=(0,), variants=ABLATION_VARIANTS),
+    # The ablation: seed 0, context c, both envs, the lambda costs under every variant of ABLATION_VARIANTS.
+    "ablation": Preset(name="ablation", costs=("lambda-rbf", "lambda-mlp"), contexts=("c",), seeds=(0,),
+                       variants=ABLATION_VARIANTS),
     # For tests: the whole pipeline in well under a minute.
     "micro": Preset(name="micro", envs=("TIRL-Place-v0",), costs=("rbf", "lambda-rbf"), contexts=("b",),
                     seeds=(0,), epochs_structured=5, epochs_mlp=5, durations=(2.0, 4.0), bins_cm=(1.0, 5.0),

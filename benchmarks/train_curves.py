@@ -5,7 +5,8 @@ context-c demos of seed 0 and its IRL training loss is recorded at every epoch. 
 test tasks or physics. The choice rule, applied per (env, cost, rule) and then agreed across envs:
 
 * per (cost, rule), the candidate with the lowest final training loss relative to the best candidate of each
-  env, averaged over the envs (one setting serves both envs);
+  env, averaged over the envs (one setting serves both envs); a candidate within 20% of that score that
+  trains at least 2x faster is taken instead (the paper grid has a time budget);
 * its epochs: the full budget if, on any env, the loss still fell by more than 10% over its last two thirds,
   else a third of it.
 
@@ -77,12 +78,16 @@ def choose(curves: list[dict]) -> dict:
     for (cost, rule), by_label in groups.items():
         score = {lab: sum(c["loss"][-1] / best_in_env[c["env"], cost, rule] for c in cs) / len(cs)
                  for lab, cs in by_label.items()}
+        wall = {lab: sum(c["wall_s"] for c in cs) / len(cs) for lab, cs in by_label.items()}
         label = min(score, key=score.get)
+        cheaper = [lab for lab in score if score[lab] <= 1.2 * score[label] and 2 * wall[lab] <= wall[label]]
+        if cheaper:
+            label = min(cheaper, key=score.get)
         chosen = by_label[label]
         n = len(chosen[0]["loss"])
         still_falling = any(c["loss"][-1] < 0.9 * c["loss"][n // 3 - 1] for c in chosen)
         out[f"{cost}|{rule}"] = {"settings": chosen[0]["settings"], "epochs": n if still_falling else n // 3,
-                                 "relative_score": score[label],
+                                 "relative_score": score[label], "wall_s": wall[label],
                                  "final_loss": {c["env"]: c["loss"][-1] for c in chosen}}
     return out
 

@@ -38,15 +38,20 @@ def make_cost(name, batch, dtype=torch.float64, **kw):
     return c
 
 
-@pytest.mark.parametrize("name, steps, lr", [("lambda-rbf", 2, 1e-3), ("lambda-mlp", 2, 0.1)])
-def test_hypergradient_matches_finite_differences(name, steps, lr):
-    batch = kinematic_batch()
-    model = KinematicModel(dtype=torch.float64)
+def fd_cost(name, batch):
+    """A small float64 cost with non-trivial weights, for finite-difference checks."""
     cost = make_cost(name, batch, n_kernels=4) if "rbf" in name else make_cost(name, batch)
     if "rbf" in name:
         with torch.no_grad():
             cost.weights.copy_(torch.rand_like(cost.weights) * 0.02)
-    assert_hypergradient_matches_fd(cost, model, inner.GradientDescent(steps=steps, lr=lr), batch)
+    return cost
+
+
+@pytest.mark.parametrize("name, steps, lr", [("lambda-rbf", 2, 1e-3), ("lambda-mlp", 2, 0.1)])
+def test_hypergradient_matches_finite_differences(name, steps, lr):
+    batch = kinematic_batch()
+    assert_hypergradient_matches_fd(fd_cost(name, batch), KinematicModel(dtype=torch.float64),
+                                    inner.GradientDescent(steps=steps, lr=lr), batch)
 
 
 def assert_hypergradient_matches_fd(cost, model, solver, batch, *, eps=1e-6, rel=1e-5, abs_=1e-7, n=3):

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.test_irl import ENV, assert_hypergradient_matches_fd, kinematic_batch, make_cost
+from tests.test_irl import ENV, assert_hypergradient_matches_fd, fd_cost, kinematic_batch, make_cost
 from tirl_envs import protocol, robot
 from tirl_envs.tasks import task_for
 from tirl_irl import inner, load_cost, rules, save_cost
@@ -22,12 +22,8 @@ def _gn(batch, steps=1, lr=8.0, line_search=False):
 @pytest.mark.parametrize("name, steps", [("lambda-rbf", 1), ("lambda-rbf", 2), ("lambda-mlp", 2)])
 def test_gauss_newton_hypergradient_matches_finite_differences(name, steps):
     batch = kinematic_batch()
-    model = KinematicModel(dtype=torch.float64)
-    cost = make_cost(name, batch, n_kernels=4) if "rbf" in name else make_cost(name, batch)
-    if "rbf" in name:
-        with torch.no_grad():
-            cost.weights.copy_(torch.rand_like(cost.weights) * 0.02)
-    assert_hypergradient_matches_fd(cost, model, _gn(batch, steps=steps, lr=2.0 if "rbf" in name else 0.5), batch)
+    assert_hypergradient_matches_fd(fd_cost(name, batch), KinematicModel(dtype=torch.float64),
+                                    _gn(batch, steps=steps, lr=2.0 if "rbf" in name else 0.5), batch)
 
 
 def test_gauss_newton_step_moves_the_keypoints_towards_the_goal_where_the_gradient_step_does_not():

@@ -11,9 +11,11 @@ class PegHoleEnv(TIRLEnv):
     ## Description
     A Kuka iiwa 7-DoF arm (PyBullet, 240 Hz physics) holds a 2.4 x 2.4 x 8 cm peg by a force-bounded grasp
     above a block (top at z = 0.12 m) with a 3 x 3 cm, 5 cm deep square hole built from primitive boxes.
-    The hole is to the robot's right. The strategy: **move above the hole, then descend**. A straight move
-    at the hole lands the peg on the block's top, where it jams, slips out of the grasp and falls.
-    The block moves with ``goal_offset``.
+    The hole is to the robot's right. The strategy: **move above the hole, then descend**. A smooth (mu 0.1)
+    45-degree, 2 cm chamfer at the mouth meets the block top 1.5 mm inside the hole's edge, so no flat ledge
+    is left at the rim. Both naive movers (``tirl_envs.naive``: the Cartesian and the joint-space straight
+    line) land the peg on the block's top, where it jams, slips out of the grasp and falls; they fail on
+    every protocol task, while the expert succeeds on all 150. The block moves with ``goal_offset``.
 
     ## Action Space
     ``Box(-max_delta, max_delta, (7,), float32)``: joint-position deltas (rad) added to the commanded joint
@@ -38,12 +40,25 @@ class PegHoleEnv(TIRLEnv):
     upright (``tilt``). ``info`` also has ``distance``, ``grasp_intact``, ``phase``, ``horizon``, ``keypoints``,
     ``joint_positions`` and ``joint_velocities`` at every step.
 
+    ## Compliance
+    ``compliant=True`` (default): the grasp yields at 5 N (a soft-fingered or compliant-wrist hold), so a peg
+    that lands on the chamfer is pushed sideways in the grasp and slides into the hole instead of jamming:
+    expert plans aimed 12, 16 and 20 mm off the axis succeed 24/24 each (measured on 2, 4 and 6 s
+    episodes). ``compliant=False``: the stiff 30 N grasp of the first build, where the arm keeps pushing
+    until the grasp has slipped 3 cm and lets go: 24/24 at 12 mm, 6/24 at 16 mm. The grasp lets go past
+    3 cm of slip in both. A lower servo gain was tried as compliance and made insertion worse (in PyBullet
+    it only adds tracking lag).
+
     ## Arguments
-    As for TIRL-Place-v0: ``duration`` in [1, 10] s, ``|goal_offset| <= 0.08`` m, ``control_hz`` dividing 240,
-    ``render_mode`` None or ``"rgb_array"``; reset options ``duration`` and ``goal_offset``.
+    As for TIRL-Place-v0: ``duration`` in [1, 10] s, ``|goal_offset| <= 0.08`` m, ``control_hz`` dividing 240
+    with at least one step per episode, ``compliant``, ``render_mode`` None or ``"rgb_array"``; reset options
+    ``duration`` and ``goal_offset``.
 
     ## Version History
-    * v0: initial version.
+    * v0 (tirl 0.2): the chamfer meets the block top 1.5 mm inside the hole (a peg 3-4 mm off axis used to
+      come to rest on a 0.1 mm ledge and tip over when let go); compliant 5 N grasp by default; step reward
+      equals ``compute_reward`` exactly.
+    * v0 (tirl 0.1): initial version.
     """
 
     def __init__(self, *, duration: float = 4.0, goal_offset=(0.0, 0.0), control_hz: float = robot.CONTROL_HZ,

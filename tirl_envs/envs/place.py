@@ -11,10 +11,12 @@ class PlaceEnv(TIRLEnv):
     ## Description
     A Kuka iiwa 7-DoF arm (``kuka_iiwa/model.urdf``, PyBullet, 240 Hz physics) holds a 4 x 4 x 8 cm box
     by a force-bounded grasp and must set it down on a target on the floor of a bin in front of it.
-    The bin's near wall (top at z = 0.18 m, floor at z = 0.10 m) lies between the start and the target,
+    The bin's near wall (top at z = 0.22 m, floor at z = 0.10 m) lies between the start and the target,
     so only the demonstrated strategy works: move **forward first** at the start height until above the
-    target, **then down**. A straight move at the target catches the wall's top edge; the grasp slips and
-    the box drops. The bin moves with ``goal_offset``.
+    target, **then down**. Both naive movers (``tirl_envs.naive``) catch the wall's top edge, the grasp slips
+    and the box drops: the Cartesian straight line and the joint-space straight line to the goal's IK
+    solution fail on every protocol task, while the expert succeeds on all 150. The bin moves with
+    ``goal_offset``.
 
     ## Action Space
     ``Box(-max_delta, max_delta, (7,), float32)``: joint-position deltas (rad) added to the commanded
@@ -43,13 +45,27 @@ class PlaceEnv(TIRLEnv):
     ``grasp_intact``, ``tilt`` (rad), ``phase``, ``horizon``, ``keypoints``, ``joint_positions`` and
     ``joint_velocities`` at every step.
 
+    ## Compliance
+    ``compliant=True`` (default): the grasp is a fixed constraint bounded at 5 N, a soft-fingered or
+    compliant-wrist hold: a blocked object is pushed sideways in the grasp instead of stopping the arm.
+    ``compliant=False``: the stiff 30 N grasp of the first build. In both, an object that has slipped 3 cm
+    from where the grasp holds it is let go. The joint servo is PyBullet's position control (gain 0.1,
+    300 N m) in both.
+
     ## Arguments
-    ``gym.make("TIRL-Place-v0", duration=4.0, goal_offset=(0, 0), control_hz=5.0, render_mode=None)``;
-    ``duration`` in [1, 10] s, ``|goal_offset| <= 0.08`` m, ``240 / control_hz`` a whole number.
-    ``reset(options={"duration": ..., "goal_offset": ...})`` overrides them for one episode.
+    ``gym.make("TIRL-Place-v0", duration=4.0, goal_offset=(0, 0), control_hz=5.0, compliant=True,
+    render_mode=None)``; ``duration`` a real number in [1, 10] s, ``|goal_offset| <= 0.08`` m,
+    ``240 / control_hz`` a whole number and ``round(duration * control_hz) >= 1``. Strings and bools are
+    refused. ``reset(options={"duration": ..., "goal_offset": ...})`` overrides them for one episode; a refused
+    reset changes nothing. ``copy``/``deepcopy``/``pickle`` give a new env with the same arguments and its own
+    physics client (reset it). The physics client is freed by ``close()`` or, failing that, when the env is
+    garbage-collected.
 
     ## Version History
-    * v0: initial version.
+    * v0 (tirl 0.2): the near wall is 4 cm higher (top at 0.22 m), so the joint-space straight line fails
+      too (it cleared the 0.18 m wall on 90% of tasks); compliant 5 N grasp by default; the step reward is
+      computed from the float32 observation, so it equals ``compute_reward`` exactly.
+    * v0 (tirl 0.1): initial version.
     """
 
     def __init__(self, *, duration: float = 4.0, goal_offset=(0.0, 0.0), control_hz: float = robot.CONTROL_HZ,
