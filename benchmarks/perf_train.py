@@ -1,13 +1,16 @@
 """Trainer and planner speed, measured in one run.
 
-    python -m benchmarks.perf_train [--repeats 5]
+    python -m benchmarks.perf_train [--repeats 5] [--threads 1]
 
-1. Time per outer epoch on context c (12 demos of TIRL-Place-v0) for every cost: the batched trainer
-   (one padded batch, one outer step) against a per-demo Python loop in the style of the earlier code
-   (inner loop and outer step for one demo at a time). Both do the same inner steps per demo.
-2. Latency of one plan with T = 30 (6 s at 5 Hz) and 5 inner steps, for one task and for 30 tasks at once.
+1. Time per outer epoch on context c (12 demos of TIRL-Place-v0) for every cost and inner rule (gn, paper,
+   with each rule's default settings): the batched trainer (one padded batch, one outer step) against a
+   per-demo Python loop in the style of the earlier code (inner loop and outer step for one demo at a time).
+   Both do the same inner steps per demo.
+2. Latency of one plan with T = 30 (6 s at 5 Hz) and 5 inner steps, for one task and for 30 tasks at once,
+   under each rule.
 
-Times are the median of ``--repeats`` runs after one warm-up, on this process's torch threads.
+Times are the median of ``--repeats`` runs after one warm-up, with ``--threads`` torch threads (default 1,
+the library's policy; see ``tirl_irl.threads``).
 """
 from __future__ import annotations
 
@@ -20,11 +23,12 @@ import torch
 
 from tirl_envs import demos as demos_mod
 from tirl_envs.tasks import task_for
-from tirl_irl import costs, inner
+from tirl_irl import costs, rules
 from tirl_irl.data import base_horizon, from_demos
 from tirl_irl.dynamics import KinematicModel
+from tirl_irl.fit import settings_for
 from tirl_irl.plan import plan
-from tirl_irl.train import defaults_for, outer_loss
+from tirl_irl.train import outer_loss
 
 ENV = "TIRL-Place-v0"
 
@@ -39,12 +43,12 @@ def _median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def epoch_times(batch, name: str, repeats: int) -> tuple[float, float]:
+def epoch_times(batch, name: str, rule: str, repeats: int) -> tuple[float, float]:
     model = KinematicModel()
     torch.manual_seed(0)
     cost = costs.make(name, keypoint_dim=batch.keypoint_dim, base_horizon=base_horizon(batch))
-    d = defaults_for(cost)
-    solver = inner.GradientDescent(steps=d["inner_steps"], lr=d["inner_lr"])
+    d = settings_for(name, batch, inner=rule)
+    solver = rules.solver_for(d)
     opt = torch.optim.Adam(cost.parameters(), lr=d["outer_lr"])
     singles = [batch.select([i]) for i in range(len(batch))]
 
@@ -64,28 +68,33 @@ def epoch_times(batch, name: str, repeats: int) -> tuple[float, float]:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=5, help="timed runs per figure (default %(default)s)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default %(default)s)")
     args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     batch = from_demos(demos_mod.collect(ENV, "c", seed=0))
     print(f"\nouter epoch on context c ({len(batch)} demos, horizons {sorted(batch.horizons.tolist())})")
-    print(f"{'cost':>11} | {'inner steps':>11} | {'batched ms':>10} | {'per-demo loop ms':>16} | {'speed-up':>8}")
-    for name in costs.COST_NAMES:
-        if name == "dtw-rbf":
-            continue  # the same computation as rbf once the demos are aligned
-        b, l_ = epoch_times(batch, name, args.repeats)
-        steps = defaults_for(name)["inner_steps"]
-        print(f"{name:>11} | {steps:11d} | {1e3 * b:10.1f} | {1e3 * l_:16.1f} | {l_ / b:7.1f}x")
+    print(f"{'cost':>11} | {'rule':>5} | {'inner steps':>11} | {'batched ms':>10} | {'per-demo loop ms':>16} | "
+          f"{'speed-up':>8}")
+    for rule in rules.INNER_RULES:
+        for name in costs.COST_NAMES:
+            if name == "dtw-rbf":
+                continue  # the same computation as rbf once the demos are aligned
+            b, l_ = epoch_times(batch, name, rule, args.repeats)
+            steps = rules.defaults_for(name, rule)["inner_steps"]
+            print(f"{name:>11} | {rule:>5} | {steps:11d} | {1e3 * b:10.1f} | {1e3 * l_:16.1f} | {l_ / b:7.1f}x")
 
-    cost = costs.make("lambda-mlp", keypoint_dim=6, base_horizon=20.0)
-    cost.training_info = {"inner_steps": 5, "inner_lr": 0.3}
     task = task_for(ENV)
     goal1 = task.desired_keypoints((0.0, 0.0))[None]
     goals30 = np.repeat(goal1, 30, axis=0)
-    one = _median_time(lambda: plan(cost, goal=goal1, duration=6.0, steps=5), args.repeats * 4)
-    many = _median_time(lambda: plan(cost, goal=goals30, duration=6.0, steps=5), args.repeats)
-    print(f"\nplan, T = 30 steps, 5 inner steps (lambda-mlp): {1e3 * one:.1f} ms for 1 task, "
-          f"{1e3 * many:.1f} ms for 30 tasks ({1e3 * many / 30:.2f} ms per task); control period at 5 Hz: 200 ms")
+    for rule in rules.INNER_RULES:
+        cost = costs.make("lambda-mlp", keypoint_dim=6, base_horizon=20.0)
+        cost.training_info = settings_for("lambda-mlp", batch, inner=rule, inner_steps=5)
+        one = _median_time(lambda: plan(cost, goal=goal1, duration=6.0, threads=args.threads), args.repeats * 4)
+        many = _median_time(lambda: plan(cost, goal=goals30, duration=6.0, threads=args.threads), args.repeats)
+        print(f"plan ({rule}), T = 30 steps, 5 inner steps (lambda-mlp): {1e3 * one:.1f} ms for 1 task, "
+              f"{1e3 * many:.1f} ms for 30 tasks ({1e3 * many / 30:.2f} ms per task); control period at 5 Hz: 200 ms")
 
 
 if __name__ == "__main__":

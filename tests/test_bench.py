@@ -133,3 +133,12 @@ def test_damaged_demo_cache_and_cell_files_are_rebuilt(micro_run, tmp_path):
     cell.write_text("[]")  # parses, but is not a cell record
     bench.run(MICRO, work, workers=1, progress=False)
     assert (work / "episodes.jsonl").read_text() == (full_dir / "episodes.jsonl").read_text()
+
+
+def test_perf_train_runs_and_prints_both_rules(capsys):
+    from benchmarks import perf_train
+    perf_train.main(["--repeats", "1"])
+    out = capsys.readouterr().out
+    assert "1 threads" in out
+    for rule in ("gn", "paper"):
+        assert f"| {rule:>5} |" in out and f"plan ({rule})" in out

@@ -45,34 +45,46 @@ def defaults_for(cost_name: str, rule: str = DEFAULT_RULE, profile: str | None =
 
     ``paper``: the paper's settings: 1000 epochs at outer lr 1e-3 (one batched outer step per epoch);
     RBF costs 1 inner step, MLP costs 5 (lr 0.3 under the paper rule). The RBF inner lr 1e-3 is the earlier
-    code's (the paper is silent). Under ``gn`` the same epochs and outer lr with the Gauss-Newton step.
-    ``tuned`` (ours): chosen per cost and rule from training-loss curves on training demos only; the curves
-    are made by ``python -m benchmarks.train_curves`` (see docs/train_curves.md).
+    code's (the paper is silent). Under ``gn`` the same epochs and outer lr with the Gauss-Newton step
+    (size 8 for RBF costs, 3 with line search for MLP costs).
+    ``tuned`` (ours): chosen per cost and rule from training-loss curves on training demos only (context c,
+    seed 0, both envs); ``python -m benchmarks.train_curves`` makes the curves (docs/train_curves.md).
     """
     check_rule(rule)
     profile = default_profile(rule) if profile is None else profile
     if profile not in SETTINGS_PROFILES:
         raise ValueError(f"unknown settings profile {profile!r}; known: {', '.join(SETTINGS_PROFILES)}")
     kind = "structured" if is_structured(cost_name) else "mlp"
-    return {"settings": profile, **_SETTINGS[rule, profile, kind]}
+    key = (rule, profile, kind) if profile == "paper" else (rule, profile, cost_name)
+    return {"settings": profile, **_SETTINGS[key]}
 
 
-_GN = {"damping": 1e-3}
+_GN = {"damping": 1e-3, "line_search": False}
+_PAPER_STRUCTURED = {"epochs": 1000, "inner_steps": 1, "inner_lr": 1e-3, "outer_lr": 1e-3, "lr_decay": 1.0}
+_PAPER_MLP = {"epochs": 1000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-3, "lr_decay": 1.0}
+
+
+def _tuned(base: dict, **changes) -> dict:
+    return {**base, "epochs": 3000, **changes}
+
+
+#: (rule, profile, cost) -> settings. "tuned" rows are the choices printed by ``benchmarks.train_curves``
+#: (context c, seed 0, training loss only; docs/train_curves.md); "paper" rows are the paper's.
 _SETTINGS = {
-    ("paper", "paper", "structured"): {"epochs": 1000, "inner_steps": 1, "inner_lr": 1e-3, "outer_lr": 1e-3,
-                                       "lr_decay": 1.0},
-    ("paper", "paper", "mlp"): {"epochs": 1000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-3, "lr_decay": 1.0},
-    ("paper", "tuned", "structured"): {"epochs": 1000, "inner_steps": 1, "inner_lr": 1e-3, "outer_lr": 1e-3,
-                                       "lr_decay": 1.0},
-    ("paper", "tuned", "mlp"): {"epochs": 3000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-2, "lr_decay": 1.0},
-    ("gn", "paper", "structured"): {"epochs": 1000, "inner_steps": 1, "inner_lr": 8.0, "outer_lr": 1e-3,
-                                    "lr_decay": 1.0, "line_search": False, **_GN},
-    ("gn", "paper", "mlp"): {"epochs": 1000, "inner_steps": 5, "inner_lr": 3.0, "outer_lr": 1e-3, "lr_decay": 1.0,
-                             "line_search": True, **_GN},
-    ("gn", "tuned", "structured"): {"epochs": 3000, "inner_steps": 1, "inner_lr": 8.0, "outer_lr": 1e-3,
-                                    "lr_decay": 1.0, "line_search": False, **_GN},
-    ("gn", "tuned", "mlp"): {"epochs": 3000, "inner_steps": 5, "inner_lr": 3.0, "outer_lr": 1e-2, "lr_decay": 1.0,
-                             "line_search": True, **_GN},
+    ("paper", "paper", "structured"): _PAPER_STRUCTURED,
+    ("paper", "paper", "mlp"): _PAPER_MLP,
+    ("gn", "paper", "structured"): {**_PAPER_STRUCTURED, "inner_lr": 8.0, **_GN},
+    ("gn", "paper", "mlp"): {**_PAPER_MLP, "inner_lr": 3.0, **_GN, "line_search": True},
+    ("paper", "tuned", "rbf"): _tuned(_PAPER_STRUCTURED),
+    ("paper", "tuned", "dtw-rbf"): _tuned(_PAPER_STRUCTURED, outer_lr=1e-2),
+    ("paper", "tuned", "lambda-rbf"): _tuned(_PAPER_STRUCTURED),
+    ("paper", "tuned", "mlp"): {**_PAPER_MLP, "outer_lr": 1e-2},
+    ("paper", "tuned", "lambda-mlp"): _tuned(_PAPER_MLP),
+    ("gn", "tuned", "rbf"): _tuned(_PAPER_STRUCTURED, inner_lr=4.0, **_GN),
+    ("gn", "tuned", "dtw-rbf"): _tuned(_PAPER_STRUCTURED, inner_lr=4.0, **_GN),
+    ("gn", "tuned", "lambda-rbf"): _tuned(_PAPER_STRUCTURED, inner_lr=8.0, **_GN),
+    ("gn", "tuned", "mlp"): _tuned(_PAPER_MLP, inner_lr=3.0, outer_lr=3e-2, **{**_GN, "line_search": True}),
+    ("gn", "tuned", "lambda-mlp"): _tuned(_PAPER_MLP, inner_lr=8.0, outer_lr=1e-2, **{**_GN, "line_search": True}),
 }
 
 
