@@ -103,9 +103,9 @@ class Preset:
 
 
 PRESETS: dict[str, Preset] = {
-    # What `make bench` runs: one seed, context c, reduced epochs and tasks; a few minutes on 2 cores.
-    "quick": Preset(name="quick", contexts=("c",), seeds=(0,), epochs_structured=300, epochs_mlp=300,
-                    durations=(2.0, 4.0, 6.0), goals_per_bin=3),
+    # What `make bench` runs: one seed, context c, each variant's own (converged) settings, 27 test tasks;
+    # ~5 min on 2 cores. (At 300 epochs the Gauss-Newton costs are far from converged: see train_curves.)
+    "quick": Preset(name="quick", contexts=("c",), seeds=(0,), durations=(2.0, 4.0, 6.0), goals_per_bin=3),
     # The paper's protocol: 3 seeds, contexts a/b/c, 150 test tasks; ours (gn) beside the paper's setting.
     "paper": Preset(name="paper"),
     # The ablation: seed 0, context c, both envs, the lambda costs under every variant of ABLATION_VARIANTS.

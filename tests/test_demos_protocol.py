@@ -1,16 +1,12 @@
 import json
-import zipfile
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
-from tirl_envs import demos, protocol, robot
-from tirl_envs.expert import expert_plan, min_jerk, along_path, power_warp
-from tirl_envs import kinematics
-from tirl_envs.rollout import PlanFollower, run_episode
+from tirl_envs import demos, protocol
+from tirl_envs.expert import expert_plan, power_warp
 from tirl_envs.naive import NAIVE_MOVERS, naive_plan
-from tirl_envs.tasks import task_for
 
 ENV_IDS = ["TIRL-Place-v0", "TIRL-PegHole-v0"]
 

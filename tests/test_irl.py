@@ -15,7 +15,7 @@ from tirl_irl.data import base_horizon, from_demos, from_trajectories
 from tirl_irl.dynamics import KinematicModel
 from tirl_irl.fit import fit
 from tirl_irl.plan import plan
-from tirl_irl.train import irl_loss, outer_loss, train
+from tirl_irl.train import outer_loss, train
 
 ENV = "TIRL-Place-v0"
 

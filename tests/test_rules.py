@@ -11,7 +11,6 @@ from tirl_irl.dynamics import KinematicModel
 from tirl_irl.evaluate import evaluate
 from tirl_irl.fit import fit
 from tirl_irl.plan import optimise, plan
-from tirl_irl.train import outer_loss
 
 
 def _gn(batch, steps=1, lr=8.0, line_search=False):

@@ -72,7 +72,7 @@ def from_trajectories(keypoints_m: Sequence[np.ndarray], q0: Sequence[np.ndarray
     if len(dims) != 1:
         raise ValueError(f"demos have mismatched keypoint sizes {sorted(dims)}; all must share one D")
     horizons = [len(a) - 1 for a in trajs]
-    T, D = max(horizons), dims.pop()
+    T = max(horizons)
     kp = _pad(trajs, T)
     mask = np.zeros((len(trajs), T))
     for i, h in enumerate(horizons):
