@@ -92,6 +92,16 @@ def seeds(text: str) -> tuple[int, ...]:
     return vals
 
 
+def seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
+    return v
+
+
 def existing_file(text: str) -> str:
     if not Path(text).is_file():
         raise argparse.ArgumentTypeError(f"no such file: {text!r}")
@@ -221,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demos", help="collect expert demos for a training context", formatter_class=fmt)
     d.add_argument("--env", default="TIRL-Place-v0", choices=ENV_IDS, help="env id")
     d.add_argument("--context", default="c", choices=CONTEXTS, help="the paper's training context")
-    d.add_argument("--seed", type=int, default=0, help="seed of the demo specs")
+    d.add_argument("--seed", type=seed, default=0, help="seed of the demo specs")
     d.add_argument("--out", default=None, help="write the demos to this .npz file")
     d.set_defaults(func=cmd_demos)
 
@@ -229,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--env", default="TIRL-Place-v0", choices=ENV_IDS, help="env id")
     t.add_argument("--cost", default="lambda-rbf", choices=COST_NAMES, help="cost to learn")
     t.add_argument("--context", default="c", choices=CONTEXTS, help="training context (when collecting)")
-    t.add_argument("--seed", type=int, default=0, help="seed of the demos and of training")
+    t.add_argument("--seed", type=seed, default=0, help="seed of the demos and of training")
     t.add_argument("--demos", type=existing_file, default=None, help="train on this demos .npz instead of collecting")
     t.add_argument("--inner", default="gn", choices=INNER_RULES,
                    help="inner update rule: gn (damped Gauss-Newton, ours) or paper (the paper's gradient step)")
@@ -261,7 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--durations", type=durations, default=(2.0, 3.0, 4.0, 5.0, 6.0), help="test durations (s)")
     e.add_argument("--bins", type=bins, default=(1.0, 3.0, 5.0), help="goal distances from the centre (cm)")
     e.add_argument("--goals-per-bin", type=positive_int, default=10, help="goals per (duration, bin)")
-    e.add_argument("--seed", type=int, default=0, help="seed of the test goals")
+    e.add_argument("--seed", type=seed, default=0, help="seed of the test goals")
     e.add_argument("--inner", default=None, choices=INNER_RULES,
                    help="inner rule to plan with (None: the one the cost was trained with)")
     e.add_argument("--force-inner", action="store_true",
@@ -301,7 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--env", default=None, choices=ENV_IDS, help="None: the preset's (TIRL-Place-v0)")
     r.add_argument("--algo", default=None, choices=["sac", "ppo"], help="None: the preset's (sac)")
     r.add_argument("--timesteps", type=positive_int, default=None, help="env steps per agent (None: the preset's)")
-    r.add_argument("--seed", type=int, default=None, help="None: the preset's (0)")
+    r.add_argument("--seed", type=seed, default=None, help="None: the preset's (0)")
     r.add_argument("--out", default=None, help="results directory (None: results/rl-<preset>)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_rl)

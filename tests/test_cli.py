@@ -78,6 +78,8 @@ def test_rl_benchmark_smoke(tmp_path):
     (["bench", "--durations", "0"], r"durations must be seconds in \[1, 10\]"),
     (["bench", "--bins", "50"], r"goal bins must be cm in \(0, 8\]"),
     (["bench", "--inner", "gn,magic"], "expected comma-separated names from gn, paper"),
+    (["demos", "--seed", "-1"], "whole number >= 0"),
+    (["train", "--out", "x", "--seed", "1.5"], "whole number >= 0"),
 ])
 def test_bad_cli_arguments_are_refused_before_any_work(argv, match, capsys):
     with pytest.raises(SystemExit) as e:
