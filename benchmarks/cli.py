@@ -22,14 +22,21 @@ MAX_BIN_CM = 8.0  # |goal_offset| <= 0.08 m
 
 
 # -- argument types: each refuses bad input with a message that says what is allowed ------------------
-def positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return v
+def whole_number(minimum: int):
+    """An argparse type for whole numbers >= ``minimum``."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = minimum - 1
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {minimum}, got {text!r}")
+        return v
+    return parse
+
+
+positive_int = whole_number(1)
+seed = whole_number(0)
 
 
 def positive_float(text: str) -> float:
@@ -90,16 +97,6 @@ def seeds(text: str) -> tuple[int, ...]:
     if not vals or any(v < 0 for v in vals):
         raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers >= 0, got {text!r}")
     return vals
-
-
-def seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
-    return v
 
 
 def existing_file(text: str) -> str:
