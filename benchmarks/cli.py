@@ -139,6 +139,9 @@ def apply_threads(threads: int) -> None:
 def cmd_demos(args) -> int:
     if args.out:
         check_output_file(args.out, "--out")
+    if args.minari:
+        from tirl_envs.datasets import check_new_dataset_id
+        check_new_dataset_id(args.minari)  # before any physics
     from tirl_envs import demos
     ds = demos.collect(args.env, args.context, args.seed)
     print(f"{'#':>3} {'duration s':>10} {'steps':>5} {'warp':>14} {'success':>7} {'final dist cm':>13}")
@@ -147,6 +150,11 @@ def cmd_demos(args) -> int:
     if args.out:
         demos.save(ds, args.out)
         print(f"wrote {len(ds)} demos to {args.out}")
+    if args.minari:
+        from tirl_envs.datasets import to_minari
+        m = to_minari(ds, args.minari, context=args.context, seed=args.seed)
+        print(f"wrote Minari dataset {args.minari} ({m.total_episodes} episodes, {m.total_steps} steps) to "
+              f"{m.storage.data_path.parent}; see `minari show {args.minari}`")
     return 0
 
 
@@ -156,16 +164,22 @@ def cmd_train(args) -> int:
     from tirl_envs.demos import atomic_write_bytes
     from tirl_irl import save_cost
     from tirl_irl.fit import fit
-    train = demos_mod.load(args.demos) if args.demos else demos_mod.collect(args.env, args.context, args.seed)
+    if args.demos and args.dataset:
+        raise ValueError("give at most one of --demos (a .npz file) and --dataset (a Minari dataset id)")
+    if args.dataset:
+        from tirl_envs.datasets import from_minari
+        train = from_minari(args.dataset)
+    else:
+        train = demos_mod.load(args.demos) if args.demos else demos_mod.collect(args.env, args.context, args.seed)
     if train[0].env_id != args.env:
-        raise ValueError(f"--demos come from {train[0].env_id!r} but --env is {args.env!r}")
+        raise ValueError(f"the demos come from {train[0].env_id!r} but --env is {args.env!r}")
     held = demos_mod.collect(args.env, args.context, args.seed + 1000) if args.heldout else None
     cost, hist = fit(args.cost, train, inner=args.inner, settings=args.settings, epochs=args.epochs,
                      inner_steps=args.inner_steps, inner_lr=args.inner_lr, outer_lr=args.outer_lr,
                      lr_decay=args.lr_decay, inner_optimizer=args.inner_optimizer, damping=args.damping,
                      line_search=args.line_search, dtw_reference=args.dtw_reference, heldout=held, seed=args.seed,
                      progress=True, threads=args.threads)
-    cost.training_info.update({"context": args.context, "demos": args.demos})
+    cost.training_info.update({"context": args.context, "demos": args.demos, "dataset": args.dataset})
     save_cost(cost, out)
     metrics = {"cost": cost.name, "env_id": args.env, "base_horizon": cost.base_horizon,
                "final_train_loss": hist.train_loss[-1], "training": cost.training_info, **hist.to_dict(),
@@ -230,6 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--context", default="c", choices=CONTEXTS, help="the paper's training context")
     d.add_argument("--seed", type=seed, default=0, help="seed of the demo specs")
     d.add_argument("--out", default=None, help="write the demos to this .npz file")
+    d.add_argument("--minari", default=None, metavar="DATASET_ID",
+                   help="also write them as this local Minari dataset (under $MINARI_DATASETS_PATH)")
     d.set_defaults(func=cmd_demos)
 
     t = sub.add_parser("train", help="learn a cost from demos by bi-level IRL", formatter_class=fmt)
@@ -238,6 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--context", default="c", choices=CONTEXTS, help="training context (when collecting)")
     t.add_argument("--seed", type=seed, default=0, help="seed of the demos and of training")
     t.add_argument("--demos", type=existing_file, default=None, help="train on this demos .npz instead of collecting")
+    t.add_argument("--dataset", default=None, metavar="DATASET_ID",
+                   help="train on this local Minari dataset (written by tirl demos --minari) instead of collecting")
     t.add_argument("--inner", default="gn", choices=INNER_RULES,
                    help="inner update rule: gn (damped Gauss-Newton, ours) or paper (the paper's gradient step)")
     t.add_argument("--settings", default=None, choices=SETTINGS_PROFILES,
@@ -321,6 +339,12 @@ def main(argv=None) -> int:
         return int(args.func(args) or 0)
     except ValueError as e:  # bad input: a clear message, no traceback
         print(f"tirl {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except ImportError as e:
+        from tirl_envs import MissingExtraError
+        if not isinstance(e, MissingExtraError):
+            raise
+        print(f"tirl {args.command}: error: {e}", file=sys.stderr)  # an optional extra is not installed
         return 2
 
 

@@ -19,6 +19,10 @@ for _env_id, _entry_point in ENVS.items():
         register(id=_env_id, entry_point=_entry_point)
 
 
+class MissingExtraError(ImportError):
+    """An optional dependency is not installed; the message names the extra to install."""
+
+
 def check_env_id(env_id: str) -> str:
     if env_id not in ENVS:
         raise ValueError(f"unknown env id {env_id!r}; known: {sorted(ENVS)}")

@@ -89,6 +89,27 @@ def check_action(action: Any) -> np.ndarray:
     return a
 
 
+# Bounds of obs["observation"] = [q (7), qd (7), keypoints (K*3), phase]: joint limits, a generous joint-speed
+# bound, a 3 m workspace cube and phase in [0, 1].
+_KD = robot.KEYPOINT_DIM
+OBSERVATION_LOW = np.concatenate([robot.JOINT_LOWER, np.full(robot.N_JOINTS, -50.0), np.full(_KD, -3.0),
+                                  [0.0]]).astype(np.float32)
+OBSERVATION_HIGH = np.concatenate([robot.JOINT_UPPER, np.full(robot.N_JOINTS, 50.0), np.full(_KD, 3.0),
+                                   [1.0]]).astype(np.float32)
+
+
+def make_observation(q, qd, keypoints, phase: float, desired_keypoints) -> dict:
+    """The env's Dict observation from measured state: the one place it is built (the env, datasets and
+    policies trained on demos all use it, so they see bitwise the same float32 arrays)."""
+    kp = np.asarray(keypoints, dtype=np.float64).ravel()
+    return {
+        "observation": np.clip(np.concatenate([q, qd, kp, [phase]]).astype(np.float32),
+                               OBSERVATION_LOW, OBSERVATION_HIGH),
+        "achieved_goal": kp.astype(np.float32),
+        "desired_goal": np.asarray(desired_keypoints, dtype=np.float64).ravel().astype(np.float32),
+    }
+
+
 def _rebuild(cls, kwargs):
     return cls(**kwargs)
 
@@ -119,15 +140,9 @@ class TIRLEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": self.control_hz}
         self.max_delta = MAX_JOINT_SPEED / self.control_hz
         self.action_space = spaces.Box(-self.max_delta, self.max_delta, shape=(robot.N_JOINTS,), dtype=np.float32)
-        kd = robot.KEYPOINT_DIM
-        obs_dim = 2 * robot.N_JOINTS + kd + 1
-        # Bounds: joint limits, a generous joint-speed bound, a 3 m workspace cube and phase in [0, 1].
-        low = np.concatenate([robot.JOINT_LOWER, np.full(robot.N_JOINTS, -50.0), np.full(kd, -3.0), [0.0]])
-        high = np.concatenate([robot.JOINT_UPPER, np.full(robot.N_JOINTS, 50.0), np.full(kd, 3.0), [1.0]])
-        assert low.shape == (obs_dim,)
-        goal_box = spaces.Box(-3.0, 3.0, shape=(kd,), dtype=np.float32)
+        goal_box = spaces.Box(-3.0, 3.0, shape=(robot.KEYPOINT_DIM,), dtype=np.float32)
         self.observation_space = spaces.Dict({
-            "observation": spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32),
+            "observation": spaces.Box(OBSERVATION_LOW, OBSERVATION_HIGH, dtype=np.float32),
             "achieved_goal": goal_box, "desired_goal": goal_box,
         })
         self._backend = PyBulletBackend(COMPLIANT if self.compliant else STIFF)
@@ -228,13 +243,7 @@ class TIRLEnv(gym.Env):
         q, qd = self._backend.joint_state()
         kp = self._backend.held_keypoints()
         phase = self._t / self.horizon
-        obs = {
-            "observation": np.clip(np.concatenate([q, qd, kp.ravel(), [phase]]).astype(np.float32),
-                                   self.observation_space["observation"].low,
-                                   self.observation_space["observation"].high),
-            "achieved_goal": kp.ravel().astype(np.float32),
-            "desired_goal": self._desired.ravel().astype(np.float32),
-        }
+        obs = make_observation(q, qd, kp, phase, self._desired)
         info = self.task.evaluate(kp, self._episode_offset, self._backend.grasp_intact)
         info["phase"] = phase
         info["horizon"] = self.horizon
