@@ -13,7 +13,7 @@ import os
 import sys
 from pathlib import Path
 
-from tirl_irl.names import COST_NAMES, INNER_RULES, SETTINGS_PROFILES
+from tirl_irl.names import BASELINE_NAMES, COST_NAMES, INNER_RULES, SETTINGS_PROFILES
 
 ENV_IDS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
 CONTEXTS = ("a", "b", "c")
@@ -306,6 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "paper: the paper's setting); None: the preset's variants")
     b.add_argument("--envs", type=names(ENV_IDS), default=None, help="comma-separated env ids (None: the preset's)")
     b.add_argument("--costs", type=names(COST_NAMES), default=None, help="comma-separated costs (None: the preset's)")
+    b.add_argument("--baselines", type=names(BASELINE_NAMES + ("none",)), default=None,
+                   help="comma-separated baselines trained on the same demos, or 'none' (None: the preset's)")
     b.add_argument("--contexts", type=names(CONTEXTS), default=None, help="comma-separated contexts (None: the preset's)")
     b.add_argument("--seeds", type=seeds, default=None, help="comma-separated seeds (None: the preset's)")
     b.add_argument("--epochs-structured", type=positive_int, default=None,

@@ -1,7 +1,7 @@
 """leaderboard.md and leaderboard.json from the cells of a benchmark run.
 
 Rows are *methods*: a cost under a variant (inner rule / settings [/ stiff]), e.g. ``lambda-rbf [gn/tuned]``,
-and the naive movers' floor rows, e.g. ``joint-line [naive]``. Next to each executed number stands the plan's
+the naive movers' floor rows, e.g. ``joint-line [naive]``, and behaviour cloning, ``bc [baseline]``. Next to each executed number stands the plan's
 own final distance in the kinematic model (the paper's appendix measures the last planned state).
 """
 from __future__ import annotations
@@ -164,9 +164,10 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
          "measures). Test tasks are the paper's meta-test protocol (durations x goal bins) executed in PyBullet. "
          "Methods are `cost [inner rule/settings]`: `gn/tuned` is ours (Gauss-Newton inner step, settings from "
          "training-loss curves), `paper/paper` the paper's setting; `[naive]` rows are the floor: plans with no "
-         "strategy (`tirl_envs.naive`); `/stiff` marks the stiff (non-compliant) env.", ""]
+         "strategy (`tirl_envs.naive`); `bc [baseline]` is behaviour cloning on the same training demos, run closed "
+         "loop (`tirl_irl.bc`); `/stiff` marks the stiff (non-compliant) env.", ""]
     L += ["## Test time (Table I)", ""] + _env_header(envs) + _method_rows(lb, "test", "test_planned_cm")
-    if len([v for v in lb["variants"] if not v.startswith("naive")]) > 2:
+    if len([v for v in lb["variants"] if not v.startswith(("naive", "baseline"))]) > 2:
         L += ["", "## By variant (the ablation)", ""]
         costs = list(dict.fromkeys(c for c in lb["cost_of"].values()))
         cols = [(env, c) for env in envs for c in costs]

@@ -17,14 +17,14 @@ from tirl_envs.expert import expert_plan  # noqa: E402
 from tirl_envs.tasks import task_for  # noqa: E402
 
 COLOURS = {"rbf": "tab:blue", "dtw-rbf": "tab:purple", "lambda-rbf": "tab:orange", "mlp": "tab:green",
-           "lambda-mlp": "tab:red", "cartesian-line": "0.55", "joint-line": "0.3"}
+           "lambda-mlp": "tab:red", "bc": "tab:brown", "cartesian-line": "0.55", "joint-line": "0.3"}
 STYLES = ("-", "--", ":", "-.", (0, (1, 3)))
 
 
 def _main_methods(t: Table) -> list[str]:
-    """The first variant's methods and the naive floor rows (the compliant ones)."""
-    first = next((v for v in t.variants if not v.startswith("naive")), None)
-    return [m for m in t.methods if t.variant_of[m] in (first, "naive")]
+    """The first variant's methods, the baselines and the naive floor rows (the compliant ones)."""
+    first = next((v for v in t.variants if not v.startswith(("naive", "baseline"))), None)
+    return [m for m in t.methods if t.variant_of[m] in (first, "naive", "baseline")]
 
 
 def _save(fig, path: Path) -> None:

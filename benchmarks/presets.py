@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from tirl_envs import ENVS
 from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_duration
 from tirl_irl.costs import COST_NAMES
+from tirl_irl.names import BASELINE_NAMES
 from tirl_irl.rules import INNER_RULES, SETTINGS_PROFILES, default_profile
 
 
@@ -14,14 +15,18 @@ from tirl_irl.rules import INNER_RULES, SETTINGS_PROFILES, default_profile
 class Variant:
     """How a cell is trained and run: the inner rule, the settings profile and the env's compliance.
 
-    ``inner="none"`` marks the naive movers (no cost, no training)."""
+    ``inner="none"`` marks the rows without a cost: the naive movers (``settings="none"``, label ``naive``)
+    and the baselines trained on the demos (``settings="baseline"``, label ``baseline``)."""
     inner: str = "gn"
     settings: str = "tuned"
     compliant: bool = True
 
     @property
     def label(self) -> str:
-        base = "naive" if self.inner == "none" else f"{self.inner}/{self.settings}"
+        if self.inner == "none":
+            base = "naive" if self.settings == "none" else self.settings
+        else:
+            base = f"{self.inner}/{self.settings}"
         return base + ("" if self.compliant else "/stiff")
 
     @property
@@ -29,7 +34,11 @@ class Variant:
         return self.label.replace("/", "-")
 
     def validate(self) -> "Variant":
-        if self.inner != "none":
+        if self.inner == "none":
+            if self.settings not in ("none", "baseline"):
+                raise ValueError(f"a variant without an inner rule is 'none' (naive) or 'baseline', got "
+                                 f"{self.settings!r}")
+        else:
             if self.inner not in INNER_RULES:
                 raise ValueError(f"unknown inner rule {self.inner!r}; known: {', '.join(INNER_RULES)}")
             if self.settings not in SETTINGS_PROFILES:
@@ -57,6 +66,8 @@ class Preset:
     seeds: tuple[int, ...] = (0, 1, 2)
     variants: tuple[Variant, ...] = MAIN_VARIANTS
     naive: bool = True  # add the naive movers' floor rows
+    baselines: tuple[str, ...] = BASELINE_NAMES  # rows trained on the same demos without IRL (bc)
+    bc_epochs: int | None = None  # None: tirl_irl.bc.DEFAULT_SETTINGS
     epochs_structured: int | None = None  # None: the variant's settings (tirl_irl.rules.defaults_for)
     epochs_mlp: int | None = None
     durations: tuple[float, ...] = (2.0, 3.0, 4.0, 5.0, 6.0)
@@ -72,6 +83,9 @@ class Preset:
         for c in self.costs:
             if c not in COST_NAMES:
                 raise ValueError(f"unknown cost {c!r}; known: {', '.join(COST_NAMES)}")
+        for b in self.baselines:
+            if b not in BASELINE_NAMES:
+                raise ValueError(f"unknown baseline {b!r}; known: {', '.join(BASELINE_NAMES)}")
         if not self.variants:
             raise ValueError("a preset needs at least one variant")
         for v in self.variants:
@@ -90,7 +104,7 @@ class Preset:
         for b in self.bins_cm:
             if not 0 < b <= 100 * MAX_GOAL_OFFSET:
                 raise ValueError(f"goal bins must be in (0, {100 * MAX_GOAL_OFFSET:g}] cm, got {b!r}")
-        for v in (self.epochs_structured, self.epochs_mlp):
+        for v in (self.epochs_structured, self.epochs_mlp, self.bc_epochs):
             if v is not None and v < 1:
                 raise ValueError(f"epochs must be >= 1, got {v}")
         return self
@@ -110,10 +124,10 @@ PRESETS: dict[str, Preset] = {
     "paper": Preset(name="paper"),
     # The ablation: seed 0, context c, both envs, the lambda costs under every variant of ABLATION_VARIANTS.
     "ablation": Preset(name="ablation", costs=("lambda-rbf", "lambda-mlp"), contexts=("c",), seeds=(0,),
-                       variants=ABLATION_VARIANTS),
+                       variants=ABLATION_VARIANTS, baselines=()),
     # For tests: the whole pipeline in well under a minute.
     "micro": Preset(name="micro", envs=("TIRL-Place-v0",), costs=("rbf", "lambda-rbf"), contexts=("b",),
-                    seeds=(0,), epochs_structured=5, epochs_mlp=5, durations=(2.0, 4.0), bins_cm=(1.0, 5.0),
+                    seeds=(0,), epochs_structured=5, epochs_mlp=5, bc_epochs=20, durations=(2.0, 4.0), bins_cm=(1.0, 5.0),
                     goals_per_bin=1),
 }
 

@@ -34,6 +34,7 @@ from tirl_envs import protocol
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.naive import NAIVE_MOVERS
 from tirl_irl import __version__
+from tirl_irl.names import BASELINE_NAMES
 
 RESULTS_FORMAT = "tirl-bench"
 RESULTS_FORMAT_VERSION = 1
@@ -42,7 +43,7 @@ RESULTS_FORMAT_VERSION = 1
 @dataclass(frozen=True)
 class Cell:
     env: str
-    cost: str  # a cost name, or a naive mover (``tirl_envs.naive.NAIVE_MOVERS``)
+    cost: str  # a cost name, a naive mover (``tirl_envs.naive.NAIVE_MOVERS``) or a baseline (``bc``)
     context: str
     seed: int
     variant: Variant = Variant()
@@ -60,18 +61,26 @@ class Cell:
     def naive(self) -> bool:
         return self.cost in NAIVE_MOVERS
 
+    @property
+    def baseline(self) -> bool:
+        return self.cost in BASELINE_NAMES
+
     def to_dict(self) -> dict:
         return {"env": self.env, "cost": self.cost, "context": self.context, "seed": self.seed,
                 "variant": self.variant.__dict__}
 
 
 def cells_of(preset: Preset) -> list[Cell]:
-    """Every cost under every variant; then, when ``preset.naive``, the naive movers once per context and
-    compliance (they use no demos and no seed, so the first seed stands for all)."""
+    """Every cost under every variant; then the baselines (bc) per env, context, seed and compliance; then,
+    when ``preset.naive``, the naive movers once per context and compliance (they use no demos and no seed,
+    so the first seed stands for all)."""
     cells = [Cell(e, c, x, s, v) for v in preset.variants for e in preset.envs for x in preset.contexts
              for s in preset.seeds for c in preset.costs]
+    compliances = list(dict.fromkeys(v.compliant for v in preset.variants))
+    cells += [Cell(e, b, x, s, Variant("none", "baseline", compliant)) for compliant in compliances
+              for e in preset.envs for x in preset.contexts for s in preset.seeds for b in preset.baselines]
     if preset.naive:
-        for compliant in dict.fromkeys(v.compliant for v in preset.variants):
+        for compliant in compliances:
             cells += [Cell(e, m, x, preset.seeds[0], Variant("none", "none", compliant)) for e in preset.envs
                       for x in preset.contexts for m in NAIVE_MOVERS]
     return cells
@@ -80,11 +89,21 @@ def cells_of(preset: Preset) -> list[Cell]:
 def cell_config(cell: Cell, preset: Preset) -> dict:
     """Everything that determines a cell's result, including the resolved training settings."""
     from tirl_irl.rules import defaults_for
-    settings = None if cell.naive else defaults_for(cell.cost, cell.variant.inner, cell.variant.settings)
-    return {"cell": cell.to_dict(), "epochs": None if cell.naive else preset.epochs_for(cell.cost),
+    if cell.naive:
+        settings, epochs = None, None
+    elif cell.baseline:
+        settings, epochs = bc_settings(preset), preset.bc_epochs
+    else:
+        settings, epochs = defaults_for(cell.cost, cell.variant.inner, cell.variant.settings), preset.epochs_for(cell.cost)
+    return {"cell": cell.to_dict(), "epochs": epochs,
             "settings": settings, "durations": list(preset.durations), "bins_cm": list(preset.bins_cm),
             "goals_per_bin": preset.goals_per_bin, "task_seed": preset.task_seed, "eval_train": preset.eval_train,
             "tirl_version": __version__}
+
+
+def bc_settings(preset: Preset) -> dict:
+    from tirl_irl.bc import DEFAULT_SETTINGS
+    return {**DEFAULT_SETTINGS, **({} if preset.bc_epochs is None else {"epochs": preset.bc_epochs})}
 
 
 def config_hash(cfg: dict) -> str:
@@ -134,6 +153,7 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
         tasks = protocol.test_tasks(cell.env, preset.task_seed, durations=preset.durations,
                                     bins_cm=preset.bins_cm, goals_per_bin=preset.goals_per_bin)
         splits = [("test", tasks)] + ([("train", train_tasks(cell.context, cell.seed))] if preset.eval_train else [])
+        training = None
         if cell.naive:
             from tirl_envs.naive import naive_plan
             t_demos = t_train = 0.0
@@ -141,6 +161,17 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
             for split, ts in splits:
                 plans = [naive_plan(cell.env, cell.cost, t.duration, t.goal_offset) for t in ts]
                 rows += _rows(cell, split, execute_plans(cell.env, ts, plans, env_kwargs=env_kwargs))
+        elif cell.baseline:
+            from tirl_irl.bc import fit_bc
+            from tirl_irl.evaluate import execute_policies
+            train = training_demos(results, cell.env, cell.context, cell.seed, cell.variant.compliant)
+            t_demos = time.perf_counter() - t0
+            policy = fit_bc(train, settings=bc_settings(preset), seed=cell.seed)
+            t_train = time.perf_counter() - t0 - t_demos
+            cost, hist = None, None
+            training = {"baseline": cell.cost, "settings": policy.settings, "train_loss": policy.train_loss}
+            rows = [row for split, ts in splits for row in _rows(
+                cell, split, execute_policies(cell.env, ts, policy.for_duration, env_kwargs=env_kwargs))]
         else:
             train = training_demos(results, cell.env, cell.context, cell.seed, cell.variant.compliant)
             t_demos = time.perf_counter() - t0
@@ -155,7 +186,7 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
         cfg = cell_config(cell, preset)
         record = {"key": cell.key, **cell.to_dict(), "method": cell.method, "variant_label": cell.variant.label,
                   "config_hash": config_hash(cfg), "config": cfg,
-                  "training": None if cost is None else cost.training_info,
+                  "training": training if cost is None else cost.training_info,
                   "base_horizon": None if cost is None else cost.base_horizon,
                   "train_loss": [] if hist is None else hist.train_loss,
                   "test": summarise([r for r in rows if r["split"] == "test"]),
@@ -250,7 +281,9 @@ def main(args) -> int:
     from benchmarks import presets
     p = presets.get(args.preset)
     variants = None if args.inner is None else tuple(presets.variant_for(r) for r in args.inner)
-    p = presets.override(p, envs=args.envs, costs=args.costs, contexts=args.contexts, seeds=args.seeds,
+    baselines = None if args.baselines is None else tuple(b for b in args.baselines if b != "none")
+    p = presets.override(p, envs=args.envs, costs=args.costs, baselines=baselines, contexts=args.contexts,
+                         seeds=args.seeds,
                          variants=variants, epochs_structured=args.epochs_structured, epochs_mlp=args.epochs_mlp,
                          durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)

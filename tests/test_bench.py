@@ -25,27 +25,34 @@ def test_micro_pipeline_writes_every_file(micro_run):
     out, records = micro_run
     for name in OUTPUTS:
         assert (out / name).stat().st_size > 0, name
-    # 2 costs x 2 variants (gn/tuned, paper/paper), plus the 2 naive movers
-    assert len(records) == 6
+    # 2 costs x 2 variants (gn/tuned, paper/paper), the bc baseline, and the 2 naive movers
+    assert len(records) == 7
     rows = [json.loads(l_) for l_ in (out / "episodes.jsonl").read_text().splitlines()]
     n_test = len(MICRO.durations) * len(MICRO.bins_cm) * MICRO.goals_per_bin
-    assert sum(r["split"] == "test" for r in rows) == 6 * n_test
+    assert sum(r["split"] == "test" for r in rows) == 7 * n_test
     assert {"env", "cost", "method", "variant", "context", "seed", "duration", "bin_cm", "goal_offset",
             "final_distance", "planned_distance", "success", "speed_error"} <= set(rows[0])
     lb = json.loads((out / "leaderboard.json").read_text())
     place = lb["envs"]["TIRL-Place-v0"]
     assert lb["methods"] == ["rbf [gn/tuned]", "lambda-rbf [gn/tuned]", "rbf [paper/paper]", "lambda-rbf [paper/paper]",
-                             "cartesian-line [naive]", "joint-line [naive]"]
+                             "bc [baseline]", "cartesian-line [naive]", "joint-line [naive]"]
     # the leaderboard's numbers are the means of the episodes they summarise
     for method in lb["methods"]:
         mine = [r for r in rows if r["method"] == method and r["split"] == "test"]
         assert place["test"][method][0] == pytest.approx(100 * np.mean([r["final_distance"] for r in mine]))
-        assert place["test_planned_cm"][method][0] == pytest.approx(100 * np.mean([r["planned_distance"] for r in mine]))
+        assert place["test_planned_cm"][method][0] == pytest.approx(100 * np.mean([r["planned_distance"] for r in mine]),
+                                                                    nan_ok=True)
     # the naive movers reach the goal in the model and miss it in physics
     for mover in ("cartesian-line [naive]", "joint-line [naive]"):
         assert place["test_planned_cm"][mover][0] < 0.5 and place["test"][mover][0] > 5.0
+    # bc is trained on the cell's demos with the preset's epochs and run closed loop (no plan)
+    bc = next(r for r in records if r["cost"] == "bc")
+    assert bc["training"]["settings"]["epochs"] == MICRO.bc_epochs == len(bc["training"]["train_loss"])
+    assert bc["training"]["train_loss"][-1] < bc["training"]["train_loss"][0]
+    assert all(np.isnan(r["planned_distance"]) for r in bc["rows"]) and "bc [baseline]" in place["by_duration"]
     # the cost cells record the rule they were trained with
-    assert {r["training"]["inner_rule"] for r in records if r["training"]} == {"gn", "paper"}
+    assert {r["training"]["inner_rule"] for r in records if r["training"] and "inner_rule" in r["training"]} == \
+        {"gn", "paper"}
     assert "lambda-rbf [gn/tuned] > rbf [gn/tuned]" in place["probability_of_improvement"]
     md = (out / "leaderboard.md").read_text()
     assert "Table I" in md and "paper" in md and "IQM" in md and "joint-line [naive]" in md
@@ -62,7 +69,7 @@ def test_resume_skips_finished_cells_and_equals_uninterrupted_run(micro_run, tmp
     real = bench.run_cell
     monkeypatch.setattr(bench, "run_cell", lambda cell, *a, **k: computed.append(cell.key) or real(cell, *a, **k))
     bench.run(MICRO, part, workers=1, progress=False)
-    assert len(computed) == 5 and all(c not in first[0].name for c in computed)
+    assert len(computed) == 6 and all(c not in first[0].name for c in computed)
     assert first[0].read_bytes() == before
     assert (part / "episodes.jsonl").read_text() == (full_dir / "episodes.jsonl").read_text()
 

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Sequence
+from typing import Callable, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -68,6 +68,17 @@ def execute_plans(env_id: str, tasks: Sequence[protocol.Task], plans: Sequence[n
     env = gym.make(env_id, **(env_kwargs or {}))
     try:
         return [protocol.execute(env_id, t, p, env=env) for t, p in zip(tasks, plans)]
+    finally:
+        env.close()
+
+
+def execute_policies(env_id: str, tasks: Sequence[protocol.Task], policy_for: Callable[[float], Callable], *,
+                     env_kwargs: dict | None = None) -> list[protocol.EpisodeResult]:
+    """Run a closed-loop policy on every task in one env instance; ``policy_for(duration)`` gives the
+    obs -> action callable for an episode of that duration (e.g. ``BCPolicy.for_duration``)."""
+    env = gym.make(env_id, **(env_kwargs or {}))
+    try:
+        return [protocol.execute(env_id, t, policy=policy_for(t.duration), env=env) for t in tasks]
     finally:
         env.close()
 

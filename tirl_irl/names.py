@@ -6,3 +6,5 @@ COST_NAMES = ("rbf", "dtw-rbf", "lambda-rbf", "mlp", "lambda-mlp")
 INNER_RULES = ("gn", "paper")
 DEFAULT_RULE = "gn"
 SETTINGS_PROFILES = ("tuned", "paper")
+#: Non-IRL baselines trained on the same demos (``tirl_irl.bc``).
+BASELINE_NAMES = ("bc",)
