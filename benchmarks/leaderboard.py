@@ -39,6 +39,10 @@ def _fmt(ms) -> str:
     return "–" if ms is None or np.isnan(ms[0]) else f"{ms[0]:.2f} ({ms[1]:.2f})"
 
 
+def _num(x: float) -> str:
+    return "–" if np.isnan(x) else f"{x:.2f}"
+
+
 def method_of(row: dict) -> str:
     """The row's method name (rows from before variants existed are the cost alone)."""
     return row.get("method", row["cost"])
@@ -192,7 +196,7 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
         L += [f"**{env}** ({e['metric']} / planned cm)", "", "| method | " + " | ".join(f"{b} cm" for b in bins) + " | avg |",
               "|---|" + "---|" * (len(bins) + 1)]
         for meth, v in e["by_bin"].items():
-            cells = [("–" if b not in v else f"{v[b]['metric'][0]:.2f} / {v[b]['planned_cm'][0]:.2f}") for b in bins]
+            cells = [("–" if b not in v else f"{v[b]['metric'][0]:.2f} / {_num(v[b]['planned_cm'][0])}") for b in bins]
             L.append(f"| {meth} | " + " | ".join(cells) + f" | {_fmt(e['test'].get(meth))} |")
         L.append("")
     L += ["## Per duration: metric and speed error (executed vs the expert's keypoints, cm²)", ""]
