@@ -157,3 +157,13 @@ def test_cli_writes_and_trains_from_a_dataset(root, tmp_path, capsys):
     assert main(["train", "--dataset", "tirl/Place/cli-b-v0", "--env", "TIRL-PegHole-v0", "--out",
                  str(tmp_path / "ck2")]) == 2
     assert "come from 'TIRL-Place-v0'" in capsys.readouterr().err
+
+
+def test_minari_show_prints_the_dataset_card(context_c, root):
+    from typer.testing import CliRunner
+    from minari.cli import app
+    datasets.to_minari(context_c, "tirl/Place/card-v0", context="c", seed=0)
+    out = CliRunner().invoke(app, ["show", "tirl/Place/card-v0"], terminal_width=200)
+    assert out.exit_code == 0, out.output
+    text = " ".join(out.output.split())
+    assert "TIRL-Place-v0" in text and "context 'c'" in text and "12 episodes" in text and "durations (s)" in text
