@@ -317,7 +317,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--durations", type=durations, default=None, help="test durations (s) (None: the preset's)")
     b.add_argument("--bins", type=bins, default=None, help="goal bins (cm) (None: the preset's)")
     b.add_argument("--goals-per-bin", type=positive_int, default=None, help="goals per bin (None: the preset's)")
-    b.add_argument("--workers", type=positive_int, default=None, help="processes (None: the number of cores)")
+    b.add_argument("--workers", type=positive_int, default=None,
+                   help="processes, or a local Ray instance's CPUs (None: the number of cores)")
+    b.add_argument("--executor", default="process", choices=("process", "ray"),
+                   help="process: a local process pool; ray: one Ray task per cell (pip install 'tirl[distributed]')")
+    b.add_argument("--address", default=None,
+                   help="with --executor ray: join this Ray cluster (e.g. ray://head:10001 or auto); --out must "
+                        "be on storage every node sees")
     b.add_argument("--out", default=None, help="results directory (None: results/<preset>)")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     b.set_defaults(func=cmd_bench)

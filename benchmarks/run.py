@@ -228,13 +228,23 @@ def check_manifest(results: Path, preset: Preset) -> None:
                       "tirl_version": __version__, "preset": preset.to_dict()})
 
 
+EXECUTORS = ("process", "ray")
+
+
 def run(preset: Preset, results: str | os.PathLike, *, workers: int = 1, progress: bool = True,
-        max_cells: int | None = None) -> list[dict]:
+        max_cells: int | None = None, executor: str = "process", address: str | None = None) -> list[dict]:
     """Run (or resume) every cell of the preset; returns the cell records in grid order.
 
-    ``max_cells`` stops after computing that many new cells (used to test resuming)."""
+    ``executor="process"`` (the default) runs cells in a local process pool of ``workers``; ``"ray"`` runs
+    each cell as one Ray task, on a local Ray instance with ``workers`` CPUs, or on the cluster at
+    ``address``. Either way each cell writes its own atomic file under ``results``, so a killed run resumes
+    the same way. ``max_cells`` stops after computing that many new cells (used to test resuming)."""
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}; known: {', '.join(EXECUTORS)}")
+    if address is not None and executor != "ray":
+        raise ValueError("address joins a Ray cluster; it needs executor='ray'")
     results = Path(results)
     results.mkdir(parents=True, exist_ok=True)
     check_manifest(results, preset)
@@ -245,7 +255,11 @@ def run(preset: Preset, results: str | os.PathLike, *, workers: int = 1, progres
         todo = todo[:max_cells]
     bar = tqdm(total=len(cells), initial=len(cells) - len(todo) if max_cells is None else 0,
                desc="cells", disable=not progress, unit="cell")
-    if workers == 1 or len(todo) <= 1:
+    if executor == "ray" and todo:
+        for key, rec in _run_on_ray(todo, preset, results, workers=workers, address=address):
+            records[key] = rec
+            bar.update()
+    elif workers == 1 or len(todo) <= 1:
         for c in todo:
             records[c.key] = run_cell(c, preset, results)
             bar.update()
@@ -260,6 +274,30 @@ def run(preset: Preset, results: str | os.PathLike, *, workers: int = 1, progres
     done = [records[c.key] for c in cells if records[c.key] is not None]
     write_outputs(results, done)
     return done
+
+
+def _run_on_ray(todo: list[Cell], preset: Preset, results: Path, *, workers: int, address: str | None):
+    """Yield (cell key, record) as Ray tasks finish. Starts a local Ray instance (``workers`` CPUs) unless
+    Ray is already initialised or ``address`` names a cluster; shuts down only what it started."""
+    try:
+        import ray
+    except ImportError:
+        from tirl_envs import MissingExtraError
+        raise MissingExtraError('the Ray executor needs ray; install it with pip install "tirl[distributed]"') from None
+    started = not ray.is_initialized()
+    if started:
+        kwargs = {"address": address} if address else {"num_cpus": workers}
+        ray.init(include_dashboard=False, logging_level="ERROR", **kwargs)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(run_cell)
+        pending = {task.remote(c, preset, results): c for c in todo}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            cell = pending.pop(done[0])
+            yield cell.key, ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def write_outputs(results: Path, records: list[dict], *, plots: bool = True) -> None:
@@ -289,7 +327,8 @@ def main(args) -> int:
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     out = Path(args.out or f"results/{p.name}")
     t0 = time.perf_counter()
-    records = run(p, out, workers=workers, progress=not args.no_progress)
+    records = run(p, out, workers=workers, progress=not args.no_progress, executor=args.executor,
+                  address=args.address)
     wall = time.perf_counter() - t0
     print((out / "leaderboard.md").read_text())
     print(f"{len(records)} cells in {out} ({wall / 60:.1f} min wall with {workers} workers)")

@@ -149,3 +149,36 @@ def test_perf_train_runs_and_prints_both_rules(capsys):
     assert "1 threads" in out
     for rule in ("gn", "paper"):
         assert f"| {rule:>5} |" in out and f"plan ({rule})" in out
+
+
+def _cell_records(directory):
+    """Cell files without their wall times (the only field that depends on the machine's load)."""
+    out = {}
+    for p in sorted((directory / "cells").glob("*.json")):
+        rec = json.loads(p.read_text())
+        rec.pop("wall_time_s")
+        out[p.name] = rec
+    return out
+
+
+def test_ray_executor_matches_the_process_pool_and_resumes(micro_run, tmp_path):
+    pytest.importorskip("ray")
+    full_dir, _ = micro_run
+    out = tmp_path / "ray"
+    bench.run(MICRO, out, workers=2, progress=False, executor="ray")  # a local Ray instance, shut down after
+    assert (out / "episodes.jsonl").read_bytes() == (full_dir / "episodes.jsonl").read_bytes()
+    assert _cell_records(out) == _cell_records(full_dir)
+    # a killed run (here: one cell file removed) resumes: only that cell is recomputed
+    files = sorted((out / "cells").glob("*.json"))
+    victim, others = files[0], {p.name: p.read_bytes() for p in files[1:]}
+    victim.unlink()
+    bench.run(MICRO, out, workers=2, progress=False, executor="ray")
+    assert victim.exists() and {p.name: p.read_bytes() for p in files[1:]} == others
+    assert (out / "episodes.jsonl").read_bytes() == (full_dir / "episodes.jsonl").read_bytes()
+
+
+def test_executor_arguments_are_checked(tmp_path):
+    with pytest.raises(ValueError, match="unknown executor 'dask'"):
+        bench.run(MICRO, tmp_path, executor="dask")
+    with pytest.raises(ValueError, match="needs executor='ray'"):
+        bench.run(MICRO, tmp_path, address="auto")
