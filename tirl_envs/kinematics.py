@@ -27,32 +27,50 @@ def chain(dtype: torch.dtype = torch.float64) -> pk.SerialChain:
 
 @lru_cache(maxsize=4)
 def _serial_parameters(dtype: torch.dtype) -> dict[str, torch.Tensor]:
-    """The chain as per-joint fixed transforms (rotation (J,3,3), translation (J,3)), joint axes (J,3) as
-    skew matrices, the driving joint indices, and a fixed tail; read from pytorch-kinematics' parse of the
-    URDF (consecutive fixed frames are merged)."""
+    """The chain as 8 homogeneous factors A_j(θ_j) = F_j + sin θ_j P1_j + (1 - cos θ_j) P2_j: the 7 revolute
+    joints (F_j the fixed transform before joint j, P1 = F K, P2 = F K² for the joint axis' skew matrix K,
+    Rodrigues' formula) and a fixed tail (P1 = P2 = 0). Read from pytorch-kinematics' parse of the URDF
+    (consecutive fixed frames are merged)."""
     c = chain(dtype)
     parents, static = c._direct_parent_idx.tolist(), c._static_offsets
     path, f = [], c._serial_eef_frame_idx
     while f >= 0:
         path.append(f)
         f = parents[f]
-    rots, trans, skews, index, acc = [], [], [], [], torch.eye(4, dtype=dtype)
+    fixed, skews, index, acc = [], [], [], torch.eye(4, dtype=dtype)
     for f in reversed(path):
         acc = acc @ static[f]
         kind = int(c.joint_type_indices[f])
         if kind == 1:  # revolute
             j = int(c._joint_indices_clamped[f])
             a = c.axes[j]
-            skews.append(torch.tensor([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]], dtype=dtype))
-            rots.append(acc[:3, :3].clone())
-            trans.append(acc[:3, 3].clone())
+            k = torch.zeros(4, 4, dtype=dtype)
+            k[:3, :3] = torch.tensor([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]], dtype=dtype)
+            skews.append(k)
+            fixed.append(acc.clone())
             index.append(j)
             acc = torch.eye(4, dtype=dtype)
         elif kind != 0:
             raise RuntimeError("only revolute and fixed joints are supported")
-    k = torch.stack(skews)
-    return {"fixed_r": torch.stack(rots), "fixed_p": torch.stack(trans), "skew": k, "skew2": k @ k,
-            "index": torch.tensor(index), "tail_r": acc[:3, :3].clone(), "tail_p": acc[:3, 3].clone()}
+    if len(index) != robot.N_JOINTS:
+        raise RuntimeError(f"expected {robot.N_JOINTS} revolute joints on the path, found {len(index)}")
+    F, K = torch.stack(fixed + [acc.clone()]), torch.stack(skews + [torch.zeros(4, 4, dtype=dtype)])
+    offsets = torch.as_tensor(robot.KEYPOINT_OFFSETS, dtype=dtype)
+    return {"F": F, "P1": F @ K, "P2": F @ K @ K, "index": torch.tensor(index),
+            # keypoints in homogeneous flange coordinates (4, K)
+            "offsets_h": torch.cat([offsets.T, torch.ones(1, len(offsets), dtype=dtype)])}
+
+
+def _flange_transform(q: torch.Tensor) -> torch.Tensor:
+    """Homogeneous flange transforms (N, 4, 4) for joints q (..., 7): the product A_0 ... A_7, taken as a
+    balanced tree (3 batched matmuls instead of 7 sequential ones)."""
+    prm = _serial_parameters(q.dtype)
+    angles = torch.nn.functional.pad(q.reshape(-1, robot.N_JOINTS)[:, prm["index"]], (0, 1))  # tail: θ = 0
+    s, c = torch.sin(angles)[..., None, None], torch.cos(angles)[..., None, None]
+    a = prm["F"] + s * prm["P1"] + (1 - c) * prm["P2"]  # (N, 8, 4, 4)
+    while a.shape[1] > 1:
+        a = a[:, 0::2] @ a[:, 1::2]
+    return a[:, 0]
 
 
 def ee_pose(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -60,24 +78,12 @@ def ee_pose(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
     The chain's parameters come from pytorch-kinematics (``chain``); the product of joint transforms
     is written out here because (a) pytorch-kinematics 0.10's default analytical backward does not
-    support higher-order gradients, which bi-level training needs, and (b) a plain serial product is
-    several times faster than its general tree traversal. Tests check it against
+    support higher-order gradients, which bi-level training needs, and (b) a plain product of a few
+    batched tensors is several times faster than its general tree traversal. Tests check it against
     ``chain().forward_kinematics`` to 1e-10 m.
     """
-    shape = q.shape[:-1]
-    prm = _serial_parameters(q.dtype)
-    angles = q.reshape(-1, robot.N_JOINTS)[:, prm["index"]]
-    s, c = torch.sin(angles)[..., None, None], torch.cos(angles)[..., None, None]
-    # every joint's local transform at once: fixed offset, then Rodrigues' rotation about its axis
-    local = prm["fixed_r"] @ (torch.eye(3, dtype=q.dtype) + s * prm["skew"] + (1 - c) * prm["skew2"])
-    rot = local[:, 0]
-    pos = prm["fixed_p"][0].expand(len(angles), 3)
-    for j in range(1, local.shape[1]):
-        pos = pos + rot @ prm["fixed_p"][j]
-        rot = rot @ local[:, j]
-    pos = pos + rot @ prm["tail_p"]
-    rot = rot @ prm["tail_r"]
-    return pos.reshape(*shape, 3), rot.reshape(*shape, 3, 3)
+    m = _flange_transform(q)
+    return m[:, :3, 3].reshape(*q.shape[:-1], 3), m[:, :3, :3].reshape(*q.shape[:-1], 3, 3)
 
 
 def ee_pose_reference(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -88,9 +94,8 @@ def ee_pose_reference(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 def keypoints(q: torch.Tensor) -> torch.Tensor:
     """Held-object keypoints (..., K, 3) in metres for joints q (..., 7). Differentiable."""
-    pos, rot = ee_pose(q)
-    offsets = torch.as_tensor(robot.KEYPOINT_OFFSETS, dtype=q.dtype, device=q.device)
-    return pos[..., None, :] + torch.einsum("...ij,kj->...ki", rot, offsets)
+    kp = (_flange_transform(q) @ _serial_parameters(q.dtype)["offsets_h"])[:, :3].transpose(-1, -2)
+    return kp.reshape(*q.shape[:-1], *kp.shape[1:])
 
 
 def keypoints_np(q: np.ndarray) -> np.ndarray:

@@ -100,13 +100,16 @@ class GaussNewton:
 
     def solve(self, problem: "Problem", u0: torch.Tensor, step_scale: torch.Tensor, *,
               create_graph: bool) -> torch.Tensor:
-        u = u0 if u0.requires_grad else u0.clone().requires_grad_(True)
+        u = u0
         scale = step_scale.to(u.dtype).reshape(-1, *[1] * (u.ndim - 1))
         M = self.pinv.to(u.dtype)
         for _ in range(self.steps):
-            z, _ = problem.rollout(u)
+            # the step needs dC/dz only: when u does not depend on the cost (the first step from fixed
+            # actions) the rollout is a constant and needs no graph
+            with torch.set_grad_enabled(u.requires_grad):
+                z, _ = problem.rollout(u)
             if not z.requires_grad:
-                z = z.requires_grad_(True)
+                z = z.detach().requires_grad_(True)
             value = problem.cost(z)
             (gz,) = torch.autograd.grad(value.sum(), z, create_graph=create_graph)
             gq = gz[:, 1:] @ M.T  # (B, T, 7): joint direction of states 1..T
@@ -115,7 +118,7 @@ class GaussNewton:
                 step = step * self._factors(problem, u.detach(), step.detach(), value.detach())
             u = u - step
             if not create_graph:
-                u = u.detach().requires_grad_(True)
+                u = u.detach()
         return u
 
     def _factors(self, problem, u, step, value) -> torch.Tensor:
