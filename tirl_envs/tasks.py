@@ -76,6 +76,11 @@ class Task:
         """Success and task terms for keypoints (K, 3). Same keys at every step."""
         raise NotImplementedError
 
+    def goal_reached(self, achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
+        """Vectorised success from goals alone (..., K*3) -> bool (...), the grasp aside: what a reward
+        recomputes for relabelled goals (HER). With the true goal it equals ``evaluate``'s geometric test."""
+        raise NotImplementedError
+
 
 def goal_in_disc(rng: np.random.Generator, radius: float) -> np.ndarray:
     """A goal offset (2,) drawn uniformly from the disc of ``radius`` metres around the centre."""
@@ -127,6 +132,9 @@ class PlaceTask(Task):
         dist = float(keypoint_distance(keypoints, self.desired_keypoints(goal_offset)))
         return {"distance": dist, "grasp_intact": bool(grasp_intact), "tilt": _tilt(keypoints),
                 "is_success": bool(grasp_intact and dist < self.success_radius)}
+
+    def goal_reached(self, achieved, desired):
+        return keypoint_distance(achieved, desired) < self.success_radius
 
 
 def place_task() -> PlaceTask:
@@ -190,6 +198,18 @@ class PegHoleTask(Task):
         dist = float(keypoint_distance(keypoints, self.desired_keypoints(goal_offset)))
         return {"distance": dist, "grasp_intact": bool(grasp_intact), "tilt": tilt, "insertion_depth": depth,
                 "is_success": bool(depth >= self.required_depth and tilt <= self.max_tilt)}
+
+    def goal_reached(self, achieved, desired):
+        a = np.asarray(achieved, dtype=np.float64)
+        a = a.reshape(*a.shape[:-1], -1, 3)
+        d = np.asarray(desired, dtype=np.float64)
+        d = d.reshape(*d.shape[:-1], -1, 3)
+        tip, hole_xy = a[..., -1, :], d[..., -1, :2]  # the desired tip sits on the hole's axis
+        inside = np.all(np.abs(tip[..., :2] - hole_xy) <= _HOLE_HALF, axis=-1)
+        depth = np.where(inside, np.maximum(0.0, _BLOCK_TOP - tip[..., 2]), 0.0)
+        axis = a[..., -1, :] - a[..., 0, :]
+        tilt = np.arccos(np.clip(-axis[..., 2] / (np.linalg.norm(axis, axis=-1) + 1e-12), -1.0, 1.0))
+        return (depth >= self.required_depth) & (tilt <= self.max_tilt)
 
 
 def peg_hole_task() -> PegHoleTask:

@@ -20,6 +20,12 @@ DURATION_RANGE = (1.0, 10.0)  # s
 MAX_GOAL_OFFSET = 0.08  # m
 #: The joint speed limit that bounds an action: ``max_delta = MAX_JOINT_SPEED / control_hz``.
 MAX_JOINT_SPEED = 2.0  # rad/s
+#: ``reward_type`` values. ``dense``: −distance (m), the default. ``dense-grasp``: −distance − LOST_PENALTY
+#: while the grasp is lost + SUCCESS_BONUS on success. ``sparse``: 0 on success, else −1 (goal-env style).
+#: Success in a reward = the task's goal test on the (relabelled) goals and the grasp intact.
+REWARD_TYPES = ("dense", "dense-grasp", "sparse")
+LOST_PENALTY = 1.0
+SUCCESS_BONUS = 1.0
 
 
 def _is_real(x: Any) -> bool:
@@ -110,6 +116,20 @@ def make_observation(q, qd, keypoints, phase: float, desired_keypoints) -> dict:
     }
 
 
+def _grasp_intact(info, shape: tuple) -> np.ndarray:
+    """info["grasp_intact"] as a bool array of ``shape``, from one info dict or a sequence of them (HER)."""
+    if isinstance(info, dict):
+        values = info.get("grasp_intact")
+    elif info is not None and len(info) and all(isinstance(i, dict) for i in np.ravel(np.asarray(info, dtype=object))):
+        values = [i.get("grasp_intact") for i in np.ravel(np.asarray(info, dtype=object))]
+    else:
+        values = None
+    if values is None or any(v is None for v in np.ravel(np.asarray(values, dtype=object))):
+        raise ValueError("this reward_type needs info['grasp_intact'] (an info dict, or one per goal as HER "
+                         "passes them); reward_type='dense' needs no info")
+    return np.broadcast_to(np.asarray(values, dtype=bool).reshape(np.shape(values)), shape)
+
+
 def _rebuild(cls, kwargs):
     return cls(**kwargs)
 
@@ -120,8 +140,11 @@ class TIRLEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": robot.CONTROL_HZ}
 
     def __init__(self, task: Task, *, duration: float = 4.0, goal_offset=(0.0, 0.0),
-                 control_hz: float = robot.CONTROL_HZ, compliant: bool = True,
+                 control_hz: float = robot.CONTROL_HZ, compliant: bool = True, reward_type: str = "dense",
                  render_mode: str | None = None) -> None:
+        if reward_type not in REWARD_TYPES:
+            raise ValueError(f"reward_type must be one of {list(REWARD_TYPES)}, got {reward_type!r}")
+        self.reward_type = reward_type
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not isinstance(compliant, (bool, np.bool_)):
@@ -136,7 +159,8 @@ class TIRLEnv(gym.Env):
         horizon_for(self.duration, self.control_hz)  # refuse a 0-step episode before any work
         # copies and unpickled envs are rebuilt from these (see __reduce__)
         self._init_kwargs = {"duration": self.duration, "goal_offset": tuple(self.goal_offset.tolist()),
-                             "control_hz": self.control_hz, "compliant": self.compliant, "render_mode": render_mode}
+                             "control_hz": self.control_hz, "compliant": self.compliant, "reward_type": reward_type,
+                             "render_mode": render_mode}
         self.metadata = {**self.metadata, "render_fps": self.control_hz}
         self.max_delta = MAX_JOINT_SPEED / self.control_hz
         self.action_space = spaces.Box(-self.max_delta, self.max_delta, shape=(robot.N_JOINTS,), dtype=np.float32)
@@ -214,8 +238,16 @@ class TIRLEnv(gym.Env):
         return obs, reward, False, self._t >= self.horizon, info
 
     def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
-        """Dense reward −distance (m), vectorised over leading dimensions of (…, K*3) goals."""
-        return -keypoint_distance(achieved_goal, desired_goal)
+        """The ``reward_type``'s reward, vectorised over leading dimensions of (…, K*3) goals; ``info`` is one
+        info dict or one per goal (the grasp term needs ``grasp_intact``; ``dense`` needs no info)."""
+        distance = keypoint_distance(achieved_goal, desired_goal)
+        if self.reward_type == "dense":
+            return -distance
+        success = self.task.goal_reached(achieved_goal, desired_goal) & _grasp_intact(info, distance.shape)
+        if self.reward_type == "sparse":
+            return success.astype(np.float64) - 1.0
+        lost = ~_grasp_intact(info, distance.shape)
+        return -distance - LOST_PENALTY * lost + SUCCESS_BONUS * success
 
     def render(self):
         self._check_open("render")

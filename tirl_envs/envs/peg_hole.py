@@ -29,7 +29,11 @@ class PegHoleEnv(TIRLEnv):
     | ``desired_goal`` | (6,) | those keypoints with the peg 4 cm deep in the hole, upright |
 
     ## Rewards
-    Dense: ``-distance``, the mean keypoint distance (m). ``compute_reward`` is vectorised.
+    ``reward_type="dense"`` (default): ``-distance``, the mean keypoint distance (m). ``"dense-grasp"``:
+    ``-distance - 1 * (grasp lost) + 1 * success``. ``"sparse"``: 0 on success, else -1. In a reward,
+    success is the insertion test on the given goals (tip within the hole around the desired tip's axis,
+    3 cm deep, tilt <= 0.15 rad) *and* the grasp intact (``info["is_success"]`` does not ask for the
+    grasp). ``compute_reward`` is vectorised (``info``: one dict or one per goal) and equals the step reward.
 
     ## Starting State
     ``robot.START_Q`` (flange down at (0.45, 0, 0.40) m). Deterministic.
@@ -55,6 +59,7 @@ class PegHoleEnv(TIRLEnv):
     ``duration`` and ``goal_offset``.
 
     ## Version History
+    * v0 (tirl 0.2.x): ``reward_type`` (default ``"dense"``, the reward of earlier versions).
     * v0 (tirl 0.2): the chamfer meets the block top 1.5 mm inside the hole (a peg 3-4 mm off axis used to
       come to rest on a 0.1 mm ledge and tip over when let go); compliant 5 N grasp by default; step reward
       equals ``compute_reward`` exactly.
@@ -62,6 +67,6 @@ class PegHoleEnv(TIRLEnv):
     """
 
     def __init__(self, *, duration: float = 4.0, goal_offset=(0.0, 0.0), control_hz: float = robot.CONTROL_HZ,
-                 compliant: bool = True, render_mode: str | None = None) -> None:
+                 compliant: bool = True, reward_type: str = "dense", render_mode: str | None = None) -> None:
         super().__init__(peg_hole_task(), duration=duration, goal_offset=goal_offset, control_hz=control_hz,
-                         compliant=compliant, render_mode=render_mode)
+                         compliant=compliant, reward_type=reward_type, render_mode=render_mode)

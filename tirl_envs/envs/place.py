@@ -33,8 +33,12 @@ class PlaceEnv(TIRLEnv):
     | ``desired_goal`` | (6,) | those keypoints with the box upright on the target |
 
     ## Rewards
-    Dense: ``-distance``, the mean Euclidean distance (m) between achieved and desired keypoints.
-    ``compute_reward(achieved_goal, desired_goal, info)`` is vectorised.
+    ``reward_type="dense"`` (default): ``-distance``, the mean Euclidean distance (m) between achieved and
+    desired keypoints. ``"dense-grasp"``: ``-distance - 1 * (grasp lost) + 1 * success``. ``"sparse"``: 0 on
+    success, else -1. In a reward, success is ``distance < 0.02`` m on the given goals with the grasp
+    intact, so it can be recomputed for relabelled goals (HER). ``compute_reward(achieved_goal,
+    desired_goal, info)`` is vectorised (``info``: one dict or one per goal, with ``grasp_intact``) and
+    equals the step reward exactly.
 
     ## Starting State
     ``robot.START_Q``: flange pointing down at (0.45, 0, 0.40) m, the box hanging below it. Deterministic.
@@ -62,6 +66,7 @@ class PlaceEnv(TIRLEnv):
     garbage-collected.
 
     ## Version History
+    * v0 (tirl 0.2.x): ``reward_type`` (default ``"dense"``, the reward of earlier versions).
     * v0 (tirl 0.2): the near wall is 4 cm higher (top at 0.22 m), so the joint-space straight line fails
       too (it cleared the 0.18 m wall on 90% of tasks); compliant 5 N grasp by default; the step reward is
       computed from the float32 observation, so it equals ``compute_reward`` exactly.
@@ -69,6 +74,6 @@ class PlaceEnv(TIRLEnv):
     """
 
     def __init__(self, *, duration: float = 4.0, goal_offset=(0.0, 0.0), control_hz: float = robot.CONTROL_HZ,
-                 compliant: bool = True, render_mode: str | None = None) -> None:
+                 compliant: bool = True, reward_type: str = "dense", render_mode: str | None = None) -> None:
         super().__init__(place_task(), duration=duration, goal_offset=goal_offset, control_hz=control_hz,
-                         compliant=compliant, render_mode=render_mode)
+                         compliant=compliant, reward_type=reward_type, render_mode=render_mode)
