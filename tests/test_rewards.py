@@ -140,3 +140,113 @@ def _learn_and_check_buffer(model, reward_fn, horizons=None):
         h = None if horizons is None else np.full(len(ts), horizons)
         np.testing.assert_allclose(buf.rewards[ts, env_i], reward_fn(None, None, nxt, None, horizons=h), rtol=1e-5,
                                    atol=1e-6)
+
+
+def _episode_with_infos(env, seed=0, duration=None):
+    obs, info = env.reset(seed=seed, options=None if duration is None else {"duration": duration})
+    rng = np.random.default_rng(seed)
+    first, ach, des, infos, rews = obs, [], [], [], []
+    done = False
+    while not done:
+        obs, r, term, trunc, info = env.step(rng.uniform(-0.05, 0.05, 7))
+        ach.append(obs["achieved_goal"]); des.append(obs["desired_goal"]); infos.append(info); rews.append(r)
+        done = term or trunc
+    return first, np.array(ach), np.array(des), infos, np.array(rews)
+
+
+@pytest.mark.parametrize("mode", ["raw", "potential"])
+@pytest.mark.parametrize("name", ["lambda-rbf", "rbf"])
+def test_compute_reward_equals_the_step_reward_single_and_batched(mode, name):
+    cost = make_cost(name)
+    env = LearnedCostReward(gym.make(ENV, duration=2.0, reward_type="sparse"), cost, mode=mode)
+    _, ach, des, infos, rews = _episode_with_infos(env)
+    assert [float(env.compute_reward(a, d, i)) for a, d, i in zip(ach, des, infos)] == rews.tolist()
+    assert env.compute_reward(ach, des, np.array(infos, dtype=object)).tolist() == rews.tolist()
+    env.close()
+
+
+@pytest.mark.parametrize("gamma", [1.0, 0.9])
+def test_potential_mode_return_is_the_task_return_plus_the_telescoped_potential(gamma):
+    cost = make_cost("lambda-rbf")
+    env = LearnedCostReward(gym.make(ENV, duration=2.0, reward_type="dense-grasp"), cost, mode="potential",
+                            gamma=gamma, potential_scale=0.01)
+    first, _, _, infos, rews = _episode_with_infos(env, seed=3)
+    task = np.array([i["original_env_rew"] for i in infos])
+    discount = gamma ** np.arange(len(rews))
+    phi0 = -0.01 * env.reward_fn.costs(first["achieved_goal"][None], first["desired_goal"][None],
+                                       first["observation"][-1:].astype(np.float64))[0]
+    # sum_t g^t (g Phi(s_t+1) - Phi(s_t)) = g^T Phi(s_T) - Phi(s_0), and Phi(s_T) = 0 at the episode's end
+    assert np.dot(discount, rews) == pytest.approx(np.dot(discount, task) - phi0, rel=1e-9, abs=1e-9)
+    assert not np.allclose(rews, task)
+    env.close()
+
+
+def test_vec_wrapper_potential_mode_matches_the_gym_wrapper():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+    cost = make_cost("lambda-rbf")
+    venv = LearnedCostVecReward(DummyVecEnv([lambda: gym.make(ENV, duration=2.0, reward_type="sparse")]), cost,
+                                mode="potential")
+    env = LearnedCostReward(gym.make(ENV, duration=2.0, reward_type="sparse"), cost, mode="potential")
+    venv.seed(0)
+    venv.reset()
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(12):  # crosses an auto-reset at step 10
+        a = rng.uniform(-0.05, 0.05, 7)
+        _, rv, done, _ = venv.step(a[None])
+        _, r, term, trunc, _ = env.step(a)
+        assert rv[0] == pytest.approx(r, rel=1e-5, abs=1e-6)
+        if term or trunc:
+            env.reset()
+    venv.close(); env.close()
+
+
+def test_bad_reward_modes_are_refused():
+    cost = make_cost("lambda-rbf")
+    with pytest.raises(ValueError, match="reward mode must be one of"):
+        LearnedCostReward(gym.make(ENV), cost, mode="shaped")
+    with pytest.raises(ValueError, match="gamma must be in"):
+        CostRewardFn(cost, gamma=0.0)
+    with pytest.raises(ValueError, match="needs obs"):
+        CostRewardFn(cost, mode="potential")(None, None, {"achieved_goal": np.zeros((1, 6)),
+                                                          "desired_goal": np.zeros((1, 6)),
+                                                          "observation": np.zeros((1, 21))}, [False])
+    with pytest.raises(ValueError, match="trained on 'TIRL-Place-v0'"):
+        LearnedCostReward(gym.make("TIRL-PegHole-v0"), cost, mode="potential")
+
+
+def test_sac_with_her_relabels_with_the_learned_cost():
+    from stable_baselines3 import SAC, HerReplayBuffer
+    from tirl_envs.wrappers import ObserveDuration
+    cost = make_cost("lambda-rbf")
+    env = ObserveDuration(LearnedCostReward(gym.make(ENV, duration=2.0), cost))
+    model = SAC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, learning_starts=100,
+                replay_buffer_kwargs={"n_sampled_goal": 4, "goal_selection_strategy": "future",
+                                      "copy_info_dict": True}, seed=0,
+                device="cpu", policy_kwargs={"net_arch": [32, 32]})
+    model.learn(200)
+    batch = model.replay_buffer.sample(256)
+    nxt = {k: v.numpy() for k, v in batch.next_observations.items()}
+    fn = CostRewardFn(cost)
+    learned = fn(None, None, nxt, None)
+    env_reward = -np.linalg.norm((nxt["achieved_goal"] - nxt["desired_goal"]).reshape(-1, 2, 3), axis=-1).mean(-1)
+    got = batch.rewards.numpy()[:, 0]
+    np.testing.assert_allclose(got, learned, rtol=1e-4, atol=1e-4)  # relabelled ones too
+    assert not np.allclose(got, env_reward, atol=1e-3)
+    relabelled = ~np.all(np.isclose(nxt["desired_goal"], nxt["desired_goal"][:1]), axis=1)
+    assert relabelled.any()  # some goals were relabelled (the true goal is the same in every episode)
+    env.close()
+
+
+def test_observe_duration_passes_the_checkers_and_follows_the_episode():
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+    from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+    env = ObserveDuration(RandomTaskReset(gym.make(ENV)))
+    check_env(env, skip_render_check=True)
+    sb3_check_env(env, warn=False)
+    obs, _ = env.reset(seed=0, options={"duration": 3.0})
+    assert obs["duration"].tolist() == [3.0] and env.observation_space.contains(obs)
+    obs, _ = env.reset(seed=1)
+    assert obs["duration"][0] == pytest.approx(env.unwrapped.episode_duration) and 2.0 <= obs["duration"][0] <= 6.0
+    env.close()

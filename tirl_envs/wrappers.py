@@ -2,17 +2,19 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import numpy as np
 
-from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_duration
+from tirl_envs.envs.base import DURATION_RANGE, MAX_GOAL_OFFSET, check_duration
 from tirl_envs.tasks import goal_in_disc
 
 
-class RandomTaskReset(gym.Wrapper):
+class RandomTaskReset(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Each reset samples a duration uniformly in ``durations`` (s) and a goal uniformly in a disc of
     ``goal_radius`` (m), from the env's own seeded generator; explicit reset options still win.
     Trains one agent across speeds."""
 
     def __init__(self, env: gym.Env, *, durations: tuple[float, float] = (2.0, 6.0), goal_radius: float = 0.01):
+        gym.utils.RecordConstructorArgs.__init__(self, durations=durations, goal_radius=goal_radius)
         super().__init__(env)
         lo, hi = (check_duration(d) for d in durations)
         if lo > hi:
@@ -28,3 +30,29 @@ class RandomTaskReset(gym.Wrapper):
         offset = goal_in_disc(rng, self.goal_radius)
         drawn = {"duration": float(rng.uniform(*self.durations)), "goal_offset": tuple(float(v) for v in offset)}
         return self.env.reset(options={**drawn, **(options or {})})
+
+
+class ObserveDuration(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
+    """Adds ``obs["duration"]`` (1,) float32, the commanded episode duration in seconds.
+
+    A Markov policy that sees only the phase t/T cannot know how fast to move (at phase 0 every duration
+    looks the same); with the commanded duration one agent can follow any commanded speed. The other keys,
+    and so every reward's inputs, are unchanged. Put it outside ``RandomTaskReset`` or pass durations in
+    ``reset(options=...)``: it reads the duration of the episode that is running."""
+
+    def __init__(self, env: gym.Env):
+        gym.utils.RecordConstructorArgs.__init__(self)
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, gym.spaces.Dict) or "duration" in space.spaces:
+            raise ValueError("ObserveDuration needs a TIRL env's Dict observation without a 'duration' key")
+        lo, hi = DURATION_RANGE
+        self.observation_space = gym.spaces.Dict({**space.spaces, "duration": gym.spaces.Box(
+            np.float32(lo), np.float32(hi), shape=(1,), dtype=np.float32)})
+
+    def observation(self, observation: dict) -> dict:
+        return {**observation, "duration": np.array([self.env.unwrapped.episode_duration], dtype=np.float32)}
+
+    def compute_reward(self, achieved_goal, desired_goal, info):
+        """The wrapped env's (or reward wrapper's) ``compute_reward``: the duration is not a reward input."""
+        return self.env.get_wrapper_attr("compute_reward")(achieved_goal, desired_goal, info)

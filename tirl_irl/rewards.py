@@ -7,8 +7,10 @@ How time and goal travel in the observation (the TIRL envs' Dict observation, me
   lambda * x = |tau_base| / T * t = |tau_base| * phase. The ``rbf`` and ``dtw-rbf`` baselines use the
   absolute step x = t = phase * T, so they also need the horizon T (``info["horizon"]``).
 
-The reward of a transition (s_t, a_t, s_{t+1}) is the negative per-step cost of s_{t+1}, the state the
-action led to (as in training, where steps 1..T are costed). Rewards are computed without gradients.
+In the ``raw`` mode the reward of a transition (s_t, a_t, s_{t+1}) is the negative per-step cost of
+s_{t+1}, the state the action led to (as in training, where steps 1..T are costed). The ``potential`` mode
+shapes the env's own reward with Φ = −C (see ``REWARD_MODES``). Rewards are computed without gradients:
+this is the predict path; the differentiable path is the cost itself (``Cost.__call__``).
 """
 from __future__ import annotations
 
@@ -22,16 +24,30 @@ from tirl_irl.costs import Cost
 from tirl_irl.dynamics import UNITS_PER_METRE
 
 
-class CostRewardFn:
-    """``(obs, action, next_obs, done, horizons=None) -> rewards (N,)`` for batched Dict observations.
+#: ``raw``: r = −C_φ(λx_{t+1}, z_{t+1}, g), the cost itself; unbounded, and an agent can exploit it (44% of
+#: RBF weights are negative). ``potential``: r = r_task + γ Φ(s_{t+1}) − Φ(s_t) with Φ = −scale·C_φ(λx, z, g)
+#: and Φ = 0 after the episode's last step, potential-based shaping (Ng et al., 1999) on top of the env's own
+#: reward (its ``reward_type``): the shaped return is the task return minus Φ(s_0), so the optimal policy
+#: is the task's, whatever the cost.
+REWARD_MODES = ("raw", "potential")
 
-    obs / next_obs: dicts of arrays with a leading batch dimension N; only ``next_obs`` is used.
-    horizons (N,) is required for costs that use the absolute step (``rbf``, ``dtw-rbf``).
+
+class CostRewardFn:
+    """``(obs, action, next_obs, done, horizons=None, task_reward=None) -> rewards (N,)`` for batched Dict
+    observations (leading dimension N).
+
+    ``raw`` uses ``next_obs`` only; ``potential`` also ``obs``, ``done`` (N,) and the env's ``task_reward``
+    (N,). ``horizons`` (N,) is required for costs that use the absolute step (``rbf``, ``dtw-rbf``).
     """
 
-    def __init__(self, cost: Cost) -> None:
+    def __init__(self, cost: Cost, *, mode: str = "raw", gamma: float = 0.99, potential_scale: float = 1.0) -> None:
+        if mode not in REWARD_MODES:
+            raise ValueError(f"reward mode must be one of {list(REWARD_MODES)}, got {mode!r}")
+        if not 0 < gamma <= 1 or not potential_scale > 0:
+            raise ValueError(f"gamma must be in (0, 1] and potential_scale > 0, got {gamma!r}, {potential_scale!r}")
         self.cost = cost.eval()
         self.dtype = next(cost.parameters()).dtype
+        self.mode, self.gamma, self.potential_scale = mode, float(gamma), float(potential_scale)
 
     def time_input(self, phase: np.ndarray, horizons: np.ndarray | None) -> np.ndarray:
         if self.cost.uses_lambda:
@@ -40,20 +56,36 @@ class CostRewardFn:
             raise ValueError(f"the {self.cost.name!r} cost uses the absolute step index; pass horizons (N,)")
         return np.round(phase * np.asarray(horizons, dtype=np.float64))
 
-    def __call__(self, obs: Any, action: Any, next_obs: dict, done: Any, horizons=None) -> np.ndarray:
-        z = np.asarray(next_obs["achieved_goal"], dtype=np.float64)
-        g = np.asarray(next_obs["desired_goal"], dtype=np.float64)
-        phase = np.asarray(next_obs["observation"], dtype=np.float64)[..., -1]
+    def costs(self, achieved: np.ndarray, desired: np.ndarray, phase: np.ndarray, horizons=None) -> np.ndarray:
+        """C_φ (N,) of keypoints (N, K*3) in metres at phases (N,), without gradients."""
+        z = np.asarray(achieved, dtype=np.float64)
+        g = np.asarray(desired, dtype=np.float64)
         if z.ndim != 2 or z.shape[1] != self.cost.keypoint_dim or g.shape != z.shape:
             raise ValueError(f"expected batched keypoints (N, {self.cost.keypoint_dim}) in achieved_goal and "
                              f"desired_goal, got {z.shape} and {g.shape}")
-        x = self.time_input(phase, horizons)
+        x = self.time_input(np.asarray(phase, dtype=np.float64).reshape(len(z)), horizons)
         with torch.no_grad():
             c = self.cost(torch.as_tensor(x[:, None], dtype=self.dtype),
                           torch.as_tensor(UNITS_PER_METRE * z[:, None], dtype=self.dtype),
                           torch.as_tensor(UNITS_PER_METRE * g, dtype=self.dtype),
                           torch.ones(len(z), 1, dtype=self.dtype))
-        return -c[:, 0].double().numpy()
+        return c[:, 0].double().numpy()
+
+    def shaped(self, task_reward, c_prev, c_next, done) -> np.ndarray:
+        """r_task + γ Φ(s') − Φ(s), Φ = −scale·C, Φ(s') = 0 at the end of an episode."""
+        phi_next = np.where(np.asarray(done, dtype=bool), 0.0, -self.potential_scale * c_next)
+        return np.asarray(task_reward, dtype=np.float64) + self.gamma * phi_next + self.potential_scale * c_prev
+
+    def __call__(self, obs: Any, action: Any, next_obs: dict, done: Any, horizons=None, task_reward=None) -> np.ndarray:
+        c_next = self.costs(next_obs["achieved_goal"], next_obs["desired_goal"],
+                            np.asarray(next_obs["observation"], dtype=np.float64)[..., -1], horizons)
+        if self.mode == "raw":
+            return -c_next
+        if task_reward is None or obs is None:
+            raise ValueError("the potential mode needs obs (the states before the step) and the env's task_reward")
+        c_prev = self.costs(obs["achieved_goal"], obs["desired_goal"],
+                            np.asarray(obs["observation"], dtype=np.float64)[..., -1], horizons)
+        return self.shaped(task_reward, c_prev, c_next, done)
 
 
 def check_fits(cost: Cost, observation_space: gym.spaces.Space, env_id: str | None, *, force: bool) -> None:
@@ -69,27 +101,82 @@ def check_fits(cost: Cost, observation_space: gym.spaces.Space, env_id: str | No
                          "pass force=True to use it anyway")
 
 
-class LearnedCostReward(gym.Wrapper):
-    """Replace the env's reward with -C_phi; the env's own reward is kept in ``info["original_env_rew"]``.
+def _info_column(info, key: str, n: int) -> np.ndarray:
+    """info[key] for n goals, from one info dict or a sequence of them (HER passes one per goal)."""
+    if isinstance(info, dict):
+        if key not in info:
+            raise ValueError(f"the learned reward needs info[{key!r}]")
+        return np.broadcast_to(np.asarray(info[key]), (n, *np.shape(info[key])))
+    infos = list(np.ravel(np.asarray(info, dtype=object)))
+    if len(infos) != n or not all(isinstance(i, dict) for i in infos):
+        raise ValueError(f"info must be one dict or {n} dicts (one per goal), got {type(info).__name__}")
+    if not all(key in i for i in infos):
+        raise ValueError(f"the learned reward needs info[{key!r}] for every goal; with SB3's HerReplayBuffer pass "
+                         f"replay_buffer_kwargs={{'copy_info_dict': True}} (by default it hands compute_reward "
+                         f"empty infos)")
+    return np.stack([np.asarray(i[key]) for i in infos])
 
-    lambda follows the wrapped env's current horizon, so it is right at any ``duration`` from
-    ``gym.make`` and after ``reset(options={"duration": ...})``.
+
+class LearnedCostReward(gym.Wrapper):
+    """Replace the env's reward with a learned one (``mode``: see ``REWARD_MODES``); the env's own reward is
+    kept in ``info["original_env_rew"]``.
+
+    λ follows the wrapped env's current horizon, so it is right at any ``duration`` and after
+    ``reset(options={"duration": ...})``. ``compute_reward(achieved_goal, desired_goal, info)`` gives the same
+    reward for any (relabelled) goals, batched, from ``info``'s ``phase`` and ``horizon`` (and, for
+    ``potential``, the ``previous_achieved_goal``/``previous_phase`` this wrapper adds to every info and the
+    env's own ``compute_reward``): SB3's ``HerReplayBuffer`` calls it, so relabelled transitions get the
+    learned reward too. The step reward is that function's value, exactly.
     """
 
-    def __init__(self, env: gym.Env, cost: Cost, *, force: bool = False) -> None:
+    def __init__(self, env: gym.Env, cost: Cost, *, mode: str = "raw", gamma: float = 0.99,
+                 potential_scale: float = 1.0, force: bool = False) -> None:
         super().__init__(env)
         spec_id = env.spec.id if env.spec is not None else None
         check_fits(cost, env.observation_space, spec_id, force=force)
-        self.reward_fn = CostRewardFn(cost)
+        self.reward_fn = CostRewardFn(cost, mode=mode, gamma=gamma, potential_scale=potential_scale)
+        self._previous = None
+
+    def _remember(self, obs) -> None:
+        self._previous = (np.asarray(obs["achieved_goal"]).copy(), float(np.asarray(obs["observation"])[-1]))
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._remember(obs)
+        return obs, info
 
     def step(self, action):
+        if self._previous is None:
+            raise RuntimeError("step() called before reset()")
         obs, rew, terminated, truncated, info = self.env.step(action)
         info = dict(info)
         info["original_env_rew"] = rew
-        batched = {k: np.asarray(v)[None] for k, v in obs.items()}
-        learned = self.reward_fn(None, action, batched, terminated or truncated,
-                                 horizons=np.array([info["horizon"]]))[0]
+        info["previous_achieved_goal"], info["previous_phase"] = self._previous
+        learned = self.compute_reward(np.asarray(obs["achieved_goal"])[None], np.asarray(obs["desired_goal"])[None],
+                                      [info])[0]
+        self._remember(obs)
         return obs, float(learned), terminated, truncated, info
+
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray:
+        """The learned reward (N,) for goals (N, K*3) (or one goal (K*3,), giving a scalar array)."""
+        single = np.ndim(achieved_goal) == 1
+        z = np.atleast_2d(np.asarray(achieved_goal, dtype=np.float64))
+        g = np.atleast_2d(np.asarray(desired_goal, dtype=np.float64))
+        infos = [info] if single and isinstance(info, dict) else info
+        n = len(z)
+        # the phase as the observation carries it (float32), so batched and per-step rewards agree
+        phase = _info_column(infos, "phase", n).astype(np.float32).astype(np.float64)
+        horizons = _info_column(infos, "horizon", n)
+        c_next = self.reward_fn.costs(z, g, phase, horizons)
+        if self.reward_fn.mode == "raw":
+            out = -c_next
+        else:
+            prev = _info_column(infos, "previous_achieved_goal", n)
+            prev_phase = _info_column(infos, "previous_phase", n)
+            c_prev = self.reward_fn.costs(prev, g, prev_phase, horizons)
+            task = np.asarray(self.env.get_wrapper_attr("compute_reward")(z, g, infos), dtype=np.float64)
+            out = self.reward_fn.shaped(task.reshape(n), c_prev, c_next, phase >= 1.0)
+        return out[0] if single else out
 
 
 try:
@@ -99,22 +186,28 @@ except ImportError:  # the rl extra is not installed
 
 
 class LearnedCostVecReward(VecEnvWrapper):
-    """SB3 VecEnv wrapper: all sub-envs' rewards in one batched no-grad call.
+    """SB3 VecEnv wrapper: all sub-envs' learned rewards in one batched no-grad call (``mode``: see
+    ``REWARD_MODES``).
 
     On auto-reset the reward is computed from ``info["terminal_observation"]`` (the state the last action
-    reached), not from the first observation of the next episode.
+    reached), not from the first observation of the next episode. The env's rewards stay in
+    ``info["original_env_rew"]``.
     """
 
-    def __init__(self, venv: "VecEnv", cost: Cost, *, force: bool = False) -> None:
+    def __init__(self, venv: "VecEnv", cost: Cost, *, mode: str = "raw", gamma: float = 0.99,
+                 potential_scale: float = 1.0, force: bool = False) -> None:
         if VecEnvWrapper is object:
             raise ImportError("LearnedCostVecReward needs stable-baselines3 (pip install 'tirl[rl]')")
         super().__init__(venv)
         env_ids = venv.get_attr("spec")
         check_fits(cost, venv.observation_space, env_ids[0].id if env_ids[0] is not None else None, force=force)
-        self.reward_fn = CostRewardFn(cost)
+        self.reward_fn = CostRewardFn(cost, mode=mode, gamma=gamma, potential_scale=potential_scale)
+        self._last_obs = None
 
     def reset(self):
-        return self.venv.reset()
+        obs = self.venv.reset()
+        self._last_obs = {k: np.array(v, copy=True) for k, v in obs.items()}
+        return obs
 
     def step_wait(self):
         obs, rews, dones, infos = self.venv.step_wait()
@@ -124,7 +217,9 @@ class LearnedCostVecReward(VecEnvWrapper):
                 for k in next_obs:
                     next_obs[k][i] = infos[i]["terminal_observation"][k]
         horizons = np.array([info["horizon"] for info in infos])
-        learned = self.reward_fn(None, None, next_obs, dones, horizons=horizons).astype(np.float32)
+        learned = self.reward_fn(self._last_obs, None, next_obs, dones, horizons=horizons,
+                                 task_reward=rews).astype(np.float32)
+        self._last_obs = {k: np.array(v, copy=True) for k, v in obs.items()}
         for i, info in enumerate(infos):
             info["original_env_rew"] = float(rews[i])
         return obs, learned, dones, infos

@@ -125,8 +125,9 @@ def _grasp_intact(info, shape: tuple) -> np.ndarray:
     else:
         values = None
     if values is None or any(v is None for v in np.ravel(np.asarray(values, dtype=object))):
-        raise ValueError("this reward_type needs info['grasp_intact'] (an info dict, or one per goal as HER "
-                         "passes them); reward_type='dense' needs no info")
+        raise ValueError("this reward_type needs info['grasp_intact'] (an info dict, or one per goal; with SB3's "
+                         "HerReplayBuffer pass replay_buffer_kwargs={'copy_info_dict': True}); "
+                         "reward_type='dense' needs no info")
     return np.broadcast_to(np.asarray(values, dtype=bool).reshape(np.shape(values)), shape)
 
 
