@@ -328,13 +328,16 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     b.set_defaults(func=cmd_bench)
 
-    r = sub.add_parser("rl", help="train SB3 agents on the env reward and on learned lambda-rbf / rbf rewards "
-                                  "(quick: ~2 min; full: ~50 min on 2 cores)", formatter_class=fmt)
+    r = sub.add_parser("rl", help="train SB3 agents on the env reward and on learned-cost rewards, with the "
+                                  "commanded duration observed", formatter_class=fmt)
     r.add_argument("--preset", default="quick", choices=("quick", "full"), help="quick (smoke) or full")
     r.add_argument("--env", default=None, choices=ENV_IDS, help="None: the preset's (TIRL-Place-v0)")
     r.add_argument("--algo", default=None, choices=["sac", "ppo"], help="None: the preset's (sac)")
     r.add_argument("--timesteps", type=positive_int, default=None, help="env steps per agent (None: the preset's)")
     r.add_argument("--seed", type=seed, default=None, help="None: the preset's (0)")
+    r.add_argument("--mode", default=None, choices=("raw", "potential", "tracking"),
+                   help="learned-reward mode (None: the preset's, tracking)")
+    r.add_argument("--workers", type=positive_int, default=2, help="agents trained in parallel processes")
     r.add_argument("--out", default=None, help="results directory (None: results/rl-<preset>)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_rl)

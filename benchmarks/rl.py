@@ -1,17 +1,27 @@
-"""RL with learned rewards: does a lambda-cost reward let one agent work at several speeds?
+"""RL with learned rewards: can one agent work at any commanded speed?
 
-    tirl rl [--preset quick|full] [--env TIRL-Place-v0] [--algo sac|ppo] [--out results/rl-quick]
+    tirl rl [--preset quick|full] [--env TIRL-Place-v0] [--algo sac|ppo] [--mode tracking] [--workers 2]
 
-Three agents are trained with Stable-Baselines3 on episodes of random duration (2-6 s) and goals within
-1 cm of the centre: one on the env's own dense reward (-distance), one on a learned ``lambda-rbf`` reward
-and one on a learned ``rbf`` reward (both costs trained by bi-level IRL on context-c demos of the same
-seed). Each agent is then scored on the env's *true* success and final distance at 2, 4 and 6 s.
-Writes results.md / results.json, learning_curves.png and TensorBoard logs.
+One agent per reward (and seed) is trained with Stable-Baselines3 on episodes of random duration (2-6 s) and
+goals within 1 cm. The policy also sees the commanded duration (``tirl_envs.wrappers.ObserveDuration``).
+Rewards:
+
+* ``env``: the env's own reward of ``env_reward_type`` (``dense-grasp``: −distance, −1 while the grasp is
+  lost, +1 on success);
+* ``<cost>/<mode>``: a cost learned by bi-level IRL (gn/tuned) from the context-c demos of the same seed,
+  as a reward in ``mode`` (``tirl_irl.rewards.REWARD_MODES``).
+
+Every agent is scored the same way, on the env's *true* success, final distance and speed error (executed
+keypoints against the expert's at that duration) at 2, 4 and 6 s, and evaluated during training for the
+learning curves. Writes results.md / results.json (``{"rewards": {NAME: {"2.0": {...}}}}``),
+learning_curves.png and TensorBoard logs. Agents run in parallel processes, one torch thread each.
 """
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -20,9 +30,8 @@ import numpy as np
 
 from tirl_envs import check_env_id, protocol
 from tirl_envs.demos import atomic_write_bytes
-from tirl_envs.wrappers import RandomTaskReset
-
-REWARDS = ("env", "lambda-rbf", "rbf")
+from tirl_envs.envs.base import REWARD_TYPES
+from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
 
 
 @dataclass(frozen=True)
@@ -31,102 +40,136 @@ class RLPreset:
     env: str = "TIRL-Place-v0"
     algo: str = "sac"
     timesteps: int = 3000
-    cost_epochs: int | None = 300
+    costs: tuple[str, ...] = ("lambda-rbf", "lambda-mlp", "rbf")
+    mode: str = "tracking"
+    env_reward_type: str = "dense-grasp"
+    cost_epochs: int | None = 300  # None: the cost's converged settings
     eval_durations: tuple[float, ...] = (2.0, 4.0, 6.0)
     eval_goals: int = 5  # per duration, from the protocol's 1 cm bin
-    seed: int = 0
+    eval_every: int = 2000  # env steps between learning-curve evaluations
+    curve_goals: int = 2
+    seeds: tuple[int, ...] = (0,)
 
     def validate(self) -> "RLPreset":
+        from tirl_irl.names import COST_NAMES
+        from tirl_irl.rewards import REWARD_MODES
         check_env_id(self.env)
         if self.algo not in ("sac", "ppo"):
             raise ValueError(f"algo must be 'sac' or 'ppo', got {self.algo!r}")
-        if self.timesteps < 1 or self.eval_goals < 1:
-            raise ValueError("timesteps and eval_goals must be >= 1")
+        if self.mode not in REWARD_MODES:
+            raise ValueError(f"mode must be one of {list(REWARD_MODES)}, got {self.mode!r}")
+        if self.env_reward_type not in REWARD_TYPES:
+            raise ValueError(f"env_reward_type must be one of {list(REWARD_TYPES)}, got {self.env_reward_type!r}")
+        for c in self.costs:
+            if c not in COST_NAMES:
+                raise ValueError(f"unknown cost {c!r}; known: {', '.join(COST_NAMES)}")
+        if self.timesteps < 1 or self.eval_goals < 1 or self.eval_every < 1 or not self.seeds:
+            raise ValueError("timesteps, eval_goals and eval_every must be >= 1, and seeds non-empty")
         return self
+
+    @property
+    def rewards(self) -> tuple[str, ...]:
+        return ("env",) + tuple(f"{c}/{self.mode}" for c in self.costs)
 
 
 RL_PRESETS = {
-    "quick": RLPreset(name="quick"),  # a smoke run of a few thousand steps
-    "full": RLPreset(name="full", timesteps=60000, cost_epochs=None, eval_goals=10),
+    "quick": RLPreset(name="quick", costs=("lambda-rbf",), eval_every=1000),  # a smoke run
+    "full": RLPreset(name="full", timesteps=60000, cost_epochs=None, eval_goals=10, eval_every=5000),
 }
 
 
 def make_env(preset: RLPreset, reward: str, cost, seed: int):
+    """The training env: random task, the reward, the commanded duration observed, SB3's Monitor."""
     from stable_baselines3.common.monitor import Monitor
     from tirl_irl.rewards import LearnedCostReward
-    env = RandomTaskReset(gym.make(preset.env), durations=(2.0, 6.0), goal_radius=0.01)
+    env = RandomTaskReset(gym.make(preset.env, reward_type=preset.env_reward_type), durations=(2.0, 6.0),
+                          goal_radius=0.01)
     if reward != "env":
-        env = LearnedCostReward(env, cost)
-    env = Monitor(env, info_keywords=("is_success", "distance"))
+        env = LearnedCostReward(env, cost, mode=preset.mode)
+    env = Monitor(ObserveDuration(env), info_keywords=("is_success", "distance"))
     env.reset(seed=seed)
     env.action_space.seed(seed)
     return env
 
 
-def make_agent(preset: RLPreset, env, logdir: Path):
+def make_agent(preset: RLPreset, env, logdir: Path, seed: int):
     from stable_baselines3 import PPO, SAC
-    common = {"seed": preset.seed, "device": "cpu", "verbose": 0, "tensorboard_log": str(logdir)}
+    common = {"seed": seed, "device": "cpu", "verbose": 0, "tensorboard_log": str(logdir)}
     if preset.algo == "sac":
-        return SAC("MultiInputPolicy", env, learning_starts=min(500, preset.timesteps // 2), **common)
+        return SAC("MultiInputPolicy", env, learning_starts=min(1000, preset.timesteps // 2), **common)
     return PPO("MultiInputPolicy", env, n_steps=512, batch_size=64, **common)
 
 
-def evaluate_agent(preset: RLPreset, model) -> dict:
-    """True success and final distance of the deterministic policy at each evaluation duration."""
-    env = gym.make(preset.env)
+def evaluate_agent(env_id: str, model, durations, goals: int, seed: int) -> dict:
+    """True success, final distance (cm) and speed error (cm²) of the deterministic policy per duration."""
+    env = gym.make(env_id)
     out = {}
     try:
-        for d in preset.eval_durations:
-            tasks = protocol.test_tasks(preset.env, seed=preset.seed + 100, durations=[d], bins_cm=[1.0],
-                                        goals_per_bin=preset.eval_goals)
-            res = [protocol.execute(preset.env, t, policy=lambda o: model.predict(o, deterministic=True)[0], env=env)
-                   for t in tasks]
-            out[f"{d:g}"] = {"success_rate": float(np.mean([r.success for r in res])),
-                             "final_distance_cm": 100 * float(np.mean([r.final_distance for r in res])),
-                             "speed_error_cm2": 1e4 * float(np.mean([r.speed_error for r in res]))}
+        for d in durations:
+            tasks = protocol.test_tasks(env_id, seed=seed + 100, durations=[d], bins_cm=[1.0], goals_per_bin=goals)
+            seen = np.array([d], dtype=np.float32)
+            res = [protocol.execute(env_id, t, env=env, policy=lambda o: model.predict(
+                {**o, "duration": seen}, deterministic=True)[0]) for t in tasks]
+            out[f"{d:.1f}"] = {"success_rate": float(np.mean([r.success for r in res])),
+                               "final_distance_cm": 100 * float(np.mean([r.final_distance for r in res])),
+                               "speed_error_cm2": 1e4 * float(np.mean([r.speed_error for r in res]))}
     finally:
         env.close()
     return out
 
 
-def run(preset: RLPreset, out: Path, *, progress: bool = True) -> dict:
+def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
+    """One agent: train (with periodic true-success evaluations), then score. Runs in its own process."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
-    from tqdm.auto import tqdm
 
     from tirl_envs import demos
     from tirl_irl.fit import fit
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    cost = None
+    if reward != "env":
+        cost, _ = fit(reward.split("/")[0], demos.collect(preset.env, "c", seed), epochs=preset.cost_epochs, seed=seed)
 
-    class Progress(BaseCallback):
-        def __init__(self, bar):
+    class Curve(BaseCallback):
+        def __init__(self):
             super().__init__()
-            self.bar, self.curve = bar, []
+            self.points = []
 
         def _on_step(self) -> bool:
-            self.bar.update(1)
-            for info in self.locals.get("infos", []):
-                if "episode" in info:
-                    self.curve.append((self.num_timesteps, 100 * float(info["distance"]), float(info["is_success"])))
+            if self.num_timesteps % preset.eval_every == 0:
+                e = evaluate_agent(preset.env, self.model, preset.eval_durations, preset.curve_goals, seed + 7)
+                self.points.append({"steps": self.num_timesteps, **{d: v["success_rate"] for d, v in e.items()}})
             return True
 
+    t0 = time.perf_counter()
+    env = make_env(preset, reward, cost, seed)
+    model = make_agent(preset, env, out / "tensorboard", seed)
+    curve = Curve()
+    model.learn(preset.timesteps, callback=curve, tb_log_name=f"{reward.replace('/', '-')}-s{seed}")
+    t_train = time.perf_counter() - t0
+    env.close()
+    result = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed)
+    return {"reward": reward, "seed": seed, "eval": result, "learning_curve": curve.points,
+            "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}
+
+
+def run(preset: RLPreset, out: Path, *, workers: int = 2, progress: bool = True) -> dict:
     preset = preset.validate()
     out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(preset.seed)
-    train = demos.collect(preset.env, "c", preset.seed)
-    learned = {name: fit(name, train, epochs=preset.cost_epochs, seed=preset.seed)[0] for name in ("lambda-rbf", "rbf")}
-    results = {"preset": asdict(preset), "rewards": {}}
-    for reward in REWARDS:
-        t0 = time.perf_counter()
-        env = make_env(preset, reward, learned.get(reward), preset.seed)
-        model = make_agent(preset, env, out / "tensorboard")
-        with tqdm(total=preset.timesteps, desc=f"{preset.algo} on {reward} reward", disable=not progress,
-                  mininterval=1.0) as bar:
-            cb = Progress(bar)
-            model.learn(preset.timesteps, callback=cb, tb_log_name=reward)
-        t_train = time.perf_counter() - t0
-        results["rewards"][reward] = {"eval": evaluate_agent(preset, model), "learning_curve": cb.curve,
-                                      "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}
-        env.close()
+    jobs = [(r, s) for s in preset.seeds for r in preset.rewards]
+    t0 = time.perf_counter()
+    if workers <= 1:
+        agents = [train_agent(preset, r, s, out) for r, s in jobs]
+    else:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            agents = list(pool.map(train_agent, *zip(*[(preset, r, s, out) for r, s in jobs])))
+    results = {"preset": asdict(preset), "wall_s": time.perf_counter() - t0, "rewards": {}, "agents": agents}
+    for reward in preset.rewards:
+        mine = [a for a in agents if a["reward"] == reward]
+        results["rewards"][reward] = {
+            d: {k: float(np.mean([a["eval"][d][k] for a in mine])) for k in mine[0]["eval"][d]}
+            for d in mine[0]["eval"]}
     atomic_write_bytes(out / "results.json", json.dumps(results, indent=1).encode())
     atomic_write_bytes(out / "results.md", to_markdown(results).encode())
     plot_curves(results, out / "learning_curves.png")
@@ -135,18 +178,18 @@ def run(preset: RLPreset, out: Path, *, progress: bool = True) -> dict:
 
 def to_markdown(results: dict) -> str:
     p = results["preset"]
-    durs = p["eval_durations"]
-    L = [f"# RL on learned rewards: {p['algo'].upper()} on {p['env']}, {p['timesteps']} steps, seed {p['seed']}", "",
-         "Trained on random durations 2-6 s; scored on the env's true success / final distance "
-         f"({p['eval_goals']} goals in the 1 cm bin per duration).", "",
-         "| reward | " + " | ".join(f"{d:g} s success | {d:g} s dist cm" for d in durs) + " | train wall s |",
-         "|---|" + "---|---|" * len(durs) + "---|"]
-    for reward, r in results["rewards"].items():
-        cells = []
-        for d in durs:
-            e = r["eval"][f"{d:g}"]
-            cells.append(f"{100 * e['success_rate']:.0f}% | {e['final_distance_cm']:.2f}")
-        L.append(f"| {reward} | " + " | ".join(cells) + f" | {r['train_wall_s']:.0f} |")
+    durs = [f"{d:.1f}" for d in p["eval_durations"]]
+    L = [f"# RL on learned rewards: {p['algo'].upper()} on {p['env']}, {p['timesteps']} steps, seeds {p['seeds']}",
+         "", f"Trained on random durations 2-6 s with the commanded duration observed; learned rewards in the "
+         f"`{p['mode']}` mode; env reward `{p['env_reward_type']}`. Scored on the env's true success, final "
+         f"distance and speed error ({p['eval_goals']} goals in the 1 cm bin per duration, mean over seeds). "
+         f"Wall: {results['wall_s'] / 60:.1f} min.", "",
+         "| reward | " + " | ".join(f"{d} s success | {d} s dist cm | {d} s speed err cm²" for d in durs) + " |",
+         "|---|" + "---|---|---|" * len(durs)]
+    for reward, by_d in results["rewards"].items():
+        cells = [f"{100 * by_d[d]['success_rate']:.0f}% | {by_d[d]['final_distance_cm']:.2f} | "
+                 f"{by_d[d]['speed_error_cm2']:.2f}" for d in durs]
+        L.append(f"| {reward} | " + " | ".join(cells) + " |")
     return "\n".join(L) + "\n"
 
 
@@ -154,17 +197,19 @@ def plot_curves(results: dict, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    for reward, r in results["rewards"].items():
-        c = np.array(r["learning_curve"])
-        if len(c):
-            k = max(1, len(c) // 20)
-            smooth = np.convolve(c[:, 1], np.ones(k) / k, mode="valid")
-            ax.plot(c[k - 1:, 0], smooth, label=f"{reward} reward")
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("true final distance (cm), training episodes")
-    ax.set_yscale("log")
-    ax.legend()
+    durs = [f"{d:.1f}" for d in results["preset"]["eval_durations"]]
+    fig, axes = plt.subplots(1, len(durs), figsize=(4.2 * len(durs), 3.3), sharey=True, squeeze=False)
+    for ax, d in zip(axes[0], durs):
+        for reward in results["rewards"]:
+            curves = [a["learning_curve"] for a in results["agents"] if a["reward"] == reward and a["learning_curve"]]
+            if curves:
+                n = min(len(c) for c in curves)
+                steps = [c["steps"] for c in curves[0][:n]]
+                ax.plot(steps, [100 * np.mean([c[i][d] for c in curves]) for i in range(n)], marker=".", label=reward)
+        ax.set_title(f"{d} s")
+        ax.set_xlabel("environment steps")
+    axes[0][0].set_ylabel("true success % (deterministic policy)")
+    axes[0][0].legend(fontsize=7)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
@@ -174,9 +219,10 @@ def main(args) -> int:
         raise ValueError(f"unknown preset {args.preset!r}; known: {', '.join(RL_PRESETS)}")
     p = RL_PRESETS[args.preset]
     changes = {k: v for k, v in {"env": args.env, "algo": args.algo, "timesteps": args.timesteps,
-                                 "seed": args.seed}.items() if v is not None}
+                                 "seeds": None if args.seed is None else (args.seed,), "mode": args.mode}.items()
+               if v is not None}
     p = replace(p, **changes).validate()
     out = Path(args.out or f"results/rl-{p.name}")
-    run(p, out, progress=not args.no_progress)
+    run(p, out, workers=args.workers, progress=not args.no_progress)
     print((out / "results.md").read_text())
     return 0

@@ -250,3 +250,23 @@ def test_observe_duration_passes_the_checkers_and_follows_the_episode():
     obs, _ = env.reset(seed=1)
     assert obs["duration"][0] == pytest.approx(env.unwrapped.episode_duration) and 2.0 <= obs["duration"][0] <= 6.0
     env.close()
+
+
+def test_tracking_mode_rewards_the_distance_to_the_costs_own_plan():
+    from tirl_envs import demos
+    from tirl_irl.fit import fit
+    cost, _ = fit("lambda-rbf", demos.collect(ENV, "b", 0), epochs=5)
+    env = LearnedCostReward(gym.make(ENV, duration=2.0), cost, mode="tracking")
+    _, ach, des, infos, rews = _episode_with_infos(env, duration=3.0)
+    ref = env.episode_plan_keypoints
+    assert ref.shape == (16, 6)  # planned for the episode's own duration (3 s at 5 Hz)
+    want = -np.linalg.norm((ach - ref[1:]).reshape(-1, 2, 3), axis=-1).mean(-1)
+    np.testing.assert_allclose(rews, want, rtol=1e-6, atol=1e-7)
+    assert np.all(rews <= 0)
+    assert [float(env.compute_reward(a, d, i)) for a, d, i in zip(ach, des, infos)] == rews.tolist()
+    with pytest.raises(ValueError, match="relabelled goals"):
+        env.compute_reward(ach, ach, infos)
+    from stable_baselines3.common.vec_env import DummyVecEnv
+    with pytest.raises(ValueError, match="wrap each env in LearnedCostReward"):
+        LearnedCostVecReward(DummyVecEnv([lambda: gym.make(ENV)]), cost, mode="tracking")
+    env.close()

@@ -28,8 +28,11 @@ from tirl_irl.dynamics import UNITS_PER_METRE
 #: RBF weights are negative). ``potential``: r = r_task + γ Φ(s_{t+1}) − Φ(s_t) with Φ = −scale·C_φ(λx, z, g)
 #: and Φ = 0 after the episode's last step, potential-based shaping (Ng et al., 1999) on top of the env's own
 #: reward (its ``reward_type``): the shaped return is the task return minus Φ(s_0), so the optimal policy
-#: is the task's, whatever the cost.
-REWARD_MODES = ("raw", "potential")
+#: is the task's, whatever the cost. ``tracking``: r = −mean keypoint distance (m) of z_{t+1} to the cost's
+#: own plan for the episode's duration and goal at step t+1 (planned at reset); bounded above by 0, largest
+#: on the plan. It needs the episode's plan, so only ``LearnedCostReward`` has it, and it cannot recompute
+#: rewards for relabelled goals (use ``raw`` or ``potential`` with HER).
+REWARD_MODES = ("raw", "potential", "tracking")
 
 
 class CostRewardFn:
@@ -48,6 +51,7 @@ class CostRewardFn:
         self.cost = cost.eval()
         self.dtype = next(cost.parameters()).dtype
         self.mode, self.gamma, self.potential_scale = mode, float(gamma), float(potential_scale)
+        self._tracking_reference = None
 
     def time_input(self, phase: np.ndarray, horizons: np.ndarray | None) -> np.ndarray:
         if self.cost.uses_lambda:
@@ -77,6 +81,8 @@ class CostRewardFn:
         return np.asarray(task_reward, dtype=np.float64) + self.gamma * phi_next + self.potential_scale * c_prev
 
     def __call__(self, obs: Any, action: Any, next_obs: dict, done: Any, horizons=None, task_reward=None) -> np.ndarray:
+        if self.mode == "tracking":
+            raise ValueError("the tracking mode needs each episode's plan; use LearnedCostReward (one env)")
         c_next = self.costs(next_obs["achieved_goal"], next_obs["desired_goal"],
                             np.asarray(next_obs["observation"], dtype=np.float64)[..., -1], horizons)
         if self.mode == "raw":
@@ -136,6 +142,7 @@ class LearnedCostReward(gym.Wrapper):
         check_fits(cost, env.observation_space, spec_id, force=force)
         self.reward_fn = CostRewardFn(cost, mode=mode, gamma=gamma, potential_scale=potential_scale)
         self._previous = None
+        self._plan = None  # tracking: the cost's plan (T+1, K*3) m for the running episode, and its goal
 
     def _remember(self, obs) -> None:
         self._previous = (np.asarray(obs["achieved_goal"]).copy(), float(np.asarray(obs["observation"])[-1]))
@@ -143,7 +150,18 @@ class LearnedCostReward(gym.Wrapper):
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
         self._remember(obs)
+        if self.reward_fn.mode == "tracking":
+            from tirl_irl.plan import plan
+            base = self.env.unwrapped
+            p = plan(self.reward_fn.cost, goal=base.desired_keypoints[None], duration=base.episode_duration,
+                     control_hz=base.control_hz)
+            self._plan = (p.keypoints[0].reshape(len(p.keypoints[0]), -1), np.asarray(obs["desired_goal"]).copy())
         return obs, info
+
+    @property
+    def episode_plan_keypoints(self) -> np.ndarray | None:
+        """Tracking mode: the keypoints (T+1, K*3) in m the running episode's reward tracks."""
+        return None if self._plan is None else self._plan[0].copy()
 
     def step(self, action):
         if self._previous is None:
@@ -167,6 +185,8 @@ class LearnedCostReward(gym.Wrapper):
         # the phase as the observation carries it (float32), so batched and per-step rewards agree
         phase = _info_column(infos, "phase", n).astype(np.float32).astype(np.float64)
         horizons = _info_column(infos, "horizon", n)
+        if self.reward_fn.mode == "tracking":
+            return self._tracking(z, g, phase, horizons, single)
         c_next = self.reward_fn.costs(z, g, phase, horizons)
         if self.reward_fn.mode == "raw":
             out = -c_next
@@ -176,6 +196,20 @@ class LearnedCostReward(gym.Wrapper):
             c_prev = self.reward_fn.costs(prev, g, prev_phase, horizons)
             task = np.asarray(self.env.get_wrapper_attr("compute_reward")(z, g, infos), dtype=np.float64)
             out = self.reward_fn.shaped(task.reshape(n), c_prev, c_next, phase >= 1.0)
+        return out[0] if single else out
+
+    def _tracking(self, z, g, phase, horizons, single):
+        from tirl_envs.tasks import keypoint_distance
+        if self._plan is None:
+            raise RuntimeError("the tracking reward needs reset() first (it plans the episode there)")
+        keypoints, goal = self._plan
+        if not np.allclose(g, goal, atol=1e-6):
+            raise ValueError("the tracking reward follows the plan for the episode's own goal; it cannot score "
+                             "relabelled goals (use mode='raw' or 'potential' with HER)")
+        steps = np.rint(phase * horizons).astype(int)
+        if np.any(steps < 0) or np.any(steps >= len(keypoints)) or np.any(horizons != len(keypoints) - 1):
+            raise ValueError("the tracking reward scores steps of the running episode only")
+        out = -keypoint_distance(z, keypoints[steps])
         return out[0] if single else out
 
 
@@ -198,6 +232,8 @@ class LearnedCostVecReward(VecEnvWrapper):
                  potential_scale: float = 1.0, force: bool = False) -> None:
         if VecEnvWrapper is object:
             raise ImportError("LearnedCostVecReward needs stable-baselines3 (pip install 'tirl[rl]')")
+        if mode == "tracking":
+            raise ValueError("the tracking mode needs each episode's plan: wrap each env in LearnedCostReward")
         super().__init__(venv)
         env_ids = venv.get_attr("spec")
         check_fits(cost, venv.observation_space, env_ids[0].id if env_ids[0] is not None else None, force=force)
