@@ -9,7 +9,9 @@ Rewards:
 * ``env``: the env's own reward of ``env_reward_type`` (``dense-grasp``: −distance, −1 while the grasp is
   lost, +1 on success);
 * ``<cost>/<mode>``: a cost learned by bi-level IRL (gn/tuned) from the context-c demos of the same seed,
-  as a reward in ``mode`` (``tirl_irl.rewards.REWARD_MODES``).
+  as a reward in ``mode`` (``tirl_irl.rewards.REWARD_MODES``);
+* ``gail``: an adversarial-imitation reward from the same demos (``tirl_irl.gail``), its discriminator
+  updated from the agent's replay buffer every ``gail_every`` steps.
 
 Every agent is scored the same way, on the env's *true* success, final distance and speed error (executed
 keypoints against the expert's at that duration) at 2, 4 and 6 s, and evaluated during training for the
@@ -49,6 +51,9 @@ class RLPreset:
     eval_every: int = 2000  # env steps between learning-curve evaluations
     curve_goals: int = 2
     seeds: tuple[int, ...] = (0,)
+    gail: bool = True
+    gail_every: int = 500  # env steps between discriminator updates
+    gail_steps: int = 20  # gradient steps per update
 
     def validate(self) -> "RLPreset":
         from tirl_irl.names import COST_NAMES
@@ -63,13 +68,15 @@ class RLPreset:
         for c in self.costs:
             if c not in COST_NAMES:
                 raise ValueError(f"unknown cost {c!r}; known: {', '.join(COST_NAMES)}")
+        if self.gail and self.algo != "sac":
+            raise ValueError("the gail reward updates its discriminator from a replay buffer: it needs algo='sac'")
         if self.timesteps < 1 or self.eval_goals < 1 or self.eval_every < 1 or not self.seeds:
             raise ValueError("timesteps, eval_goals and eval_every must be >= 1, and seeds non-empty")
         return self
 
     @property
     def rewards(self) -> tuple[str, ...]:
-        return ("env",) + tuple(f"{c}/{self.mode}" for c in self.costs)
+        return ("env",) + tuple(f"{c}/{self.mode}" for c in self.costs) + (("gail",) if self.gail else ())
 
 
 RL_PRESETS = {
@@ -78,14 +85,18 @@ RL_PRESETS = {
 }
 
 
-def make_env(preset: RLPreset, reward: str, cost, seed: int):
-    """The training env: random task, the reward, the commanded duration observed, SB3's Monitor."""
+def make_env(preset: RLPreset, reward: str, learned, seed: int):
+    """The training env: random task, the reward (``learned``: a cost, or a GAIL discriminator), the
+    commanded duration observed, SB3's Monitor."""
     from stable_baselines3.common.monitor import Monitor
+    from tirl_irl.gail import GAILReward
     from tirl_irl.rewards import LearnedCostReward
     env = RandomTaskReset(gym.make(preset.env, reward_type=preset.env_reward_type), durations=(2.0, 6.0),
                           goal_radius=0.01)
-    if reward != "env":
-        env = LearnedCostReward(env, cost, mode=preset.mode)
+    if reward == "gail":
+        env = GAILReward(env, learned)
+    elif reward != "env":
+        env = LearnedCostReward(env, learned, mode=preset.mode)
     env = Monitor(ObserveDuration(env), info_keywords=("is_success", "distance"))
     env.reset(seed=seed)
     env.action_space.seed(seed)
@@ -125,11 +136,15 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
 
     from tirl_envs import demos
     from tirl_irl.fit import fit
+    from tirl_irl.gail import Discriminator
     torch.set_num_threads(1)
     torch.manual_seed(seed)
-    cost = None
-    if reward != "env":
-        cost, _ = fit(reward.split("/")[0], demos.collect(preset.env, "c", seed), epochs=preset.cost_epochs, seed=seed)
+    learned = None
+    if reward == "gail":
+        learned = Discriminator(demos.collect(preset.env, "c", seed), seed=seed)
+    elif reward != "env":
+        learned, _ = fit(reward.split("/")[0], demos.collect(preset.env, "c", seed), epochs=preset.cost_epochs,
+                         seed=seed)
 
     class Curve(BaseCallback):
         def __init__(self):
@@ -137,13 +152,16 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
             self.points = []
 
         def _on_step(self) -> bool:
+            if reward == "gail" and self.num_timesteps % preset.gail_every == 0 and \
+                    self.model.replay_buffer.size() >= 64:
+                update_discriminator(learned, self.model, preset.gail_steps)
             if self.num_timesteps % preset.eval_every == 0:
                 e = evaluate_agent(preset.env, self.model, preset.eval_durations, preset.curve_goals, seed + 7)
                 self.points.append({"steps": self.num_timesteps, **{d: v["success_rate"] for d, v in e.items()}})
             return True
 
     t0 = time.perf_counter()
-    env = make_env(preset, reward, cost, seed)
+    env = make_env(preset, reward, learned, seed)
     model = make_agent(preset, env, out / "tensorboard", seed)
     curve = Curve()
     model.learn(preset.timesteps, callback=curve, tb_log_name=f"{reward.replace('/', '-')}-s{seed}")
@@ -152,6 +170,18 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     result = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed)
     return {"reward": reward, "seed": seed, "eval": result, "learning_curve": curve.points,
             "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}
+
+
+def update_discriminator(discriminator, model, steps: int, batch: int = 256) -> float:
+    """Train GAIL's discriminator on a batch of the agent's replay (observations before the step, actions
+    as the env applied them)."""
+    from tirl_envs import robot
+    data = model.replay_buffer.sample(batch)
+    obs = {k: v.cpu().numpy() for k, v in data.observations.items()}
+    actions = model.policy.unscale_action(data.actions.cpu().numpy())
+    durations = obs["duration"][:, 0].astype(np.float64)
+    horizons = np.rint(durations * robot.CONTROL_HZ)
+    return discriminator.update(obs, actions, horizons, durations, steps=steps)
 
 
 def run(preset: RLPreset, out: Path, *, workers: int = 2, progress: bool = True) -> dict:
