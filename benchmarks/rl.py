@@ -11,7 +11,9 @@ Rewards:
 * ``<cost>/<mode>``: a cost learned by bi-level IRL (gn/tuned) from the context-c demos of the same seed,
   as a reward in ``mode`` (``tirl_irl.rewards.REWARD_MODES``);
 * ``gail``: an adversarial-imitation reward from the same demos (``tirl_irl.gail``), its discriminator
-  updated from the agent's replay buffer every ``gail_every`` steps.
+  updated from the agent's replay buffer every ``gail_every`` steps;
+* a ``+plan`` suffix (``<cost>/<mode>+plan``) or ``env+plan:<cost>``: the agent acts as a residual on the
+  cost's own plan for the episode (``tirl_irl.residual.PlanResidual``), rewarded as before the suffix.
 
 Every agent is scored the same way, on the env's *true* success, final distance and speed error (executed
 keypoints against the expert's at that duration) at 2, 4 and 6 s, and evaluated during training for the
@@ -52,6 +54,8 @@ class RLPreset:
     curve_goals: int = 2
     seeds: tuple[int, ...] = (0,)
     gail: bool = True
+    extra: tuple[str, ...] = ()  # more agents by name, e.g. "lambda-rbf/tracking+plan", "env+plan:lambda-rbf"
+    residual_scale: float = 0.25
     gail_every: int = 500  # env steps between discriminator updates
     gail_steps: int = 20  # gradient steps per update
 
@@ -68,6 +72,8 @@ class RLPreset:
         for c in self.costs:
             if c not in COST_NAMES:
                 raise ValueError(f"unknown cost {c!r}; known: {', '.join(COST_NAMES)}")
+        for name in self.extra:
+            parse_agent(name)
         if self.gail and self.algo != "sac":
             raise ValueError("the gail reward updates its discriminator from a replay buffer: it needs algo='sac'")
         if self.timesteps < 1 or self.eval_goals < 1 or self.eval_every < 1 or not self.seeds:
@@ -76,27 +82,56 @@ class RLPreset:
 
     @property
     def rewards(self) -> tuple[str, ...]:
-        return ("env",) + tuple(f"{c}/{self.mode}" for c in self.costs) + (("gail",) if self.gail else ())
+        return ("env",) + tuple(f"{c}/{self.mode}" for c in self.costs) + (("gail",) if self.gail else ()) \
+            + self.extra
 
 
 RL_PRESETS = {
     "quick": RLPreset(name="quick", costs=("lambda-rbf",), eval_every=1000),  # a smoke run
-    "full": RLPreset(name="full", timesteps=60000, cost_epochs=None, eval_goals=10, eval_every=5000),
+    # 8 agents x 40k steps, 2 at a time: ~50 min on 2 cores
+    "full": RLPreset(name="full", timesteps=40000, cost_epochs=None, eval_goals=10, eval_every=5000,
+                     extra=("env+plan:lambda-rbf", "lambda-rbf/tracking+plan", "rbf/tracking+plan")),
 }
 
 
-def make_env(preset: RLPreset, reward: str, learned, seed: int):
+def parse_agent(name: str) -> tuple[str, str | None, str | None, str | None]:
+    """An agent name -> (reward kind 'env' | 'gail' | 'cost', reward cost, reward mode, plan cost)."""
+    from tirl_irl.names import COST_NAMES
+    from tirl_irl.rewards import REWARD_MODES
+    base, plan_cost = name, None
+    if name.startswith("env+plan:"):
+        base, plan_cost = "env", name.split(":", 1)[1]
+    elif name.endswith("+plan"):
+        base = name[:-len("+plan")]
+        plan_cost = base.split("/")[0]
+    if base in ("env", "gail"):
+        kind, cost, mode = base, None, None
+    else:
+        kind, (cost, _, mode) = "cost", base.partition("/")
+        if cost not in COST_NAMES or mode not in REWARD_MODES:
+            raise ValueError(f"agent {name!r}: expected '<cost>/<mode>' with a cost from {list(COST_NAMES)} "
+                             f"and a mode from {list(REWARD_MODES)}")
+    if plan_cost is not None and plan_cost not in COST_NAMES:
+        raise ValueError(f"agent {name!r}: unknown plan cost {plan_cost!r}")
+    return kind, cost, mode, plan_cost
+
+
+def make_env(preset: RLPreset, reward: str, learned, seed: int, plan_cost=None):
     """The training env: random task, the reward (``learned``: a cost, or a GAIL discriminator), the
     commanded duration observed, SB3's Monitor."""
     from stable_baselines3.common.monitor import Monitor
     from tirl_irl.gail import GAILReward
+    from tirl_irl.residual import PlanResidual
     from tirl_irl.rewards import LearnedCostReward
+    kind, _, mode, _ = parse_agent(reward)
     env = RandomTaskReset(gym.make(preset.env, reward_type=preset.env_reward_type), durations=(2.0, 6.0),
                           goal_radius=0.01)
-    if reward == "gail":
+    if kind == "gail":
         env = GAILReward(env, learned)
-    elif reward != "env":
-        env = LearnedCostReward(env, learned, mode=preset.mode)
+    elif kind == "cost":
+        env = LearnedCostReward(env, learned, mode=mode)
+    if plan_cost is not None:
+        env = PlanResidual(env, plan_cost, scale=preset.residual_scale)
     env = Monitor(ObserveDuration(env), info_keywords=("is_success", "distance"))
     env.reset(seed=seed)
     env.action_space.seed(seed)
@@ -111,9 +146,14 @@ def make_agent(preset: RLPreset, env, logdir: Path, seed: int):
     return PPO("MultiInputPolicy", env, n_steps=512, batch_size=64, **common)
 
 
-def evaluate_agent(env_id: str, model, durations, goals: int, seed: int) -> dict:
-    """True success, final distance (cm) and speed error (cm²) of the deterministic policy per duration."""
+def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_cost=None,
+                   residual_scale: float = 0.25) -> dict:
+    """True success, final distance (cm) and speed error (cm²) of the deterministic policy per duration
+    (on top of ``plan_cost``'s plan for residual agents)."""
+    from tirl_irl.residual import PlanResidual
     env = gym.make(env_id)
+    if plan_cost is not None:
+        env = PlanResidual(env, plan_cost, scale=residual_scale)
     out = {}
     try:
         for d in durations:
@@ -139,12 +179,12 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     from tirl_irl.gail import Discriminator
     torch.set_num_threads(1)
     torch.manual_seed(seed)
-    learned = None
-    if reward == "gail":
-        learned = Discriminator(demos.collect(preset.env, "c", seed), seed=seed)
-    elif reward != "env":
-        learned, _ = fit(reward.split("/")[0], demos.collect(preset.env, "c", seed), epochs=preset.cost_epochs,
-                         seed=seed)
+    kind, reward_cost, _, plan_name = parse_agent(reward)
+    train_demos = demos.collect(preset.env, "c", seed) if kind != "env" or plan_name else None
+    fitted = {c: fit(c, train_demos, epochs=preset.cost_epochs, seed=seed)[0]
+              for c in dict.fromkeys(x for x in (reward_cost, plan_name) if x)}
+    learned = Discriminator(train_demos, seed=seed) if kind == "gail" else fitted.get(reward_cost)
+    plan_cost = fitted.get(plan_name)
 
     class Curve(BaseCallback):
         def __init__(self):
@@ -152,22 +192,24 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
             self.points = []
 
         def _on_step(self) -> bool:
-            if reward == "gail" and self.num_timesteps % preset.gail_every == 0 and \
+            if kind == "gail" and self.num_timesteps % preset.gail_every == 0 and \
                     self.model.replay_buffer.size() >= 64:
                 update_discriminator(learned, self.model, preset.gail_steps)
             if self.num_timesteps % preset.eval_every == 0:
-                e = evaluate_agent(preset.env, self.model, preset.eval_durations, preset.curve_goals, seed + 7)
+                e = evaluate_agent(preset.env, self.model, preset.eval_durations, preset.curve_goals, seed + 7,
+                                   plan_cost, preset.residual_scale)
                 self.points.append({"steps": self.num_timesteps, **{d: v["success_rate"] for d, v in e.items()}})
             return True
 
     t0 = time.perf_counter()
-    env = make_env(preset, reward, learned, seed)
+    env = make_env(preset, reward, learned, seed, plan_cost)
     model = make_agent(preset, env, out / "tensorboard", seed)
     curve = Curve()
     model.learn(preset.timesteps, callback=curve, tb_log_name=f"{reward.replace('/', '-')}-s{seed}")
     t_train = time.perf_counter() - t0
     env.close()
-    result = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed)
+    result = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed, plan_cost,
+                            preset.residual_scale)
     return {"reward": reward, "seed": seed, "eval": result, "learning_curve": curve.points,
             "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}
 

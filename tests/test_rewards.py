@@ -270,3 +270,23 @@ def test_tracking_mode_rewards_the_distance_to_the_costs_own_plan():
     with pytest.raises(ValueError, match="wrap each env in LearnedCostReward"):
         LearnedCostVecReward(DummyVecEnv([lambda: gym.make(ENV)]), cost, mode="tracking")
     env.close()
+
+
+def test_a_zero_residual_executes_the_costs_plan_exactly():
+    from tirl_envs import demos, protocol
+    from tirl_irl.fit import fit
+    from tirl_irl.plan import plan
+    from tirl_irl.residual import PlanResidual
+    cost, _ = fit("lambda-rbf", demos.collect(ENV, "b", 0), epochs=5)
+    task = protocol.Task(3.0, (0.005, 0.0), 0.5)
+    env = PlanResidual(gym.make(ENV), cost)
+    with_residual = protocol.execute(ENV, task, env=env, policy=lambda o: np.zeros(7))
+    goal = tirl_envs.tasks.task_for(ENV).desired_keypoints(task.goal_offset)[None]
+    direct = protocol.execute(ENV, task, plan(cost, goal=goal, duration=3.0).joint_positions[0])
+    assert np.array_equal(with_residual.keypoints, direct.keypoints)
+    assert np.array_equal(env.episode_plan, plan(cost, goal=goal, duration=3.0).joint_positions[0])
+    pushed = protocol.execute(ENV, task, env=env, policy=lambda o: np.ones(7))  # clipped to [-1, 1]
+    assert not np.allclose(pushed.keypoints, direct.keypoints)
+    with pytest.raises(ValueError, match="scale must be in"):
+        PlanResidual(gym.make(ENV), cost, scale=2.0)
+    env.close()

@@ -16,7 +16,7 @@ class Trajectory:
     joint_positions: np.ndarray  # (T+1, 7) rad, measured
     joint_velocities: np.ndarray  # (T+1, 7) rad/s, measured
     keypoints: np.ndarray  # (T+1, K, 3) m, from the simulated object
-    actions: np.ndarray  # (T, 7) rad, as applied (after clipping)
+    actions: np.ndarray  # (T, 7) the policy's actions after clipping: rad, as applied, for the plain env
     final_info: dict
 
 
@@ -46,11 +46,15 @@ class PlanFollower:
 
 def run_episode(env, policy: Policy, *, seed: int | None = None, options: dict | None = None) -> Trajectory:
     obs, info = env.reset(seed=seed, options=options)
-    max_delta = env.unwrapped.max_delta
+    # actions are clipped to the joint-speed limit, or to a wrapper's own action space (e.g. a residual one)
+    if env.action_space == env.unwrapped.action_space:
+        low, high = -env.unwrapped.max_delta, env.unwrapped.max_delta
+    else:
+        low, high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
     qs, qds, kps, acts = [info["joint_positions"]], [info["joint_velocities"]], [info["keypoints"]], []
     done = False
     while not done:
-        a = np.clip(np.asarray(policy(obs), dtype=np.float64), -max_delta, max_delta)
+        a = np.clip(np.asarray(policy(obs), dtype=np.float64), low, high)
         obs, _, terminated, truncated, info = env.step(a)
         done = terminated or truncated
         acts.append(a)
