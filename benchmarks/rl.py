@@ -88,7 +88,7 @@ class RLPreset:
 
 RL_PRESETS = {
     "quick": RLPreset(name="quick", costs=("lambda-rbf",), eval_every=1000),  # a smoke run
-    # 8 agents x 40k steps, 2 at a time: ~50 min on 2 cores
+    # 8 agents x 40k steps, 2 at a time: 58 min on 2 cores (measured 2026-12-14)
     "full": RLPreset(name="full", timesteps=40000, cost_epochs=None, eval_goals=10, eval_every=5000,
                      extra=("env+plan:lambda-rbf", "lambda-rbf/tracking+plan", "rbf/tracking+plan")),
 }
