@@ -339,7 +339,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="learned-reward mode (None: the preset's, tracking)")
     r.add_argument("--workers", type=positive_int, default=2, help="agents trained in parallel processes")
     r.add_argument("--out", default=None, help="results directory (None: results/rl-<preset>)")
-    r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_rl)
     return ap
 

@@ -226,7 +226,7 @@ def update_discriminator(discriminator, model, steps: int, batch: int = 256) -> 
     return discriminator.update(obs, actions, horizons, durations, steps=steps)
 
 
-def run(preset: RLPreset, out: Path, *, workers: int = 2, progress: bool = True) -> dict:
+def run(preset: RLPreset, out: Path, *, workers: int = 2) -> dict:
     preset = preset.validate()
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(r, s) for s in preset.seeds for r in preset.rewards]
@@ -295,6 +295,6 @@ def main(args) -> int:
                if v is not None}
     p = replace(p, **changes).validate()
     out = Path(args.out or f"results/rl-{p.name}")
-    run(p, out, workers=args.workers, progress=not args.no_progress)
+    run(p, out, workers=args.workers)
     print((out / "results.md").read_text())
     return 0

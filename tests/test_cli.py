@@ -61,7 +61,7 @@ def test_random_task_reset_draws_from_the_seeded_generator():
 def test_rl_benchmark_smoke(tmp_path):
     from benchmarks.rl import RLPreset, run
     res = run(RLPreset(name="t", algo="ppo", timesteps=64, cost_epochs=2, eval_durations=(2.0,), eval_goals=1,
-                       costs=("lambda-rbf", "rbf"), eval_every=256, curve_goals=1, gail=False), tmp_path, workers=1, progress=False)
+                       costs=("lambda-rbf", "rbf"), eval_every=256, curve_goals=1, gail=False), tmp_path, workers=1)
     assert set(res["rewards"]) == {"env", "lambda-rbf/tracking", "rbf/tracking"}
     for by_duration in res["rewards"].values():
         assert set(by_duration["2.0"]) == {"success_rate", "final_distance_cm", "speed_error_cm2"}

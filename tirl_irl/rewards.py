@@ -51,7 +51,6 @@ class CostRewardFn:
         self.cost = cost.eval()
         self.dtype = next(cost.parameters()).dtype
         self.mode, self.gamma, self.potential_scale = mode, float(gamma), float(potential_scale)
-        self._tracking_reference = None
 
     def time_input(self, phase: np.ndarray, horizons: np.ndarray | None) -> np.ndarray:
         if self.cost.uses_lambda:
