@@ -87,7 +87,8 @@ class RLPreset:
 
 
 RL_PRESETS = {
-    "quick": RLPreset(name="quick", costs=("lambda-rbf",), eval_every=1000),  # a smoke run
+    # a smoke run (~3 min): from scratch, and as a residual on the λ-rbf plan
+    "quick": RLPreset(name="quick", costs=("lambda-rbf",), eval_every=1000, extra=("env+plan:lambda-rbf",)),
     # 8 agents x 40k steps, 2 at a time: 58 min on 2 cores (measured 2026-12-14)
     "full": RLPreset(name="full", timesteps=40000, cost_epochs=None, eval_goals=10, eval_every=5000,
                      extra=("env+plan:lambda-rbf", "lambda-rbf/tracking+plan", "rbf/tracking+plan")),
