@@ -9,7 +9,6 @@ import torch
 pytest.importorskip("torchrl")
 
 from tirl_envs import demos  # noqa: E402
-from tirl_envs.envs.base import make_observation  # noqa: E402
 from tirl_irl.gail import Discriminator, GAILReward  # noqa: E402
 
 ENV = "TIRL-Place-v0"
@@ -22,9 +21,8 @@ def train():
 
 def _expert_batch(d):
     T = d.horizon
-    obs = [make_observation(d.joint_positions[t], d.joint_velocities[t], d.keypoints[t], t / T, d.goal)
-           for t in range(T)]
-    return {k: np.stack([o[k] for o in obs]) for k in obs[0]}, d.actions, np.full(T, T), np.full(T, d.duration)
+    obs = {k: v[:-1] for k, v in demos.observations(d).items()}
+    return obs, d.actions, np.full(T, T), np.full(T, d.duration)
 
 
 def test_discriminator_learns_to_tell_the_demos_from_other_actions_deterministically(train):

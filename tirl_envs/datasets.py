@@ -4,7 +4,7 @@
 One episode per demo, T control steps:
 
 * ``observations``: the env's Dict observation (float32), T+1 entries, built by the env's own
-  ``make_observation`` from the demo's measured state, so they equal what the env emitted;
+  ``make_observation`` from the demo's measured state (``tirl_envs.demos.observations``), so they equal what the env emitted;
 * ``actions`` (T, 7): joint-position deltas as applied, float64 (the dataset's action space is the env's
   box in float64; the env accepts float64 actions);
 * ``rewards``: the env's step reward (−distance); ``truncations`` only at the last step;
@@ -31,8 +31,7 @@ import gymnasium as gym
 import numpy as np
 
 from tirl_envs import ENVS, MissingExtraError, __version__, robot
-from tirl_envs.demos import Demo, validate
-from tirl_envs.envs.base import make_observation
+from tirl_envs.demos import Demo, observations as demo_observations, validate
 
 #: What users install to get this module.
 EXTRA = 'pip install "tirl[datasets]"  (minari[hdf5] 0.5.x)'
@@ -58,9 +57,7 @@ def _base_kwargs(demo: Demo) -> dict:
 def _episode_buffer(demo: Demo, index: int, env):
     from minari.data_collector import EpisodeBuffer
     T = demo.horizon
-    obs = [make_observation(demo.joint_positions[t], demo.joint_velocities[t], demo.keypoints[t], t / T, demo.goal)
-           for t in range(T + 1)]
-    observations = {k: np.stack([o[k] for o in obs]) for k in obs[0]}
+    observations = demo_observations(demo)
     rewards = env.unwrapped.compute_reward(observations["achieved_goal"][1:], observations["desired_goal"][1:])
     infos = {"joint_positions": demo.joint_positions, "joint_velocities": demo.joint_velocities,
              "keypoints": demo.keypoints, "phase": np.array([t / T for t in range(T + 1)]),

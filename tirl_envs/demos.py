@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from tirl_envs import ENVS, __version__, check_env_id, robot
+from tirl_envs.envs.base import make_observation
 from tirl_envs.expert import Warp, expert_plan, power_warp
 from tirl_envs.rollout import PlanFollower, run_episode
 from tirl_envs.tasks import goal_in_disc
@@ -50,6 +51,15 @@ class Demo:
     @property
     def horizon(self) -> int:
         return len(self.actions)
+
+
+def observations(demo: Demo) -> dict[str, np.ndarray]:
+    """The Dict observations the env emitted during ``demo``, stacked: each key (T+1, ...) float32, built by the
+    env's own ``make_observation`` from the demo's measured state (bitwise what the env returned)."""
+    T = demo.horizon
+    obs = [make_observation(demo.joint_positions[t], demo.joint_velocities[t], demo.keypoints[t], t / T, demo.goal)
+           for t in range(T + 1)]
+    return {k: np.stack([o[k] for o in obs]) for k in obs[0]}
 
 
 def expert_demo(env_id: str, duration: float, goal_offset=(0.0, 0.0), seed: int = 0,

@@ -38,7 +38,13 @@ class PlanFollower:
         self._t = 0
 
     def __call__(self, obs: dict) -> np.ndarray:
-        a = np.clip(self.plan[self._t + 1] - self._cmd, -self.max_delta, self.max_delta)
+        return self.next_action()
+
+    def next_action(self, offset: np.ndarray | float = 0.0) -> np.ndarray:
+        """The delta to the next plan point plus ``offset`` (rad), clipped to the action box; the plan's last
+        point is held once it is reached. Tracks the commanded target, as the env does."""
+        target = self.plan[min(self._t + 1, len(self.plan) - 1)]
+        a = np.clip(target - self._cmd + offset, -self.max_delta, self.max_delta)
         self._cmd = robot.clamp_to_limits(self._cmd + a)
         self._t += 1
         return a

@@ -97,9 +97,10 @@ def keypoint_distance(achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
     return np.linalg.norm(a - d, axis=-1).mean(axis=-1)
 
 
-def _tilt(keypoints: np.ndarray) -> float:
-    axis = keypoints[-1] - keypoints[0]
-    return float(np.arccos(np.clip(-axis[2] / (np.linalg.norm(axis) + 1e-12), -1.0, 1.0)))
+def _tilt(keypoints: np.ndarray) -> np.ndarray:
+    """Angle (rad) of the held object's axis from vertical, for keypoints (..., K, 3)."""
+    axis = keypoints[..., -1, :] - keypoints[..., 0, :]
+    return np.arccos(np.clip(-axis[..., 2] / (np.linalg.norm(axis, axis=-1) + 1e-12), -1.0, 1.0))
 
 
 # --- Place: a bin whose near wall blocks a straight move; only "forward first, then down" works. ---
@@ -130,7 +131,7 @@ class PlaceTask(Task):
 
     def evaluate(self, keypoints, goal_offset, grasp_intact):
         dist = float(keypoint_distance(keypoints, self.desired_keypoints(goal_offset)))
-        return {"distance": dist, "grasp_intact": bool(grasp_intact), "tilt": _tilt(keypoints),
+        return {"distance": dist, "grasp_intact": bool(grasp_intact), "tilt": float(_tilt(keypoints)),
                 "is_success": bool(grasp_intact and dist < self.success_radius)}
 
     def goal_reached(self, achieved, desired):
@@ -194,7 +195,7 @@ class PegHoleTask(Task):
         tip = keypoints[-1]
         inside = bool(np.all(np.abs(tip[:2] - xy) <= _HOLE_HALF))
         depth = float(max(0.0, _BLOCK_TOP - tip[2])) if inside else 0.0
-        tilt = _tilt(keypoints)
+        tilt = float(_tilt(keypoints))
         dist = float(keypoint_distance(keypoints, self.desired_keypoints(goal_offset)))
         return {"distance": dist, "grasp_intact": bool(grasp_intact), "tilt": tilt, "insertion_depth": depth,
                 "is_success": bool(depth >= self.required_depth and tilt <= self.max_tilt)}
@@ -207,9 +208,7 @@ class PegHoleTask(Task):
         tip, hole_xy = a[..., -1, :], d[..., -1, :2]  # the desired tip sits on the hole's axis
         inside = np.all(np.abs(tip[..., :2] - hole_xy) <= _HOLE_HALF, axis=-1)
         depth = np.where(inside, np.maximum(0.0, _BLOCK_TOP - tip[..., 2]), 0.0)
-        axis = a[..., -1, :] - a[..., 0, :]
-        tilt = np.arccos(np.clip(-axis[..., 2] / (np.linalg.norm(axis, axis=-1) + 1e-12), -1.0, 1.0))
-        return (depth >= self.required_depth) & (tilt <= self.max_tilt)
+        return (depth >= self.required_depth) & (_tilt(a) <= self.max_tilt)
 
 
 def peg_hole_task() -> PegHoleTask:

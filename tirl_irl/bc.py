@@ -17,8 +17,8 @@ import torch
 from torch import nn
 
 from tirl_envs import MissingExtraError, robot
-from tirl_envs.demos import Demo
-from tirl_envs.envs.base import horizon_for, make_observation
+from tirl_envs.demos import Demo, observations
+from tirl_envs.envs.base import horizon_for
 from tirl_irl.threads import torch_threads
 
 #: The default settings (chosen by ``python -m benchmarks.bc_settings`` from held-out training demos).
@@ -36,14 +36,11 @@ def features(obs: dict) -> np.ndarray:
 
 def dataset(demos: Sequence[Demo]) -> tuple[np.ndarray, np.ndarray]:
     """(N, F) inputs and (N, 7) targets dq/ds = T * a_t over every step of every demo, built from the
-    observations the env emitted during the demo (``make_observation``, bitwise the env's)."""
+    observations the env emitted during the demo (``tirl_envs.demos.observations``, bitwise the env's)."""
     xs, ys = [], []
     for d in demos:
-        T = d.horizon
-        obs = [make_observation(d.joint_positions[t], d.joint_velocities[t], d.keypoints[t], t / T, d.goal)
-               for t in range(T)]
-        xs.append(features({k: np.stack([o[k] for o in obs]) for k in obs[0]}))
-        ys.append(T * np.asarray(d.actions, dtype=np.float64))
+        xs.append(features({k: v[:-1] for k, v in observations(d).items()}))  # the states the actions left
+        ys.append(d.horizon * np.asarray(d.actions, dtype=np.float64))
     return np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
 
 

@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 
 from tirl_envs import robot
+from tirl_envs.rollout import PlanFollower
 from tirl_irl.costs import Cost
 
 
@@ -26,33 +27,27 @@ class PlanResidual(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(f"the cost was trained on {cost.env_id!r} but the env is {env_id!r}; pass force=True")
         self.cost, self.scale = cost, float(scale)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(robot.N_JOINTS,), dtype=np.float32)
-        self._plan = None
-        self._cmd = None
-        self._t = 0
+        self._follower: PlanFollower | None = None
 
     def reset(self, **kwargs):
         from tirl_irl.plan import plan
         obs, info = self.env.reset(**kwargs)
         base = self.env.unwrapped
-        self._plan = plan(self.cost, goal=base.desired_keypoints[None], duration=base.episode_duration,
-                          control_hz=base.control_hz).joint_positions[0]
-        self._cmd, self._t = robot.START_Q.copy(), 0
+        joints = plan(self.cost, goal=base.desired_keypoints[None], duration=base.episode_duration,
+                      control_hz=base.control_hz).joint_positions[0]
+        self._follower = PlanFollower(joints, base.max_delta)
         return obs, info
 
     @property
     def episode_plan(self) -> np.ndarray | None:
         """The joint plan (T+1, 7) of the running episode."""
-        return None if self._plan is None else self._plan.copy()
+        return None if self._follower is None else self._follower.plan.copy()
 
     def step(self, action):
-        if self._plan is None:
+        if self._follower is None:
             raise RuntimeError("step() called before reset()")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (robot.N_JOINTS,) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be {robot.N_JOINTS} finite numbers in [-1, 1], got {action!r}")
-        base = self.env.unwrapped
-        delta = self._plan[min(self._t + 1, len(self._plan) - 1)] - self._cmd
-        delta = np.clip(delta + self.scale * base.max_delta * np.clip(a, -1.0, 1.0), -base.max_delta, base.max_delta)
-        self._cmd = robot.clamp_to_limits(self._cmd + delta)
-        self._t += 1
-        return self.env.step(delta)
+        offset = self.scale * self.env.unwrapped.max_delta * np.clip(a, -1.0, 1.0)
+        return self.env.step(self._follower.next_action(offset))

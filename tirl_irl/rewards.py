@@ -20,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from tirl_envs.envs.base import info_column
 from tirl_irl.costs import Cost
 from tirl_irl.dynamics import UNITS_PER_METRE
 
@@ -106,22 +107,6 @@ def check_fits(cost: Cost, observation_space: gym.spaces.Space, env_id: str | No
                          "pass force=True to use it anyway")
 
 
-def _info_column(info, key: str, n: int) -> np.ndarray:
-    """info[key] for n goals, from one info dict or a sequence of them (HER passes one per goal)."""
-    if isinstance(info, dict):
-        if key not in info:
-            raise ValueError(f"the learned reward needs info[{key!r}]")
-        return np.broadcast_to(np.asarray(info[key]), (n, *np.shape(info[key])))
-    infos = list(np.ravel(np.asarray(info, dtype=object)))
-    if len(infos) != n or not all(isinstance(i, dict) for i in infos):
-        raise ValueError(f"info must be one dict or {n} dicts (one per goal), got {type(info).__name__}")
-    if not all(key in i for i in infos):
-        raise ValueError(f"the learned reward needs info[{key!r}] for every goal; with SB3's HerReplayBuffer pass "
-                         f"replay_buffer_kwargs={{'copy_info_dict': True}} (by default it hands compute_reward "
-                         f"empty infos)")
-    return np.stack([np.asarray(i[key]) for i in infos])
-
-
 class LearnedCostReward(gym.Wrapper):
     """Replace the env's reward with a learned one (``mode``: see ``REWARD_MODES``); the env's own reward is
     kept in ``info["original_env_rew"]``.
@@ -182,16 +167,16 @@ class LearnedCostReward(gym.Wrapper):
         infos = [info] if single and isinstance(info, dict) else info
         n = len(z)
         # the phase as the observation carries it (float32), so batched and per-step rewards agree
-        phase = _info_column(infos, "phase", n).astype(np.float32).astype(np.float64)
-        horizons = _info_column(infos, "horizon", n)
+        phase = info_column(infos, "phase", n).astype(np.float32).astype(np.float64)
+        horizons = info_column(infos, "horizon", n)
         if self.reward_fn.mode == "tracking":
             return self._tracking(z, g, phase, horizons, single)
         c_next = self.reward_fn.costs(z, g, phase, horizons)
         if self.reward_fn.mode == "raw":
             out = -c_next
         else:
-            prev = _info_column(infos, "previous_achieved_goal", n)
-            prev_phase = _info_column(infos, "previous_phase", n)
+            prev = info_column(infos, "previous_achieved_goal", n)
+            prev_phase = info_column(infos, "previous_phase", n)
             c_prev = self.reward_fn.costs(prev, g, prev_phase, horizons)
             task = np.asarray(self.env.get_wrapper_attr("compute_reward")(z, g, infos), dtype=np.float64)
             out = self.reward_fn.shaped(task.reshape(n), c_prev, c_next, phase >= 1.0)

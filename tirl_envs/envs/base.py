@@ -116,19 +116,20 @@ def make_observation(q, qd, keypoints, phase: float, desired_keypoints) -> dict:
     }
 
 
-def _grasp_intact(info, shape: tuple) -> np.ndarray:
-    """info["grasp_intact"] as a bool array of ``shape``, from one info dict or a sequence of them (HER)."""
-    if isinstance(info, dict):
-        values = info.get("grasp_intact")
-    elif info is not None and len(info) and all(isinstance(i, dict) for i in np.ravel(np.asarray(info, dtype=object))):
-        values = [i.get("grasp_intact") for i in np.ravel(np.asarray(info, dtype=object))]
+def info_column(info, key: str, n: int) -> np.ndarray:
+    """info[key] for n goals (n, ...), from one info dict or a sequence of n of them (HER passes one per
+    goal). Refuses a missing key with the HER hint, since SB3 hands compute_reward empty infos by default."""
+    if isinstance(info, dict) or info is None:
+        infos = [info or {}]  # no info: refused below, as a missing key
     else:
-        values = None
-    if values is None or any(v is None for v in np.ravel(np.asarray(values, dtype=object))):
-        raise ValueError("this reward_type needs info['grasp_intact'] (an info dict, or one per goal; with SB3's "
-                         "HerReplayBuffer pass replay_buffer_kwargs={'copy_info_dict': True}); "
-                         "reward_type='dense' needs no info")
-    return np.broadcast_to(np.asarray(values, dtype=bool).reshape(np.shape(values)), shape)
+        infos = list(np.ravel(np.asarray(info, dtype=object)))
+        if len(infos) != n or not all(isinstance(i, dict) for i in infos):
+            raise ValueError(f"info must be one dict or {n} dicts (one per goal), got {type(info).__name__}")
+    if not all(key in i for i in infos):
+        raise ValueError(f"this reward needs info[{key!r}] for every goal (one info dict, or one per goal); with "
+                         f"SB3's HerReplayBuffer pass replay_buffer_kwargs={{'copy_info_dict': True}}")
+    values = np.stack([np.asarray(i[key]) for i in infos])
+    return np.broadcast_to(values, (n, *values.shape[1:]))
 
 
 def _rebuild(cls, kwargs):
@@ -244,10 +245,11 @@ class TIRLEnv(gym.Env):
         distance = keypoint_distance(achieved_goal, desired_goal)
         if self.reward_type == "dense":
             return -distance
-        success = self.task.goal_reached(achieved_goal, desired_goal) & _grasp_intact(info, distance.shape)
+        intact = info_column(info, "grasp_intact", distance.size).astype(bool).reshape(distance.shape)
+        success = self.task.goal_reached(achieved_goal, desired_goal) & intact
         if self.reward_type == "sparse":
             return success.astype(np.float64) - 1.0
-        lost = ~_grasp_intact(info, distance.shape)
+        lost = ~intact
         return -distance - LOST_PENALTY * lost + SUCCESS_BONUS * success
 
     def render(self):
