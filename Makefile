@@ -13,7 +13,7 @@ $(BIN)/python:
 # torch first, from its exact pin (a local CPU wheel here), then everything else under the same constraints.
 $(STAMP): $(BIN)/python pyproject.toml constraints.txt
 	$(BIN)/pip install -c constraints.txt torch==2.13.0
-	$(BIN)/pip install -c constraints.txt -e ".[test,rl,bench,datasets,bc,distributed]"
+	$(BIN)/pip install -c constraints.txt -e ".[test,rl,bench,datasets,bc,distributed,mujoco]"
 	touch $(STAMP)
 
 install: $(STAMP)

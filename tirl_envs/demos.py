@@ -52,6 +52,11 @@ class Demo:
     def horizon(self) -> int:
         return len(self.actions)
 
+    @property
+    def backend(self) -> str:
+        """The physics backend that executed the demo (``env_kwargs["backend"]``, PyBullet when absent)."""
+        return self.env_kwargs.get("backend", "pybullet")
+
 
 def observations(demo: Demo) -> dict[str, np.ndarray]:
     """The Dict observations the env emitted during ``demo``, stacked: each key (T+1, ...) float32, built by the
@@ -64,17 +69,23 @@ def observations(demo: Demo) -> dict[str, np.ndarray]:
 
 def expert_demo(env_id: str, duration: float, goal_offset=(0.0, 0.0), seed: int = 0,
                 warp: Warp | None = None, *, warp_name: str | None = None, env=None,
-                env_kwargs: dict | None = None) -> Demo:
+                env_kwargs: dict | None = None, backend: str | None = None) -> Demo:
     """Plan the expert's motion with IK and execute it in physics; the record is what the simulator did.
 
-    ``env_kwargs`` (e.g. ``{"compliant": False}``) go to ``gym.make`` and are recorded in ``Demo.env_kwargs``."""
+    ``env_kwargs`` (e.g. ``{"compliant": False}``) go to ``gym.make`` and are recorded in ``Demo.env_kwargs``;
+    ``backend`` (``"pybullet"`` by default, or ``"mujoco"``) is recorded there too when it is not the default."""
     check_env_id(env_id)
-    kwargs = {**(env_kwargs or {}), "duration": float(duration), "goal_offset": [float(v) for v in goal_offset]}
-    plan, _ = expert_plan(env_id, duration, goal_offset, warp)
+    kwargs = _with_backend(env_kwargs, backend)
+    backend = kwargs.get("backend", "pybullet")
+    kwargs.update(duration=float(duration), goal_offset=[float(v) for v in goal_offset])
     own = env is None
+    if not own and env.unwrapped.backend != backend:
+        raise ValueError(f"the env given runs backend {env.unwrapped.backend!r}, the demo asks for {backend!r}")
     env = env if env is not None else gym.make(env_id, **kwargs)
     try:
-        traj = run_episode(env, PlanFollower(plan, env.unwrapped.max_delta), seed=seed,
+        plan, _ = expert_plan(env_id, duration, goal_offset, warp, control_hz=env.unwrapped.control_hz,
+                              backend=backend)
+        traj = run_episode(env, PlanFollower(plan, env.unwrapped.max_delta, backend=backend), seed=seed,
                            options={"duration": float(duration), "goal_offset": kwargs["goal_offset"]})
         base = env.unwrapped
         return Demo(env_id=env_id, env_kwargs=kwargs, seed=int(seed), duration=float(duration),
@@ -112,11 +123,25 @@ def context_specs(context: str, seed: int) -> list[dict]:
     return specs
 
 
-def collect(env_id: str, context: str, seed: int = 0, *, env_kwargs: dict | None = None) -> list[Demo]:
-    """Expert demos for one of the paper's training contexts; the same seed gives the same demos."""
+def _with_backend(env_kwargs: dict | None, backend: str | None) -> dict:
+    """env_kwargs with the backend set (absent for the default PyBullet, so older demo files stay identical)."""
+    kwargs = dict(env_kwargs or {})
+    named = {b for b in (backend, kwargs.get("backend")) if b is not None}
+    if len(named) > 1:
+        raise ValueError(f"backend {backend!r} and env_kwargs['backend'] {kwargs['backend']!r} disagree")
+    chosen = robot.check_backend(named.pop() if named else "pybullet")
+    kwargs.pop("backend", None)
+    return {**kwargs, "backend": chosen} if chosen != "pybullet" else kwargs
+
+
+def collect(env_id: str, context: str, seed: int = 0, *, env_kwargs: dict | None = None,
+            backend: str | None = None) -> list[Demo]:
+    """Expert demos for one of the paper's training contexts, executed by ``backend`` (default PyBullet);
+    the same seed gives the same demos."""
     check_env_id(env_id)
     specs = context_specs(context, seed)
-    env = gym.make(env_id, **(env_kwargs or {}))
+    env_kwargs = _with_backend(env_kwargs, backend)
+    env = gym.make(env_id, **env_kwargs)
     try:
         return [expert_demo(env_id, s["duration"], s["goal_offset"], seed=seed + i,
                             warp=None if s["gamma"] == 1.0 else power_warp(s["gamma"]),

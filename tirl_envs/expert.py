@@ -47,8 +47,10 @@ def along_path(waypoints: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 
 def expert_plan(env_id: str, duration: float, goal_offset=(0.0, 0.0), warp: Warp | None = None,
-                control_hz: float = robot.CONTROL_HZ) -> tuple[np.ndarray, np.ndarray]:
-    """Joint plan (T+1, 7) and its keypoints (T+1, K, 3) for the task, T = round(duration * control_hz)."""
+                control_hz: float = robot.CONTROL_HZ, backend: str = "pybullet") -> tuple[np.ndarray, np.ndarray]:
+    """Joint plan (T+1, 7) and its keypoints (T+1, K, 3) for the task, T = round(duration * control_hz), for
+    the backend's arm (the keypoint path is the same on every backend; the joints are each arm's own)."""
+    start_q = robot.arm(backend).start_q
     task = task_for(env_id)
     hz, _ = check_control_hz(control_hz)
     horizon = horizon_for(check_duration(duration), hz)
@@ -56,6 +58,6 @@ def expert_plan(env_id: str, duration: float, goal_offset=(0.0, 0.0), warp: Warp
     s = min_jerk(_check_warp(warp, horizon + 1))
     tips = along_path(task.expert_waypoints(offset), s)
     flange = tips - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1]
-    q = kinematics.solve_ik(flange, robot.EE_DOWN, robot.START_Q)
-    q[0] = robot.START_Q
-    return q, kinematics.keypoints_np(q)
+    q = kinematics.solve_ik(flange, robot.EE_DOWN, start_q, backend=backend)
+    q[0] = start_q
+    return q, kinematics.keypoints_np(q, backend)

@@ -1,11 +1,16 @@
-"""Forward kinematics and inverse kinematics of the arm, from ``robot.URDF_PATH`` via pytorch-kinematics.
+"""Forward kinematics and inverse kinematics of the arm, from each backend's robot description
+(``robot.arm(backend)``: a URDF for PyBullet, robosuite's MJCF for MuJoCo) via pytorch-kinematics.
 
 This is the *kinematic model* of the robot. The expert plans with ``solve_ik``; the trainer
-(``tirl_irl.dynamics``) differentiates through ``keypoints``. Neither touches PyBullet.
+(``tirl_irl.dynamics``) differentiates through ``keypoints``. Neither touches a simulator. Every function takes
+``backend`` (default ``"pybullet"``) and models that backend's arm.
 """
 from __future__ import annotations
 
 from functools import lru_cache
+
+import glob
+import os
 
 import numpy as np
 import pytorch_kinematics as pk
@@ -14,24 +19,31 @@ import torch
 from tirl_envs import robot
 
 
-@lru_cache(maxsize=4)
-def chain(dtype: torch.dtype = torch.float64) -> pk.SerialChain:
-    """The serial chain base -> ``robot.EE_LINK``, built from the same URDF the simulator loads."""
-    with open(robot.URDF_PATH, "rb") as f:
-        urdf = f.read()
-    c = pk.build_serial_chain_from_urdf(urdf, robot.EE_LINK)
-    if tuple(c.get_joint_parameter_names()) != robot.JOINT_NAMES:
-        raise RuntimeError(f"URDF joints {c.get_joint_parameter_names()} differ from robot.JOINT_NAMES")
+@lru_cache(maxsize=8)
+def chain(dtype: torch.dtype = torch.float64, backend: str = "pybullet") -> pk.SerialChain:
+    """The serial chain base -> the arm's end-effector link, built from the description the simulator loads."""
+    a = robot.arm(backend)
+    with open(a.description_path, "rb") as f:
+        text = f.read()
+    if a.description_format == "urdf":
+        c = pk.build_serial_chain_from_urdf(text, a.ee_link)
+    else:  # MJCF: pytorch-kinematics compiles it with MuJoCo, which needs the meshes it names
+        folder = os.path.dirname(a.description_path)
+        assets = {os.path.relpath(f, folder): open(f, "rb").read()
+                  for f in glob.glob(os.path.join(folder, "meshes", "*.stl"))}
+        c = pk.SerialChain(pk.build_chain_from_mjcf(text.decode(), assets=assets), a.ee_link)
+    if tuple(c.get_joint_parameter_names()) != a.joint_names:
+        raise RuntimeError(f"{a.description_path} joints {c.get_joint_parameter_names()} differ from {a.joint_names}")
     return c.to(dtype=dtype)
 
 
-@lru_cache(maxsize=4)
-def _serial_parameters(dtype: torch.dtype) -> dict[str, torch.Tensor]:
+@lru_cache(maxsize=8)
+def _serial_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[str, torch.Tensor]:
     """The chain as 8 homogeneous factors A_j(θ_j) = F_j + sin θ_j P1_j + (1 - cos θ_j) P2_j: the 7 revolute
     joints (F_j the fixed transform before joint j, P1 = F K, P2 = F K² for the joint axis' skew matrix K,
-    Rodrigues' formula) and a fixed tail (P1 = P2 = 0). Read from pytorch-kinematics' parse of the URDF
-    (consecutive fixed frames are merged)."""
-    c = chain(dtype)
+    Rodrigues' formula) and a fixed tail (P1 = P2 = 0). Read from pytorch-kinematics' parse of the robot
+    description (consecutive fixed frames are merged)."""
+    c = chain(dtype, backend)
     parents, static = c._direct_parent_idx.tolist(), c._static_offsets
     path, f = [], c._serial_eef_frame_idx
     while f >= 0:
@@ -61,10 +73,10 @@ def _serial_parameters(dtype: torch.dtype) -> dict[str, torch.Tensor]:
             "offsets_h": torch.cat([offsets.T, torch.ones(1, len(offsets), dtype=dtype)])}
 
 
-def _flange_transform(q: torch.Tensor) -> torch.Tensor:
+def _flange_transform(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
     """Homogeneous flange transforms (N, 4, 4) for joints q (..., 7): the product A_0 ... A_7, taken as a
     balanced tree (3 batched matmuls instead of 7 sequential ones)."""
-    prm = _serial_parameters(q.dtype)
+    prm = _serial_parameters(q.dtype, backend)
     angles = torch.nn.functional.pad(q.reshape(-1, robot.N_JOINTS)[:, prm["index"]], (0, 1))  # tail: θ = 0
     s, c = torch.sin(angles)[..., None, None], torch.cos(angles)[..., None, None]
     a = prm["F"] + s * prm["P1"] + (1 - c) * prm["P2"]  # (N, 8, 4, 4)
@@ -73,7 +85,7 @@ def _flange_transform(q: torch.Tensor) -> torch.Tensor:
     return a[:, 0]
 
 
-def ee_pose(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def ee_pose(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
     """Flange pose for joints q (..., 7): position (..., 3) and rotation (..., 3, 3).
 
     The chain's parameters come from pytorch-kinematics (``chain``); the product of joint transforms
@@ -82,26 +94,26 @@ def ee_pose(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     batched tensors is several times faster than its general tree traversal. Tests check it against
     ``chain().forward_kinematics`` to 1e-10 m.
     """
-    m = _flange_transform(q)
+    m = _flange_transform(q, backend)
     return m[:, :3, 3].reshape(*q.shape[:-1], 3), m[:, :3, :3].reshape(*q.shape[:-1], 3, 3)
 
 
-def ee_pose_reference(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def ee_pose_reference(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
     """Flange pose by pytorch-kinematics' own ``forward_kinematics`` (for tests and IK checks)."""
-    m = chain(q.dtype).forward_kinematics(q.reshape(-1, robot.N_JOINTS)).get_matrix()
+    m = chain(q.dtype, backend).forward_kinematics(q.reshape(-1, robot.N_JOINTS)).get_matrix()
     return m[:, :3, 3].reshape(*q.shape[:-1], 3), m[:, :3, :3].reshape(*q.shape[:-1], 3, 3)
 
 
-def keypoints(q: torch.Tensor) -> torch.Tensor:
+def keypoints(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
     """Held-object keypoints (..., K, 3) in metres for joints q (..., 7). Differentiable."""
-    kp = (_flange_transform(q) @ _serial_parameters(q.dtype)["offsets_h"])[:, :3].transpose(-1, -2)
+    kp = (_flange_transform(q, backend) @ _serial_parameters(q.dtype, backend)["offsets_h"])[:, :3].transpose(-1, -2)
     return kp.reshape(*q.shape[:-1], *kp.shape[1:])
 
 
-def keypoints_np(q: np.ndarray) -> np.ndarray:
+def keypoints_np(q: np.ndarray, backend: str = "pybullet") -> np.ndarray:
     """NumPy convenience wrapper of ``keypoints`` (float64)."""
     with torch.no_grad():
-        return keypoints(torch.as_tensor(np.asarray(q, dtype=np.float64))).numpy()
+        return keypoints(torch.as_tensor(np.asarray(q, dtype=np.float64)), backend).numpy()
 
 
 def _rotation_error(r_des: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
@@ -112,7 +124,7 @@ def _rotation_error(r_des: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
 
 
 def solve_ik(positions: np.ndarray, rotation: np.ndarray, q_init: np.ndarray, *,
-             iters: int = 60, damping: float = 1e-3, tol: float = 1e-6) -> np.ndarray:
+             iters: int = 60, damping: float = 1e-3, tol: float = 1e-6, backend: str = "pybullet") -> np.ndarray:
     """Damped-least-squares IK, batched over waypoints.
 
     positions: (N, 3) flange targets (m); rotation: (3, 3) flange orientation held for all of them;
@@ -122,18 +134,19 @@ def solve_ik(positions: np.ndarray, rotation: np.ndarray, q_init: np.ndarray, *,
     pos_t = torch.as_tensor(np.asarray(positions, dtype=np.float64)).reshape(-1, 3)
     rot_t = torch.as_tensor(np.asarray(rotation, dtype=np.float64)).expand(len(pos_t), 3, 3)
     q = torch.as_tensor(np.broadcast_to(q_init, (len(pos_t), robot.N_JOINTS)).copy())
-    lo, hi = torch.as_tensor(robot.JOINT_LOWER), torch.as_tensor(robot.JOINT_UPPER)
-    c = chain(torch.float64)
+    a = robot.arm(backend)
+    lo, hi = torch.as_tensor(a.joint_lower), torch.as_tensor(a.joint_upper)
+    c = chain(torch.float64, backend)
     eye = torch.eye(6, dtype=torch.float64)
     for _ in range(iters):
-        pos, rot = ee_pose(q)
+        pos, rot = ee_pose(q, backend)
         err = torch.cat([pos_t - pos, _rotation_error(rot_t, rot)], dim=-1)  # (N, 6)
         if err.abs().max() < tol:
             break
         jac = c.jacobian(q)  # (N, 6, 7), linear then angular, base frame
         jjt = jac @ jac.transpose(1, 2) + damping * eye
         q = torch.clamp(q + (jac.transpose(1, 2) @ torch.linalg.solve(jjt, err[..., None]))[..., 0], lo, hi)
-    pos, rot = ee_pose(q)
+    pos, rot = ee_pose(q, backend)
     pos_err = (pos_t - pos).norm(dim=-1).max().item()
     rot_err = _rotation_error(rot_t, rot).norm(dim=-1).max().item()
     if pos_err > 1e-3 or rot_err > 1e-2:

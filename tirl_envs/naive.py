@@ -2,7 +2,7 @@
 
 * ``cartesian-line``: the held object's tip along the straight line from its start to the target
   (minimum-jerk progress, IK at every step, the flange kept pointing down);
-* ``joint-line``: minimum-jerk interpolation in joint space from ``robot.START_Q`` to the goal's IK
+* ``joint-line``: minimum-jerk interpolation in joint space from the arm's start configuration to the goal's IK
   solution (the expert's final configuration).
 
 Both reach the goal in the kinematic model; the task geometry is what makes them fail in physics.
@@ -20,8 +20,8 @@ NAIVE_MOVERS = ("cartesian-line", "joint-line")
 
 
 def naive_plan(env_id: str, mover: str, duration: float, goal_offset=(0.0, 0.0),
-               control_hz: float = robot.CONTROL_HZ) -> np.ndarray:
-    """Joint plan (T+1, 7) of a naive mover, T = round(duration * control_hz)."""
+               control_hz: float = robot.CONTROL_HZ, backend: str = "pybullet") -> np.ndarray:
+    """Joint plan (T+1, 7) of a naive mover for the backend's arm, T = round(duration * control_hz)."""
     if mover not in NAIVE_MOVERS:
         raise ValueError(f"unknown naive mover {mover!r}; known: {', '.join(NAIVE_MOVERS)}")
     task = task_for(env_id)
@@ -29,10 +29,12 @@ def naive_plan(env_id: str, mover: str, duration: float, goal_offset=(0.0, 0.0),
     T = horizon_for(check_duration(duration), hz)
     offset = check_goal_offset(goal_offset)
     s = min_jerk(np.linspace(0.0, 1.0, T + 1))
+    start_q = robot.arm(backend).start_q
     if mover == "joint-line":
-        q_goal = expert_plan(env_id, duration, offset, control_hz=hz)[0][-1]
-        return robot.START_Q + s[:, None] * (q_goal - robot.START_Q)
+        q_goal = expert_plan(env_id, duration, offset, control_hz=hz, backend=backend)[0][-1]
+        return start_q + s[:, None] * (q_goal - start_q)
     tips = along_path(task.expert_waypoints(offset)[[0, -1]], s)
-    q = kinematics.solve_ik(tips - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1], robot.EE_DOWN, robot.START_Q)
-    q[0] = robot.START_Q
+    q = kinematics.solve_ik(tips - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1], robot.EE_DOWN, start_q,
+                            backend=backend)
+    q[0] = start_q
     return q

@@ -8,7 +8,7 @@ from typing import Callable, Sequence
 import gymnasium as gym
 import numpy as np
 
-from tirl_envs import check_env_id, kinematics
+from tirl_envs import check_env_id, kinematics, robot
 from tirl_envs.envs.base import check_duration, check_goal_offset, horizon_for
 from tirl_envs.expert import expert_plan
 from tirl_envs.rollout import PlanFollower, run_episode
@@ -60,26 +60,39 @@ def test_tasks(env_id: str, seed: int = 0, *, durations: Sequence[float] = PAPER
 
 
 @lru_cache(maxsize=4096)
-def _expert_keypoints(env_id: str, duration: float, goal_offset: tuple[float, float]) -> np.ndarray:
-    return expert_plan(env_id, duration, goal_offset)[1]
+def _expert_keypoints(env_id: str, duration: float, goal_offset: tuple[float, float], control_hz: float,
+                      backend: str) -> np.ndarray:
+    return expert_plan(env_id, duration, goal_offset, control_hz=control_hz, backend=backend)[1]
 
 
-def expert_keypoints(env_id: str, task: Task) -> np.ndarray:
+def expert_keypoints(env_id: str, task: Task, *, control_hz: float = robot.CONTROL_HZ,
+                     backend: str = "pybullet") -> np.ndarray:
     """The expert's (unwarped) keypoint trajectory (T+1, K, 3) for a task: the target speed."""
-    return _expert_keypoints(env_id, float(task.duration), tuple(task.goal_offset)).copy()
+    return _expert_keypoints(env_id, float(task.duration), tuple(task.goal_offset), float(control_hz),
+                             robot.check_backend(backend)).copy()
 
 
 def execute(env_id: str, task: Task, joint_plan: np.ndarray | None = None, *,
             policy: Callable[[dict], np.ndarray] | None = None, env=None,
-            env_kwargs: dict | None = None) -> EpisodeResult:
-    """Execute a joint plan (T+1, 7), or a policy obs -> action, on one task in physics.
+            env_kwargs: dict | None = None, backend: str | None = None) -> EpisodeResult:
+    """Execute a joint plan (T+1, 7) for the backend's arm, or a policy obs -> action, on one task in physics.
 
-    ``env`` reuses an env instance; otherwise one is made with ``env_kwargs`` (e.g. ``{"compliant": False}``)."""
+    ``env`` reuses an env instance; otherwise one is made with ``env_kwargs`` (e.g. ``{"compliant": False}``).
+    ``backend`` (default: the env's, else ``env_kwargs``', else ``"pybullet"``) must agree with both."""
     check_env_id(env_id)
     if (joint_plan is None) == (policy is None):
         raise ValueError("give exactly one of joint_plan or policy")
+    env_kwargs = dict(env_kwargs or {})
+    named = {b for b in (backend, env_kwargs.get("backend"), env.unwrapped.backend if env is not None else None)
+             if b is not None}
+    if len(named) > 1:
+        raise ValueError(f"backend {backend!r}, env_kwargs' {env_kwargs.get('backend')!r} and the env's disagree: "
+                         f"{sorted(named)}")
+    backend = robot.check_backend(named.pop() if named else "pybullet")
+    if backend != "pybullet":
+        env_kwargs["backend"] = backend
     own = env is None
-    env = env if env is not None else gym.make(env_id, **(env_kwargs or {}), duration=task.duration,
+    env = env if env is not None else gym.make(env_id, **env_kwargs, duration=task.duration,
                                                goal_offset=task.goal_offset)
     try:
         options = {"duration": task.duration, "goal_offset": task.goal_offset}
@@ -89,17 +102,17 @@ def execute(env_id: str, task: Task, joint_plan: np.ndarray | None = None, *,
             if plan.ndim != 2 or len(plan) != horizon + 1:
                 raise ValueError(f"joint plan for a {task.duration} s task must have shape ({horizon + 1}, 7), "
                                  f"got {plan.shape}")
-            policy = PlanFollower(plan, env.unwrapped.max_delta)
+            policy = PlanFollower(plan, env.unwrapped.max_delta, backend=backend)
         traj = run_episode(env, policy, options=options)
     finally:
         if own:
             env.close()
-    ref = expert_keypoints(env_id, task)
+    ref = expert_keypoints(env_id, task, control_hz=env.unwrapped.control_hz, backend=backend)
     speed_error = float(np.mean((traj.keypoints - ref) ** 2))
     info = traj.final_info
     planned = float("nan")
     if joint_plan is not None:
         desired = task_for(env_id).desired_keypoints(task.goal_offset)
-        planned = float(keypoint_distance(kinematics.keypoints_np(plan[-1]), desired))
+        planned = float(keypoint_distance(kinematics.keypoints_np(plan[-1], backend), desired))
     return EpisodeResult(task, float(info["distance"]), bool(info["is_success"]), traj.keypoints, speed_error, info,
                          planned)

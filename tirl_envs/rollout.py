@@ -24,17 +24,19 @@ class PlanFollower:
     """A policy that tracks a joint plan (T+1, 7) open loop: each action moves the commanded target to the
     next plan point, clipped to the action box, so clipping never accumulates drift."""
 
-    def __init__(self, plan: np.ndarray, max_delta: float) -> None:
+    def __init__(self, plan: np.ndarray, max_delta: float, *, backend: str = "pybullet") -> None:
         plan = np.asarray(plan, dtype=np.float64)
         if plan.ndim != 2 or plan.shape[1] != robot.N_JOINTS or len(plan) < 2:
             raise ValueError(f"joint plan must have shape (T+1, {robot.N_JOINTS}) with T >= 1, got {plan.shape}")
         if not np.all(np.isfinite(plan)):
             raise ValueError("joint plan contains NaN or inf")
-        if np.abs(plan[0] - robot.START_Q).max() > 1e-3:
-            raise ValueError("joint plan must start at robot.START_Q (the env's start configuration); "
-                             f"max difference is {np.abs(plan[0] - robot.START_Q).max():.4f} rad")
+        self.arm = robot.arm(backend)
+        if np.abs(plan[0] - self.arm.start_q).max() > 1e-3:
+            raise ValueError(f"joint plan must start at the {backend} arm's START_Q (the env's start configuration, "
+                             f"robot.arm({backend!r}).start_q); max difference is "
+                             f"{np.abs(plan[0] - self.arm.start_q).max():.4f} rad")
         self.plan, self.max_delta = plan, max_delta
-        self._cmd = robot.START_Q.copy()
+        self._cmd = self.arm.start_q.copy()
         self._t = 0
 
     def __call__(self, obs: dict) -> np.ndarray:
@@ -45,7 +47,7 @@ class PlanFollower:
         point is held once it is reached. Tracks the commanded target, as the env does."""
         target = self.plan[min(self._t + 1, len(self.plan) - 1)]
         a = np.clip(target - self._cmd + offset, -self.max_delta, self.max_delta)
-        self._cmd = robot.clamp_to_limits(self._cmd + a)
+        self._cmd = self.arm.clamp(self._cmd + a)
         self._t += 1
         return a
 

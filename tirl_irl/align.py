@@ -36,4 +36,4 @@ def align_to(batch: DemoBatch, reference: int) -> DemoBatch:
     B = len(batch)
     return DemoBatch(kp, torch.ones(B, ref_T, dtype=batch.mask.dtype), torch.full((B,), ref_T),
                      kp[:, -1].clone(), batch.q0.clone(), batch.env_id,
-                     torch.stack(joints) if joints else None)
+                     torch.stack(joints) if joints else None, batch.backend)

@@ -7,6 +7,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from tirl_envs import robot
 from tirl_irl.dynamics import UNITS_PER_METRE
 
 
@@ -16,7 +17,8 @@ class DemoBatch:
 
     keypoints (B, T+1, D) cm (padding repeats the last state); mask (B, T) marks steps 1..T_i;
     horizons (B,) steps; goals (B, D) cm = each demo's final keypoints; q0 (B, 7) rad;
-    joints (B, T+1, 7) rad, padded like the keypoints, or None when only keypoints are known.
+    joints (B, T+1, 7) rad, padded like the keypoints, or None when only keypoints are known;
+    backend: the physics backend whose arm executed the demos (its joints are that arm's).
     """
     keypoints: torch.Tensor
     mask: torch.Tensor
@@ -25,6 +27,7 @@ class DemoBatch:
     q0: torch.Tensor
     env_id: str | None = None
     joints: torch.Tensor | None = None
+    backend: str = "pybullet"
 
     def __len__(self) -> int:
         return len(self.horizons)
@@ -41,7 +44,7 @@ class DemoBatch:
         i = torch.as_tensor(list(idx), dtype=torch.long)
         T = int(self.horizons[i].max())
         return DemoBatch(self.keypoints[i, : T + 1], self.mask[i, :T], self.horizons[i], self.goals[i], self.q0[i],
-                         self.env_id, None if self.joints is None else self.joints[i, : T + 1])
+                         self.env_id, None if self.joints is None else self.joints[i, : T + 1], self.backend)
 
 
 def _pad(trajs: list[np.ndarray], T: int) -> np.ndarray:
@@ -54,7 +57,8 @@ def _pad(trajs: list[np.ndarray], T: int) -> np.ndarray:
 
 
 def from_trajectories(keypoints_m: Sequence[np.ndarray], q0: Sequence[np.ndarray], *, env_id: str | None = None,
-                      dtype: torch.dtype = torch.float32, joints: Sequence[np.ndarray] | None = None) -> DemoBatch:
+                      dtype: torch.dtype = torch.float32, joints: Sequence[np.ndarray] | None = None,
+                      backend: str = "pybullet") -> DemoBatch:
     """Batch keypoint trajectories, each (T_i+1, K, 3) or (T_i+1, D) in metres, with start joints (7,)
     and optionally the joint trajectories (T_i+1, 7) rad."""
     if len(keypoints_m) == 0:
@@ -89,7 +93,8 @@ def from_trajectories(keypoints_m: Sequence[np.ndarray], q0: Sequence[np.ndarray
         js = torch.as_tensor(_pad(js, T), dtype=dtype)
     kp_t = torch.as_tensor(kp * UNITS_PER_METRE, dtype=dtype)
     return DemoBatch(kp_t, torch.as_tensor(mask, dtype=dtype), torch.as_tensor(horizons), kp_t[
-        torch.arange(len(trajs)), torch.as_tensor(horizons)].clone(), torch.as_tensor(q, dtype=dtype), env_id, js)
+        torch.arange(len(trajs)), torch.as_tensor(horizons)].clone(), torch.as_tensor(q, dtype=dtype), env_id, js,
+        robot.check_backend(backend))
 
 
 def from_demos(demos: Sequence, *, dtype: torch.dtype = torch.float32) -> DemoBatch:
@@ -99,8 +104,13 @@ def from_demos(demos: Sequence, *, dtype: torch.dtype = torch.float32) -> DemoBa
     envs = {d.env_id for d in demos}
     if len(envs) != 1:
         raise ValueError(f"demos come from several envs {sorted(envs)}; train on one env at a time")
+    backends = {d.backend for d in demos}
+    if len(backends) != 1:
+        raise ValueError(f"demos come from several backends {sorted(backends)}; their arms differ, so train on "
+                         f"one backend's demos at a time")
     return from_trajectories([d.keypoints for d in demos], [d.joint_positions[0] for d in demos],
-                             env_id=envs.pop(), dtype=dtype, joints=[d.joint_positions for d in demos])
+                             env_id=envs.pop(), dtype=dtype, joints=[d.joint_positions for d in demos],
+                             backend=backends.pop())
 
 
 def base_horizon(batch: DemoBatch) -> float:

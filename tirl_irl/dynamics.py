@@ -2,8 +2,8 @@
 
     q[t+1] = clamp(q[t] + u[t], joint limits),   z[t] = keypoints(FK(q[t]))
 
-FK is pytorch-kinematics on ``tirl_envs.robot.URDF_PATH`` with the keypoint offsets of ``tirl_envs.robot``
-(one source of truth). Keypoints are returned in **centimetres** (``UNITS_PER_METRE = 100``), as in the
+FK is pytorch-kinematics on the backend's robot description (``tirl_envs.robot.arm(backend)``) with the
+keypoint offsets of ``tirl_envs.robot`` (one source of truth). Keypoints are returned in **centimetres** (``UNITS_PER_METRE = 100``), as in the
 earlier model-based IRL code: squared distances of a few cm then have magnitude ~1-1000, which keeps the
 inner-loop gradients and the IRL loss well scaled for the paper's learning rates.
 
@@ -33,14 +33,17 @@ class KinematicModel:
 
     keypoint_dim: int = robot.KEYPOINT_DIM
 
-    def __init__(self, *, dtype: torch.dtype = torch.float32) -> None:
+    def __init__(self, *, dtype: torch.dtype = torch.float32, backend: str = "pybullet") -> None:
         self.dtype = dtype
-        self.lower = torch.as_tensor(robot.JOINT_LOWER, dtype=dtype)
-        self.upper = torch.as_tensor(robot.JOINT_UPPER, dtype=dtype)
+        self.backend = robot.check_backend(backend)
+        arm = robot.arm(backend)
+        self.lower = torch.as_tensor(arm.joint_lower, dtype=dtype)
+        self.upper = torch.as_tensor(arm.joint_upper, dtype=dtype)
+        self._start_q = arm.start_q
 
     def start(self, batch: int) -> torch.Tensor:
         """The env's start configuration, (B, 7)."""
-        return torch.as_tensor(robot.START_Q, dtype=self.dtype).expand(batch, robot.N_JOINTS).clone()
+        return torch.as_tensor(self._start_q, dtype=self.dtype).expand(batch, robot.N_JOINTS).clone()
 
     def joints(self, q0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Joint trajectory (B, T+1, 7). Clamping zeroes the gradient at a limit, as torch.where would."""
@@ -54,7 +57,7 @@ class KinematicModel:
 
     def keypoints(self, q: torch.Tensor) -> torch.Tensor:
         """Keypoints (..., D) in cm for joints (..., 7)."""
-        kp = kinematics.keypoints(q)
+        kp = kinematics.keypoints(q, self.backend)
         return UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1)
 
     def rollout(self, q0: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

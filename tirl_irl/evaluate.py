@@ -7,7 +7,7 @@ from typing import Callable, Sequence
 import gymnasium as gym
 import numpy as np
 
-from tirl_envs import protocol
+from tirl_envs import protocol, robot
 from tirl_envs.tasks import task_for
 from tirl_irl.costs import Cost
 from tirl_irl.plan import plan
@@ -45,9 +45,17 @@ def evaluate(cost: Cost, env_id: str, tasks: Sequence[protocol.Task], *, steps: 
     """Plan every task (batched per duration) and execute each plan in one env instance.
 
     ``inner``/``force_inner``/``steps``/``lr`` go to ``plan``; ``env_kwargs`` (e.g. ``{"compliant": False}``)
-    to ``gym.make``."""
+    to ``gym.make``. ``env_kwargs["backend"]`` (default: the backend the cost was trained on) picks the simulator
+    and the arm planned for; ``env_kwargs["control_hz"]`` the rate, planned as ``round(duration * hz)`` steps
+    (see the README's transfer section for how the phase carries across rates)."""
     if cost.env_id is not None and cost.env_id != env_id:
         raise ValueError(f"this cost was trained on {cost.env_id!r}; evaluating it on {env_id!r} is refused")
+    env_kwargs = dict(env_kwargs or {})
+    backend = robot.check_backend(env_kwargs.get("backend") or (cost.training_info or {}).get("backend", "pybullet"))
+    env_kwargs.pop("backend", None)
+    if backend != "pybullet":
+        env_kwargs["backend"] = backend
+    hz = env_kwargs.get("control_hz", robot.CONTROL_HZ)
     task = task_for(env_id)
     by_duration: dict[float, list[int]] = defaultdict(list)
     for i, t in enumerate(tasks):
@@ -55,7 +63,8 @@ def evaluate(cost: Cost, env_id: str, tasks: Sequence[protocol.Task], *, steps: 
     plans: dict[int, np.ndarray] = {}
     for duration, idx in by_duration.items():
         goals = np.stack([task.desired_keypoints(tasks[i].goal_offset) for i in idx])
-        p = plan(cost, goal=goals, duration=duration, steps=steps, lr=lr, inner=inner, force_inner=force_inner)
+        p = plan(cost, goal=goals, duration=duration, control_hz=hz, steps=steps, lr=lr, inner=inner,
+                 force_inner=force_inner, backend=backend)
         plans.update({i: p.joint_positions[j] for j, i in enumerate(idx)})
     return execute_plans(env_id, tasks, [plans[i] for i in range(len(tasks))], env_kwargs=env_kwargs)
 

@@ -59,13 +59,14 @@ def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, ou
          damping, line_search, dtw_reference, heldout, seed, progress, cost_kwargs):
     batch = demos if isinstance(demos, DemoBatch) else from_demos(demos)
     held = None if heldout is None else (heldout if isinstance(heldout, DemoBatch) else from_demos(heldout))
-    if held is not None and held.env_id != batch.env_id:
-        raise ValueError(f"held-out demos come from {held.env_id!r}, training demos from {batch.env_id!r}")
+    if held is not None and (held.env_id, held.backend) != (batch.env_id, batch.backend):
+        raise ValueError(f"held-out demos come from {held.env_id!r} on {held.backend!r}, training demos from "
+                         f"{batch.env_id!r} on {batch.backend!r}")
     overrides = {"epochs": epochs, "inner_steps": inner_steps, "inner_lr": inner_lr, "outer_lr": outer_lr,
                  "lr_decay": lr_decay, "inner_optimizer": inner_optimizer, "damping": damping,
                  "line_search": line_search}
     torch.manual_seed(seed)
-    model = KinematicModel(dtype=batch.keypoints.dtype)
+    model = KinematicModel(dtype=batch.keypoints.dtype, backend=batch.backend)
     kwargs = dict(cost_kwargs or {})
     extra = {}
     if issubclass(costs_mod.cost_class(cost_name), DTWRBFCost):
@@ -83,6 +84,8 @@ def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, ou
         extra["dtw_reference_index"] = ref  # held-out demos stay unaligned: rbf is scored on real timing
     cfg = {**settings_for(cost_name, batch, inner=inner, settings=settings, **overrides), "seed": int(seed), "n_demos": len(batch),
            **extra}
+    if batch.backend != "pybullet":  # the arm of the demos (and of reference_q); absent means PyBullet's
+        cfg["backend"] = batch.backend
     solver = rules.solver_for(cfg)
     torch.manual_seed(seed)
     cost = costs_mod.make(cost_name, keypoint_dim=batch.keypoint_dim, base_horizon=base_horizon(batch),

@@ -66,16 +66,23 @@ def planning_settings(cost: Cost, *, inner: str | None = None, force_inner: bool
 
 def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, duration: float = 4.0,
          control_hz: float = robot.CONTROL_HZ, steps: int | None = None, lr: float | None = None,
-         inner: str | None = None, force_inner: bool = False, threads: int = DEFAULT_THREADS) -> Plan:
+         inner: str | None = None, force_inner: bool = False, threads: int = DEFAULT_THREADS,
+         backend: str | None = None) -> Plan:
     """Plan joint trajectories for goals (B, K, 3) or (B, K*3) in metres (the env's ``desired_goal``).
 
-    q0 (B, 7) or (7,) defaults to ``robot.START_Q``. The inner rule (``"gn"`` or ``"paper"``), ``steps`` and
+    ``backend``: whose arm to plan for (its kinematic model, start configuration and, under gn, the reference
+    pose carried to it by ``rules.carry_pose``); default the arm the cost was trained on. q0 (B, 7) or (7,)
+    defaults to that arm's start configuration. The inner rule (``"gn"`` or ``"paper"``), ``steps`` and
     ``lr`` default to the training settings; see ``planning_settings``. ``threads``: torch threads while
     planning (see ``tirl_irl.threads``).
     """
-    solver = rules.solver_for(planning_settings(cost, inner=inner, force_inner=force_inner, steps=steps, lr=lr))
+    settings = planning_settings(cost, inner=inner, force_inner=force_inner, steps=steps, lr=lr)
+    backend = robot.check_backend(backend or settings.get("backend", "pybullet"))
+    solver = rules.solver_for(settings, backend=backend)
     dtype = next(cost.parameters()).dtype
-    model = model or KinematicModel(dtype=dtype)
+    if model is not None and getattr(model, "backend", backend) != backend:
+        raise ValueError(f"model is for the {model.backend!r} arm, the plan is for {backend!r}")
+    model = model or KinematicModel(dtype=dtype, backend=backend)
     if goal is None:
         raise ValueError("goal is required: target keypoints (B, K, 3) or (B, K*3) in metres")
     g = np.asarray(goal, dtype=np.float64)
@@ -85,7 +92,8 @@ def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, dur
     if g.ndim != 2 or g.shape[1] != cost.keypoint_dim or not np.all(np.isfinite(g)):
         raise ValueError(f"goal must be finite keypoints with {cost.keypoint_dim} numbers each, got shape {np.shape(goal)}")
     B = len(g)
-    q = np.broadcast_to(robot.START_Q if q0 is None else np.asarray(q0, dtype=np.float64), (B, robot.N_JOINTS))
+    start = robot.arm(backend).start_q
+    q = np.broadcast_to(start if q0 is None else np.asarray(q0, dtype=np.float64), (B, robot.N_JOINTS))
     hz, _ = check_control_hz(control_hz)
     T = horizon_for(check_duration(duration), hz)
     horizons = torch.full((B,), T)

@@ -17,8 +17,10 @@ rebuilds exactly the solver that the cost was trained with.
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 
+from tirl_envs import kinematics, robot
 from tirl_irl import inner
 from tirl_irl.costs import is_structured
 from tirl_irl.data import DemoBatch
@@ -96,17 +98,17 @@ def reference_pose(batch: DemoBatch) -> torch.Tensor:
     return batch.joints[torch.arange(len(batch)), mid].double().mean(0)
 
 
-def keypoint_jacobian(q: torch.Tensor) -> torch.Tensor:
-    """Jacobian (D, 7) of the model's keypoints (cm) at joints q (7,), float64."""
-    model = KinematicModel(dtype=torch.float64)
+def keypoint_jacobian(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
+    """Jacobian (D, 7) of the backend arm's keypoints (cm) at joints q (7,), float64."""
+    model = KinematicModel(dtype=torch.float64, backend=backend)
     return torch.autograd.functional.jacobian(model.keypoints, torch.as_tensor(q, dtype=torch.float64))
 
 
-def damped_pinv(q_ref, damping: float) -> torch.Tensor:
+def damped_pinv(q_ref, damping: float, backend: str = "pybullet") -> torch.Tensor:
     """(J^T J + mu I)^-1 J^T at ``q_ref``, mu = damping * largest eigenvalue of J^T J: (7, D) float64."""
     if not damping > 0:
         raise ValueError(f"damping must be > 0, got {damping!r}")
-    J = keypoint_jacobian(torch.as_tensor(q_ref, dtype=torch.float64))
+    J = keypoint_jacobian(torch.as_tensor(q_ref, dtype=torch.float64), backend)
     jtj = J.T @ J
     mu = damping * torch.linalg.eigvalsh(jtj).max()
     return torch.linalg.solve(jtj + mu * torch.eye(jtj.shape[0], dtype=torch.float64), J.T)
@@ -121,6 +123,8 @@ def check_settings(settings: dict, *, where: str = "training settings") -> None:
         v = settings.get(key)
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0:
             raise ValueError(f"{where}: {key!r} must be a positive number, got {v!r}")
+    if "backend" in settings and settings["backend"] not in robot.BACKENDS:
+        raise ValueError(f"{where}: 'backend' must be one of {list(robot.BACKENDS)}, got {settings['backend']!r}")
     if rule == "gn":
         q = settings.get("reference_q")
         if not isinstance(q, list) or len(q) != 7 or not all(isinstance(v, (int, float)) for v in q):
@@ -129,13 +133,28 @@ def check_settings(settings: dict, *, where: str = "training settings") -> None:
             raise ValueError(f"{where}: 'damping' must be a positive number, got {settings.get('damping')!r}")
 
 
-def solver_for(settings: dict):
-    """The inner solver described by a settings dict (``cost.training_info``)."""
+def carry_pose(q, source: str, target: str) -> np.ndarray:
+    """A joint configuration of the ``source`` arm carried to the ``target`` arm: the target's IK solution for
+    the same flange pose (seeded at its start configuration). The identity when the arms are the same."""
+    q = np.asarray(q, dtype=np.float64)
+    if source == target:
+        return q
+    pos, rot = (t.numpy() for t in kinematics.ee_pose(torch.as_tensor(q), source))
+    return kinematics.solve_ik(pos[None], rot, robot.arm(target).start_q, iters=200, backend=target)[0]
+
+
+def solver_for(settings: dict, *, backend: str | None = None):
+    """The inner solver described by a settings dict (``cost.training_info``), for the arm of ``backend``
+    (default: the one the cost was trained on, ``settings["backend"]``). For another arm, the Gauss-Newton
+    reference pose is carried over by ``carry_pose`` (the same flange pose, that arm's joints)."""
     rule = check_rule(settings.get("inner_rule", "paper"))
     steps, lr = int(settings["inner_steps"]), float(settings["inner_lr"])
     if rule == "paper":
         return inner.make(settings.get("inner_optimizer", "sgd"), steps=steps, lr=lr)
     if "reference_q" not in settings:
         raise ValueError("Gauss-Newton settings need 'reference_q' (the reference pose from the training demos)")
-    return inner.GaussNewton(damped_pinv(settings["reference_q"], float(settings["damping"])), steps=steps,
+    trained_on = settings.get("backend", "pybullet")
+    backend = robot.check_backend(backend or trained_on)
+    q_ref = carry_pose(settings["reference_q"], trained_on, backend)
+    return inner.GaussNewton(damped_pinv(q_ref, float(settings["damping"]), backend), steps=steps,
                              lr=lr, line_search=bool(settings.get("line_search", False)))

@@ -132,6 +132,13 @@ def info_column(info, key: str, n: int) -> np.ndarray:
     return np.broadcast_to(values, (n, *values.shape[1:]))
 
 
+def _make_backend(backend: str, compliance):
+    if backend == "mujoco":  # imported only when asked for: robosuite and mujoco are an extra
+        from tirl_envs.backends.mujoco_backend import MuJoCoBackend
+        return MuJoCoBackend(compliance)
+    return PyBulletBackend(compliance)
+
+
 def _rebuild(cls, kwargs):
     return cls(**kwargs)
 
@@ -143,7 +150,9 @@ class TIRLEnv(gym.Env):
 
     def __init__(self, task: Task, *, duration: float = 4.0, goal_offset=(0.0, 0.0),
                  control_hz: float = robot.CONTROL_HZ, compliant: bool = True, reward_type: str = "dense",
-                 render_mode: str | None = None) -> None:
+                 backend: str = "pybullet", render_mode: str | None = None) -> None:
+        self.backend = robot.check_backend(backend)
+        self.arm = robot.arm(backend)
         if reward_type not in REWARD_TYPES:
             raise ValueError(f"reward_type must be one of {list(REWARD_TYPES)}, got {reward_type!r}")
         self.reward_type = reward_type
@@ -162,7 +171,7 @@ class TIRLEnv(gym.Env):
         # copies and unpickled envs are rebuilt from these (see __reduce__)
         self._init_kwargs = {"duration": self.duration, "goal_offset": tuple(self.goal_offset.tolist()),
                              "control_hz": self.control_hz, "compliant": self.compliant, "reward_type": reward_type,
-                             "render_mode": render_mode}
+                             "backend": backend, "render_mode": render_mode}
         self.metadata = {**self.metadata, "render_fps": self.control_hz}
         self.max_delta = MAX_JOINT_SPEED / self.control_hz
         self.action_space = spaces.Box(-self.max_delta, self.max_delta, shape=(robot.N_JOINTS,), dtype=np.float32)
@@ -171,12 +180,12 @@ class TIRLEnv(gym.Env):
             "observation": spaces.Box(OBSERVATION_LOW, OBSERVATION_HIGH, dtype=np.float32),
             "achieved_goal": goal_box, "desired_goal": goal_box,
         })
-        self._backend = PyBulletBackend(COMPLIANT if self.compliant else STIFF)
+        self._backend = _make_backend(backend, COMPLIANT if self.compliant else STIFF)
         self._backend.build(task.fixtures(self.goal_offset), task.held_half_extents, task.held_rgba)
         self._episode_duration = self.duration
         self._episode_offset = self.goal_offset
         self._t = 0
-        self._q_cmd = robot.START_Q.copy()
+        self._q_cmd = self.arm.start_q.copy()
         self._desired = task.desired_keypoints(self.goal_offset)
 
     # -- episode parameters ------------------------------------------------------------------------
@@ -219,7 +228,7 @@ class TIRLEnv(gym.Env):
         self._episode_duration, self._episode_offset = duration, offset
         self._desired = self.task.desired_keypoints(self._episode_offset)
         self._t = 0
-        self._q_cmd = robot.START_Q.copy()
+        self._q_cmd = self.arm.start_q.copy()
         self._backend.reset(self._q_cmd, self.task.fixtures(self._episode_offset))
         return self._observe()
 
@@ -230,7 +239,7 @@ class TIRLEnv(gym.Env):
             raise RuntimeError("step() called after the episode ended; call reset()")
         # Out-of-range deltas are clipped to the action box, like a joint speed limit.
         a = np.clip(a, -self.max_delta, self.max_delta)
-        self._q_cmd = robot.clamp_to_limits(self._q_cmd + a)
+        self._q_cmd = self.arm.clamp(self._q_cmd + a)
         self._backend.set_joint_targets(self._q_cmd)
         self._backend.step(self.substeps)
         self._t += 1

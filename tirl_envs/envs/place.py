@@ -74,6 +74,8 @@ class PlaceEnv(TIRLEnv):
     """
 
     def __init__(self, *, duration: float = 4.0, goal_offset=(0.0, 0.0), control_hz: float = robot.CONTROL_HZ,
-                 compliant: bool = True, reward_type: str = "dense", render_mode: str | None = None) -> None:
+                 compliant: bool = True, reward_type: str = "dense", backend: str = "pybullet",
+                 render_mode: str | None = None) -> None:
         super().__init__(place_task(), duration=duration, goal_offset=goal_offset, control_hz=control_hz,
-                         compliant=compliant, reward_type=reward_type, render_mode=render_mode)
+                         compliant=compliant, reward_type=reward_type, backend=backend,
+                         render_mode=render_mode)

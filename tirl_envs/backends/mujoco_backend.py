@@ -1,0 +1,221 @@
+"""MuJoCo backend: the scene is composed from robosuite 1.5.1's model classes (an empty arena, the IIWA robot
+model, primitive boxes), compiled once, then driven directly through ``mujoco`` (no robosuite env loop).
+
+* **Arm.** robosuite's IIWA MJCF (an iiwa 7, ``robot.arm("mujoco")``) with its own damping, armature and
+  friction loss. Its torque motors are replaced by joint position servos (``kp = SERVO_KP``, critically damped,
+  torque bounded by the iiwa's own limits from the same file), with gravity compensation on the links: a
+  position-controlled arm, as PyBullet's position control is.
+* **Grasp.** The same model as PyBullet's: a hold whose force is bounded. The held box is welded to a small grasp
+  body on the flange, which moves on 3 slide and 3 hinge joints, each pulled back to its rest by a servo whose
+  force is bounded by ``compliance.grasp_max_force`` (N, or N m for the hinges, as PyBullet bounds every row of
+  its constraint). A blocked object is pushed sideways in the grasp; once its centre is
+  ``compliance.grasp_slip_limit`` from where the grasp holds it, the weld is switched off and it falls free.
+* **Contacts.** The arm collides with the floor and the fixtures, never with the held object (collision bits).
+"""
+from __future__ import annotations
+
+import os
+import weakref
+from typing import Sequence
+
+import numpy as np
+
+from tirl_envs import MissingExtraError, robot
+from tirl_envs.backends.base import COMPLIANT, Compliance
+from tirl_envs.tasks import Box, keypoints_in_object_frame
+
+HELD_MASS = 0.1  # kg, as in PyBullet
+#: Joint servo stiffness (N m / rad), critically damped; enough to track a 5 Hz joint plan within a few mrad.
+SERVO_KP = 3000.0
+#: Stiffness of the grasp's restoring servos (N/m on slides, N m/rad on hinges), below their force bound.
+GRASP_KP_SLIDE = 2000.0
+GRASP_KP_HINGE = 20.0
+_HELD_BITS, _ARM_BITS = 2, 1  # collision bits: the held object and the arm never touch each other
+
+
+def _import_mujoco():
+    # headless rendering: EGL unless the user chose another GL backend
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        import mujoco
+        from robosuite.models import MujocoWorldBase
+        from robosuite.models.arenas import EmptyArena
+        from robosuite.models.objects import BoxObject
+        from robosuite.models.robots import IIWA
+    except ImportError as e:
+        raise MissingExtraError(f"backend='mujoco' needs robosuite and mujoco ({e}): pip install 'tirl[mujoco]'") \
+            from None
+    return mujoco, MujocoWorldBase, EmptyArena, BoxObject, IIWA
+
+
+def _quat(rpy) -> str:
+    """MuJoCo quaternion (w x y z) of roll-pitch-yaw (extrinsic x, y, z, as PyBullet's getQuaternionFromEuler)."""
+    r, p, y = (0.5 * float(v) for v in rpy)
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+         cr * cp * sy - sr * sp * cy)
+    return " ".join(f"{v:.12g}" for v in q)
+
+
+class MuJoCoBackend:
+    """One compiled MuJoCo world per instance; see the module docstring for the arm, grasp and contacts."""
+
+    def __init__(self, compliance: Compliance = COMPLIANT) -> None:
+        self.compliance = compliance
+        self._mj, *self._models = _import_mujoco()
+        self.model = self.data = None
+        self._renderer = None
+        self._kp_local = keypoints_in_object_frame()
+        self._resources = {"renderer": None}
+        self._finalizer = weakref.finalize(self, _free, self._resources)
+
+    # -- scene -------------------------------------------------------------------------------------
+    def build(self, fixtures: Sequence[Box], held_half_extents, held_rgba) -> None:
+        mj = self._mj
+        World, EmptyArena, BoxObject, IIWA = self._models
+        world = World()
+        option = world.root.find("option")
+        option.set("timestep", f"{1.0 / robot.PHYSICS_HZ:.12g}")
+        option.set("integrator", "implicitfast")
+        arena = EmptyArena()
+        for geom in arena.worldbody.iter("geom"):
+            if geom.get("name") == "floor":
+                geom.set("contype", "1")
+                geom.set("conaffinity", str(_ARM_BITS | _HELD_BITS))
+        world.merge(arena)
+        arm = IIWA()
+        motors = list(arm.actuator)
+        for motor in motors:  # torque motors -> position servos bounded by the same torque limits
+            arm.actuator.remove(motor)
+            servo = motor.makeelement("position", {
+                "name": motor.get("name").replace("torq", "servo"), "joint": motor.get("joint"),
+                "kp": f"{SERVO_KP:g}", "dampratio": "1", "forcelimited": "true",
+                "forcerange": motor.get("ctrlrange"), "ctrllimited": "false"})
+            arm.actuator.append(servo)
+        for body in arm.worldbody.iter("body"):
+            body.set("gravcomp", "1")
+        flange = next(b for b in arm.worldbody.iter("body") if b.get("name", "").endswith(robot.arm("mujoco").ee_link))
+        grasp = flange.makeelement("body", {"name": "grasp", "pos": f"0 0 {robot.HELD_CENTRE_OFFSET:g}",
+                                            "gravcomp": "1"})
+        grasp.append(grasp.makeelement("inertial", {"pos": "0 0 0", "mass": "0.01", "diaginertia": "1e-5 1e-5 1e-5"}))
+        for kind, axis in [("slide", a) for a in ("1 0 0", "0 1 0", "0 0 1")] + \
+                          [("hinge", a) for a in ("1 0 0", "0 1 0", "0 0 1")]:
+            name = f"grasp_{kind}_{axis.index('1') // 2}"
+            grasp.append(grasp.makeelement("joint", {"name": name, "type": kind, "axis": axis, "armature": "0.01",
+                                                     "damping": "0.5" if kind == "slide" else "0.01"}))
+            kp = GRASP_KP_SLIDE if kind == "slide" else GRASP_KP_HINGE
+            bound = self.compliance.grasp_max_force
+            arm.actuator.append(arm.actuator.makeelement("position", {
+                "name": f"servo_{name}", "joint": name, "kp": f"{kp:g}", "dampratio": "1",
+                "forcelimited": "true", "forcerange": f"{-bound:g} {bound:g}"}))
+        flange.append(grasp)
+        for geom in arm.worldbody.iter("geom"):
+            if geom.get("contype") != "0" or geom.get("conaffinity") != "0":  # collision geoms
+                geom.set("contype", "0")
+                geom.set("conaffinity", str(_ARM_BITS))
+        world.merge(arm)
+        for i, box in enumerate(fixtures):
+            obj = BoxObject(name=f"fixture{i}", size=box.half_extents, rgba=box.rgba,
+                            friction=(box.friction, 0.005, 0.0001), joints=None)
+            self._collide_with_all(obj.get_obj(), f"{1 | _HELD_BITS}")
+            world.worldbody.append(obj.get_obj())
+        volume = 8 * float(np.prod(held_half_extents))
+        held = BoxObject(name="held", size=held_half_extents, rgba=held_rgba, density=HELD_MASS / volume,
+                         friction=(0.6, 0.005, 0.0001))
+        held_body = held.get_obj()
+        for geom in held_body.iter("geom"):
+            if geom.get("group") == "0" or geom.get("contype") != "0":
+                geom.set("contype", str(_HELD_BITS))
+                geom.set("conaffinity", str(_HELD_BITS))
+        world.worldbody.append(held_body)
+        world.equality.append(world.equality.makeelement("weld", {
+            "name": "grasp_weld", "body1": "grasp", "body2": held_body.get("name"), "relpose": "0 0 0 1 0 0 0"}))
+        self.model = mj.MjModel.from_xml_string(world.get_xml())
+        self.data = mj.MjData(self.model)
+        m = self.model
+        self._arm_qpos = np.array([m.jnt_qposadr[m.joint(f"robot0_{n}").id] for n in robot.arm("mujoco").joint_names])
+        self._arm_dof = np.array([m.jnt_dofadr[m.joint(f"robot0_{n}").id] for n in robot.arm("mujoco").joint_names])
+        self._arm_act = np.array([m.actuator(f"robot0_servo_j{i}").id for i in range(1, 8)])
+        self._grasp_qpos = np.array([m.jnt_qposadr[j] for j in range(m.njnt) if m.joint(j).name.startswith("grasp_")])
+        self._fixture_bodies = [m.body(f"fixture{i}_main").id for i in range(len(fixtures))]
+        self._held_body = m.body(held_body.get("name")).id
+        self._held_qpos = m.jnt_qposadr[m.body_jntadr[self._held_body]]
+        self._held_qvel = m.jnt_dofadr[m.body_jntadr[self._held_body]]
+        self._flange_body = m.body(f"robot0_{robot.arm('mujoco').ee_link}").id
+        self._weld = m.equality("grasp_weld").id
+
+    @staticmethod
+    def _collide_with_all(body, affinity: str) -> None:
+        for geom in body.iter("geom"):
+            if geom.get("group") == "0" or geom.get("contype") != "0":
+                geom.set("contype", "1")
+                geom.set("conaffinity", affinity)
+
+    def reset(self, q: np.ndarray, fixtures: Sequence[Box]) -> None:
+        mj, m, d = self._mj, self.model, self.data
+        for body, box in zip(self._fixture_bodies, fixtures, strict=True):
+            m.body_pos[body] = box.centre
+            m.body_quat[body] = np.array(_quat(box.rpy).split(), dtype=np.float64)
+        mj.mj_resetData(m, d)
+        d.qpos[self._arm_qpos] = q
+        d.qpos[self._grasp_qpos] = 0.0
+        self.set_joint_targets(q)
+        mj.mj_kinematics(m, d)
+        rot = d.xmat[self._flange_body].reshape(3, 3)
+        d.qpos[self._held_qpos:self._held_qpos + 3] = d.xpos[self._flange_body] + rot @ [0, 0, robot.HELD_CENTRE_OFFSET]
+        d.qpos[self._held_qpos + 3:self._held_qpos + 7] = d.xquat[self._flange_body]
+        d.eq_active[self._weld] = 1
+        mj.mj_forward(m, d)
+
+    # -- control -----------------------------------------------------------------------------------
+    def set_joint_targets(self, q_target: np.ndarray) -> None:
+        self.data.ctrl[self._arm_act] = q_target  # the grasp servos' targets stay 0 (their rest)
+
+    def step(self, n_substeps: int) -> None:
+        self._mj.mj_step(self.model, self.data, nstep=n_substeps)
+        if self.grasp_intact and self._slip() > self.compliance.grasp_slip_limit:
+            self.data.eq_active[self._weld] = 0
+
+    def _slip(self) -> float:
+        d = self.data
+        rot = d.xmat[self._flange_body].reshape(3, 3)
+        held_at = d.xpos[self._flange_body] + rot @ [0, 0, robot.HELD_CENTRE_OFFSET]
+        return float(np.linalg.norm(d.xpos[self._held_body] - held_at))
+
+    # -- state -------------------------------------------------------------------------------------
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.data.qpos[self._arm_qpos].copy(), self.data.qvel[self._arm_dof].copy()
+
+    def held_keypoints(self) -> np.ndarray:
+        d = self.data
+        return d.xpos[self._held_body][None, :] + self._kp_local @ d.xmat[self._held_body].reshape(3, 3).T
+
+    @property
+    def grasp_intact(self) -> bool:
+        return bool(self.data.eq_active[self._weld])
+
+    def render(self, width: int, height: int, target) -> np.ndarray:
+        mj = self._mj
+        r = self._resources["renderer"]
+        if r is None or (r.width, r.height) != (width, height):
+            if r is not None:
+                r.close()
+            r = self._resources["renderer"] = mj.Renderer(self.model, height, width)
+        cam = mj.MjvCamera()
+        cam.lookat[:] = target
+        cam.distance, cam.azimuth, cam.elevation = 0.75, 215.0, -25.0  # PyBullet's yaw 35 is azimuth 180 + 35
+        r.update_scene(self.data, camera=cam)
+        return r.render().copy()
+
+    @property
+    def closed(self) -> bool:
+        return not self._finalizer.alive
+
+    def close(self) -> None:
+        self._finalizer()
+
+
+def _free(resources: dict) -> None:
+    renderer = resources.pop("renderer", None)
+    if renderer is not None:
+        renderer.close()
