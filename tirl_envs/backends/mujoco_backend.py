@@ -34,8 +34,6 @@ _HELD_BITS, _ARM_BITS = 2, 1  # collision bits: the held object and the arm neve
 
 
 def _import_mujoco():
-    # headless rendering: EGL unless the user chose another GL backend
-    os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         import mujoco
         from robosuite.models import MujocoWorldBase
@@ -64,9 +62,8 @@ class MuJoCoBackend:
         self.compliance = compliance
         self._mj, *self._models = _import_mujoco()
         self.model = self.data = None
-        self._renderer = None
         self._kp_local = keypoints_in_object_frame()
-        self._resources = {"renderer": None}
+        self._resources: dict = {}
         self._finalizer = weakref.finalize(self, _free, self._resources)
 
     # -- scene -------------------------------------------------------------------------------------
@@ -196,16 +193,26 @@ class MuJoCoBackend:
 
     def render(self, width: int, height: int, target) -> np.ndarray:
         mj = self._mj
-        r = self._resources["renderer"]
-        if r is None or (r.width, r.height) != (width, height):
-            if r is not None:
-                r.close()
-            r = self._resources["renderer"] = mj.Renderer(self.model, height, width)
+        _gl_context().make_current()
+        res = self._resources
+        if res.get("context") is None:
+            self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, width)
+            self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, height)
+            res["scene"] = mj.MjvScene(self.model, maxgeom=2000)
+            res["context"] = mj.MjrContext(self.model, mj.mjtFontScale.mjFONTSCALE_100)
+        mj.mjr_setBuffer(mj.mjtFramebuffer.mjFB_OFFSCREEN, res["context"])
         cam = mj.MjvCamera()
         cam.lookat[:] = target
-        cam.distance, cam.azimuth, cam.elevation = 0.75, 215.0, -25.0  # PyBullet's yaw 35 is azimuth 180 + 35
-        r.update_scene(self.data, camera=cam)
-        return r.render().copy()
+        cam.distance, cam.azimuth, cam.elevation = 0.75, 125.0, -25.0  # the view of PyBullet's yaw 35
+        option = mj.MjvOption()
+        option.geomgroup[:] = 0
+        option.geomgroup[1] = 1  # robosuite's visual geoms only, not the collision geoms drawn over them
+        mj.mjv_updateScene(self.model, self.data, option, None, cam, mj.mjtCatBit.mjCAT_ALL, res["scene"])
+        viewport = mj.MjrRect(0, 0, width, height)
+        mj.mjr_render(viewport, res["scene"], res["context"])
+        rgb = np.empty((height, width, 3), dtype=np.uint8)
+        mj.mjr_readPixels(rgb, None, viewport, res["context"])
+        return np.flipud(rgb).copy()
 
     @property
     def closed(self) -> bool:
@@ -215,7 +222,32 @@ class MuJoCoBackend:
         self._finalizer()
 
 
+_GL_CONTEXT = None
+
+
+def _gl_context():
+    """One headless GL context per process, never freed: mujoco's EGL context release also releases the thread's
+    EGL state, after which no new context loads GL, so renderers share this one (MuJoCo frees it at exit)."""
+    global _GL_CONTEXT
+    if _GL_CONTEXT is None:
+        # chosen here, not by mujoco.gl_context, which reads MUJOCO_GL once at import (pytorch-kinematics imports
+        # mujoco early): headless EGL unless the user set MUJOCO_GL
+        gl = os.environ.get("MUJOCO_GL", "egl").lower()
+        if gl == "osmesa":
+            from mujoco.osmesa import GLContext
+        elif gl in ("egl", ""):
+            from mujoco.egl import GLContext
+        else:
+            from mujoco.gl_context import GLContext
+        _GL_CONTEXT = GLContext(640, 480)
+    return _GL_CONTEXT
+
+
 def _free(resources: dict) -> None:
-    renderer = resources.pop("renderer", None)
-    if renderer is not None:
-        renderer.close()
+    context = resources.pop("context", None)
+    if context is not None and _GL_CONTEXT is not None:
+        try:
+            _GL_CONTEXT.make_current()
+            context.free()
+        except Exception:  # at interpreter exit the GL display may already be gone, and the context with it
+            pass
