@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from tirl_irl.names import BASELINE_NAMES, COST_NAMES, INNER_RULES, SETTINGS_PROFILES
+from tirl_envs.robot import BACKENDS
 
 ENV_IDS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
 CONTEXTS = ("a", "b", "c")
@@ -143,7 +144,7 @@ def cmd_demos(args) -> int:
         from tirl_envs.datasets import check_new_dataset_id
         check_new_dataset_id(args.minari)  # before any physics
     from tirl_envs import demos
-    ds = demos.collect(args.env, args.context, args.seed)
+    ds = demos.collect(args.env, args.context, args.seed, backend=args.backend)
     print(f"{'#':>3} {'duration s':>10} {'steps':>5} {'warp':>14} {'success':>7} {'final dist cm':>13}")
     for i, d in enumerate(ds):
         print(f"{i:3d} {d.duration:10.2f} {d.horizon:5d} {d.warp:>14} {str(d.success):>7} {100 * d.final_distance:13.3f}")
@@ -170,10 +171,14 @@ def cmd_train(args) -> int:
         from tirl_envs.datasets import from_minari
         train = from_minari(args.dataset)
     else:
-        train = demos_mod.load(args.demos) if args.demos else demos_mod.collect(args.env, args.context, args.seed)
+        train = demos_mod.load(args.demos) if args.demos else demos_mod.collect(args.env, args.context, args.seed,
+                                                                                 backend=args.backend)
     if train[0].env_id != args.env:
         raise ValueError(f"the demos come from {train[0].env_id!r} but --env is {args.env!r}")
-    held = demos_mod.collect(args.env, args.context, args.seed + 1000) if args.heldout else None
+    if (args.demos or args.dataset) and args.backend not in (None, train[0].backend):
+        raise ValueError(f"the demos come from the {train[0].backend!r} backend but --backend is {args.backend!r}")
+    held = demos_mod.collect(args.env, args.context, args.seed + 1000, backend=train[0].backend) \
+        if args.heldout else None
     cost, hist = fit(args.cost, train, inner=args.inner, settings=args.settings, epochs=args.epochs,
                      inner_steps=args.inner_steps, inner_lr=args.inner_lr, outer_lr=args.outer_lr,
                      lr_decay=args.lr_decay, inner_optimizer=args.inner_optimizer, damping=args.damping,
@@ -205,9 +210,12 @@ def cmd_eval(args) -> int:
     tasks = protocol.test_tasks(env_id, args.seed, durations=args.durations, bins_cm=args.bins,
                                 goals_per_bin=args.goals_per_bin)
     apply_threads(args.threads)
+    kwargs = {k: v for k, v in (("backend", args.backend), ("control_hz", args.control_hz)) if v is not None}
     rep = report(evaluate(cost, env_id, tasks, steps=args.steps, lr=args.lr, inner=args.inner,
-                          force_inner=args.force_inner))
-    rep.update({"checkpoint": str(args.checkpoint), "env_id": env_id, "cost": cost.name, "seed": args.seed})
+                          force_inner=args.force_inner, env_kwargs=kwargs))
+    rep.update({"checkpoint": str(args.checkpoint), "env_id": env_id, "cost": cost.name, "seed": args.seed,
+                "backend": args.backend or cost.training_info.get("backend", "pybullet"),
+                "control_hz": args.control_hz or 5.0})
     print(format_table("duration", rep["by_duration"], " s"))
     print()
     print(format_table("goal bin", rep["by_bin"], " cm"))
@@ -244,6 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--context", default="c", choices=CONTEXTS, help="the paper's training context")
     d.add_argument("--seed", type=seed, default=0, help="seed of the demo specs")
     d.add_argument("--out", default=None, help="write the demos to this .npz file")
+    d.add_argument("--backend", default="pybullet", choices=BACKENDS, help="the simulator that executes the demos")
     d.add_argument("--minari", default=None, metavar="DATASET_ID",
                    help="also write them as this local Minari dataset (under $MINARI_DATASETS_PATH)")
     d.set_defaults(func=cmd_demos)
@@ -254,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--context", default="c", choices=CONTEXTS, help="training context (when collecting)")
     t.add_argument("--seed", type=seed, default=0, help="seed of the demos and of training")
     t.add_argument("--demos", type=existing_file, default=None, help="train on this demos .npz instead of collecting")
+    t.add_argument("--backend", default=None, choices=BACKENDS,
+                   help="the simulator of the demos collected (None: pybullet, or the given demos')")
     t.add_argument("--dataset", default=None, metavar="DATASET_ID",
                    help="train on this local Minari dataset (written by tirl demos --minari) instead of collecting")
     t.add_argument("--inner", default="gn", choices=INNER_RULES,
@@ -287,6 +298,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--bins", type=bins, default=(1.0, 3.0, 5.0), help="goal distances from the centre (cm)")
     e.add_argument("--goals-per-bin", type=positive_int, default=10, help="goals per (duration, bin)")
     e.add_argument("--seed", type=seed, default=0, help="seed of the test goals")
+    e.add_argument("--backend", default=None, choices=BACKENDS,
+                   help="the simulator to execute in, planned with its own arm (None: the one the cost was trained on)")
+    e.add_argument("--control-hz", type=positive_float, default=None,
+                   help="control rate to plan and execute at (None: 5 Hz, the training rate)")
     e.add_argument("--inner", default=None, choices=INNER_RULES,
                    help="inner rule to plan with (None: the one the cost was trained with)")
     e.add_argument("--force-inner", action="store_true",
@@ -299,7 +314,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="run the paper's experiment grid and write the leaderboard and plots",
                        formatter_class=fmt)
-    b.add_argument("--preset", default="quick", choices=("quick", "paper", "ablation", "micro"),
+    b.add_argument("--backend", type=names(BACKENDS), default=None,
+                   help="comma-separated simulators to train and execute in (None: the preset's)")
+    b.add_argument("--preset", default="quick", choices=("quick", "paper", "ablation", "transfer", "micro"),
                    help="quick: make bench's smoke run; paper: the paper's protocol; ablation: seed 0, context c")
     b.add_argument("--inner", type=names(INNER_RULES), default=None,
                    help="comma-separated inner rules, each a variant with its default settings (gn: ours, tuned; "

@@ -122,6 +122,9 @@ def build(rows: list[dict], records: list[dict]) -> dict:
                            "speed_error_cm2": mean_std(t.per_seed(env, meth, headline, value=speed,
                                                                   where=lambda r, d=d: r["duration"] == d))}
                 for d in sorted({r["duration"] for r in test_rows})}
+        transfer = [r for r in rows if r["env"] == env and r["split"] == "transfer"]
+        if transfer:
+            e["transfer"] = _transfer(t, env, headline, transfer)
         scores = {meth: t.groups(env, meth, headline) for meth in e["test"]}
         scores = {k: v for k, v in scores.items() if v.size}
         if scores:
@@ -134,6 +137,24 @@ def build(rows: list[dict], records: list[dict]) -> dict:
         out["envs"][env] = e
     out["wall_time_s"] = {"cells_total": float(sum(r["wall_time_s"]["total"] for r in records)),
                           "n_cells": len(records)}
+    return out
+
+
+def where_run(row: dict) -> str:
+    """Where a row was executed: "<backend> <hz> Hz" (rows from before backends existed: PyBullet at 5 Hz)."""
+    return f"{row.get('backend', 'pybullet')} {row.get('control_hz', 5.0):g} Hz"
+
+
+def _transfer(t: Table, env: str, headline: str, transfer_rows: list[dict]) -> dict:
+    """Per method with transfer rows: the metric where it was trained (the test split) and wherever else it ran."""
+    out = {}
+    for meth in dict.fromkeys(method_of(r) for r in transfer_rows):
+        home_rows = [r for s in t.seeds for r in t.by.get((env, meth, headline, s, "test"), [])]
+        out[meth] = {"trained_on": home_rows[0].get("trained_on", "pybullet") if home_rows else None,
+                     where_run(home_rows[0]) if home_rows else "home": mean_std(t.per_seed(env, meth, headline))}
+        for where in dict.fromkeys(where_run(r) for r in transfer_rows if method_of(r) == meth):
+            out[meth][where] = mean_std(t.per_seed(env, meth, headline, "transfer",
+                                                   where=lambda r, w=where: where_run(r) == w))
     return out
 
 
@@ -165,7 +186,8 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
          f"Mean (std) over seeds {lb['seeds']}; headline training context **{h}**. Place: mean final distance "
          "in cm (lower is better); PegHole: success % (higher is better); *planned cm*: the mean keypoint "
          "distance of the plan's last state in the kinematic model, before physics (what the paper's appendix "
-         "measures). Test tasks are the paper's meta-test protocol (durations x goal bins) executed in PyBullet. "
+         "measures). Test tasks are the paper's meta-test protocol (durations x goal bins) executed in the "
+         "simulator the method was trained in (PyBullet unless its name says otherwise, e.g. `(mujoco)`). "
          "Methods are `cost [inner rule/settings]`: `gn/tuned` is ours (Gauss-Newton inner step, settings from "
          "training-loss curves), `paper/paper` the paper's setting; `[naive]` rows are the floor: plans with no "
          "strategy (`tirl_envs.naive`); `bc [baseline]` is behaviour cloning on the same training demos, run closed "
@@ -208,6 +230,23 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
             cells = [("–" if d not in v else f"{v[d]['metric'][0]:.2f} / {v[d]['speed_error_cm2'][0]:.2f}") for d in durs]
             L.append(f"| {meth} | " + " | ".join(cells) + " |")
         L.append("")
+    if any("transfer" in e for e in envs.values()):
+        L += ["## Transfer: trained in one simulator at 5 Hz, executed in each simulator and at other rates", "",
+              "Each row is a cost trained on one simulator's demos (PyBullet unless the row says otherwise); each "
+              "column says where it was executed, planned with that simulator's own arm. The training simulator "
+              "at 5 Hz is the same-simulator, same-rate number. At another rate the plan has round(duration x hz) "
+              "steps; the phase is over steps (see the README).", ""]
+        for env, e in envs.items():
+            tr = e.get("transfer")
+            if not tr:
+                continue
+            wheres = list(dict.fromkeys(w for v in tr.values() for w in v if w != "trained_on"))
+            wheres.sort(key=lambda w: (float(w.split()[1]), w))
+            L += [f"**{env}** ({e['metric']})", "", "| method | trained on | " + " | ".join(wheres) + " |",
+                  "|---|---|" + "---|" * len(wheres)]
+            for meth, v in tr.items():
+                L.append(f"| {meth} | {v['trained_on']} | " + " | ".join(_fmt(v.get(w)) for w in wheres) + " |")
+            L.append("")
     L += ["## Train time (Table II): the training demos' own tasks", ""] + _env_header(envs) + _method_rows(
         lb, "train", "train_planned_cm")
     L += ["", "## Robust statistics", "",

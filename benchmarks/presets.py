@@ -5,7 +5,8 @@ import dataclasses
 from dataclasses import dataclass
 
 from tirl_envs import ENVS
-from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_duration
+from tirl_envs.robot import BACKENDS
+from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_control_hz, check_duration
 from tirl_irl.costs import COST_NAMES
 from tirl_irl.names import BASELINE_NAMES
 from tirl_irl.rules import INNER_RULES, SETTINGS_PROFILES, default_profile
@@ -75,6 +76,11 @@ class Preset:
     goals_per_bin: int = 10
     task_seed: int = 0  # the test tasks are the same for every cell
     eval_train: bool = True
+    #: The simulators whose demos train a cell and which execute its home evaluation (5 Hz).
+    backends: tuple[str, ...] = ("pybullet",)
+    #: Extra evaluations of every cost cell on the same test tasks: (where, control_hz), where "home" is the
+    #: training simulator and "other" the other backend, planned with that backend's arm (the transfer tables).
+    transfer: tuple[tuple[str, float], ...] = ()
 
     def validate(self) -> "Preset":
         for e in self.envs:
@@ -104,6 +110,12 @@ class Preset:
         for b in self.bins_cm:
             if not 0 < b <= 100 * MAX_GOAL_OFFSET:
                 raise ValueError(f"goal bins must be in (0, {100 * MAX_GOAL_OFFSET:g}] cm, got {b!r}")
+        if not self.backends or any(b not in BACKENDS for b in self.backends):
+            raise ValueError(f"backends must be a non-empty subset of {list(BACKENDS)}, got {self.backends!r}")
+        for where, hz in self.transfer:
+            if where not in ("home", "other"):
+                raise ValueError(f"a transfer target is ('home' or 'other', control_hz), got {(where, hz)!r}")
+            check_control_hz(hz)
         for v in (self.epochs_structured, self.epochs_mlp, self.bc_epochs):
             if v is not None and v < 1:
                 raise ValueError(f"epochs must be >= 1, got {v}")
@@ -125,6 +137,11 @@ PRESETS: dict[str, Preset] = {
     # The ablation: seed 0, context c, both envs, the lambda costs under every variant of ABLATION_VARIANTS.
     "ablation": Preset(name="ablation", costs=("lambda-rbf", "lambda-mlp"), contexts=("c",), seeds=(0,),
                        variants=ABLATION_VARIANTS, baselines=()),
+    # Transfer (issue 10): every cost trained on each simulator's demos (seed 0, context c), executed in its own
+    # simulator at 5 Hz (home), in the other simulator with the other arm, and at home at 10 and 20 Hz.
+    "transfer": Preset(name="transfer", contexts=("c",), seeds=(0,), variants=(Variant("gn", "tuned", True),),
+                       baselines=(), backends=("pybullet", "mujoco"),
+                       transfer=(("other", 5.0), ("home", 10.0), ("home", 20.0))),
     # For tests: the whole pipeline in well under a minute.
     "micro": Preset(name="micro", envs=("TIRL-Place-v0",), costs=("rbf", "lambda-rbf"), contexts=("b",),
                     seeds=(0,), epochs_structured=5, epochs_mlp=5, bc_epochs=20, durations=(2.0, 4.0), bins_cm=(1.0, 5.0),

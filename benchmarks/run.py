@@ -47,15 +47,17 @@ class Cell:
     context: str
     seed: int
     variant: Variant = Variant()
+    backend: str = "pybullet"  # the simulator of the training demos and of the home evaluation
 
     @property
     def key(self) -> str:
-        return f"{self.env}__{self.cost}__{self.context}__s{self.seed}__{self.variant.slug}"
+        home = "" if self.backend == "pybullet" else f"__{self.backend}"  # PyBullet cells keep their keys
+        return f"{self.env}__{self.cost}__{self.context}__s{self.seed}__{self.variant.slug}{home}"
 
     @property
     def method(self) -> str:
-        """The row name in the leaderboard: the cost and how it was trained."""
-        return f"{self.cost} [{self.variant.label}]"
+        """The row name in the leaderboard: the cost, how it was trained, and on which simulator if not PyBullet."""
+        return f"{self.cost} [{self.variant.label}]" + ("" if self.backend == "pybullet" else f" ({self.backend})")
 
     @property
     def naive(self) -> bool:
@@ -67,22 +69,30 @@ class Cell:
 
     def to_dict(self) -> dict:
         return {"env": self.env, "cost": self.cost, "context": self.context, "seed": self.seed,
-                "variant": self.variant.__dict__}
+                "variant": self.variant.__dict__, **({} if self.backend == "pybullet" else {"backend": self.backend})}
+
+    def targets(self, preset: Preset) -> list[tuple[str, float]]:
+        """The (backend, control_hz) of each transfer evaluation of this cell."""
+        from tirl_envs.robot import BACKENDS
+        other = next(b for b in BACKENDS if b != self.backend)
+        return [(self.backend if where == "home" else other, float(hz)) for where, hz in preset.transfer]
 
 
 def cells_of(preset: Preset) -> list[Cell]:
     """Every cost under every variant; then the baselines (bc) per env, context, seed and compliance; then,
     when ``preset.naive``, the naive movers once per context and compliance (they use no demos and no seed,
     so the first seed stands for all)."""
-    cells = [Cell(e, c, x, s, v) for v in preset.variants for e in preset.envs for x in preset.contexts
-             for s in preset.seeds for c in preset.costs]
-    compliances = list(dict.fromkeys(v.compliant for v in preset.variants))
-    cells += [Cell(e, b, x, s, Variant("none", "baseline", compliant)) for compliant in compliances
-              for e in preset.envs for x in preset.contexts for s in preset.seeds for b in preset.baselines]
-    if preset.naive:
-        for compliant in compliances:
-            cells += [Cell(e, m, x, preset.seeds[0], Variant("none", "none", compliant)) for e in preset.envs
-                      for x in preset.contexts for m in NAIVE_MOVERS]
+    cells = []
+    for be in preset.backends:
+        cells += [Cell(e, c, x, s, v, be) for v in preset.variants for e in preset.envs for x in preset.contexts
+                  for s in preset.seeds for c in preset.costs]
+        compliances = list(dict.fromkeys(v.compliant for v in preset.variants))
+        cells += [Cell(e, b, x, s, Variant("none", "baseline", compliant), be) for compliant in compliances
+                  for e in preset.envs for x in preset.contexts for s in preset.seeds for b in preset.baselines]
+        if preset.naive:
+            for compliant in compliances:
+                cells += [Cell(e, m, x, preset.seeds[0], Variant("none", "none", compliant), be) for e in preset.envs
+                          for x in preset.contexts for m in NAIVE_MOVERS]
     return cells
 
 
@@ -98,7 +108,8 @@ def cell_config(cell: Cell, preset: Preset) -> dict:
     return {"cell": cell.to_dict(), "epochs": epochs,
             "settings": settings, "durations": list(preset.durations), "bins_cm": list(preset.bins_cm),
             "goals_per_bin": preset.goals_per_bin, "task_seed": preset.task_seed, "eval_train": preset.eval_train,
-            "tirl_version": __version__}
+            "tirl_version": __version__,
+            **({"transfer": cell.targets(preset)} if preset.transfer and not (cell.naive or cell.baseline) else {})}
 
 
 def bc_settings(preset: Preset) -> dict:
@@ -114,15 +125,17 @@ def write_json(path: Path, obj) -> None:
     atomic_write_bytes(path, json.dumps(obj, indent=1).encode())
 
 
-def training_demos(results: Path, env: str, context: str, seed: int, compliant: bool = True) -> list:
-    """Demos for (env, context, seed, compliance), cached in the results directory."""
-    path = results / "demos" / f"{env}__{context}__s{seed}{'' if compliant else '__stiff'}.npz"
+def training_demos(results: Path, env: str, context: str, seed: int, compliant: bool = True,
+                   backend: str = "pybullet") -> list:
+    """Demos for (env, context, seed, compliance, backend), cached in the results directory."""
+    home = "" if backend == "pybullet" else f"__{backend}"
+    path = results / "demos" / f"{env}__{context}__s{seed}{'' if compliant else '__stiff'}{home}.npz"
     if path.exists():
         try:
             return demos_mod.load(path)
         except ValueError:
             pass  # a damaged cache is rebuilt
-    ds = demos_mod.collect(env, context, seed, env_kwargs={"compliant": compliant})
+    ds = demos_mod.collect(env, context, seed, env_kwargs={"compliant": compliant}, backend=backend)
     demos_mod.save(ds, path)
     return ds
 
@@ -134,10 +147,12 @@ def train_tasks(context: str, seed: int) -> list[protocol.Task]:
             for s in demos_mod.context_specs(context, seed)]
 
 
-def _rows(cell: Cell, split: str, results) -> list[dict]:
+def _rows(cell: Cell, split: str, results, backend: str | None = None, control_hz: float = 5.0) -> list[dict]:
+    """Episode rows; ``backend`` and ``control_hz`` say where they were executed (default: the cell's home)."""
     from tirl_irl.evaluate import episode_row
     return [{"env": cell.env, "cost": cell.cost, "method": cell.method, "variant": cell.variant.label,
-             "context": cell.context, "seed": cell.seed, "split": split, **episode_row(r)} for r in results]
+             "context": cell.context, "seed": cell.seed, "split": split, "trained_on": cell.backend,
+             "backend": backend or cell.backend, "control_hz": control_hz, **episode_row(r)} for r in results]
 
 
 def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
@@ -149,7 +164,8 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
     torch.set_num_threads(1)
     try:
         t0 = time.perf_counter()
-        env_kwargs = {"compliant": cell.variant.compliant}
+        env_kwargs = {"compliant": cell.variant.compliant,
+                      **({} if cell.backend == "pybullet" else {"backend": cell.backend})}
         tasks = protocol.test_tasks(cell.env, preset.task_seed, durations=preset.durations,
                                     bins_cm=preset.bins_cm, goals_per_bin=preset.goals_per_bin)
         splits = [("test", tasks)] + ([("train", train_tasks(cell.context, cell.seed))] if preset.eval_train else [])
@@ -159,12 +175,12 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
             t_demos = t_train = 0.0
             cost, hist, rows = None, None, []
             for split, ts in splits:
-                plans = [naive_plan(cell.env, cell.cost, t.duration, t.goal_offset) for t in ts]
+                plans = [naive_plan(cell.env, cell.cost, t.duration, t.goal_offset, backend=cell.backend) for t in ts]
                 rows += _rows(cell, split, execute_plans(cell.env, ts, plans, env_kwargs=env_kwargs))
         elif cell.baseline:
             from tirl_irl.bc import fit_bc
             from tirl_irl.evaluate import execute_policies
-            train = training_demos(results, cell.env, cell.context, cell.seed, cell.variant.compliant)
+            train = training_demos(results, cell.env, cell.context, cell.seed, cell.variant.compliant, cell.backend)
             t_demos = time.perf_counter() - t0
             policy = fit_bc(train, settings=bc_settings(preset), seed=cell.seed)
             t_train = time.perf_counter() - t0 - t_demos
@@ -173,7 +189,7 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
             rows = [row for split, ts in splits for row in _rows(
                 cell, split, execute_policies(cell.env, ts, policy.for_duration, env_kwargs=env_kwargs))]
         else:
-            train = training_demos(results, cell.env, cell.context, cell.seed, cell.variant.compliant)
+            train = training_demos(results, cell.env, cell.context, cell.seed, cell.variant.compliant, cell.backend)
             t_demos = time.perf_counter() - t0
             cost, hist = fit(cell.cost, train, inner=cell.variant.inner, settings=cell.variant.settings,
                              epochs=preset.epochs_for(cell.cost), seed=cell.seed)
@@ -182,6 +198,9 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
             save_cost(cost, results / "cells" / cell.key / "cost")
             rows = [row for split, ts in splits for row in _rows(cell, split,
                                                                   evaluate(cost, cell.env, ts, env_kwargs=env_kwargs))]
+            for backend, hz in cell.targets(preset):  # the same test tasks in another simulator or at another rate
+                kwargs = {"compliant": cell.variant.compliant, "backend": backend, "control_hz": hz}
+                rows += _rows(cell, "transfer", evaluate(cost, cell.env, tasks, env_kwargs=kwargs), backend, hz)
         t_eval = time.perf_counter() - t0 - t_demos - t_train
         cfg = cell_config(cell, preset)
         record = {"key": cell.key, **cell.to_dict(), "method": cell.method, "variant_label": cell.variant.label,
@@ -321,6 +340,7 @@ def main(args) -> int:
     variants = None if args.inner is None else tuple(presets.variant_for(r) for r in args.inner)
     baselines = None if args.baselines is None else tuple(b for b in args.baselines if b != "none")
     p = presets.override(p, envs=args.envs, costs=args.costs, baselines=baselines, contexts=args.contexts,
+                         backends=args.backend,
                          seeds=args.seeds,
                          variants=variants, epochs_structured=args.epochs_structured, epochs_mlp=args.epochs_mlp,
                          durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin)
