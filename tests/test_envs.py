@@ -9,19 +9,21 @@ import tirl_envs
 from tirl_envs import kinematics, robot
 
 ENV_IDS = sorted(tirl_envs.ENVS)
+BACKENDS = robot.BACKENDS
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("env_id", ENV_IDS)
 @pytest.mark.parametrize("duration", [1.0, 2.0, 6.0])
-def test_check_env(env_id, duration):
-    env = gym.make(env_id, duration=duration)
+def test_check_env(env_id, duration, backend):
+    env = gym.make(env_id, duration=duration, backend=backend)
     check_env(env.unwrapped, skip_render_check=True)
     assert env.unwrapped.horizon == round(duration * 5.0)
     env.close()
 
 
-def _rollout(env_id, seed, n=8):
-    env = gym.make(env_id, duration=2.0)
+def _rollout(env_id, seed, n=8, backend="pybullet"):
+    env = gym.make(env_id, duration=2.0, backend=backend)
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     out = [obs["observation"]]
@@ -32,16 +34,18 @@ def _rollout(env_id, seed, n=8):
     return out
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("env_id", ENV_IDS)
-def test_same_seed_same_rollout(env_id):
-    a, b = _rollout(env_id, 3), _rollout(env_id, 3)
+def test_same_seed_same_rollout(env_id, backend):
+    a, b = _rollout(env_id, 3, backend=backend), _rollout(env_id, 3, backend=backend)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x, y)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("env_id", ENV_IDS)
-def test_truncates_at_horizon_and_info_keys_are_stable(env_id):
-    env = gym.make(env_id, duration=1.0)
+def test_truncates_at_horizon_and_info_keys_are_stable(env_id, backend):
+    env = gym.make(env_id, duration=1.0, backend=backend)
     _, info0 = env.reset()
     keys = set(info0)
     for t in range(5):
@@ -104,12 +108,17 @@ def test_envs_in_one_process_do_not_interfere():
     b.close()
 
 
-def test_render_rgb_array():
-    env = gym.make("TIRL-Place-v0", render_mode="rgb_array")
-    env.reset()
-    img = env.render()
-    assert img.shape == (240, 320, 3) and img.dtype == np.uint8 and img.std() > 5
-    env.close()
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_render_rgb_array(backend):
+    imgs = []
+    for _ in range(2):  # a second env renders too (MuJoCo: the shared GL context survives the first env)
+        env = gym.make("TIRL-Place-v0", render_mode="rgb_array", backend=backend)
+        env.reset()
+        imgs.append(env.render())
+        env.close()
+    for img in imgs:
+        assert img.shape == (240, 320, 3) and img.dtype == np.uint8 and img.std() > 5
+    np.testing.assert_array_equal(imgs[0], imgs[1])
 
 
 # --- the robot facts and the kinematic model -----------------------------------------------------
@@ -126,22 +135,41 @@ def test_robot_facts_match_urdf():
         p.disconnect(c)
 
 
-def test_start_configuration_fk():
+def test_robot_facts_match_mjcf():
+    import mujoco
+    arm = robot.arm("mujoco")
+    m = mujoco.MjModel.from_xml_path(arm.description_path)
+    np.testing.assert_allclose(np.array([m.joint(n).range for n in arm.joint_names]),
+                               np.stack([arm.joint_lower, arm.joint_upper], 1), atol=1e-9)
+    assert m.body(arm.ee_link).id > 0
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_start_configuration_fk(backend):
     import torch
-    pos, rot = kinematics.ee_pose(torch.as_tensor(robot.START_Q))
+    pos, rot = kinematics.ee_pose(torch.as_tensor(robot.arm(backend).start_q), backend)
     np.testing.assert_allclose(pos.numpy(), robot.START_EE_POSITION, atol=1e-6)
     np.testing.assert_allclose(rot.numpy(), robot.EE_DOWN, atol=1e-6)
 
 
+def test_the_two_arms_differ():
+    """The MuJoCo arm is robosuite's iiwa 7, not PyBullet's iiwa 14: the same joints put the flange elsewhere."""
+    import torch
+    q = torch.as_tensor(robot.START_Q)
+    a, b = kinematics.ee_pose(q, "pybullet")[0], kinematics.ee_pose(q, "mujoco")[0]
+    assert float((a - b).norm()) > 0.02
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("env_id", ENV_IDS)
-def test_fk_model_matches_simulator_keypoints_in_free_motion(env_id):
-    env = gym.make(env_id, duration=3.0)
+def test_fk_model_matches_simulator_keypoints_in_free_motion(env_id, backend):
+    env = gym.make(env_id, duration=3.0, backend=backend)
     _, info = env.reset()
     rng = np.random.default_rng(0)
     worst = 0.0
     for _ in range(15):
         _, _, _, _, info = env.step(rng.uniform(-0.08, 0.08, 7) + np.array([0, 0, 0, 0.05, 0, -0.05, 0]))
-        model = kinematics.keypoints_np(info["joint_positions"])
+        model = kinematics.keypoints_np(info["joint_positions"], backend)
         worst = max(worst, np.linalg.norm(model - info["keypoints"], axis=-1).max())
         assert info["grasp_intact"]
     assert worst < 1e-3, f"FK model differs from the simulator by {worst * 1000:.2f} mm"
@@ -155,6 +183,7 @@ def test_fk_model_matches_simulator_keypoints_in_free_motion(env_id):
     ({"goal_offset": (0.1,)}, "shape"), ({"goal_offset": (0.0, 0.0, 0.0)}, "shape"),
     ({"goal_offset": (0.09, 0.0)}, "0.08"), ({"goal_offset": (np.nan, 0.0)}, "finite"),
     ({"control_hz": 7.0}, "whole number"), ({"control_hz": 0.0}, "whole number"),
+    ({"backend": "bullet"}, r"backend must be one of \['pybullet', 'mujoco'\]"), ({"backend": None}, "backend"),
 ])
 def test_bad_constructor_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -278,10 +307,11 @@ def test_a_closed_env_says_so():
     env.close()  # closing twice is harmless
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("env_id", ENV_IDS)
-def test_sb3_env_checker_and_exact_compute_reward(env_id):
+def test_sb3_env_checker_and_exact_compute_reward(env_id, backend):
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
-    env = gym.make(env_id)
+    env = gym.make(env_id, backend=backend)
     with pytest.warns(UserWarning):  # SB3 recommends a [-1, 1] action box; ours is in rad per step
         sb3_check_env(env.unwrapped)
     obs, info = env.reset()
@@ -298,7 +328,7 @@ _ROLLOUT_IN_A_PROCESS = """
 import sys, numpy as np, gymnasium as gym
 import tirl_envs
 from tirl_envs.wrappers import RandomTaskReset
-env = RandomTaskReset(gym.make(sys.argv[1]))
+env = RandomTaskReset(gym.make(sys.argv[1], backend=sys.argv[3]))
 out = []
 for seed in (int(sys.argv[2]), None):
     obs, _ = env.reset(seed=seed)
@@ -311,13 +341,14 @@ sys.stdout.write(np.concatenate([np.ravel(o) for o in out]).astype(np.float64).t
 """
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("env_id", ENV_IDS)
-def test_seeded_tasks_and_rollouts_are_identical_across_processes(env_id):
+def test_seeded_tasks_and_rollouts_are_identical_across_processes(env_id, backend):
     """The seed drives something observable (the task drawn by RandomTaskReset: goal and horizon), and two
     fresh interpreters given the same seed produce the same bytes; another seed gives another task."""
     import subprocess
     import sys
-    run = lambda seed: subprocess.run([sys.executable, "-c", _ROLLOUT_IN_A_PROCESS, env_id, str(seed)],
+    run = lambda seed: subprocess.run([sys.executable, "-c", _ROLLOUT_IN_A_PROCESS, env_id, str(seed), backend],
                                       capture_output=True, text=True, check=True).stdout
     a, b, c = run(3), run(3), run(4)
     assert a == b and len(a) > 100

@@ -5,11 +5,14 @@ model, primitive boxes), compiled once, then driven directly through ``mujoco`` 
   friction loss. Its torque motors are replaced by joint position servos (``kp = SERVO_KP``, critically damped,
   torque bounded by the iiwa's own limits from the same file), with gravity compensation on the links: a
   position-controlled arm, as PyBullet's position control is.
-* **Grasp.** The same model as PyBullet's: a hold whose force is bounded. The held box is welded to a small grasp
-  body on the flange, which moves on 3 slide and 3 hinge joints, each pulled back to its rest by a servo whose
-  force is bounded by ``compliance.grasp_max_force`` (N, or N m for the hinges, as PyBullet bounds every row of
-  its constraint). A blocked object is pushed sideways in the grasp; once its centre is
-  ``compliance.grasp_slip_limit`` from where the grasp holds it, the weld is switched off and it falls free.
+* **Grasp.** The same model as PyBullet's: a hold whose force is bounded. The held box hangs from the flange on
+  3 slide and 3 hinge joints through its centre, each pulled back to its rest by a stiff servo whose force is
+  bounded by ``compliance.grasp_max_force`` (N, or N m for the hinges, as PyBullet bounds every row of its
+  constraint). A blocked object is pushed sideways in the grasp; once its centre is
+  ``compliance.grasp_slip_limit`` from where the grasp holds it, the servos are switched off: six unforced joints
+  make it a free body, and it falls.
+* **Time step.** ``SUBSTEPS_PER_TICK`` MuJoCo steps per 1/240 s physics tick (the control rates stay those of
+  ``robot.PHYSICS_HZ``): the stiff grasp servos need the shorter step to stay stable.
 * **Contacts.** The arm collides with the floor and the fixtures, never with the held object (collision bits).
 """
 from __future__ import annotations
@@ -27,9 +30,12 @@ from tirl_envs.tasks import Box, keypoints_in_object_frame
 HELD_MASS = 0.1  # kg, as in PyBullet
 #: Joint servo stiffness (N m / rad), critically damped; enough to track a 5 Hz joint plan within a few mrad.
 SERVO_KP = 3000.0
-#: Stiffness of the grasp's restoring servos (N/m on slides, N m/rad on hinges), below their force bound.
-GRASP_KP_SLIDE = 2000.0
+#: Stiffness of the grasp's restoring servos (N/m on slides, N m/rad on hinges), below their force bound: a 5 N
+#: push moves the object 0.5 mm before it slides, so in free motion it stays within 1 mm of the kinematic model.
+GRASP_KP_SLIDE = 10000.0
 GRASP_KP_HINGE = 20.0
+SUBSTEPS_PER_TICK = 2
+_GRASP_ARMATURE = 1e-4
 _HELD_BITS, _ARM_BITS = 2, 1  # collision bits: the held object and the arm never touch each other
 
 
@@ -72,7 +78,7 @@ class MuJoCoBackend:
         World, EmptyArena, BoxObject, IIWA = self._models
         world = World()
         option = world.root.find("option")
-        option.set("timestep", f"{1.0 / robot.PHYSICS_HZ:.12g}")
+        option.set("timestep", f"{1.0 / (robot.PHYSICS_HZ * SUBSTEPS_PER_TICK):.12g}")
         option.set("integrator", "implicitfast")
         arena = EmptyArena()
         for geom in arena.worldbody.iter("geom"):
@@ -92,20 +98,18 @@ class MuJoCoBackend:
         for body in arm.worldbody.iter("body"):
             body.set("gravcomp", "1")
         flange = next(b for b in arm.worldbody.iter("body") if b.get("name", "").endswith(robot.arm("mujoco").ee_link))
-        grasp = flange.makeelement("body", {"name": "grasp", "pos": f"0 0 {robot.HELD_CENTRE_OFFSET:g}",
-                                            "gravcomp": "1"})
-        grasp.append(grasp.makeelement("inertial", {"pos": "0 0 0", "mass": "0.01", "diaginertia": "1e-5 1e-5 1e-5"}))
+        grasp = flange.makeelement("body", {"name": "grasp", "pos": f"0 0 {robot.HELD_CENTRE_OFFSET:g}"})
+        grasp.append(grasp.makeelement("inertial", {"pos": "0 0 0", "mass": "1e-4", "diaginertia": "1e-8 1e-8 1e-8"}))
         for kind, axis in [("slide", a) for a in ("1 0 0", "0 1 0", "0 0 1")] + \
                           [("hinge", a) for a in ("1 0 0", "0 1 0", "0 0 1")]:
             name = f"grasp_{kind}_{axis.index('1') // 2}"
-            grasp.append(grasp.makeelement("joint", {"name": name, "type": kind, "axis": axis, "armature": "0.01",
-                                                     "damping": "0.5" if kind == "slide" else "0.01"}))
+            grasp.append(grasp.makeelement("joint", {"name": name, "type": kind, "axis": axis,
+                                                     "armature": f"{_GRASP_ARMATURE:g}"}))
             kp = GRASP_KP_SLIDE if kind == "slide" else GRASP_KP_HINGE
             bound = self.compliance.grasp_max_force
             arm.actuator.append(arm.actuator.makeelement("position", {
                 "name": f"servo_{name}", "joint": name, "kp": f"{kp:g}", "dampratio": "1",
                 "forcelimited": "true", "forcerange": f"{-bound:g} {bound:g}"}))
-        flange.append(grasp)
         for geom in arm.worldbody.iter("geom"):
             if geom.get("contype") != "0" or geom.get("conaffinity") != "0":  # collision geoms
                 geom.set("contype", "0")
@@ -118,28 +122,30 @@ class MuJoCoBackend:
             world.worldbody.append(obj.get_obj())
         volume = 8 * float(np.prod(held_half_extents))
         held = BoxObject(name="held", size=held_half_extents, rgba=held_rgba, density=HELD_MASS / volume,
-                         friction=(0.6, 0.005, 0.0001))
+                         friction=(0.6, 0.005, 0.0001), joints=None)  # rigidly part of the grasp body
         held_body = held.get_obj()
+        held_body.set("pos", "0 0 0")
         for geom in held_body.iter("geom"):
             if geom.get("group") == "0" or geom.get("contype") != "0":
                 geom.set("contype", str(_HELD_BITS))
                 geom.set("conaffinity", str(_HELD_BITS))
-        world.worldbody.append(held_body)
-        world.equality.append(world.equality.makeelement("weld", {
-            "name": "grasp_weld", "body1": "grasp", "body2": held_body.get("name"), "relpose": "0 0 0 1 0 0 0"}))
+        grasp.append(held_body)
+        flange.append(grasp)  # the flange element is already in the world (merge shares elements)
         self.model = mj.MjModel.from_xml_string(world.get_xml())
         self.data = mj.MjData(self.model)
         m = self.model
         self._arm_qpos = np.array([m.jnt_qposadr[m.joint(f"robot0_{n}").id] for n in robot.arm("mujoco").joint_names])
         self._arm_dof = np.array([m.jnt_dofadr[m.joint(f"robot0_{n}").id] for n in robot.arm("mujoco").joint_names])
         self._arm_act = np.array([m.actuator(f"robot0_servo_j{i}").id for i in range(1, 8)])
-        self._grasp_qpos = np.array([m.jnt_qposadr[j] for j in range(m.njnt) if m.joint(j).name.startswith("grasp_")])
+        grasp_joints = [j for j in range(m.njnt) if m.joint(j).name.startswith("grasp_")]
+        self._grasp_qpos = m.jnt_qposadr[grasp_joints]
+        self._grasp_dof = m.jnt_dofadr[grasp_joints]
+        self._grasp_act = np.array([m.actuator(f"servo_{m.joint(j).name}").id for j in grasp_joints])
+        self._grasp_forcerange = m.actuator_forcerange[self._grasp_act].copy()
         self._fixture_bodies = [m.body(f"fixture{i}_main").id for i in range(len(fixtures))]
         self._held_body = m.body(held_body.get("name")).id
-        self._held_qpos = m.jnt_qposadr[m.body_jntadr[self._held_body]]
-        self._held_qvel = m.jnt_dofadr[m.body_jntadr[self._held_body]]
         self._flange_body = m.body(f"robot0_{robot.arm('mujoco').ee_link}").id
-        self._weld = m.equality("grasp_weld").id
+        self._intact = True
 
     @staticmethod
     def _collide_with_all(body, affinity: str) -> None:
@@ -157,11 +163,8 @@ class MuJoCoBackend:
         d.qpos[self._arm_qpos] = q
         d.qpos[self._grasp_qpos] = 0.0
         self.set_joint_targets(q)
-        mj.mj_kinematics(m, d)
-        rot = d.xmat[self._flange_body].reshape(3, 3)
-        d.qpos[self._held_qpos:self._held_qpos + 3] = d.xpos[self._flange_body] + rot @ [0, 0, robot.HELD_CENTRE_OFFSET]
-        d.qpos[self._held_qpos + 3:self._held_qpos + 7] = d.xquat[self._flange_body]
-        d.eq_active[self._weld] = 1
+        m.actuator_forcerange[self._grasp_act] = self._grasp_forcerange  # re-grasp
+        self._intact = True
         mj.mj_forward(m, d)
 
     # -- control -----------------------------------------------------------------------------------
@@ -169,9 +172,10 @@ class MuJoCoBackend:
         self.data.ctrl[self._arm_act] = q_target  # the grasp servos' targets stay 0 (their rest)
 
     def step(self, n_substeps: int) -> None:
-        self._mj.mj_step(self.model, self.data, nstep=n_substeps)
-        if self.grasp_intact and self._slip() > self.compliance.grasp_slip_limit:
-            self.data.eq_active[self._weld] = 0
+        self._mj.mj_step(self.model, self.data, nstep=n_substeps * SUBSTEPS_PER_TICK)
+        if self._intact and self._slip() > self.compliance.grasp_slip_limit:
+            self.model.actuator_forcerange[self._grasp_act] = 0.0  # let go: six unforced joints, a free body
+            self._intact = False
 
     def _slip(self) -> float:
         d = self.data
@@ -189,7 +193,7 @@ class MuJoCoBackend:
 
     @property
     def grasp_intact(self) -> bool:
-        return bool(self.data.eq_active[self._weld])
+        return self._intact
 
     def render(self, width: int, height: int, target) -> np.ndarray:
         mj = self._mj
