@@ -17,6 +17,7 @@ model, primitive boxes), compiled once, then driven directly through ``mujoco`` 
 """
 from __future__ import annotations
 
+import atexit
 import os
 import weakref
 from typing import Sequence
@@ -29,7 +30,7 @@ from tirl_envs.tasks import Box, keypoints_in_object_frame
 
 HELD_MASS = 0.1  # kg, as in PyBullet
 #: Joint servo stiffness (N m / rad), critically damped; enough to track a 5 Hz joint plan within a few mrad.
-SERVO_KP = 3000.0
+SERVO_KP = 20000.0
 #: Stiffness of the grasp's restoring servos (N/m on slides, N m/rad on hinges), below their force bound: a 5 N
 #: push moves the object 0.5 mm before it slides, so in free motion it stays within 1 mm of the kinematic model.
 GRASP_KP_SLIDE = 10000.0
@@ -244,7 +245,18 @@ def _gl_context():
         else:
             from mujoco.gl_context import GLContext
         _GL_CONTEXT = GLContext(640, 480)
+        atexit.register(_free_gl_context)  # runs before mujoco's own atexit eglTerminate (registered earlier)
     return _GL_CONTEXT
+
+
+def _free_gl_context() -> None:
+    global _GL_CONTEXT
+    if _GL_CONTEXT is not None:
+        try:
+            _GL_CONTEXT.free()
+        except Exception:
+            pass
+        _GL_CONTEXT = None
 
 
 def _free(resources: dict) -> None:
