@@ -1,6 +1,7 @@
 """The README's task pictures: start, middle and end of an expert demo, rendered by the envs themselves.
 
-    python -m benchmarks.task_pictures --out docs     # writes place.png and peg_hole.png
+    python -m benchmarks.task_pictures --out docs     # place.png, peg_hole.png (PyBullet) and the same
+                                                      # two in MuJoCo: place_mujoco.png, peg_hole_mujoco.png
 """
 from __future__ import annotations
 
@@ -19,11 +20,12 @@ from tirl_envs.rollout import PlanFollower
 FILES = {"TIRL-Place-v0": "place.png", "TIRL-PegHole-v0": "peg_hole.png"}
 
 
-def frames(env_id: str, duration: float = 4.0) -> list[np.ndarray]:
-    env = gym.make(env_id, duration=duration, render_mode="rgb_array")
+def frames(env_id: str, duration: float = 4.0, backend: str = "pybullet") -> list[np.ndarray]:
+    env = gym.make(env_id, duration=duration, render_mode="rgb_array", backend=backend)
     try:
         obs, _ = env.reset()
-        follow = PlanFollower(expert_plan(env_id, duration)[0], env.unwrapped.max_delta)
+        follow = PlanFollower(expert_plan(env_id, duration, backend=backend)[0], env.unwrapped.max_delta,
+                              backend=backend)
         horizon = env.unwrapped.horizon
         shots = [env.render()]
         for t in range(1, horizon + 1):
@@ -42,11 +44,13 @@ def main(argv=None) -> int:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    for env_id, name in FILES.items():
-        buf = io.BytesIO()
-        plt.imsave(buf, np.concatenate(frames(env_id), axis=1), format="png")  # start | middle | end
-        atomic_write_bytes(Path(args.out) / name, buf.getvalue())
-        print(f"wrote {Path(args.out) / name}")
+    for backend in ("pybullet", "mujoco"):
+        for env_id, name in FILES.items():
+            name = name if backend == "pybullet" else name.replace(".png", f"_{backend}.png")
+            buf = io.BytesIO()
+            plt.imsave(buf, np.concatenate(frames(env_id, backend=backend), axis=1), format="png")  # start|mid|end
+            atomic_write_bytes(Path(args.out) / name, buf.getvalue())
+            print(f"wrote {Path(args.out) / name}")
     return 0
 
 

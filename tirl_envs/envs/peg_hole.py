@@ -9,13 +9,13 @@ from tirl_envs.tasks import peg_hole_task
 class PegHoleEnv(TIRLEnv):
     """
     ## Description
-    A Kuka iiwa 7-DoF arm (PyBullet, 240 Hz physics) holds a 2.4 x 2.4 x 8 cm peg by a force-bounded grasp
+    A Kuka iiwa 7-DoF arm (PyBullet or MuJoCo, see Backends; 240 Hz physics ticks) holds a 2.4 x 2.4 x 8 cm peg by a force-bounded grasp
     above a block (top at z = 0.12 m) with a 3 x 3 cm, 5 cm deep square hole built from primitive boxes.
     The hole is to the robot's right. The strategy: **move above the hole, then descend**. A smooth (mu 0.1)
     45-degree, 2 cm chamfer at the mouth meets the block top 1.5 mm inside the hole's edge, so no flat ledge
     is left at the rim. Both naive movers (``tirl_envs.naive``: the Cartesian and the joint-space straight
-    line) land the peg on the block's top, where it jams, slips out of the grasp and falls; they fail on
-    every protocol task, while the expert succeeds on all 150. The block moves with ``goal_offset``.
+    line) land the peg on the block's top, where it jams, slips out of the grasp and falls; in PyBullet they
+    fail on every protocol task, while the expert succeeds on all 150. The block moves with ``goal_offset``.
 
     ## Action Space
     ``Box(-max_delta, max_delta, (7,), float32)``: joint-position deltas (rad) added to the commanded joint
@@ -36,7 +36,7 @@ class PegHoleEnv(TIRLEnv):
     grasp). ``compute_reward`` is vectorised (``info``: one dict or one per goal) and equals the step reward.
 
     ## Starting State
-    ``robot.START_Q`` (flange down at (0.45, 0, 0.40) m). Deterministic.
+    ``robot.arm(backend).start_q`` (flange down at (0.45, 0, 0.40) m). Deterministic.
 
     ## Episode End
     Truncates after ``horizon = round(duration * control_hz)`` steps. ``info["is_success"]``: the peg's tip
@@ -53,12 +53,26 @@ class PegHoleEnv(TIRLEnv):
     3 cm of slip in both. A lower servo gain was tried as compliance and made insertion worse (in PyBullet
     it only adds tracking lag).
 
+    ## Backends
+    ``backend="pybullet"`` (default): the iiwa 14 of ``pybullet_data`` (``kuka_iiwa/model.urdf``), PyBullet's
+    position control and a fixed grasp constraint bounded at the grasp force. ``backend="mujoco"`` (extra
+    ``tirl[mujoco]``): the scene composed from robosuite 1.5.1's models (empty arena, its IIWA, an iiwa 7, and
+    primitive boxes of the same geometry), driven through ``mujoco`` directly: joint position servos
+    (kp 20000 N m/rad, critically damped, bounded by the iiwa's own torque limits) with gravity compensation,
+    and a grasp of six servo joints through the box's centre bounded at the grasp force, switched off past the
+    same 3 cm slip (``tirl_envs.backends.mujoco_backend``). Same spaces, rewards, info keys and success
+    rules; the start configuration is each arm's own (``robot.arm(backend).start_q``, the same flange pose).
+    Measured on the 150 protocol tasks in MuJoCo: the expert 150/150, each naive mover 8/150 (all at 2 s,
+    where a fast diagonal approach slides down the chamfer). Renders headless through MuJoCo's EGL renderer (``MUJOCO_GL=osmesa`` to use
+    OSMesa instead).
+
     ## Arguments
-    As for TIRL-Place-v0: ``duration`` in [1, 10] s, ``|goal_offset| <= 0.08`` m, ``control_hz`` dividing 240
+    As for TIRL-Place-v0 (``backend`` too): ``duration`` in [1, 10] s, ``|goal_offset| <= 0.08`` m, ``control_hz`` dividing 240
     with at least one step per episode, ``compliant``, ``render_mode`` None or ``"rgb_array"``; reset options
     ``duration`` and ``goal_offset``.
 
     ## Version History
+    * v0 (tirl 0.2.x): ``backend`` (default ``"pybullet"``, unchanged) and ``backend="mujoco"``.
     * v0 (tirl 0.2.x): ``reward_type`` (default ``"dense"``, the reward of earlier versions).
     * v0 (tirl 0.2): the chamfer meets the block top 1.5 mm inside the hole (a peg 3-4 mm off axis used to
       come to rest on a 0.1 mm ledge and tip over when let go); compliant 5 N grasp by default; step reward

@@ -9,7 +9,7 @@ from tirl_envs.tasks import place_task
 class PlaceEnv(TIRLEnv):
     """
     ## Description
-    A Kuka iiwa 7-DoF arm (``kuka_iiwa/model.urdf``, PyBullet, 240 Hz physics) holds a 4 x 4 x 8 cm box
+    A Kuka iiwa 7-DoF arm (PyBullet or MuJoCo, see Backends; 240 Hz physics ticks) holds a 4 x 4 x 8 cm box
     by a force-bounded grasp and must set it down on a target on the floor of a bin in front of it.
     The bin's near wall (top at z = 0.22 m, floor at z = 0.10 m) lies between the start and the target,
     so only the demonstrated strategy works: move **forward first** at the start height until above the
@@ -41,7 +41,8 @@ class PlaceEnv(TIRLEnv):
     equals the step reward exactly.
 
     ## Starting State
-    ``robot.START_Q``: flange pointing down at (0.45, 0, 0.40) m, the box hanging below it. Deterministic.
+    ``robot.arm(backend).start_q``: flange pointing down at (0.45, 0, 0.40) m, the box hanging below it.
+    Deterministic.
 
     ## Episode End
     Never terminates; truncates after ``horizon = round(duration * control_hz)`` steps.
@@ -56,9 +57,22 @@ class PlaceEnv(TIRLEnv):
     from where the grasp holds it is let go. The joint servo is PyBullet's position control (gain 0.1,
     300 N m) in both.
 
+    ## Backends
+    ``backend="pybullet"`` (default): the iiwa 14 of ``pybullet_data`` (``kuka_iiwa/model.urdf``), PyBullet's
+    position control and a fixed grasp constraint bounded at the grasp force. ``backend="mujoco"`` (extra
+    ``tirl[mujoco]``): the scene composed from robosuite 1.5.1's models (empty arena, its IIWA, an iiwa 7, and
+    primitive boxes of the same geometry), driven through ``mujoco`` directly: joint position servos
+    (kp 20000 N m/rad, critically damped, bounded by the iiwa's own torque limits) with gravity compensation,
+    and a grasp of six servo joints through the box's centre bounded at the grasp force, switched off past the
+    same 3 cm slip (``tirl_envs.backends.mujoco_backend``). Same spaces, rewards, info keys and success
+    rules; the start configuration is each arm's own (``robot.arm(backend).start_q``, the same flange pose).
+    Measured on the 150 protocol tasks in MuJoCo: the expert 150/150, the Cartesian line 0/150, the joint
+    line 1/150 (one 2 s task). Renders headless through MuJoCo's EGL renderer (``MUJOCO_GL=osmesa`` to use
+    OSMesa instead).
+
     ## Arguments
     ``gym.make("TIRL-Place-v0", duration=4.0, goal_offset=(0, 0), control_hz=5.0, compliant=True,
-    render_mode=None)``; ``duration`` a real number in [1, 10] s, ``|goal_offset| <= 0.08`` m,
+    reward_type="dense", backend="pybullet", render_mode=None)``; ``duration`` a real number in [1, 10] s, ``|goal_offset| <= 0.08`` m,
     ``240 / control_hz`` a whole number and ``round(duration * control_hz) >= 1``. Strings and bools are
     refused. ``reset(options={"duration": ..., "goal_offset": ...})`` overrides them for one episode; a refused
     reset changes nothing. ``copy``/``deepcopy``/``pickle`` give a new env with the same arguments and its own
@@ -66,6 +80,7 @@ class PlaceEnv(TIRLEnv):
     garbage-collected.
 
     ## Version History
+    * v0 (tirl 0.2.x): ``backend`` (default ``"pybullet"``, unchanged) and ``backend="mujoco"``.
     * v0 (tirl 0.2.x): ``reward_type`` (default ``"dense"``, the reward of earlier versions).
     * v0 (tirl 0.2): the near wall is 4 cm higher (top at 0.22 m), so the joint-space straight line fails
       too (it cleared the 0.18 m wall on 90% of tasks); compliant 5 N grasp by default; the step reward is
