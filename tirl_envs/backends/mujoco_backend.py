@@ -179,10 +179,10 @@ class MuJoCoBackend:
             self._intact = False
 
     def _slip(self) -> float:
-        d = self.data
-        rot = d.xmat[self._flange_body].reshape(3, 3)
-        held_at = d.xpos[self._flange_body] + rot @ [0, 0, robot.HELD_CENTRE_OFFSET]
-        return float(np.linalg.norm(d.xpos[self._held_body] - held_at))
+        """How far the object's centre is from where the grasp holds it: the slide joints' displacement (the
+        hinges turn about the centre, so they do not move it)."""
+        x = self.data.qpos[self._grasp_qpos[:3]]
+        return float(np.sqrt(x @ x))
 
     # -- state -------------------------------------------------------------------------------------
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
