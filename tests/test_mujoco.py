@@ -146,3 +146,15 @@ def test_transfer_preset_cells_and_tables(tmp_path):
         presets.override(p, transfer=(("elsewhere", 5.0),))
     with pytest.raises(ValueError, match="backends"):
         presets.override(p, backends=("bullet",))
+
+
+def test_mujoco_demos_round_trip_through_minari(mujoco_demos, tmp_path, monkeypatch):
+    from tirl_envs import datasets
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    m = datasets.to_minari(mujoco_demos[:2], "tirl/place-mujoco-b-v0", context="b", seed=0)
+    back = datasets.from_minari("tirl/place-mujoco-b-v0")
+    assert [d.backend for d in back] == ["mujoco", "mujoco"]
+    np.testing.assert_array_equal(back[1].keypoints, mujoco_demos[1].keypoints)
+    env = m.recover_environment()
+    assert env.unwrapped.backend == "mujoco"
+    env.close()
