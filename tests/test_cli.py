@@ -32,6 +32,25 @@ def test_demos_train_eval_roundtrip(tmp_path, capsys):
     assert "duration" in capsys.readouterr().out
 
 
+def test_backend_and_rate_flags(tmp_path, capsys):
+    demos = tmp_path / "d.npz"
+    assert main(["demos", "--env", "TIRL-Place-v0", "--context", "b", "--backend", "mujoco", "--out", str(demos)]) == 0
+    run = tmp_path / "run"
+    assert main(["train", "--env", "TIRL-Place-v0", "--cost", "lambda-rbf", "--demos", str(demos), "--epochs", "3",
+                 "--out", str(run)]) == 0
+    assert json.loads((run / "metrics.json").read_text())["training"]["backend"] == "mujoco"
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--checkpoint", str(run), "--durations", "2", "--bins", "1", "--goals-per-bin", "1",
+                 "--backend", "pybullet", "--control-hz", "10", "--json", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    assert (rep["backend"], rep["control_hz"]) == ("pybullet", 10.0)
+    assert np.isfinite(rep["episodes"][0]["speed_error"])  # against the expert at 10 Hz (same shape)
+    capsys.readouterr()
+    assert main(["train", "--env", "TIRL-Place-v0", "--demos", str(demos), "--backend", "pybullet",
+                 "--out", str(tmp_path / "x")]) == 2
+    assert "'mujoco' backend but --backend is 'pybullet'" in capsys.readouterr().err
+
+
 def test_cli_bad_input(tmp_path, capsys):
     demos = tmp_path / "d.npz"
     main(["demos", "--env", "TIRL-PegHole-v0", "--context", "b", "--out", str(demos)])
