@@ -130,14 +130,27 @@ def training_demos(results: Path, env: str, context: str, seed: int, compliant: 
     """Demos for (env, context, seed, compliance, backend), cached in the results directory."""
     home = "" if backend == "pybullet" else f"__{backend}"
     path = results / "demos" / f"{env}__{context}__s{seed}{'' if compliant else '__stiff'}{home}.npz"
-    if path.exists():
-        try:
-            return demos_mod.load(path)
-        except ValueError:
-            pass  # a damaged cache is rebuilt
-    ds = demos_mod.collect(env, context, seed, env_kwargs={"compliant": compliant}, backend=backend)
-    demos_mod.save(ds, path)
-    return ds
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # one collector per demo set: a worker that finds another collecting waits for its file (advisory lock;
+    # where the storage has no flock, e.g. some network file systems, both collect the same demos, harmlessly)
+    with open(path.with_name(path.name + ".lock"), "a") as lock:
+        _lock(lock)
+        if path.exists():
+            try:
+                return demos_mod.load(path)
+            except ValueError:
+                pass  # a damaged cache is rebuilt
+        ds = demos_mod.collect(env, context, seed, env_kwargs={"compliant": compliant}, backend=backend)
+        demos_mod.save(ds, path)
+        return ds
+
+
+def _lock(f) -> None:
+    try:
+        import fcntl
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)  # released when the file is closed
+    except (ImportError, OSError):
+        pass
 
 
 def train_tasks(context: str, seed: int) -> list[protocol.Task]:

@@ -182,3 +182,28 @@ def test_executor_arguments_are_checked(tmp_path):
         bench.run(MICRO, tmp_path, executor="dask")
     with pytest.raises(ValueError, match="needs executor='ray'"):
         bench.run(MICRO, tmp_path, address="auto")
+
+
+def test_concurrent_cells_collect_each_demo_set_once(tmp_path, monkeypatch):
+    """Two workers missing the demo cache at once: one collects, the other waits and loads its file."""
+    import threading
+    import time
+    from tirl_envs import demos as demos_mod
+    calls = []
+    real = demos_mod.collect
+
+    def slow_collect(*args, **kwargs):
+        calls.append(args)
+        time.sleep(0.5)  # long enough for the other worker to arrive while this one collects
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(demos_mod, "collect", slow_collect)
+    got = []
+    workers = [threading.Thread(target=lambda: got.append(bench.training_demos(tmp_path, "TIRL-Place-v0", "b", 0)))
+               for _ in range(2)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    assert len(calls) == 1 and len(got) == 2
+    np.testing.assert_array_equal(got[0][0].keypoints, got[1][0].keypoints)
