@@ -14,6 +14,9 @@ model, primitive boxes), compiled once, then driven directly through ``mujoco`` 
 * **Time step.** ``SUBSTEPS_PER_TICK`` MuJoCo steps per 1/240 s physics tick (the control rates stay those of
   ``robot.PHYSICS_HZ``): the stiff grasp servos need the shorter step to stay stable.
 * **Contacts.** The arm collides with the floor and the fixtures, never with the held object (collision bits).
+  Between the held object and a fixture the friction is PyBullet's combined coefficient, the product of the
+  two (0.6 x 0.1 on PegHole's chamfer): each fixture geom carries that product and a higher priority, since
+  MuJoCo would otherwise take the larger of the two (0.6), and a peg could not slide down the chamfer.
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ from tirl_envs.backends.base import COMPLIANT, Compliance
 from tirl_envs.tasks import Box, keypoints_in_object_frame
 
 HELD_MASS = 0.1  # kg, as in PyBullet
+HELD_FRICTION = 0.6  # as in PyBullet
 #: Joint servo stiffness (N m / rad), critically damped; enough to track a 5 Hz joint plan within a few mrad.
 SERVO_KP = 20000.0
 #: Stiffness of the grasp's restoring servos (N/m on slides, N m/rad on hinges), below their force bound: a 5 N
@@ -118,12 +122,14 @@ class MuJoCoBackend:
         world.merge(arm)
         for i, box in enumerate(fixtures):
             obj = BoxObject(name=f"fixture{i}", size=box.half_extents, rgba=box.rgba,
-                            friction=(box.friction, 0.005, 0.0001), joints=None)
+                            friction=(box.friction * HELD_FRICTION, 0.005, 0.0001), joints=None)
             self._collide_with_all(obj.get_obj(), f"{1 | _HELD_BITS}")
+            for geom in obj.get_obj().iter("geom"):
+                geom.set("priority", "1")  # this geom's (PyBullet-combined) friction rules its contacts
             world.worldbody.append(obj.get_obj())
         volume = 8 * float(np.prod(held_half_extents))
         held = BoxObject(name="held", size=held_half_extents, rgba=held_rgba, density=HELD_MASS / volume,
-                         friction=(0.6, 0.005, 0.0001), joints=None)  # rigidly part of the grasp body
+                         friction=(HELD_FRICTION, 0.005, 0.0001), joints=None)  # rigidly part of the grasp body
         held_body = held.get_obj()
         held_body.set("pos", "0 0 0")
         for geom in held_body.iter("geom"):
@@ -142,7 +148,10 @@ class MuJoCoBackend:
         self._grasp_qpos = m.jnt_qposadr[grasp_joints]
         self._grasp_dof = m.jnt_dofadr[grasp_joints]
         self._grasp_act = np.array([m.actuator(f"servo_{m.joint(j).name}").id for j in grasp_joints])
-        self._grasp_forcerange = m.actuator_forcerange[self._grasp_act].copy()
+        # what a release switches off and a reset restores: the force bound, stiffness and damping (the damping
+        # too, since implicit integration would otherwise keep damping the clamped servo)
+        self._grasp_servo = {k: getattr(m, k)[self._grasp_act].copy()
+                             for k in ("actuator_forcerange", "actuator_gainprm", "actuator_biasprm")}
         self._fixture_bodies = [m.body(f"fixture{i}_main").id for i in range(len(fixtures))]
         self._held_body = m.body(held_body.get("name")).id
         self._flange_body = m.body(f"robot0_{robot.arm('mujoco').ee_link}").id
@@ -164,7 +173,8 @@ class MuJoCoBackend:
         d.qpos[self._arm_qpos] = q
         d.qpos[self._grasp_qpos] = 0.0
         self.set_joint_targets(q)
-        m.actuator_forcerange[self._grasp_act] = self._grasp_forcerange  # re-grasp
+        for k, v in self._grasp_servo.items():  # re-grasp
+            getattr(m, k)[self._grasp_act] = v
         self._intact = True
         mj.mj_forward(m, d)
 
@@ -175,7 +185,8 @@ class MuJoCoBackend:
     def step(self, n_substeps: int) -> None:
         self._mj.mj_step(self.model, self.data, nstep=n_substeps * SUBSTEPS_PER_TICK)
         if self._intact and self._slip() > self.compliance.grasp_slip_limit:
-            self.model.actuator_forcerange[self._grasp_act] = 0.0  # let go: six unforced joints, a free body
+            for k in self._grasp_servo:  # let go: six unforced joints, a free body
+                getattr(self.model, k)[self._grasp_act] = 0.0
             self._intact = False
 
     def _slip(self) -> float:
