@@ -60,10 +60,12 @@ class PegHoleEnv(TIRLEnv):
     primitive boxes of the same geometry), driven through ``mujoco`` directly: joint position servos
     (kp 20000 N m/rad, critically damped, bounded by the iiwa's own torque limits) with gravity compensation,
     and a grasp of six servo joints through the box's centre bounded at the grasp force, switched off past the
-    same 3 cm slip (``tirl_envs.backends.mujoco_backend``). Same spaces, rewards, info keys and success
+    same 3 cm slip; held-object/fixture friction is PyBullet's combined (product) coefficient
+    (``tirl_envs.backends.mujoco_backend``). Same spaces, rewards, info keys and success
     rules; the start configuration is each arm's own (``robot.arm(backend).start_q``, the same flange pose).
-    Measured on the 150 protocol tasks in MuJoCo: the expert 150/150, each naive mover 8/150 (all at 2 s,
-    where a fast diagonal approach slides down the chamfer). Renders headless through MuJoCo's EGL renderer (``MUJOCO_GL=osmesa`` to use
+    Measured on the 150 protocol tasks in MuJoCo: the expert 150/150; the Cartesian line 11/150 and the
+    joint line 8/150, all at 2 s, where a fast diagonal approach slides down the chamfer. Capture range of
+    the compliant grasp, expert aimed off axis (12 episodes at 2/4/6 s): 12/12 at 4, 12, 16 and 20 mm. Renders headless through MuJoCo's EGL renderer (``MUJOCO_GL=osmesa`` to use
     OSMesa instead).
 
     ## Arguments
