@@ -1,6 +1,6 @@
 """env.step throughput next to the raw engine stepping the same scene, per backend, and robosuite's own IIWA Lift.
 
-    python -m benchmarks.perf_env [--rounds 5]
+    python -m benchmarks.perf_env [--rounds 15]
 
 For each env and backend, one env instance runs the same actions two ways, interleaved round by round:
 ``env.step``, and a raw loop that sets the same joint targets and steps the engine the same number of substeps
@@ -106,7 +106,7 @@ def measure(rounds: int, lift: bool = True) -> dict:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds of 50 control steps per env")
+    ap.add_argument("--rounds", type=int, default=15, help="interleaved rounds of 50 control steps per env")
     ap.add_argument("--no-lift", action="store_true", help="skip robosuite's Lift")
     args = ap.parse_args(argv)
     r = measure(args.rounds, lift=not args.no_lift)
