@@ -54,19 +54,11 @@ class PegHoleEnv(TIRLEnv):
     it only adds tracking lag).
 
     ## Backends
-    ``backend="pybullet"`` (default): the iiwa 14 of ``pybullet_data`` (``kuka_iiwa/model.urdf``), PyBullet's
-    position control and a fixed grasp constraint bounded at the grasp force. ``backend="mujoco"`` (extra
-    ``tirl[mujoco]``): the scene composed from robosuite 1.5.1's models (empty arena, its IIWA, an iiwa 7, and
-    primitive boxes of the same geometry), driven through ``mujoco`` directly: joint position servos
-    (kp 20000 N m/rad, critically damped, bounded by the iiwa's own torque limits) with gravity compensation,
-    and a grasp of six servo joints through the box's centre bounded at the grasp force, switched off past the
-    same 3 cm slip; held-object/fixture friction is PyBullet's combined (product) coefficient
-    (``tirl_envs.backends.mujoco_backend``). Same spaces, rewards, info keys and success
-    rules; the start configuration is each arm's own (``robot.arm(backend).start_q``, the same flange pose).
-    Measured on the 150 protocol tasks in MuJoCo: the expert 150/150; the Cartesian line 11/150 and the
-    joint line 8/150, all at 2 s, where a fast diagonal approach slides down the chamfer. Capture range of
-    the compliant grasp, expert aimed off axis (12 episodes at 2/4/6 s): 12/12 at 4, 12, 16 and 20 mm. Renders headless through MuJoCo's EGL renderer (``MUJOCO_GL=osmesa`` to use
-    OSMesa instead).
+    As for TIRL-Place-v0: ``backend="pybullet"`` (default) or ``"mujoco"`` (robosuite's models driven through
+    ``mujoco``; extra ``tirl[mujoco]``), with the same spaces, rewards, info keys and success rules. Measured on
+    the 150 protocol tasks in MuJoCo: the expert 150/150; the Cartesian line 11/150 and the joint line 8/150,
+    all at 2 s, where a fast diagonal approach slides down the chamfer. Capture range of the compliant grasp,
+    expert aimed off axis (12 episodes at 2/4/6 s): 12/12 at 4, 12, 16 and 20 mm.
 
     ## Arguments
     As for TIRL-Place-v0 (``backend`` too): ``duration`` in [1, 10] s, ``|goal_offset| <= 0.08`` m, ``control_hz`` dividing 240
