@@ -158,3 +158,20 @@ def test_mujoco_demos_round_trip_through_minari(mujoco_demos, tmp_path, monkeypa
     env = m.recover_environment()
     assert env.unwrapped.backend == "mujoco"
     env.close()
+
+
+def test_plan_wrappers_plan_for_the_env_arm(mujoco_demos):
+    """The residual agent and the tracking reward plan for the arm of the env they wrap (a PyBullet-trained cost
+    on a MuJoCo env plans with the MuJoCo arm)."""
+    from tirl_irl.residual import PlanResidual
+    from tirl_irl.rewards import LearnedCostReward
+    cost, _ = fit("lambda-rbf", demos.collect("TIRL-Place-v0", "b", 0), epochs=2)
+    env = PlanResidual(gym.make("TIRL-Place-v0", backend="mujoco"), cost=cost)
+    env.reset(seed=0)
+    np.testing.assert_allclose(env.episode_plan[0], robot.arm("mujoco").start_q)
+    assert np.isfinite(env.step(np.zeros(7))[1])
+    env.close()
+    tracking = LearnedCostReward(gym.make("TIRL-Place-v0", backend="mujoco"), cost=cost, mode="tracking")
+    tracking.reset(seed=0)
+    assert np.isfinite(tracking.step(np.zeros(7))[1])
+    tracking.close()

@@ -34,8 +34,8 @@ class PlanResidual(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, info = self.env.reset(**kwargs)
         base = self.env.unwrapped
         joints = plan(self.cost, goal=base.desired_keypoints[None], duration=base.episode_duration,
-                      control_hz=base.control_hz).joint_positions[0]
-        self._follower = PlanFollower(joints, base.max_delta)
+                      control_hz=base.control_hz, backend=base.backend).joint_positions[0]
+        self._follower = PlanFollower(joints, base.max_delta, backend=base.backend)  # the env's own arm
         return obs, info
 
     @property

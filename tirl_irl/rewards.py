@@ -138,7 +138,7 @@ class LearnedCostReward(gym.Wrapper):
             from tirl_irl.plan import plan
             base = self.env.unwrapped
             p = plan(self.reward_fn.cost, goal=base.desired_keypoints[None], duration=base.episode_duration,
-                     control_hz=base.control_hz)
+                     control_hz=base.control_hz, backend=base.backend)
             self._plan = (p.keypoints[0].reshape(len(p.keypoints[0]), -1), np.asarray(obs["desired_goal"]).copy())
         return obs, info
 
