@@ -299,3 +299,28 @@ def test_checkpoint_loader_refuses_foreign_weights_bad_training_and_nan(tmp_path
         load_cost(d)
     save_cost(cost, d)
     assert load_cost(d).training_info == cost.training_info  # an untampered checkpoint still loads
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_outer_adam_is_bitwise_torch_adam(dtype):
+    """tirl_irl.adam.Adam runs torch.optim.Adam's CPU update exactly: same parameters after 60 steps with
+    learning-rate decay and a parameter that sometimes has no gradient (skipped, its step not counted)."""
+    from tirl_irl.adam import Adam
+    g = torch.Generator().manual_seed(0)
+    init = [torch.randn(5, 3, generator=g, dtype=dtype), torch.randn(7, generator=g, dtype=dtype)]
+    ours = [torch.nn.Parameter(x.clone()) for x in init]
+    ref = [torch.nn.Parameter(x.clone()) for x in init]
+    opt, opt_ref = Adam(ours, lr=1e-2), torch.optim.Adam(ref, lr=1e-2)
+    for step in range(60):
+        grads = [torch.randn(x.shape, generator=g, dtype=dtype) for x in init]
+        for ps, o in ((ours, opt), (ref, opt_ref)):
+            o.zero_grad(set_to_none=True)
+            for i, (p, gr) in enumerate(zip(ps, grads)):
+                if not (i == 1 and step % 3 == 0):
+                    p.grad = gr.clone()
+            o.step()
+            o.param_groups[0]["lr"] *= 0.99
+    for a, b in zip(ours, ref):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="lr must be > 0"):
+        Adam(ours, lr=0.0)

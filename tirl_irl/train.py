@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from tirl_irl.adam import Adam
 from tirl_irl.costs import Cost
 from tirl_irl.data import DemoBatch
 from tirl_irl.dynamics import DynamicsModel
@@ -75,7 +76,7 @@ def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs:
     if heldout is not None:
         check_batch(cost, heldout, "held-out demos")
     torch.manual_seed(seed)
-    opt = torch.optim.Adam(cost.parameters(), lr=outer_lr)
+    opt = Adam(cost.parameters(), lr=outer_lr)  # torch.optim.Adam's update, without its import of torch._dynamo
     gamma = lr_decay ** (1.0 / max(epochs, 1))
     hist = History()
     bar = tqdm(range(epochs), desc=f"train {cost.name}", disable=not progress, leave=False, mininterval=0.5)
