@@ -1,8 +1,7 @@
 """The small interface between a TIRL env and its physics engine.
 
-A backend owns one physics world: the arm from ``robot.URDF_PATH``, static boxes, and a held object
-attached to the flange with a force-bounded grasp. A MuJoCo backend (through robosuite) is planned and
-would implement the same methods; tasks, success checks and the expert do not depend on the backend.
+A backend owns one physics world: its arm (``robot.arm(backend)``), static boxes, and a held object attached to
+the flange with a force-bounded grasp. Tasks, success checks and the expert do not depend on the backend.
 """
 from __future__ import annotations
 
@@ -19,7 +18,8 @@ class Compliance:
     """How the arm and the grasp yield to contact.
 
     ``joint_position_gain``: the joint position servo's gain (PyBullet's ``positionGain``; its default is 0.1,
-    stiff); ``joint_max_force``: its torque bound (N m); ``grasp_max_force``: the grasp constraint's force bound
+    stiff); ``joint_max_force``: its torque bound (N m) (both PyBullet only: MuJoCo's servos use the iiwa's own
+    torque limits, see ``mujoco_backend``); ``grasp_max_force``: the grasp constraint's force bound
     (N); ``grasp_slip_limit``: how far (m) the object may slide in the grasp before it is let go.
     """
     joint_position_gain: float
