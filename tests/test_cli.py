@@ -140,17 +140,18 @@ def test_thread_policy_training_is_single_threaded_by_default_and_restores_the_s
     batch = kinematic_batch(dtype=torch.float32)
     before = torch.get_num_threads()
     seen = []
-    real = torch.optim.Adam.step
+    from tirl_irl.adam import Adam  # the trainer's outer optimiser
+    real = Adam.step
 
     def spy(self, *a, **k):
         seen.append(torch.get_num_threads())
         return real(self, *a, **k)
-    torch.optim.Adam.step = spy
+    Adam.step = spy
     try:
         one, _ = fit("lambda-rbf", batch, epochs=3)
         two, _ = fit("lambda-rbf", batch, epochs=3, threads=2)
     finally:
-        torch.optim.Adam.step = real
+        Adam.step = real
     assert seen == [1, 1, 1, 2, 2, 2] and torch.get_num_threads() == before
     torch.testing.assert_close(one.weights, two.weights, rtol=1e-5, atol=1e-7)  # same up to summation order
     with pytest.raises(ValueError, match="threads must be a whole number >= 1"):

@@ -118,17 +118,18 @@ def test_lr_decay_schedule_reaches_its_fraction_and_changes_training():
     from tirl_irl.train import train
     batch = kinematic_batch(dtype=torch.float32)
     seen = []
-    real = torch.optim.Adam.step
+    from tirl_irl.adam import Adam  # the trainer's outer optimiser
+    real = Adam.step
 
     def spy(self, *a, **k):
         seen.append(self.param_groups[0]["lr"])
         return real(self, *a, **k)
-    torch.optim.Adam.step = spy
+    Adam.step = spy
     try:
         decayed = make_cost("lambda-rbf", batch, dtype=torch.float32)
         train(decayed, KinematicModel(), _gn(batch), batch, epochs=10, outer_lr=1e-3, lr_decay=0.1)
     finally:
-        torch.optim.Adam.step = real
+        Adam.step = real
     assert seen[0] == pytest.approx(1e-3) and seen[-1] == pytest.approx(1e-3 * 0.1 ** 0.9, rel=1e-6)
     flat = make_cost("lambda-rbf", batch, dtype=torch.float32)
     train(flat, KinematicModel(), _gn(batch), batch, epochs=10, outer_lr=1e-3)
