@@ -220,15 +220,16 @@ def test_bad_actions_are_rejected_and_env_stays_usable(action, match):
     env.close()
 
 
-def test_serial_fk_matches_pytorch_kinematics_and_is_twice_differentiable():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_serial_fk_matches_pytorch_kinematics_and_is_twice_differentiable(backend):
     import torch
     q = (torch.rand(64, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) - 0.5) * 4
-    p1, r1 = kinematics.ee_pose(q)
-    p2, r2 = kinematics.ee_pose_reference(q)
+    p1, r1 = kinematics.ee_pose(q, backend)
+    p2, r2 = kinematics.ee_pose_reference(q, backend)
     torch.testing.assert_close(p1, p2, atol=1e-10, rtol=0)
     torch.testing.assert_close(r1, r2, atol=1e-10, rtol=0)
-    q0 = torch.as_tensor(robot.START_Q)[None].requires_grad_(True)
-    assert torch.autograd.gradgradcheck(kinematics.keypoints, (q0,))
+    q0 = torch.as_tensor(robot.arm(backend).start_q)[None].requires_grad_(True)
+    assert torch.autograd.gradgradcheck(lambda q: kinematics.keypoints(q, backend), (q0,))
 
 
 # --- hardening: resources, copies, bad input ------------------------------------------------------
