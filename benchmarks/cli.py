@@ -221,7 +221,8 @@ def cmd_eval(args) -> int:
     print(format_table("goal bin", rep["by_bin"], " cm"))
     s = rep["summary"]
     print(f"\nall {s['n']} tasks: {s['final_distance_cm_mean']:.2f} cm executed "
-          f"({s['planned_distance_cm_mean']:.2f} cm planned, in the model), {100 * s['success_rate']:.1f}% success")
+          f"({s['planned_distance_cm_mean']:.2f} cm planned, in the model), {100 * s['success_rate']:.1f}% success "
+          f"({100 * s['success_with_grasp_rate']:.1f}% with the grasp still held)")
     if args.json:
         atomic_write_bytes(args.json, json.dumps(rep, indent=2).encode())
     return 0

@@ -31,7 +31,7 @@ def test_micro_pipeline_writes_every_file(micro_run):
     n_test = len(MICRO.durations) * len(MICRO.bins_cm) * MICRO.goals_per_bin
     assert sum(r["split"] == "test" for r in rows) == 7 * n_test
     assert {"env", "cost", "method", "variant", "context", "seed", "duration", "bin_cm", "goal_offset",
-            "final_distance", "planned_distance", "success", "speed_error"} <= set(rows[0])
+            "final_distance", "planned_distance", "success", "speed_error", "grasp_intact"} <= set(rows[0])
     lb = json.loads((out / "leaderboard.json").read_text())
     place = lb["envs"]["TIRL-Place-v0"]
     assert lb["methods"] == ["rbf [gn/tuned]", "lambda-rbf [gn/tuned]", "rbf [paper/paper]", "lambda-rbf [paper/paper]",

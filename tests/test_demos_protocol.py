@@ -245,3 +245,17 @@ def test_written_files_get_the_mode_of_an_ordinary_write(tmp_path, umask, mode):
         os.umask(old)
     assert stat.S_IMODE((tmp_path / "f.json").stat().st_mode) == mode
     assert (tmp_path / "f.json").read_bytes() == b"{}" and not list(tmp_path.glob(".tmp-*"))
+
+
+def test_success_with_the_grasp_held_is_reported_beside_success():
+    """PegHole's success does not ask for the grasp; the rows and summaries say whether it was still held."""
+    from tirl_irl.evaluate import episode_row, execute_plans, summarise
+    env_id = "TIRL-PegHole-v0"
+    tasks = [protocol.Task(3.0, (0.0, 0.0), 0.0), protocol.Task(3.0, (0.01, 0.0), 1.0)]
+    expert = [expert_plan(env_id, t.duration, t.goal_offset)[0] for t in tasks]
+    rows = [episode_row(r) for r in execute_plans(env_id, tasks, expert)]
+    assert all(r["success"] and r["grasp_intact"] for r in rows)
+    dropped = [dict(rows[0], grasp_intact=False), rows[1]]  # a success whose peg was let go and fell in
+    s = summarise(dropped)
+    assert s["success_rate"] == 1.0 and s["success_with_grasp_rate"] == 0.5
+    assert np.isnan(summarise([{k: v for k, v in rows[0].items() if k != "grasp_intact"}])["success_with_grasp_rate"])

@@ -175,3 +175,4 @@ def test_plan_wrappers_plan_for_the_env_arm(mujoco_demos):
     tracking.reset(seed=0)
     assert np.isfinite(tracking.step(np.zeros(7))[1])
     tracking.close()
+

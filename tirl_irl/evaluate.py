@@ -17,7 +17,10 @@ def episode_row(result: protocol.EpisodeResult) -> dict:
     t = result.task
     return {"duration": t.duration, "bin_cm": t.bin_cm, "goal_offset": list(t.goal_offset),
             "final_distance": result.final_distance, "planned_distance": result.planned_distance,
-            "success": result.success, "speed_error": result.speed_error}
+            "success": result.success, "speed_error": result.speed_error,
+            # PegHole's success does not ask for the grasp (a peg let go that drops into the hole counts), so the
+            # grasp at the end is kept beside it
+            "grasp_intact": bool(result.final_info["grasp_intact"])}
 
 
 def summarise(rows: Sequence[dict]) -> dict:
@@ -25,10 +28,13 @@ def summarise(rows: Sequence[dict]) -> dict:
     [0, 1], speed error in m^2."""
     if not rows:
         return {"final_distance_cm_mean": float("nan"), "planned_distance_cm_mean": float("nan"),
-                "success_rate": float("nan"), "speed_error_mean": float("nan"), "n": 0}
+                "success_rate": float("nan"), "success_with_grasp_rate": float("nan"),
+                "speed_error_mean": float("nan"), "n": 0}
     return {"final_distance_cm_mean": 100 * float(np.mean([r["final_distance"] for r in rows])),
             "planned_distance_cm_mean": 100 * float(np.mean([r.get("planned_distance", np.nan) for r in rows])),
             "success_rate": float(np.mean([r["success"] for r in rows])),
+            "success_with_grasp_rate": (float(np.mean([r["success"] and r["grasp_intact"] for r in rows]))
+                                        if all("grasp_intact" in r for r in rows) else float("nan")),
             "speed_error_mean": float(np.mean([r["speed_error"] for r in rows])), "n": len(rows)}
 
 
