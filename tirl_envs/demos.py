@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from tirl_envs import ENVS, __version__, check_env_id, robot
-from tirl_envs.envs.base import make_observation
+from tirl_envs.envs.base import make_observation, with_backend
 from tirl_envs.expert import Warp, expert_plan, power_warp
 from tirl_envs.rollout import PlanFollower, run_episode
 from tirl_envs.tasks import goal_in_disc
@@ -75,7 +75,7 @@ def expert_demo(env_id: str, duration: float, goal_offset=(0.0, 0.0), seed: int 
     ``env_kwargs`` (e.g. ``{"compliant": False}``) go to ``gym.make`` and are recorded in ``Demo.env_kwargs``;
     ``backend`` (``"pybullet"`` by default, or ``"mujoco"``) is recorded there too when it is not the default."""
     check_env_id(env_id)
-    kwargs = _with_backend(env_kwargs, backend)
+    kwargs = with_backend(env_kwargs, backend)
     backend = kwargs.get("backend", "pybullet")
     kwargs.update(duration=float(duration), goal_offset=[float(v) for v in goal_offset])
     own = env is None
@@ -123,24 +123,13 @@ def context_specs(context: str, seed: int) -> list[dict]:
     return specs
 
 
-def _with_backend(env_kwargs: dict | None, backend: str | None) -> dict:
-    """env_kwargs with the backend set (absent for the default PyBullet, so older demo files stay identical)."""
-    kwargs = dict(env_kwargs or {})
-    named = {b for b in (backend, kwargs.get("backend")) if b is not None}
-    if len(named) > 1:
-        raise ValueError(f"backend {backend!r} and env_kwargs['backend'] {kwargs['backend']!r} disagree")
-    chosen = robot.check_backend(named.pop() if named else "pybullet")
-    kwargs.pop("backend", None)
-    return {**kwargs, "backend": chosen} if chosen != "pybullet" else kwargs
-
-
 def collect(env_id: str, context: str, seed: int = 0, *, env_kwargs: dict | None = None,
             backend: str | None = None) -> list[Demo]:
     """Expert demos for one of the paper's training contexts, executed by ``backend`` (default PyBullet);
     the same seed gives the same demos."""
     check_env_id(env_id)
     specs = context_specs(context, seed)
-    env_kwargs = _with_backend(env_kwargs, backend)
+    env_kwargs = with_backend(env_kwargs, backend)
     env = gym.make(env_id, **env_kwargs)
     try:
         return [expert_demo(env_id, s["duration"], s["goal_offset"], seed=seed + i,

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 
 from tirl_envs import check_env_id, kinematics, robot
-from tirl_envs.envs.base import check_duration, check_goal_offset, horizon_for
+from tirl_envs.envs.base import check_duration, check_goal_offset, horizon_for, with_backend
 from tirl_envs.expert import expert_plan
 from tirl_envs.rollout import PlanFollower, run_episode
 from tirl_envs.tasks import keypoint_distance, task_for
@@ -82,15 +82,8 @@ def execute(env_id: str, task: Task, joint_plan: np.ndarray | None = None, *,
     check_env_id(env_id)
     if (joint_plan is None) == (policy is None):
         raise ValueError("give exactly one of joint_plan or policy")
-    env_kwargs = dict(env_kwargs or {})
-    named = {b for b in (backend, env_kwargs.get("backend"), env.unwrapped.backend if env is not None else None)
-             if b is not None}
-    if len(named) > 1:
-        raise ValueError(f"backend {backend!r}, env_kwargs' {env_kwargs.get('backend')!r} and the env's disagree: "
-                         f"{sorted(named)}")
-    backend = robot.check_backend(named.pop() if named else "pybullet")
-    if backend != "pybullet":
-        env_kwargs["backend"] = backend
+    env_kwargs = with_backend(env_kwargs, backend, env.unwrapped.backend if env is not None else None)
+    backend = env_kwargs.get("backend", "pybullet")
     own = env is None
     env = env if env is not None else gym.make(env_id, **env_kwargs, duration=task.duration,
                                                goal_offset=task.goal_offset)

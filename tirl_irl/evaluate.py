@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 
 from tirl_envs import protocol, robot
+from tirl_envs.envs.base import with_backend
 from tirl_envs.tasks import task_for
 from tirl_irl.costs import Cost
 from tirl_irl.plan import plan
@@ -56,11 +57,10 @@ def evaluate(cost: Cost, env_id: str, tasks: Sequence[protocol.Task], *, steps: 
     (see the README's transfer section for how the phase carries across rates)."""
     if cost.env_id is not None and cost.env_id != env_id:
         raise ValueError(f"this cost was trained on {cost.env_id!r}; evaluating it on {env_id!r} is refused")
-    env_kwargs = dict(env_kwargs or {})
-    backend = robot.check_backend(env_kwargs.get("backend") or (cost.training_info or {}).get("backend", "pybullet"))
-    env_kwargs.pop("backend", None)
-    if backend != "pybullet":
-        env_kwargs["backend"] = backend
+    # the backend asked for, else the one the cost was trained on
+    trained_on = (cost.training_info or {}).get("backend")
+    env_kwargs = with_backend(env_kwargs, None if (env_kwargs or {}).get("backend") else trained_on)
+    backend = env_kwargs.get("backend", "pybullet")
     hz = env_kwargs.get("control_hz", robot.CONTROL_HZ)
     task = task_for(env_id)
     by_duration: dict[float, list[int]] = defaultdict(list)

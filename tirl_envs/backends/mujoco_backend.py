@@ -66,6 +66,15 @@ def _quat(rpy) -> str:
     return " ".join(f"{v:.12g}" for v in q)
 
 
+def _set_collision_bits(element, contype: int, conaffinity: int) -> None:
+    """Set the collision bits of every collision geom under ``element`` (robosuite marks its visual-only geoms
+    with contype = conaffinity = 0; those stay out of contact)."""
+    for geom in element.iter("geom"):
+        if not (geom.get("contype") == "0" and geom.get("conaffinity") == "0"):
+            geom.set("contype", str(contype))
+            geom.set("conaffinity", str(conaffinity))
+
+
 class MuJoCoBackend:
     """One compiled MuJoCo world per instance; see the module docstring for the arm, grasp and contacts."""
 
@@ -115,15 +124,12 @@ class MuJoCoBackend:
             arm.actuator.append(arm.actuator.makeelement("position", {
                 "name": f"servo_{name}", "joint": name, "kp": f"{kp:g}", "dampratio": "1",
                 "forcelimited": "true", "forcerange": f"{-bound:g} {bound:g}"}))
-        for geom in arm.worldbody.iter("geom"):
-            if geom.get("contype") != "0" or geom.get("conaffinity") != "0":  # collision geoms
-                geom.set("contype", "0")
-                geom.set("conaffinity", str(_ARM_BITS))
+        _set_collision_bits(arm.worldbody, 0, _ARM_BITS)
         world.merge(arm)
         for i, box in enumerate(fixtures):
             obj = BoxObject(name=f"fixture{i}", size=box.half_extents, rgba=box.rgba,
                             friction=(box.friction * HELD_FRICTION, 0.005, 0.0001), joints=None)
-            self._collide_with_all(obj.get_obj(), f"{1 | _HELD_BITS}")
+            _set_collision_bits(obj.get_obj(), 1, 1 | _HELD_BITS)
             for geom in obj.get_obj().iter("geom"):
                 geom.set("priority", "1")  # this geom's (PyBullet-combined) friction rules its contacts
             world.worldbody.append(obj.get_obj())
@@ -132,10 +138,7 @@ class MuJoCoBackend:
                          friction=(HELD_FRICTION, 0.005, 0.0001), joints=None)  # rigidly part of the grasp body
         held_body = held.get_obj()
         held_body.set("pos", "0 0 0")
-        for geom in held_body.iter("geom"):
-            if geom.get("group") == "0" or geom.get("contype") != "0":
-                geom.set("contype", str(_HELD_BITS))
-                geom.set("conaffinity", str(_HELD_BITS))
+        _set_collision_bits(held_body, _HELD_BITS, _HELD_BITS)
         grasp.append(held_body)
         flange.append(grasp)  # the flange element is already in the world (merge shares elements)
         self.model = mj.MjModel.from_xml_string(world.get_xml())
@@ -156,13 +159,6 @@ class MuJoCoBackend:
         self._held_body = m.body(held_body.get("name")).id
         self._flange_body = m.body(f"robot0_{robot.arm('mujoco').ee_link}").id
         self._intact = True
-
-    @staticmethod
-    def _collide_with_all(body, affinity: str) -> None:
-        for geom in body.iter("geom"):
-            if geom.get("group") == "0" or geom.get("contype") != "0":
-                geom.set("contype", "1")
-                geom.set("conaffinity", affinity)
 
     def reset(self, q: np.ndarray, fixtures: Sequence[Box]) -> None:
         mj, m, d = self._mj, self.model, self.data

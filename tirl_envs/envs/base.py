@@ -69,6 +69,18 @@ def check_control_hz(control_hz: Any) -> tuple[float, int]:
     return hz, int(round(ratio))
 
 
+def with_backend(env_kwargs: dict | None, *backends: str | None) -> dict:
+    """A copy of ``env_kwargs`` with its backend resolved from ``env_kwargs["backend"]`` and ``backends``
+    (``None`` entries say nothing); refuses two different names. PyBullet, the default, is left out, so the
+    kwargs (and the demo files that record them) are those of before the backends existed."""
+    kwargs = dict(env_kwargs or {})
+    named = {b for b in (kwargs.pop("backend", None), *backends) if b is not None}
+    if len(named) > 1:
+        raise ValueError(f"the backends named disagree: {sorted(named, key=str)}; give one")
+    chosen = robot.check_backend(named.pop() if named else "pybullet")
+    return {**kwargs, "backend": chosen} if chosen != "pybullet" else kwargs
+
+
 def horizon_for(duration: float, control_hz: float) -> int:
     """Number of control steps in an episode of ``duration`` seconds: ``round(duration * control_hz)`` >= 1."""
     horizon = int(round(duration * control_hz))
