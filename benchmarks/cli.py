@@ -352,9 +352,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--env", default=None, choices=ENV_IDS, help="None: the preset's (TIRL-Place-v0)")
     r.add_argument("--algo", default=None, choices=["sac", "ppo"], help="None: the preset's (sac)")
     r.add_argument("--timesteps", type=positive_int, default=None, help="env steps per agent (None: the preset's)")
-    r.add_argument("--seed", type=seed, default=None, help="None: the preset's (0)")
+    which = r.add_mutually_exclusive_group()
+    which.add_argument("--seed", type=seed, default=None, help="None: the preset's (0)")
+    which.add_argument("--seeds", type=seeds, default=None, help="comma-separated seeds, e.g. 0,1,2")
+    r.add_argument("--agents", type=lambda t: tuple(x for x in t.split(",") if x), default=None,
+                   help="comma-separated agent names instead of the preset's, e.g. "
+                        "lambda-rbf/potential+plan,env+plan:lambda-rbf (see benchmarks/rl.py)")
     r.add_argument("--mode", default=None, choices=("raw", "potential", "tracking"),
-                   help="learned-reward mode (None: the preset's, tracking)")
+                   help="learned-reward mode (None: the preset's, potential)")
     r.add_argument("--workers", type=positive_int, default=2, help="agents trained in parallel processes")
     r.add_argument("--out", default=None, help="results directory (None: results/rl-<preset>)")
     r.set_defaults(func=cmd_rl)

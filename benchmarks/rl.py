@@ -1,6 +1,7 @@
 """RL with learned rewards: can one agent work at any commanded speed?
 
-    tirl rl [--preset quick|full] [--env TIRL-Place-v0] [--algo sac|ppo] [--mode tracking] [--workers 2]
+    tirl rl [--preset quick|full] [--env TIRL-Place-v0] [--algo sac|ppo] [--mode potential] [--workers 2]
+            [--seeds 0,1,2] [--agents NAME,...]
 
 One agent per reward (and seed) is trained with Stable-Baselines3 on episodes of random duration (2-6 s) and
 goals within 1 cm. The policy also sees the commanded duration (``tirl_envs.wrappers.ObserveDuration``).
@@ -9,15 +10,22 @@ Rewards:
 * ``env``: the env's own reward of ``env_reward_type`` (``dense-grasp``: −distance, −1 while the grasp is
   lost, +1 on success);
 * ``<cost>/<mode>``: a cost learned by bi-level IRL (gn/tuned) from the context-c demos of the same seed,
-  as a reward in ``mode`` (``tirl_irl.rewards.REWARD_MODES``);
+  as a reward in ``mode`` (``tirl_irl.rewards.REWARD_MODES``). ``potential`` (the default) shapes the env
+  reward with Φ = −scale·C, the scale giving Φ a unit range on the training demos;
 * ``gail``: an adversarial-imitation reward from the same demos (``tirl_irl.gail``), its discriminator
   updated from the agent's replay buffer every ``gail_every`` steps;
-* a ``+plan`` suffix (``<cost>/<mode>+plan``) or ``env+plan:<cost>``: the agent acts as a residual on the
-  cost's own plan for the episode (``tirl_irl.residual.PlanResidual``), rewarded as before the suffix.
+* a ``+plan`` suffix (``<cost>/<mode>+plan``, or ``residual=True`` for every cost) or ``env+plan:<cost>``:
+  the agent acts as a residual on the cost's own plan for the episode (``tirl_irl.residual.PlanResidual``),
+  rewarded as before the suffix. Residual agents start at the plan (``warm_start``: the actor's mean
+  layer is zeroed).
+
+SAC's entropy coefficient is auto-tuned from 0.1 rather than SB3's 1.0: from 1.0 the exploration noise
+swamped the residual's corrections (training success of the λ-rbf residual fell from 25% to 5% before
+recovering; from 0.1 it rose to 80% by 5k steps). That choice was made on training episodes' success.
 
 Every agent is scored the same way, on the env's *true* success, final distance and speed error (executed
 keypoints against the expert's at that duration) at 2, 4 and 6 s, and evaluated during training for the
-learning curves. Writes results.md / results.json (``{"rewards": {NAME: {"2.0": {...}}}}``),
+learning curves (on other goals). Writes results.md / results.json (``{"rewards": {NAME: {"2.0": {...}}}}``),
 learning_curves.png and TensorBoard logs. Agents run in parallel processes, one torch thread each.
 """
 from __future__ import annotations
@@ -45,7 +53,7 @@ class RLPreset:
     algo: str = "sac"
     timesteps: int = 3000
     costs: tuple[str, ...] = ("lambda-rbf", "lambda-mlp", "rbf")
-    mode: str = "tracking"
+    mode: str = "potential"
     env_reward_type: str = "dense-grasp"
     cost_epochs: int | None = 300  # None: the cost's converged settings
     eval_durations: tuple[float, ...] = (2.0, 4.0, 6.0)
@@ -55,7 +63,13 @@ class RLPreset:
     seeds: tuple[int, ...] = (0,)
     gail: bool = True
     extra: tuple[str, ...] = ()  # more agents by name, e.g. "lambda-rbf/tracking+plan", "env+plan:lambda-rbf"
+    agents: tuple[str, ...] = ()  # when given, exactly these agents (names as ``parse_agent`` reads them)
+    residual: bool = False  # the learned-reward agents act as residuals on their own cost's plan ("+plan")
     residual_scale: float = 0.25
+    warm_start: bool = True  # residual agents start at the plan: the actor's mean layer is zeroed
+    potential_scale: float | None = None  # None: unit range of Φ on the training demos
+    ent_coef: str = "auto_0.1"  # SAC's entropy coefficient, auto-tuned from 0.1 (SB3's default starts at 1)
+    demo_copies: int = 0  # SAC from scratch: the training demos replayed into the replay buffer this many times
     gail_every: int = 500  # env steps between discriminator updates
     gail_steps: int = 20  # gradient steps per update
 
@@ -72,9 +86,9 @@ class RLPreset:
         for c in self.costs:
             if c not in COST_NAMES:
                 raise ValueError(f"unknown cost {c!r}; known: {', '.join(COST_NAMES)}")
-        for name in self.extra:
+        for name in self.extra + self.agents:
             parse_agent(name)
-        if self.gail and self.algo != "sac":
+        if "gail" in self.rewards and self.algo != "sac":
             raise ValueError("the gail reward updates its discriminator from a replay buffer: it needs algo='sac'")
         if self.timesteps < 1 or self.eval_goals < 1 or self.eval_every < 1 or not self.seeds:
             raise ValueError("timesteps, eval_goals and eval_every must be >= 1, and seeds non-empty")
@@ -82,16 +96,19 @@ class RLPreset:
 
     @property
     def rewards(self) -> tuple[str, ...]:
-        return ("env",) + tuple(f"{c}/{self.mode}" for c in self.costs) + (("gail",) if self.gail else ()) \
+        if self.agents:
+            return tuple(dict.fromkeys(self.agents))
+        plan = "+plan" if self.residual else ""
+        return ("env",) + tuple(f"{c}/{self.mode}{plan}" for c in self.costs) + (("gail",) if self.gail else ()) \
             + self.extra
 
 
 RL_PRESETS = {
-    # a smoke run (~3 min): from scratch, and as a residual on the λ-rbf plan
-    "quick": RLPreset(name="quick", costs=("lambda-rbf",), eval_every=1000, extra=("env+plan:lambda-rbf",)),
-    # 8 agents x 40k steps, 2 at a time: 58 min on 2 cores (measured 2026-12-14)
-    "full": RLPreset(name="full", timesteps=40000, cost_epochs=None, eval_goals=10, eval_every=5000,
-                     extra=("env+plan:lambda-rbf", "lambda-rbf/tracking+plan", "rbf/tracking+plan")),
+    # a smoke run (~3 min): from scratch, and as residuals on the λ-rbf plan
+    "quick": RLPreset(name="quick", costs=("lambda-rbf",), residual=True, extra=("env+plan:lambda-rbf",)),
+    # 6 agents x 30k steps, 2 at a time
+    "full": RLPreset(name="full", timesteps=30000, cost_epochs=None, eval_goals=10, eval_every=5000,
+                     residual=True, extra=("env+plan:lambda-rbf",)),
 }
 
 
@@ -117,7 +134,7 @@ def parse_agent(name: str) -> tuple[str, str | None, str | None, str | None]:
     return kind, cost, mode, plan_cost
 
 
-def make_env(preset: RLPreset, reward: str, learned, seed: int, plan_cost=None):
+def make_env(preset: RLPreset, reward: str, learned, seed: int, plan_cost=None, potential_scale: float = 1.0):
     """The training env: random task, the reward (``learned``: a cost, or a GAIL discriminator), the
     commanded duration observed, SB3's Monitor."""
     from stable_baselines3.common.monitor import Monitor
@@ -130,7 +147,7 @@ def make_env(preset: RLPreset, reward: str, learned, seed: int, plan_cost=None):
     if kind == "gail":
         env = GAILReward(env, learned)
     elif kind == "cost":
-        env = LearnedCostReward(env, learned, mode=mode)
+        env = LearnedCostReward(env, learned, mode=mode, potential_scale=potential_scale)
     if plan_cost is not None:
         env = PlanResidual(env, plan_cost, scale=preset.residual_scale)
     env = Monitor(ObserveDuration(env), info_keywords=("is_success", "distance"))
@@ -139,12 +156,24 @@ def make_env(preset: RLPreset, reward: str, learned, seed: int, plan_cost=None):
     return env
 
 
-def make_agent(preset: RLPreset, env, logdir: Path, seed: int):
+def make_agent(preset: RLPreset, env, logdir: Path, seed: int, residual: bool = False):
+    """SB3's agent; a residual one (``warm_start``) has its actor's mean layer zeroed, so its deterministic
+    policy starts as the plan (a = 0) and learns corrections from there."""
+    import torch
     from stable_baselines3 import PPO, SAC
-    common = {"seed": seed, "device": "cpu", "verbose": 0, "tensorboard_log": str(logdir)}
+    common = {"seed": seed, "device": "cpu", "verbose": 0, "tensorboard_log": None if logdir is None else str(logdir)}
     if preset.algo == "sac":
-        return SAC("MultiInputPolicy", env, learning_starts=min(1000, preset.timesteps // 2), **common)
-    return PPO("MultiInputPolicy", env, n_steps=512, batch_size=64, **common)
+        model = SAC("MultiInputPolicy", env, learning_starts=min(1000, preset.timesteps // 2),
+                    ent_coef=preset.ent_coef, **common)
+        mean = model.actor.mu
+    else:
+        model = PPO("MultiInputPolicy", env, n_steps=512, batch_size=64, **common)
+        mean = model.policy.action_net
+    if residual and preset.warm_start:
+        with torch.no_grad():
+            mean.weight.zero_()
+            mean.bias.zero_()
+    return model
 
 
 def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_cost=None,
@@ -186,6 +215,10 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
               for c in dict.fromkeys(x for x in (reward_cost, plan_name) if x)}
     learned = Discriminator(train_demos, seed=seed) if kind == "gail" else fitted.get(reward_cost)
     plan_cost = fitted.get(plan_name)
+    scale = preset.potential_scale
+    if scale is None and kind == "cost":
+        from tirl_irl.rewards import potential_scale_from_demos
+        scale = potential_scale_from_demos(learned, train_demos)
 
     class Curve(BaseCallback):
         def __init__(self):
@@ -197,22 +230,49 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
                     self.model.replay_buffer.size() >= 64:
                 update_discriminator(learned, self.model, preset.gail_steps)
             if self.num_timesteps % preset.eval_every == 0:
-                e = evaluate_agent(preset.env, self.model, preset.eval_durations, preset.curve_goals, seed + 7,
-                                   plan_cost, preset.residual_scale)
-                self.points.append({"steps": self.num_timesteps, **{d: v["success_rate"] for d, v in e.items()}})
+                self._evaluate()
             return True
 
+        def _on_training_start(self) -> None:
+            self._evaluate()  # the curve starts at step 0: the plan itself for a warm-started residual
+
+        def _evaluate(self) -> None:
+            e = evaluate_agent(preset.env, self.model, preset.eval_durations, preset.curve_goals, seed + 7,
+                               plan_cost, preset.residual_scale)
+            self.points.append({"steps": self.num_timesteps, **{d: v["success_rate"] for d, v in e.items()}})
+
     t0 = time.perf_counter()
-    env = make_env(preset, reward, learned, seed, plan_cost)
-    model = make_agent(preset, env, out / "tensorboard", seed)
+    env = make_env(preset, reward, learned, seed, plan_cost, potential_scale=scale or 1.0)
+    model = make_agent(preset, env, out / "tensorboard", seed, residual=plan_cost is not None)
+    if preset.demo_copies and plan_cost is None:
+        add_demos_to_replay(model, env, train_demos or demos.collect(preset.env, "c", seed), preset.demo_copies)
     curve = Curve()
     model.learn(preset.timesteps, callback=curve, tb_log_name=f"{reward.replace('/', '-')}-s{seed}")
     t_train = time.perf_counter() - t0
     env.close()
     result = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed, plan_cost,
                             preset.residual_scale)
-    return {"reward": reward, "seed": seed, "eval": result, "learning_curve": curve.points,
+    return {"reward": reward, "seed": seed, "eval": result, "potential_scale": scale, "learning_curve": curve.points,
             "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}
+
+
+def add_demos_to_replay(model, env, train_demos, copies: int) -> int:
+    """Replay each demo's actions in the training env (its duration and goal; the physics is deterministic, so
+    these are the demo's own transitions, rewarded as the agent is) and store them ``copies`` times in SAC's
+    replay buffer. Returns the number of transitions added. Leaves the env to be reset by ``learn``."""
+    added = 0
+    for d in train_demos:
+        obs, _ = env.reset(options={"duration": d.duration, "goal_offset": d.env_kwargs["goal_offset"]})
+        for a in d.actions:
+            next_obs, r, term, trunc, info = env.step(a)
+            info = {**info, "TimeLimit.truncated": trunc and not term}
+            batched = [{k: v[None] for k, v in o.items()} for o in (obs, next_obs)]
+            for _ in range(copies):
+                model.replay_buffer.add(*batched, model.policy.scale_action(np.asarray(a)[None]), np.array([r]),
+                                        np.array([term or trunc]), [info])
+            added += copies
+            obs = next_obs
+    return added
 
 
 def update_discriminator(discriminator, model, steps: int, batch: int = 256) -> float:
@@ -292,7 +352,8 @@ def main(args) -> int:
         raise ValueError(f"unknown preset {args.preset!r}; known: {', '.join(RL_PRESETS)}")
     p = RL_PRESETS[args.preset]
     changes = {k: v for k, v in {"env": args.env, "algo": args.algo, "timesteps": args.timesteps,
-                                 "seeds": None if args.seed is None else (args.seed,), "mode": args.mode}.items()
+                                 "seeds": args.seeds if args.seed is None else (args.seed,), "mode": args.mode,
+                                 "agents": None if args.agents is None else tuple(args.agents)}.items()
                if v is not None}
     p = replace(p, **changes).validate()
     out = Path(args.out or f"results/rl-{p.name}")

@@ -81,10 +81,10 @@ def test_rl_benchmark_smoke(tmp_path):
     from benchmarks.rl import RLPreset, run
     res = run(RLPreset(name="t", algo="ppo", timesteps=64, cost_epochs=2, eval_durations=(2.0,), eval_goals=1,
                        costs=("lambda-rbf", "rbf"), eval_every=256, curve_goals=1, gail=False), tmp_path, workers=1)
-    assert set(res["rewards"]) == {"env", "lambda-rbf/tracking", "rbf/tracking"}
+    assert set(res["rewards"]) == {"env", "lambda-rbf/potential", "rbf/potential"}
     for by_duration in res["rewards"].values():
         assert set(by_duration["2.0"]) == {"success_rate", "final_distance_cm", "speed_error_cm2"}
-    assert [p["steps"] for p in res["agents"][0]["learning_curve"]] == [256, 512]  # PPO collects 512 at least
+    assert [p["steps"] for p in res["agents"][0]["learning_curve"]] == [0, 256, 512]  # PPO collects 512 at least
     for name in ("results.md", "results.json", "learning_curves.png"):
         assert (tmp_path / name).stat().st_size > 0
     assert any((tmp_path / "tensorboard").rglob("events.out.tfevents*"))
@@ -156,3 +156,15 @@ def test_thread_policy_training_is_single_threaded_by_default_and_restores_the_s
     torch.testing.assert_close(one.weights, two.weights, rtol=1e-5, atol=1e-7)  # same up to summation order
     with pytest.raises(ValueError, match="threads must be a whole number >= 1"):
         fit("lambda-rbf", batch, epochs=1, threads=0)
+
+
+def test_rl_refuses_unknown_agents_and_bad_seeds_before_any_work(tmp_path, capsys):
+    assert main(["rl", "--agents", "lambda-rbf/potential+plan,foo", "--out", str(tmp_path / "r")]) == 2
+    assert "agent 'foo'" in capsys.readouterr().err
+    assert not (tmp_path / "r" / "results.json").exists()
+    with pytest.raises(SystemExit):
+        main(["rl", "--seeds", "0,-1"])
+    assert "whole numbers >= 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["rl", "--seed", "0", "--seeds", "1,2"])
+    assert "not allowed with" in capsys.readouterr().err

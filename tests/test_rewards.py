@@ -290,3 +290,60 @@ def test_a_zero_residual_executes_the_costs_plan_exactly():
     with pytest.raises(ValueError, match="scale must be in"):
         PlanResidual(gym.make(ENV), cost, scale=2.0)
     env.close()
+
+
+def test_potential_scale_from_demos_gives_phi_a_unit_range_on_the_demos():
+    from tirl_envs import demos
+    from tirl_irl.rewards import potential_scale_from_demos
+    ds = demos.collect(ENV, "b", 0)[:2]
+    cost = make_cost()
+    scale = potential_scale_from_demos(cost, ds)
+    fn = CostRewardFn(cost, mode="potential", potential_scale=scale)
+    spans = []
+    for d in ds:
+        z = d.keypoints.reshape(len(d.keypoints), -1)
+        phi = -scale * fn.costs(z, np.repeat(d.goal.reshape(1, -1), len(z), 0), np.arange(len(z)) / d.horizon,
+                                np.full(len(z), d.horizon))
+        spans.append(phi.max() - phi.min())
+    assert np.mean(spans) == pytest.approx(1.0)
+    with torch.no_grad():
+        cost.weights.zero_()  # a constant cost gives no scale
+    with pytest.raises(ValueError, match="constant"):
+        potential_scale_from_demos(cost, ds)
+
+
+def test_a_warm_started_residual_agent_acts_as_the_plan():
+    from benchmarks.rl import RLPreset, make_agent
+    from tirl_envs.wrappers import ObserveDuration
+    from tirl_envs import demos
+    from tirl_irl.fit import fit
+    from tirl_irl.residual import PlanResidual
+    env = ObserveDuration(PlanResidual(gym.make(ENV), fit("lambda-rbf", demos.collect(ENV, "b", 0), epochs=2)[0]))
+    obs, _ = env.reset(seed=0)
+    for algo in ("sac", "ppo"):
+        warm = make_agent(RLPreset(name="t", algo=algo), env, None, 0, residual=True)
+        cold = make_agent(RLPreset(name="t", algo=algo), env, None, 0, residual=False)
+        assert np.array_equal(warm.predict(obs, deterministic=True)[0], np.zeros(7, np.float32))
+        assert np.abs(cold.predict(obs, deterministic=True)[0]).max() > 0
+    env.close()
+
+
+def test_demos_replayed_into_sacs_buffer_are_the_demos_own_transitions():
+    from stable_baselines3 import SAC
+    from benchmarks.rl import add_demos_to_replay
+    from tirl_envs import demos
+    from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+    ds = demos.collect(ENV, "b", 0)[:2]
+    env = ObserveDuration(RandomTaskReset(gym.make(ENV, reward_type="dense-grasp")))
+    model = SAC("MultiInputPolicy", env, seed=0, device="cpu")
+    n = add_demos_to_replay(model, env, ds, copies=2)
+    assert n == model.replay_buffer.size() == 2 * sum(d.horizon for d in ds)
+    buf, first = model.replay_buffer, ds[0]
+    expected = demos.observations(first)
+    for key in ("observation", "achieved_goal", "desired_goal"):
+        assert np.allclose(buf.observations[key][0:2 * first.horizon:2, 0], expected[key][:-1], atol=1e-6)
+        assert np.allclose(buf.next_observations[key][0:2 * first.horizon:2, 0], expected[key][1:], atol=1e-6)
+    assert np.allclose(buf.observations["duration"][0, 0], first.duration)
+    assert np.allclose(model.policy.unscale_action(buf.actions[0:2 * first.horizon:2, 0]), first.actions, atol=1e-6)
+    assert buf.timeouts[2 * first.horizon - 1, 0] and not buf.timeouts[0, 0]
+    env.close()

@@ -94,6 +94,23 @@ class CostRewardFn:
         return self.shaped(task_reward, c_prev, c_next, done)
 
 
+def potential_scale_from_demos(cost: Cost, demos) -> float:
+    """A ``potential_scale`` that gives Φ = −scale·C a unit range along the training demos: 1 / the mean over
+    demos of (max_t C − min_t C). The cost's units are arbitrary (cm² for ours), so this puts the shaping terms
+    on the scale of a task reward of order 1, from the training demos only."""
+    fn = CostRewardFn(cost)
+    spans = []
+    for d in demos:
+        z = d.keypoints.reshape(len(d.keypoints), -1)
+        steps = np.arange(len(z))
+        c = fn.costs(z, np.repeat(d.goal.reshape(1, -1), len(z), 0), steps / d.horizon,
+                     np.full(len(z), d.horizon))
+        spans.append(c.max() - c.min())
+    if not spans or not np.isfinite(np.mean(spans)) or np.mean(spans) <= 0:
+        raise ValueError("the cost is constant (or not finite) along the demos: no potential scale follows from them")
+    return float(1.0 / np.mean(spans))
+
+
 def check_fits(cost: Cost, observation_space: gym.spaces.Space, env_id: str | None, *, force: bool) -> None:
     """Refuse a cost whose keypoint size or env does not match (env id check skipped with force=True)."""
     if not isinstance(observation_space, gym.spaces.Dict) or "achieved_goal" not in observation_space.spaces:
