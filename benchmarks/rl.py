@@ -178,7 +178,8 @@ def make_agent(preset: RLPreset, env, logdir: Path, seed: int, residual: bool = 
 
 def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_cost=None,
                    residual_scale: float = 0.25) -> dict:
-    """True success, final distance (cm) and speed error (cm²) of the deterministic policy per duration
+    """True success (and success with the grasp held), final distance (cm) and speed error (cm²) of the
+    deterministic policy per duration
     (on top of ``plan_cost``'s plan for residual agents)."""
     from tirl_irl.residual import PlanResidual
     env = gym.make(env_id)
@@ -192,6 +193,8 @@ def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_co
             res = [protocol.execute(env_id, t, env=env, policy=lambda o: model.predict(
                 {**o, "duration": seen}, deterministic=True)[0]) for t in tasks]
             out[f"{d:.1f}"] = {"success_rate": float(np.mean([r.success for r in res])),
+                               "success_with_grasp_rate": float(np.mean([r.success and r.final_info["grasp_intact"]
+                                                                         for r in res])),
                                "final_distance_cm": 100 * float(np.mean([r.final_distance for r in res])),
                                "speed_error_cm2": 1e4 * float(np.mean([r.speed_error for r in res]))}
     finally:
@@ -309,6 +312,12 @@ def run(preset: RLPreset, out: Path, *, workers: int = 2) -> dict:
     return results
 
 
+def held(scores: dict) -> str:
+    """The "(n% held)" suffix where success with the grasp held differs from success (PegHole allows a drop)."""
+    with_grasp = scores.get("success_with_grasp_rate", scores["success_rate"])
+    return "" if with_grasp == scores["success_rate"] else f" ({100 * with_grasp:.0f}% held)"
+
+
 def to_markdown(results: dict) -> str:
     p = results["preset"]
     durs = [f"{d:.1f}" for d in p["eval_durations"]]
@@ -320,7 +329,7 @@ def to_markdown(results: dict) -> str:
          "| reward | " + " | ".join(f"{d} s success | {d} s dist cm | {d} s speed err cm²" for d in durs) + " |",
          "|---|" + "---|---|---|" * len(durs)]
     for reward, by_d in results["rewards"].items():
-        cells = [f"{100 * by_d[d]['success_rate']:.0f}% | {by_d[d]['final_distance_cm']:.2f} | "
+        cells = [f"{100 * by_d[d]['success_rate']:.0f}%{held(by_d[d])} | {by_d[d]['final_distance_cm']:.2f} | "
                  f"{by_d[d]['speed_error_cm2']:.2f}" for d in durs]
         L.append(f"| {reward} | " + " | ".join(cells) + " |")
     return "\n".join(L) + "\n"

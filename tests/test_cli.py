@@ -83,7 +83,9 @@ def test_rl_benchmark_smoke(tmp_path):
                        costs=("lambda-rbf", "rbf"), eval_every=256, curve_goals=1, gail=False), tmp_path, workers=1)
     assert set(res["rewards"]) == {"env", "lambda-rbf/potential", "rbf/potential"}
     for by_duration in res["rewards"].values():
-        assert set(by_duration["2.0"]) == {"success_rate", "final_distance_cm", "speed_error_cm2"}
+        assert set(by_duration["2.0"]) == {"success_rate", "success_with_grasp_rate", "final_distance_cm",
+                                           "speed_error_cm2"}
+        assert by_duration["2.0"]["success_with_grasp_rate"] <= by_duration["2.0"]["success_rate"]
     assert [p["steps"] for p in res["agents"][0]["learning_curve"]] == [0, 256, 512]  # PPO collects 512 at least
     for name in ("results.md", "results.json", "learning_curves.png"):
         assert (tmp_path / name).stat().st_size > 0
