@@ -202,6 +202,14 @@ def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_co
     return out
 
 
+class ZeroResidual:
+    """The policy a = 0 of a residual agent: its cost's plan, executed as is."""
+
+    def predict(self, obs, deterministic=True):
+        from tirl_envs import robot
+        return np.zeros(robot.N_JOINTS, dtype=np.float32), None
+
+
 def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     """One agent: train (with periodic true-success evaluations), then score. Runs in its own process."""
     import torch
@@ -245,6 +253,8 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
             self.points.append({"steps": self.num_timesteps, **{d: v["success_rate"] for d, v in e.items()}})
 
     t0 = time.perf_counter()
+    plan_alone = None if plan_cost is None else evaluate_agent(  # a = 0: the floor a residual starts from
+        preset.env, ZeroResidual(), preset.eval_durations, preset.eval_goals, seed, plan_cost, preset.residual_scale)
     env = make_env(preset, reward, learned, seed, plan_cost, potential_scale=scale or 1.0)
     model = make_agent(preset, env, out / "tensorboard", seed, residual=plan_cost is not None)
     if preset.demo_copies and plan_cost is None:
@@ -255,7 +265,7 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     env.close()
     result = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed, plan_cost,
                             preset.residual_scale)
-    return {"reward": reward, "seed": seed, "eval": result, "potential_scale": scale, "learning_curve": curve.points,
+    return {"reward": reward, "seed": seed, "eval": result, "plan_alone": plan_alone, "potential_scale": scale, "learning_curve": curve.points,
             "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}
 
 

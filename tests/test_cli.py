@@ -80,8 +80,13 @@ def test_random_task_reset_draws_from_the_seeded_generator():
 def test_rl_benchmark_smoke(tmp_path):
     from benchmarks.rl import RLPreset, run
     res = run(RLPreset(name="t", algo="ppo", timesteps=64, cost_epochs=2, eval_durations=(2.0,), eval_goals=1,
-                       costs=("lambda-rbf", "rbf"), eval_every=256, curve_goals=1, gail=False), tmp_path, workers=1)
-    assert set(res["rewards"]) == {"env", "lambda-rbf/potential", "rbf/potential"}
+                       costs=("lambda-rbf", "rbf"), eval_every=256, curve_goals=1, gail=False,
+                       extra=("env+plan:lambda-rbf",)), tmp_path, workers=1)
+    assert set(res["rewards"]) == {"env", "lambda-rbf/potential", "rbf/potential", "env+plan:lambda-rbf"}
+    by_name = {a["reward"]: a for a in res["agents"]}
+    assert by_name["env"]["plan_alone"] is None and by_name["env"]["potential_scale"] is None
+    assert set(by_name["env+plan:lambda-rbf"]["plan_alone"]) == {"2.0"}
+    assert by_name["lambda-rbf/potential"]["potential_scale"] > 0
     for by_duration in res["rewards"].values():
         assert set(by_duration["2.0"]) == {"success_rate", "success_with_grasp_rate", "final_distance_cm",
                                            "speed_error_cm2"}
