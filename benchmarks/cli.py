@@ -358,6 +358,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--agents", type=lambda t: tuple(x for x in t.split(",") if x), default=None,
                    help="comma-separated agent names instead of the preset's, e.g. "
                         "lambda-rbf/potential+plan,env+plan:lambda-rbf (see benchmarks/rl.py)")
+    r.add_argument("--env-reward", default=None, choices=("dense", "dense-grasp", "sparse"),
+                   help="the env's reward_type for the env agents and under the potential mode (None: the "
+                        "preset's, dense-grasp)")
     r.add_argument("--mode", default=None, choices=("raw", "potential", "tracking"),
                    help="learned-reward mode (None: the preset's, potential)")
     r.add_argument("--workers", type=positive_int, default=2, help="agents trained in parallel processes")

@@ -372,6 +372,7 @@ def main(args) -> int:
     p = RL_PRESETS[args.preset]
     changes = {k: v for k, v in {"env": args.env, "algo": args.algo, "timesteps": args.timesteps,
                                  "seeds": args.seeds if args.seed is None else (args.seed,), "mode": args.mode,
+                                 "env_reward_type": args.env_reward,
                                  "agents": None if args.agents is None else tuple(args.agents)}.items()
                if v is not None}
     p = replace(p, **changes).validate()

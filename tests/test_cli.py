@@ -175,3 +175,12 @@ def test_rl_refuses_unknown_agents_and_bad_seeds_before_any_work(tmp_path, capsy
     with pytest.raises(SystemExit):
         main(["rl", "--seed", "0", "--seeds", "1,2"])
     assert "not allowed with" in capsys.readouterr().err
+
+
+def test_rl_cli_choices_are_the_librarys_reward_types_and_modes():
+    from benchmarks.cli import build_parser
+    from tirl_envs.envs.base import REWARD_TYPES
+    from tirl_irl.rewards import REWARD_MODES
+    rl = build_parser()._subparsers._group_actions[0].choices["rl"]
+    choices = {a.dest: tuple(a.choices) for a in rl._actions if a.choices}
+    assert choices["env_reward"] == REWARD_TYPES and choices["mode"] == REWARD_MODES
