@@ -43,7 +43,7 @@ def test_gail_reward_runs_through_sb3_and_keeps_the_env_reward(train, tmp_path):
                  curve_goals=1, gail_every=100, gail_steps=2)
     out = train_agent(p, "gail", 0, tmp_path)
     assert out["reward"] == "gail" and np.isfinite(out["eval"]["2.0"]["final_distance_cm"])
-    assert [c["steps"] for c in out["learning_curve"]] == [150, 300]
+    assert [c["steps"] for c in out["learning_curve"]] == [0, 150, 300]  # the curve starts before training
     disc = Discriminator(train, seed=0)
     env = GAILReward(gym.make(ENV, duration=2.0), disc)
     env.reset(seed=0)
