@@ -104,9 +104,9 @@ class RLPreset:
 
 
 RL_PRESETS = {
-    # a smoke run (~3 min): from scratch, and as residuals on the λ-rbf plan
+    # a smoke run (1.8 min on 2 cores, 2026-12-15): from scratch, and as residuals on the λ-rbf plan
     "quick": RLPreset(name="quick", costs=("lambda-rbf",), residual=True, extra=("env+plan:lambda-rbf",)),
-    # 6 agents x 30k steps, 2 at a time
+    # 6 agents x 30k steps, 2 at a time: 29 min on Place, 31 min on PegHole (2 cores, 2026-12-15)
     "full": RLPreset(name="full", timesteps=30000, cost_epochs=None, eval_goals=10, eval_every=5000,
                      residual=True, extra=("env+plan:lambda-rbf",)),
 }
