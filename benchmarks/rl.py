@@ -90,6 +90,10 @@ class RLPreset:
             parse_agent(name)
         if "gail" in self.rewards and self.algo != "sac":
             raise ValueError("the gail reward updates its discriminator from a replay buffer: it needs algo='sac'")
+        if self.demo_copies and self.algo != "sac":
+            raise ValueError("demo_copies fills SAC's replay buffer: it needs algo='sac'")
+        if self.demo_copies < 0:
+            raise ValueError(f"demo_copies must be >= 0, got {self.demo_copies}")
         if self.timesteps < 1 or self.eval_goals < 1 or self.eval_every < 1 or not self.seeds:
             raise ValueError("timesteps, eval_goals and eval_every must be >= 1, and seeds non-empty")
         return self
@@ -179,8 +183,7 @@ def make_agent(preset: RLPreset, env, logdir: Path, seed: int, residual: bool = 
 def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_cost=None,
                    residual_scale: float = 0.25) -> dict:
     """True success (and success with the grasp held), final distance (cm) and speed error (cm²) of the
-    deterministic policy per duration
-    (on top of ``plan_cost``'s plan for residual agents)."""
+    deterministic policy per duration (on top of ``plan_cost``'s plan for residual agents)."""
     from tirl_irl.residual import PlanResidual
     env = gym.make(env_id)
     if plan_cost is not None:
@@ -265,8 +268,8 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     env.close()
     result = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed, plan_cost,
                             preset.residual_scale)
-    return {"reward": reward, "seed": seed, "eval": result, "plan_alone": plan_alone, "potential_scale": scale, "learning_curve": curve.points,
-            "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}
+    return {"reward": reward, "seed": seed, "eval": result, "plan_alone": plan_alone, "potential_scale": scale,
+            "learning_curve": curve.points, "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}
 
 
 def add_demos_to_replay(model, env, train_demos, copies: int) -> int:

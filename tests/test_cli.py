@@ -184,3 +184,11 @@ def test_rl_cli_choices_are_the_librarys_reward_types_and_modes():
     rl = build_parser()._subparsers._group_actions[0].choices["rl"]
     choices = {a.dest: tuple(a.choices) for a in rl._actions if a.choices}
     assert choices["env_reward"] == REWARD_TYPES and choices["mode"] == REWARD_MODES
+
+
+def test_rl_preset_refuses_demos_in_replay_without_a_replay_buffer():
+    from benchmarks.rl import RLPreset
+    with pytest.raises(ValueError, match="needs algo='sac'"):
+        RLPreset(name="t", algo="ppo", gail=False, demo_copies=2).validate()
+    with pytest.raises(ValueError, match="demo_copies must be >= 0"):
+        RLPreset(name="t", demo_copies=-1).validate()
