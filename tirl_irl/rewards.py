@@ -29,9 +29,9 @@ from tirl_irl.dynamics import UNITS_PER_METRE
 #: RBF weights are negative). ``potential``: r = r_task + γ Φ(s_{t+1}) − Φ(s_t) with Φ = −scale·C_φ(λx, z, g)
 #: and Φ = 0 after the episode's last step, potential-based shaping (Ng et al., 1999) on top of the env's own
 #: reward (its ``reward_type``): the shaped return is the task return minus Φ(s_0), so the optimal policy
-#: is the task's, whatever the cost; ``potential_scale_from_demos`` puts Φ on the task reward's scale. ``tracking``: r = −mean keypoint distance (m) of z_{t+1} to the cost's
-#: own plan for the episode's duration and goal at step t+1 (planned at reset); bounded above by 0, largest
-#: on the plan. It needs the episode's plan, so only ``LearnedCostReward`` has it, and it cannot recompute
+#: is the task's, whatever the cost; ``potential_scale_from_demos`` puts Φ on the task reward's scale.
+#: ``tracking``: r = −mean keypoint distance (m) of z_{t+1} to the cost's own plan for the episode's
+#: duration and goal at step t+1 (planned at reset); bounded above by 0, largest on the plan. It needs the episode's plan, so only ``LearnedCostReward`` has it, and it cannot recompute
 #: rewards for relabelled goals (use ``raw`` or ``potential`` with HER).
 REWARD_MODES = ("raw", "potential", "tracking")
 
