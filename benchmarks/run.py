@@ -33,6 +33,7 @@ from tirl_envs import demos as demos_mod
 from tirl_envs import protocol
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.naive import NAIVE_MOVERS
+from tirl_envs.tasks import scene_fingerprint
 from tirl_irl import __version__
 from tirl_irl.names import BASELINE_NAMES
 
@@ -108,7 +109,7 @@ def cell_config(cell: Cell, preset: Preset) -> dict:
     return {"cell": cell.to_dict(), "epochs": epochs,
             "settings": settings, "durations": list(preset.durations), "bins_cm": list(preset.bins_cm),
             "goals_per_bin": preset.goals_per_bin, "task_seed": preset.task_seed, "eval_train": preset.eval_train,
-            "tirl_version": __version__,
+            "tirl_version": __version__, "scene": scene_fingerprint(cell.env),
             **({"transfer": cell.targets(preset)} if preset.transfer and not (cell.naive or cell.baseline) else {})}
 
 
@@ -129,7 +130,9 @@ def training_demos(results: Path, env: str, context: str, seed: int, compliant: 
                    backend: str = "pybullet") -> list:
     """Demos for (env, context, seed, compliance, backend), cached in the results directory."""
     home = "" if backend == "pybullet" else f"__{backend}"
-    path = results / "demos" / f"{env}__{context}__s{seed}{'' if compliant else '__stiff'}{home}.npz"
+    # the scene's fingerprint in the name: demos collected in another geometry are never reused
+    path = (results / "demos" /
+            f"{env}__{context}__s{seed}{'' if compliant else '__stiff'}{home}__{scene_fingerprint(env)}.npz")
     path.parent.mkdir(parents=True, exist_ok=True)
     # one collector per demo set: a worker that finds another collecting waits for its file (advisory lock;
     # where the storage has no flock, e.g. some network file systems, both collect the same demos, harmlessly)

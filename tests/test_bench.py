@@ -207,3 +207,16 @@ def test_concurrent_cells_collect_each_demo_set_once(tmp_path, monkeypatch):
         w.join()
     assert len(calls) == 1 and len(got) == 2
     np.testing.assert_array_equal(got[0][0].keypoints, got[1][0].keypoints)
+
+
+def test_a_changed_scene_invalidates_cached_cells_and_demos(micro_run, monkeypatch):
+    from tirl_envs import tasks
+    out, records = micro_run
+    place = next(c for c in bench.cells_of(MICRO) if c.env == "TIRL-Place-v0" and not (c.naive or c.baseline))
+    assert bench.load_finished(out, place, MICRO) is not None
+    before = tasks.scene_fingerprint("TIRL-Place-v0")
+    assert before != tasks.scene_fingerprint("TIRL-PegHole-v0")
+    assert list((out / "demos").glob(f"TIRL-Place-v0__*__{before}.npz"))
+    monkeypatch.setattr(tasks, "_BIN_WALL_TOP", 0.18)  # another Place geometry
+    assert tasks.scene_fingerprint("TIRL-Place-v0") != before
+    assert bench.load_finished(out, place, MICRO) is None  # recomputed, never reused

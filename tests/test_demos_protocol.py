@@ -7,6 +7,7 @@ import pytest
 from tirl_envs import demos, protocol
 from tirl_envs.expert import expert_plan, power_warp
 from tirl_envs.naive import NAIVE_MOVERS, naive_plan
+from tirl_envs.rollout import PlanFollower
 
 ENV_IDS = ["TIRL-Place-v0", "TIRL-PegHole-v0"]
 
@@ -173,6 +174,26 @@ def test_expert_succeeds_on_sampled_tasks_in_both_compliance_settings(compliant)
     env.close()
     with pytest.raises(ValueError, match="compliant must be True"):
         gym.make("TIRL-PegHole-v0", compliant="yes")
+
+
+def test_place_expert_ends_on_its_target_with_the_arm_clear_of_the_near_wall():
+    # With the near wall 5 cm behind the target, the arm's wrist rested on its top edge (~700 N) and every demo
+    # ended 0.53 cm off the target; the costs learned that offset and physics added it again.
+    import pybullet as p
+    env = gym.make("TIRL-Place-v0")
+    backend = env.unwrapped._backend
+    wall = backend._fixture_ids[1]  # the near wall (tasks._bin's order)
+    for t in protocol.test_tasks("TIRL-Place-v0", seed=0, goals_per_bin=1)[::3]:
+        plan = expert_plan("TIRL-Place-v0", t.duration, t.goal_offset)[0]
+        follower, touched = PlanFollower(plan, env.unwrapped.max_delta), []
+
+        def policy(obs):
+            touched.extend(p.getContactPoints(bodyA=backend.robot_id, bodyB=wall, **backend._c))
+            return follower(obs)
+
+        res = protocol.execute("TIRL-Place-v0", t, policy=policy, env=env)
+        assert res.final_distance < 1e-3 and not touched, (t, res.final_distance, len(touched))
+    env.close()
 
 
 @pytest.mark.slow

@@ -7,6 +7,8 @@ the task strategy-sensitive is the same for every goal.
 """
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -111,7 +113,7 @@ _WALL_T = 0.01  # half thickness
 
 
 def _bin(cx: float, cy: float) -> tuple[Box, ...]:
-    inner_back, inner_front, half_y = cx - 0.05, cx + 0.11, 0.11
+    inner_back, inner_front, half_y = cx - 0.06, cx + 0.11, 0.11
     mid_x, half_x = (inner_back + inner_front) / 2, (inner_front - inner_back) / 2
     wall_h = (_BIN_WALL_TOP - _BIN_FLOOR_Z) / 2
     wall_z = _BIN_FLOOR_Z + wall_h
@@ -226,3 +228,12 @@ def task_for(env_id: str) -> Task:
     if env_id not in _TASKS:
         raise ValueError(f"unknown env id {env_id!r}; known: {sorted(_TASKS)}")
     return _TASKS[env_id]()
+
+
+def scene_fingerprint(env_id: str) -> str:
+    """A short hash of everything geometric about a task (fixtures, target, held object, success rule), so
+    caches of demos and results made in another scene are never reused for this one."""
+    task = task_for(env_id)
+    fields = {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v for k, v in vars(task).items()}
+    text = json.dumps({"type": type(task).__name__, **fields}, sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]

@@ -11,12 +11,12 @@ class PlaceEnv(TIRLEnv):
     ## Description
     A Kuka iiwa 7-DoF arm (PyBullet or MuJoCo, see Backends; 240 Hz physics ticks) holds a 4 x 4 x 8 cm box
     by a force-bounded grasp and must set it down on a target on the floor of a bin in front of it.
-    The bin's near wall (top at z = 0.22 m, floor at z = 0.10 m) lies between the start and the target,
-    so only the demonstrated strategy works: move **forward first** at the start height until above the
+    The bin's near wall (top at z = 0.22 m, floor at z = 0.10 m, inner face 6 cm behind the target) lies
+    between the start and the target, so only the demonstrated strategy works: move **forward first** at the start height until above the
     target, **then down**. Both naive movers (``tirl_envs.naive``) catch the wall's top edge, the grasp slips
-    and the box drops: the Cartesian straight line and the joint-space straight line to the goal's IK
-    solution fail on every protocol task, while the expert succeeds on all 150. The bin moves with
-    ``goal_offset``.
+    and the box drops: on the 150 protocol tasks the Cartesian straight line fails on all and the joint-space
+    straight line to the goal's IK solution on 145 (PyBullet), while the expert succeeds on all 150 and ends
+    on its target (< 0.01 mm) without the arm touching the wall. The bin moves with ``goal_offset``.
 
     ## Action Space
     ``Box(-max_delta, max_delta, (7,), float32)``: joint-position deltas (rad) added to the commanded
@@ -80,6 +80,9 @@ class PlaceEnv(TIRLEnv):
     garbage-collected.
 
     ## Version History
+    * v0 (tirl 0.2.x): the near wall stands 1 cm further back (inner face 6 cm behind the target, was 5 cm).
+      Before, the arm's wrist came to rest on the wall's top edge (about 700 N) at the end of every expert
+      demo, so every demo ended 0.53 cm from its target and every learned cost learned that offset.
     * v0 (tirl 0.2.x): ``backend`` (default ``"pybullet"``, unchanged) and ``backend="mujoco"``.
     * v0 (tirl 0.2.x): ``reward_type`` (default ``"dense"``, the reward of earlier versions).
     * v0 (tirl 0.2): the near wall is 4 cm higher (top at 0.22 m), so the joint-space straight line fails
