@@ -26,6 +26,7 @@ from pathlib import Path
 
 from tirl_envs import demos as demos_mod
 from tirl_envs.demos import atomic_write_bytes
+from tirl_envs.tasks import scene_fingerprint
 
 ENVS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
 COSTS = ("rbf", "dtw-rbf", "lambda-rbf", "mlp", "lambda-mlp")
@@ -148,7 +149,7 @@ def main(argv=None) -> int:
     jobs = []
     from tirl_irl.costs import is_structured
     for env in args.envs.split(","):
-        path = out / f"demos_{env}_c_s0.npz"
+        path = out / f"demos_{env}_c_s0_{scene_fingerprint(env)}.npz"  # never demos of another scene
         if not path.exists():
             demos_mod.save(demos_mod.collect(env, "c", 0), path)
         for cost in args.costs.split(","):
