@@ -12,6 +12,9 @@ test tasks or physics. The choice rule, applied per (env, cost, rule) and then a
 
     python -m benchmarks.train_curves --out results/train_curves      # ~20 min on 2 cores
 
+``--envs`` reruns some envs and keeps the others' curves from ``--out/curves.json`` when they were made in the
+same scene (``tirl_envs.tasks.scene_fingerprint``).
+
 Writes ``curves.json``, ``train_curves.md`` (the table) and ``train_curves.png`` (the curves).
 """
 from __future__ import annotations
@@ -63,7 +66,16 @@ def _run(job) -> dict:
     _, hist = fit(cost, train, inner=cand.rule, settings="tuned", epochs=epochs, lr_decay=1.0, seed=0,
                   **cand.settings)
     return {"env": env, "cost": cost, "rule": cand.rule, "settings": cand.settings, "label": cand.label,
-            "loss": hist.train_loss, "wall_s": time.perf_counter() - t0}
+            "loss": hist.train_loss, "wall_s": time.perf_counter() - t0, "scene": scene_fingerprint(env)}
+
+
+def kept_curves(out: Path, rerun: set[str]) -> list[dict]:
+    """Curves in ``out/curves.json`` of envs not rerun, if made in the current scene of their env."""
+    path = out / "curves.json"
+    if not path.exists():
+        return []
+    return [c for c in json.loads(path.read_text())["curves"]
+            if c["env"] not in rerun and c.get("scene") == scene_fingerprint(c["env"])]
 
 
 def choose(curves: list[dict]) -> dict:
@@ -157,7 +169,8 @@ def main(argv=None) -> int:
             jobs += [(env, cost, cand, args.epochs, str(path)) for cand in CANDIDATES if cand.kind == kind]
     import multiprocessing as mp
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("spawn")) as pool:
-        curves = []
+        # a partial rerun (--envs) keeps the other envs' curves, since one setting serves both envs
+        curves = kept_curves(out, set(args.envs.split(",")))
         for res in pool.map(_run, jobs):
             curves.append(res)
             print(f"{res['env']} {res['cost']} {res['rule']} {res['label']}: loss {res['loss'][0]:.2f} -> "

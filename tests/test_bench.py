@@ -220,3 +220,20 @@ def test_a_changed_scene_invalidates_cached_cells_and_demos(micro_run, monkeypat
     monkeypatch.setattr(tasks, "_BIN_WALL_TOP", 0.18)  # another Place geometry
     assert tasks.scene_fingerprint("TIRL-Place-v0") != before
     assert bench.load_finished(out, place, MICRO) is None  # recomputed, never reused
+
+
+def test_train_curves_choose_and_keep_only_curves_of_the_current_scene(tmp_path):
+    from benchmarks import train_curves as tc
+    from tirl_envs.tasks import scene_fingerprint
+
+    def curve(env, label, final, wall, scene=None):
+        return {"env": env, "cost": "rbf", "rule": "gn", "settings": {"inner_lr": label}, "label": str(label),
+                "loss": [10.0] * 2 + [final], "wall_s": wall, "scene": scene or scene_fingerprint(env)}
+
+    place, peg = "TIRL-Place-v0", "TIRL-PegHole-v0"
+    curves = [curve(place, 1, 1.0, 10), curve(peg, 1, 2.0, 10), curve(place, 2, 1.1, 4), curve(peg, 2, 2.2, 4)]
+    chosen = tc.choose(curves)["rbf|gn"]
+    assert chosen["settings"] == {"inner_lr": 2} and chosen["epochs"] == 3  # within 20% and 2x faster
+    (tmp_path / "curves.json").write_text(json.dumps({"curves": curves + [curve(peg, 3, 0.1, 1, scene="old")]}))
+    kept = tc.kept_curves(tmp_path, {place})
+    assert [c["label"] for c in kept] == ["1", "2"] and all(c["env"] == peg for c in kept)
