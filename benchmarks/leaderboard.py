@@ -35,6 +35,13 @@ def _planned(rows) -> float:
     return 100.0 * float(np.mean([float(r.get("planned_distance", np.nan)) for r in rows])) if rows else float("nan")
 
 
+def _held(rows) -> float:
+    """Success % with the grasp still held at the end (NaN for rows from before ``grasp_intact`` was kept)."""
+    if not rows or any("grasp_intact" not in r for r in rows):
+        return float("nan")
+    return 100.0 * float(np.mean([bool(r["success"]) and bool(r["grasp_intact"]) for r in rows]))
+
+
 def _fmt(ms) -> str:
     return "–" if ms is None or np.isnan(ms[0]) else f"{ms[0]:.2f} ({ms[1]:.2f})"
 
@@ -101,13 +108,14 @@ def build(rows: list[dict], records: list[dict]) -> dict:
     for env in t.envs:
         m = metric_of(env)
         e = {"metric": m["name"], "higher_is_better": m["higher_is_better"], "test": {}, "test_planned_cm": {},
-             "train": {}, "train_planned_cm": {}, "by_context": {}, "by_bin": {}, "by_duration": {}, "iqm": {},
+             "test_held_success": {}, "train": {}, "train_planned_cm": {}, "by_context": {}, "by_bin": {}, "by_duration": {}, "iqm": {},
              "probability_of_improvement": {}}
         for meth in t.methods:
             if not t.seeds_of(env, meth, headline, "test"):
                 continue
             e["test"][meth] = mean_std(t.per_seed(env, meth, headline))
             e["test_planned_cm"][meth] = mean_std(t.per_seed(env, meth, headline, value=_planned))
+            e["test_held_success"][meth] = mean_std(t.per_seed(env, meth, headline, value=_held))
             e["train"][meth] = mean_std(t.per_seed(env, meth, headline, "train"))
             e["train_planned_cm"][meth] = mean_std(t.per_seed(env, meth, headline, "train", value=_planned))
             e["by_context"][meth] = {x: mean_std(t.per_seed(env, meth, x)) for x in t.contexts}
@@ -193,6 +201,13 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
          "strategy (`tirl_envs.naive`); `bc [baseline]` is behaviour cloning on the same training demos, run closed "
          "loop (`tirl_irl.bc`); `/stiff` marks the stiff (non-compliant) env.", ""]
     L += ["## Test time (Table I)", ""] + _env_header(envs) + _method_rows(lb, "test", "test_planned_cm")
+    pegs = {env: e for env, e in envs.items() if "PegHole" in env and "test_held_success" in e}
+    if pegs:  # PegHole's success counts a peg let go that drops in; this asks for the grasp too
+        L += ["", "### PegHole: success with the grasp still held (Table I)", "",
+              "| method | " + " | ".join(f"{env.split('-')[1]} success % | held %" for env in pegs) + " |",
+              "|---|" + "---|---|" * len(pegs)]
+        L += [f"| {meth} | " + " | ".join(f"{_fmt(e['test'].get(meth))} | {_fmt(e['test_held_success'].get(meth))}"
+                                        for e in pegs.values()) + " |" for meth in lb["methods"]]
     if len([v for v in lb["variants"] if not v.startswith(("naive", "baseline"))]) > 2:
         L += ["", "## By variant (the ablation)", ""]
         costs = list(dict.fromkeys(c for c in lb["cost_of"].values()))

@@ -237,3 +237,21 @@ def test_train_curves_choose_and_keep_only_curves_of_the_current_scene(tmp_path)
     (tmp_path / "curves.json").write_text(json.dumps({"curves": curves + [curve(peg, 3, 0.1, 1, scene="old")]}))
     kept = tc.kept_curves(tmp_path, {place})
     assert [c["label"] for c in kept] == ["1", "2"] and all(c["env"] == peg for c in kept)
+
+
+def test_leaderboard_reports_peghole_success_with_the_grasp_held():
+    from benchmarks import leaderboard
+
+    def row(seed, success, held, **extra):
+        return {"env": "TIRL-PegHole-v0", "cost": "lambda-rbf", "method": "lambda-rbf [gn/tuned]", "variant": "gn/tuned",
+                "context": "c", "seed": seed, "split": "test", "duration": 2.0, "bin_cm": 1.0, "final_distance": 0.01,
+                "planned_distance": 0.01, "speed_error": 0.0, "success": success, "grasp_intact": held, **extra}
+
+    rows = [row(0, True, True), row(0, True, False), row(1, True, False), row(1, False, True)]
+    lb = leaderboard.build(rows, [])
+    e = lb["envs"]["TIRL-PegHole-v0"]
+    assert e["test"]["lambda-rbf [gn/tuned]"][0] == 75.0
+    assert e["test_held_success"]["lambda-rbf [gn/tuned]"][0] == 25.0  # seeds: 50% and 0% held
+    assert "| lambda-rbf [gn/tuned] | 75.00 (35.36) | 25.00 (35.36) |" in leaderboard.to_markdown(lb)
+    old = [{k: v for k, v in r.items() if k != "grasp_intact"} for r in rows]  # rows from before the field
+    assert np.isnan(leaderboard.build(old, [])["envs"]["TIRL-PegHole-v0"]["test_held_success"]["lambda-rbf [gn/tuned]"][0])
