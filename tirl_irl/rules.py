@@ -78,7 +78,7 @@ _SETTINGS = {
     ("gn", "paper", "structured"): {**_PAPER_STRUCTURED, "inner_lr": 8.0, **_GN},
     ("gn", "paper", "mlp"): {**_PAPER_MLP, "inner_lr": 3.0, **_GN, "line_search": True},
     ("paper", "tuned", "rbf"): _tuned(_PAPER_STRUCTURED),
-    ("paper", "tuned", "dtw-rbf"): _tuned(_PAPER_STRUCTURED, outer_lr=1e-2),
+    ("paper", "tuned", "dtw-rbf"): _tuned(_PAPER_STRUCTURED),
     ("paper", "tuned", "lambda-rbf"): _tuned(_PAPER_STRUCTURED),
     ("paper", "tuned", "mlp"): {**_PAPER_MLP, "outer_lr": 1e-2},
     ("paper", "tuned", "lambda-mlp"): _tuned(_PAPER_MLP),
