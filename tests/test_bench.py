@@ -42,9 +42,9 @@ def test_micro_pipeline_writes_every_file(micro_run):
         assert place["test"][method][0] == pytest.approx(100 * np.mean([r["final_distance"] for r in mine]))
         assert place["test_planned_cm"][method][0] == pytest.approx(100 * np.mean([r["planned_distance"] for r in mine]),
                                                                     nan_ok=True)
-    # the naive movers reach the goal in the model and miss it in physics
+    # the naive movers reach the goal in the model and miss it in physics (by more than Place's 2 cm radius)
     for mover in ("cartesian-line [naive]", "joint-line [naive]"):
-        assert place["test_planned_cm"][mover][0] < 0.5 and place["test"][mover][0] > 5.0
+        assert place["test_planned_cm"][mover][0] < 0.5 and place["test"][mover][0] > 2.0
     # bc is trained on the cell's demos with the preset's epochs and run closed loop (no plan)
     bc = next(r for r in records if r["cost"] == "bc")
     assert bc["training"]["settings"]["epochs"] == MICRO.bc_epochs == len(bc["training"]["train_loss"])
