@@ -108,8 +108,8 @@ def build(rows: list[dict], records: list[dict]) -> dict:
     for env in t.envs:
         m = metric_of(env)
         e = {"metric": m["name"], "higher_is_better": m["higher_is_better"], "test": {}, "test_planned_cm": {},
-             "test_held_success": {}, "train": {}, "train_planned_cm": {}, "by_context": {}, "by_bin": {}, "by_duration": {}, "iqm": {},
-             "probability_of_improvement": {}}
+             "test_held_success": {}, "train": {}, "train_planned_cm": {}, "by_context": {}, "by_bin": {},
+             "by_duration": {}, "iqm": {}, "probability_of_improvement": {}}
         for meth in t.methods:
             if not t.seeds_of(env, meth, headline, "test"):
                 continue
