@@ -68,8 +68,8 @@ class PlaceEnv(TIRLEnv):
     (``tirl_envs.backends.mujoco_backend``). Same spaces, rewards, info keys and success
     rules; the start configuration is each arm's own (``robot.arm(backend).start_q``, the same flange pose).
     Measured on the 150 protocol tasks in MuJoCo: the expert 150/150 (0.12 mm from its target), the Cartesian
-    line 0/150 and the joint-space line 13/150 (it was 0/150 with the near wall 1 cm closer). Renders headless through MuJoCo's EGL renderer (``MUJOCO_GL=osmesa`` to use
-    OSMesa instead).
+    line 0/150 and the joint-space line 13/150 (it was 0/150 with the near wall 1 cm closer). Renders headless
+    through MuJoCo's EGL renderer (``MUJOCO_GL=osmesa`` to use OSMesa instead).
 
     ## Arguments
     ``gym.make("TIRL-Place-v0", duration=4.0, goal_offset=(0, 0), control_hz=5.0, compliant=True,
