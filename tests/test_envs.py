@@ -220,16 +220,84 @@ def test_bad_actions_are_rejected_and_env_stays_usable(action, match):
     env.close()
 
 
+def _simulator_flange_positions(backend, qs):
+    """The simulator's own forward kinematics of the flange for joint rows qs."""
+    a = robot.arm(backend)
+    out = []
+    if backend == "pybullet":
+        import pybullet as p
+        cid = p.connect(p.DIRECT)
+        try:
+            rid = p.loadURDF(a.description_path, useFixedBase=True, physicsClientId=cid)
+            for q in qs:
+                for j, v in enumerate(q):
+                    p.resetJointState(rid, j, v, physicsClientId=cid)
+                out.append(p.getLinkState(rid, robot.EE_LINK_INDEX, computeForwardKinematics=True,
+                                          physicsClientId=cid)[4])
+        finally:
+            p.disconnect(cid)
+    else:
+        import mujoco
+        m = mujoco.MjModel.from_xml_path(a.description_path)
+        d = mujoco.MjData(m)
+        body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, a.ee_link)
+        for q in qs:
+            d.qpos[:7] = q
+            mujoco.mj_kinematics(m, d)
+            out.append(d.xpos[body].copy())
+    return np.array(out)
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_serial_fk_matches_pytorch_kinematics_and_is_twice_differentiable(backend):
+def test_serial_fk_matches_the_simulator_and_is_twice_differentiable(backend):
     import torch
-    q = (torch.rand(64, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) - 0.5) * 4
-    p1, r1 = kinematics.ee_pose(q, backend)
-    p2, r2 = kinematics.ee_pose_reference(q, backend)
-    torch.testing.assert_close(p1, p2, atol=1e-10, rtol=0)
-    torch.testing.assert_close(r1, r2, atol=1e-10, rtol=0)
+    if backend == "mujoco":
+        pytest.importorskip("mujoco")
+    q = (torch.rand(32, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) - 0.5) * 4
+    ours = kinematics.ee_pose(q, backend)[0].numpy()
+    # MuJoCo computes in float64 (agrees to ~1e-15); PyBullet's own FK is good to ~1e-7 m
+    np.testing.assert_allclose(ours, _simulator_flange_positions(backend, q.numpy()), rtol=0,
+                               atol=1e-12 if backend == "mujoco" else 1e-6)
     q0 = torch.as_tensor(robot.arm(backend).start_q)[None].requires_grad_(True)
     assert torch.autograd.gradgradcheck(lambda q: kinematics.keypoints(q, backend), (q0,))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_analytic_jacobians_equal_autograd_and_finite_differences(backend):
+    import torch
+    q = (torch.rand(6, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) - 0.5) * 3
+    kp, jac = kinematics.keypoints_and_jacobian(q, backend)
+    assert torch.equal(kp, kinematics.keypoints(q, backend))
+    for i in range(len(q)):
+        auto = torch.autograd.functional.jacobian(lambda x: kinematics.keypoints(x, backend), q[i])
+        torch.testing.assert_close(jac[i], auto, atol=1e-12, rtol=0)
+    # the flange Jacobian: linear rows by central differences, angular rows as the rotation's rate
+    ee = kinematics.ee_jacobian(q, backend)
+    h = 1e-6
+    for j in range(7):
+        dq = torch.zeros(7, dtype=torch.float64)
+        dq[j] = h
+        (p1, r1), (p0, r0) = kinematics.ee_pose(q + dq, backend), kinematics.ee_pose(q - dq, backend)
+        torch.testing.assert_close(ee[:, :3, j], (p1 - p0) / (2 * h), atol=1e-8, rtol=0)
+        w = (r1 - r0) / (2 * h) @ kinematics.ee_pose(q, backend)[1].transpose(-1, -2)  # skew(omega)
+        torch.testing.assert_close(ee[:, 3:, j], torch.stack([w[:, 2, 1], w[:, 0, 2], w[:, 1, 0]], -1),
+                                   atol=1e-8, rtol=0)
+
+
+@pytest.mark.parametrize("bad, match", [
+    ('<robot><joint name="j" type="prismatic"><parent link="a"/><child link="b"/></joint><link name="a"/>'
+     '<link name="b"/></robot>', "prismatic"),
+    ('<robot><link name="a"/></robot>', "no link 'b'"),
+    ('<robot><joint name="j" type="revolute"><parent link="a"/><child link="b"/><origin xyz="0 0"/></joint>'
+     '<link name="a"/><link name="b"/></robot>', "expected 3 numbers"),
+])
+def test_robot_descriptions_outside_the_supported_subset_are_refused(bad, match):
+    from tirl_envs import description
+    with pytest.raises(ValueError, match=match):
+        description.from_urdf(bad, "b")
+    with pytest.raises(ValueError, match="euler"):
+        description.from_mjcf('<mujoco><worldbody><body name="b" euler="0 0 1"><joint name="j"/></body>'
+                              '</worldbody></mujoco>', "b")
 
 
 # --- hardening: resources, copies, bad input ------------------------------------------------------

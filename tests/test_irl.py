@@ -76,6 +76,47 @@ def assert_hypergradient_matches_fd(cost, model, solver, batch, *, eps=1e-6, rel
             assert g[idx].item() == pytest.approx((vals[0] - vals[1]) / (2 * eps), rel=rel, abs=abs_)
 
 
+class _AutogradOnly:
+    """The kinematic model without ``linearise``: the solvers then differentiate the rollout by autograd."""
+
+    def __init__(self, model):
+        self.model, self.keypoint_dim = model, model.keypoint_dim
+
+    def rollout(self, q0, u):
+        return self.model.rollout(q0, u)
+
+
+@pytest.mark.parametrize("name, steps, lr", [("lambda-rbf", 1, 1e-3), ("rbf", 1, 1e-3), ("lambda-mlp", 3, 0.1)])
+def test_closed_form_action_gradient_equals_autograd(name, steps, lr):
+    """The analytic-Jacobian step (the rollout needs no graph while the actions are constants) gives the same
+    loss, hypergradient and plan as differentiating the rollout by autograd."""
+    batch = kinematic_batch()
+    model, solver = KinematicModel(dtype=torch.float64), inner.GradientDescent(steps=steps, lr=lr)
+    cost = fd_cost(name, batch)
+    params = [p_ for p_ in cost.parameters()][: (-1 if "mlp" in name else None)]
+    fast, slow = (outer_loss(cost, m, solver, batch) for m in (model, _AutogradOnly(model)))
+    torch.testing.assert_close(fast, slow, rtol=1e-12, atol=0)
+    for a, b in zip(torch.autograd.grad(fast, params), torch.autograd.grad(slow, params)):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    cost.training_info = {"inner_rule": "paper", "inner_steps": steps, "inner_lr": lr}
+    goal = task_for(ENV).desired_keypoints((0.01, 0.0))[None]
+    p_fast, p_slow = (plan(cost, m, goal=goal, duration=2.0) for m in (model, _AutogradOnly(model)))
+    np.testing.assert_allclose(p_fast.joint_positions, p_slow.joint_positions, rtol=0, atol=1e-12)
+
+
+def test_closed_form_step_steps_aside_at_a_joint_limit():
+    model = KinematicModel(dtype=torch.float64)
+    q0 = torch.as_tensor(robot.START_Q)[None].clone()
+    q0[0, 0] = float(model.upper[0]) - 1e-3
+    u = torch.zeros(1, 3, 7, dtype=torch.float64)
+    assert model.linearise(q0, u) is not None
+    u[0, :, 0] = 0.01  # joint 1 reaches its upper limit: the clamp zeroes its gradient, so autograd decides
+    assert model.linearise(q0, u) is None
+    problem = inner.Problem(rollout=lambda a: model.rollout(q0, a), cost=lambda z: (z ** 2).sum((1, 2)),
+                            linearise=lambda a: model.linearise(q0, a))
+    assert problem.action_gradient(u, create_graph=False) is None
+
+
 def test_higher_sgd_path_equals_fast_path():
     batch = kinematic_batch()
     model = KinematicModel(dtype=torch.float64)

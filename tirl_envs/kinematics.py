@@ -1,106 +1,92 @@
-"""Forward kinematics and inverse kinematics of the arm, from each backend's robot description
-(``robot.arm(backend)``: a URDF for PyBullet, robosuite's MJCF for MuJoCo) via pytorch-kinematics.
+"""Forward kinematics, keypoint Jacobians and inverse kinematics of the arm, from each backend's robot
+description (``robot.arm(backend)``: a URDF for PyBullet, robosuite's MJCF for MuJoCo), read by
+``tirl_envs.description``.
 
 This is the *kinematic model* of the robot. The expert plans with ``solve_ik``; the trainer
-(``tirl_irl.dynamics``) differentiates through ``keypoints``. Neither touches a simulator. Every function takes
-``backend`` (default ``"pybullet"``) and models that backend's arm.
+(``tirl_irl.dynamics``) differentiates through ``keypoints``, and the Gauss-Newton rule and the planner use
+``keypoints_and_jacobian``. Neither touches a simulator. Every function takes ``backend`` (default
+``"pybullet"``) and models that backend's arm.
 """
 from __future__ import annotations
 
 from functools import lru_cache
 
-import glob
-import os
-
 import numpy as np
-import pytorch_kinematics as pk
 import torch
 
-from tirl_envs import robot
+from tirl_envs import description, robot
 
 
 @lru_cache(maxsize=8)
-def chain(dtype: torch.dtype = torch.float64, backend: str = "pybullet") -> pk.SerialChain:
-    """The serial chain base -> the arm's end-effector link, built from the description the simulator loads."""
+def serial_chain(backend: str = "pybullet") -> description.Chain:
+    """The chain base -> the arm's end-effector link, read from the description the simulator loads."""
     a = robot.arm(backend)
     with open(a.description_path, "rb") as f:
         text = f.read()
-    if a.description_format == "urdf":
-        c = pk.build_serial_chain_from_urdf(text, a.ee_link)
-    else:  # MJCF: pytorch-kinematics compiles it with MuJoCo, which needs the meshes it names
-        folder = os.path.dirname(a.description_path)
-        assets = {os.path.relpath(f, folder): open(f, "rb").read()
-                  for f in glob.glob(os.path.join(folder, "meshes", "*.stl"))}
-        c = pk.SerialChain(pk.build_chain_from_mjcf(text.decode(), assets=assets), a.ee_link)
-    if tuple(c.get_joint_parameter_names()) != a.joint_names:
-        raise RuntimeError(f"{a.description_path} joints {c.get_joint_parameter_names()} differ from {a.joint_names}")
-    return c.to(dtype=dtype)
+    parse = description.from_urdf if a.description_format == "urdf" else description.from_mjcf
+    c = parse(text, a.ee_link)
+    if c.joint_names != a.joint_names:
+        raise RuntimeError(f"{a.description_path} joints {c.joint_names} differ from {a.joint_names}")
+    return c
+
+
+def _skew(a: np.ndarray) -> np.ndarray:
+    k = np.zeros((4, 4))
+    k[:3, :3] = [[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]
+    return k
 
 
 @lru_cache(maxsize=8)
 def _serial_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[str, torch.Tensor]:
     """The chain as 8 homogeneous factors A_j(θ_j) = F_j + sin θ_j P1_j + (1 - cos θ_j) P2_j: the 7 revolute
     joints (F_j the fixed transform before joint j, P1 = F K, P2 = F K² for the joint axis' skew matrix K,
-    Rodrigues' formula) and a fixed tail (P1 = P2 = 0). Read from pytorch-kinematics' parse of the robot
-    description (consecutive fixed frames are merged)."""
-    c = chain(dtype, backend)
-    parents, static = c._direct_parent_idx.tolist(), c._static_offsets
-    path, f = [], c._serial_eef_frame_idx
-    while f >= 0:
-        path.append(f)
-        f = parents[f]
-    fixed, skews, index, acc = [], [], [], torch.eye(4, dtype=dtype)
-    for f in reversed(path):
-        acc = acc @ static[f]
-        kind = int(c.joint_type_indices[f])
-        if kind == 1:  # revolute
-            j = int(c._joint_indices_clamped[f])
-            a = c.axes[j]
-            k = torch.zeros(4, 4, dtype=dtype)
-            k[:3, :3] = torch.tensor([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]], dtype=dtype)
-            skews.append(k)
-            fixed.append(acc.clone())
-            index.append(j)
-            acc = torch.eye(4, dtype=dtype)
-        elif kind != 0:
-            raise RuntimeError("only revolute and fixed joints are supported")
-    if len(index) != robot.N_JOINTS:
-        raise RuntimeError(f"expected {robot.N_JOINTS} revolute joints on the path, found {len(index)}")
-    F, K = torch.stack(fixed + [acc.clone()]), torch.stack(skews + [torch.zeros(4, 4, dtype=dtype)])
-    offsets = torch.as_tensor(robot.KEYPOINT_OFFSETS, dtype=dtype)
-    return {"F": F, "P1": F @ K, "P2": F @ K @ K, "index": torch.tensor(index),
+    Rodrigues' formula) and a fixed tail (P1 = P2 = 0). Products are formed in float64, then cast."""
+    c = serial_chain(backend)
+    F = np.concatenate([c.fixed, c.tail[None]])
+    K = np.stack([_skew(a) for a in c.axes] + [np.zeros((4, 4))])
+    offsets = np.asarray(robot.KEYPOINT_OFFSETS, dtype=np.float64)
+    t = lambda x: torch.as_tensor(np.ascontiguousarray(x), dtype=dtype)
+    return {"F": t(F), "P1": t(F @ K), "P2": t(F @ K @ K),
+            "axes": t(c.axes),  # (7, 3) joint axes in their own frames (= in the frame after F_j)
+            "joint_origin": t(c.fixed[:, :3, 3]), "joint_rotation": t(c.fixed[:, :3, :3]),
             # keypoints in homogeneous flange coordinates (4, K)
-            "offsets_h": torch.cat([offsets.T, torch.ones(1, len(offsets), dtype=dtype)])}
+            "offsets_h": t(np.concatenate([offsets.T, np.ones((1, len(offsets)))]))}
+
+
+def _factors(q: torch.Tensor, backend: str) -> torch.Tensor:
+    """The 8 factors A_j(q_j), (N, 8, 4, 4), for joints q (..., 7)."""
+    prm = _serial_parameters(q.dtype, backend)
+    angles = torch.nn.functional.pad(q.reshape(-1, robot.N_JOINTS), (0, 1))  # tail: θ = 0
+    s, c = torch.sin(angles)[..., None, None], torch.cos(angles)[..., None, None]
+    return prm["F"] + s * prm["P1"] + (1 - c) * prm["P2"]
 
 
 def _flange_transform(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
     """Homogeneous flange transforms (N, 4, 4) for joints q (..., 7): the product A_0 ... A_7, taken as a
     balanced tree (3 batched matmuls instead of 7 sequential ones)."""
-    prm = _serial_parameters(q.dtype, backend)
-    angles = torch.nn.functional.pad(q.reshape(-1, robot.N_JOINTS)[:, prm["index"]], (0, 1))  # tail: θ = 0
-    s, c = torch.sin(angles)[..., None, None], torch.cos(angles)[..., None, None]
-    a = prm["F"] + s * prm["P1"] + (1 - c) * prm["P2"]  # (N, 8, 4, 4)
+    a = _factors(q, backend)
     while a.shape[1] > 1:
         a = a[:, 0::2] @ a[:, 1::2]
     return a[:, 0]
 
 
+def _prefix_transforms(q: torch.Tensor, backend: str) -> torch.Tensor:
+    """All prefix products A_0 ... A_i, i = 0..7, (N, 8, 4, 4): a log-depth scan (3 batched matmuls) that
+    forms the last one, the flange, in the same order as ``_flange_transform``."""
+    x = _factors(q, backend)
+    for shift in (1, 2, 4):
+        x = torch.cat([x[:, :shift], x[:, :-shift] @ x[:, shift:]], dim=1)
+    return x
+
+
 def ee_pose(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
     """Flange pose for joints q (..., 7): position (..., 3) and rotation (..., 3, 3).
 
-    The chain's parameters come from pytorch-kinematics (``chain``); the product of joint transforms
-    is written out here because (a) pytorch-kinematics 0.10's default analytical backward does not
-    support higher-order gradients, which bi-level training needs, and (b) a plain product of a few
-    batched tensors is several times faster than its general tree traversal. Tests check it against
-    ``chain().forward_kinematics`` to 1e-10 m.
+    The product of joint transforms is written out (rather than a general kinematics library's tree
+    traversal) so that it is a few batched tensor operations, twice differentiable for bi-level training.
+    Tests check it against the simulators' own forward kinematics.
     """
     m = _flange_transform(q, backend)
-    return m[:, :3, 3].reshape(*q.shape[:-1], 3), m[:, :3, :3].reshape(*q.shape[:-1], 3, 3)
-
-
-def ee_pose_reference(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
-    """Flange pose by pytorch-kinematics' own ``forward_kinematics`` (for tests and IK checks)."""
-    m = chain(q.dtype, backend).forward_kinematics(q.reshape(-1, robot.N_JOINTS)).get_matrix()
     return m[:, :3, 3].reshape(*q.shape[:-1], 3), m[:, :3, :3].reshape(*q.shape[:-1], 3, 3)
 
 
@@ -108,6 +94,35 @@ def keypoints(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
     """Held-object keypoints (..., K, 3) in metres for joints q (..., 7). Differentiable."""
     kp = (_flange_transform(q, backend) @ _serial_parameters(q.dtype, backend)["offsets_h"])[:, :3].transpose(-1, -2)
     return kp.reshape(*q.shape[:-1], *kp.shape[1:])
+
+
+def _joint_axes(x: torch.Tensor, backend: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """World axes (N, 7, 3) and origins (N, 7, 3) of the revolute joints from the prefix transforms.
+    A_j = F_j R_j with R_j a rotation about the joint axis through joint j's origin, so the prefix up to
+    A_j has joint j's origin as its translation and maps its axis a_j to the world axis."""
+    axes = (x[:, :robot.N_JOINTS, :3, :3] @ _serial_parameters(x.dtype, backend)["axes"][..., None])[..., 0]
+    return axes, x[:, :robot.N_JOINTS, :3, 3]
+
+
+def keypoints_and_jacobian(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
+    """Keypoints (..., K, 3) in metres and their Jacobian d kp / d q (..., K, 3, 7), analytic:
+    column j is axis_j x (kp - origin_j) for revolute joint j. Equal to autograd's Jacobian of ``keypoints``
+    (tests check it), without a backward pass."""
+    x = _prefix_transforms(q, backend)
+    kp = (x[:, -1] @ _serial_parameters(q.dtype, backend)["offsets_h"])[:, :3].transpose(-1, -2)  # (N, K, 3)
+    axes, origins = _joint_axes(x, backend)
+    lever = kp[:, :, None, :] - origins[:, None]  # (N, K, 7, 3)
+    jac = torch.linalg.cross(axes[:, None].expand_as(lever), lever, dim=-1).transpose(-1, -2)  # (N, K, 3, 7)
+    lead = q.shape[:-1]
+    return kp.reshape(*lead, *kp.shape[1:]), jac.reshape(*lead, *jac.shape[1:])
+
+
+def ee_jacobian(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
+    """Geometric Jacobian of the flange (N, 6, 7) for joints q (N, 7): linear rows, then angular, base frame."""
+    x = _prefix_transforms(q, backend)
+    axes, origins = _joint_axes(x, backend)
+    linear = torch.linalg.cross(axes, x[:, -1, None, :3, 3] - origins, dim=-1)
+    return torch.cat([linear, axes], dim=-1).transpose(-1, -2)
 
 
 def keypoints_np(q: np.ndarray, backend: str = "pybullet") -> np.ndarray:
@@ -136,14 +151,13 @@ def solve_ik(positions: np.ndarray, rotation: np.ndarray, q_init: np.ndarray, *,
     q = torch.as_tensor(np.broadcast_to(q_init, (len(pos_t), robot.N_JOINTS)).copy())
     a = robot.arm(backend)
     lo, hi = torch.as_tensor(a.joint_lower), torch.as_tensor(a.joint_upper)
-    c = chain(torch.float64, backend)
     eye = torch.eye(6, dtype=torch.float64)
     for _ in range(iters):
         pos, rot = ee_pose(q, backend)
         err = torch.cat([pos_t - pos, _rotation_error(rot_t, rot)], dim=-1)  # (N, 6)
         if err.abs().max() < tol:
             break
-        jac = c.jacobian(q)  # (N, 6, 7), linear then angular, base frame
+        jac = ee_jacobian(q, backend)  # (N, 6, 7), linear then angular, base frame
         jjt = jac @ jac.transpose(1, 2) + damping * eye
         q = torch.clamp(q + (jac.transpose(1, 2) @ torch.linalg.solve(jjt, err[..., None]))[..., 0], lo, hi)
     pos, rot = ee_pose(q, backend)

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from dtw import dtw
 
 from tirl_irl.data import DemoBatch
 
@@ -19,6 +18,7 @@ def align_to(batch: DemoBatch, reference: int) -> DemoBatch:
     For each reference step j, the aligned demo takes the demo state matched to j on the DTW path
     (the last match when several demo steps map to one j, so the endpoint is the demo's own goal).
     """
+    from dtw import dtw  # imported here: dtw-python brings scipy (+29 MB, 0.4 s), which only DTW-RBF needs
     ref_T = int(batch.horizons[reference])
     ref = batch.keypoints[reference, : ref_T + 1].double().numpy()
     out, joints = [], []

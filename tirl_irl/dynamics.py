@@ -2,13 +2,14 @@
 
     q[t+1] = clamp(q[t] + u[t], joint limits),   z[t] = keypoints(FK(q[t]))
 
-FK is pytorch-kinematics on the backend's robot description (``tirl_envs.robot.arm(backend)``) with the
+FK is ``tirl_envs.kinematics`` on the backend's robot description (``tirl_envs.robot.arm(backend)``) with the
 keypoint offsets of ``tirl_envs.robot`` (one source of truth). Keypoints are returned in **centimetres** (``UNITS_PER_METRE = 100``), as in the
 earlier model-based IRL code: squared distances of a few cm then have magnitude ~1-1000, which keeps the
 inner-loop gradients and the IRL loss well scaled for the paper's learning rates.
 
 The trainer and the planner receive a model object, so a learned dynamics model with the same
-``rollout`` signature can be dropped in.
+``rollout`` signature can be dropped in (``linearise``, the analytic Jacobians along a rollout, is optional:
+without it the solvers differentiate ``rollout`` by autograd).
 """
 from __future__ import annotations
 
@@ -60,8 +61,22 @@ class KinematicModel:
         kp = kinematics.keypoints(q, self.backend)
         return UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1)
 
-    def rollout(self, q0: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def linearise(self, q0: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Keypoints (B, T+1, D) in cm and their Jacobians dz_t/dq_t (B, T+1, D, 7) in cm/rad along the
+        rollout, analytic; None if a joint limit is reached (the clamp then changes the gradient)."""
+        self._check(actions)
+        q = torch.cat([q0[:, None], q0[:, None] + torch.cumsum(actions, dim=1)], dim=1)
+        if not bool(((q > self.lower) & (q < self.upper)).all()):
+            return None
+        kp, jac = kinematics.keypoints_and_jacobian(q, self.backend)
+        return (UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1),
+                UNITS_PER_METRE * jac.reshape(*jac.shape[:-3], -1, jac.shape[-1]))
+
+    def _check(self, actions: torch.Tensor) -> None:
         if actions.ndim != 3 or actions.shape[-1] != robot.N_JOINTS:
             raise ValueError(f"actions must have shape (B, T, {robot.N_JOINTS}), got {tuple(actions.shape)}")
+
+    def rollout(self, q0: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        self._check(actions)
         q = self.joints(q0, actions)
         return self.keypoints(q), q

@@ -19,12 +19,36 @@ import torch
 
 @dataclass(frozen=True)
 class Problem:
-    """An inner problem: ``rollout(u) -> (z (B, T+1, D), q)`` through the model, ``cost(z) -> (B,)``."""
+    """An inner problem: ``rollout(u) -> (z (B, T+1, D), q)`` through the model, ``cost(z) -> (B,)``.
+
+    ``linearise(u) -> (z, J)`` (optional) gives the rollout's keypoints and their Jacobians dz_t/dq_t
+    (B, T+1, D, 7) without a graph, or None where it does not apply (a joint limit reached).
+    """
     rollout: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
     cost: Callable[[torch.Tensor], torch.Tensor]
+    linearise: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor] | None] | None = None
 
     def value(self, u: torch.Tensor) -> torch.Tensor:
         return self.cost(self.rollout(u)[0])
+
+    def action_gradient(self, u: torch.Tensor, *, create_graph: bool) -> torch.Tensor | None:
+        """dC/du at actions u that do not depend on the cost's parameters, in closed form, or None.
+
+        q_t = q_0 + u_0 + ... + u_{t-1} (no limit reached), so dC/du_s = sum_{t > s} J(q_t)^T dC/dz_t: the
+        rollout needs no graph and no backward pass; only dC/dz is taken by autograd (kept differentiable
+        w.r.t. the cost's parameters when ``create_graph``). Equal to autograd's dC/du (tests check it).
+        """
+        if self.linearise is None or u.requires_grad:
+            return None
+        with torch.no_grad():
+            lin = self.linearise(u)
+        if lin is None:
+            return None
+        z, jac = lin
+        z = z.requires_grad_(True)
+        (gz,) = torch.autograd.grad(self.cost(z).sum(), z, create_graph=create_graph)
+        gq = (gz[:, 1:, None, :] @ jac[:, 1:])[:, :, 0]  # (B, T, 7): J(q_t)^T dC/dz_t
+        return torch.flip(torch.cumsum(torch.flip(gq, [1]), 1), [1])
 
 
 @dataclass(frozen=True)
@@ -38,13 +62,17 @@ class GradientDescent:
 
     def solve(self, problem: Problem, u0: torch.Tensor, step_scale: torch.Tensor, *,
               create_graph: bool) -> torch.Tensor:
-        u = u0 if u0.requires_grad else u0.clone().requires_grad_(True)
+        u = u0
         scale = step_scale.to(u.dtype).reshape(-1, *[1] * (u.ndim - 1))
         for _ in range(self.steps):
-            (g,) = torch.autograd.grad(problem.value(u).sum(), u, create_graph=create_graph)
+            g = problem.action_gradient(u, create_graph=create_graph)  # closed form while u is a constant
+            if g is None:
+                if not u.requires_grad:
+                    u = u.detach().requires_grad_(True)
+                (g,) = torch.autograd.grad(problem.value(u).sum(), u, create_graph=create_graph)
             u = u - self.lr * scale * g
             if not create_graph:
-                u = u.detach().requires_grad_(True)
+                u = u.detach()
         return u
 
 

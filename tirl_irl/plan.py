@@ -22,8 +22,10 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
     phase = cost.phase(horizons, T).to(goals.dtype)
     step_scale = cost.step_scale(horizons).to(goals.dtype)  # lambda for lambda-costs, else 1
 
+    linearise = getattr(model, "linearise", None)
     problem = Problem(rollout=lambda u: model.rollout(q0, u),
-                      cost=lambda z: cost.total(phase, z[:, 1:], goals, mask))
+                      cost=lambda z: cost.total(phase, z[:, 1:], goals, mask),
+                      linearise=None if linearise is None else (lambda u: linearise(q0, u)))
     u0 = torch.zeros(B, T, robot.N_JOINTS, dtype=goals.dtype)
     u = solver.solve(problem, u0, step_scale, create_graph=create_graph)
     if not create_graph:  # planning only: the final rollout needs no graph

@@ -17,6 +17,8 @@ rebuilds exactly the solver that the cost was trained with.
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import torch
 
@@ -24,7 +26,7 @@ from tirl_envs import kinematics, robot
 from tirl_irl import inner
 from tirl_irl.costs import is_structured
 from tirl_irl.data import DemoBatch
-from tirl_irl.dynamics import KinematicModel
+from tirl_irl.dynamics import UNITS_PER_METRE
 
 from tirl_irl.names import DEFAULT_RULE, INNER_RULES, SETTINGS_PROFILES  # noqa: E402  (re-exported)
 
@@ -99,16 +101,23 @@ def reference_pose(batch: DemoBatch) -> torch.Tensor:
 
 
 def keypoint_jacobian(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
-    """Jacobian (D, 7) of the backend arm's keypoints (cm) at joints q (7,), float64."""
-    model = KinematicModel(dtype=torch.float64, backend=backend)
-    return torch.autograd.functional.jacobian(model.keypoints, torch.as_tensor(q, dtype=torch.float64))
+    """Jacobian (D, 7) of the backend arm's keypoints (cm) at joints q (7,), float64 (analytic)."""
+    _, jac = kinematics.keypoints_and_jacobian(torch.as_tensor(q, dtype=torch.float64)[None], backend)
+    return UNITS_PER_METRE * jac[0].reshape(-1, robot.N_JOINTS)
 
 
 def damped_pinv(q_ref, damping: float, backend: str = "pybullet") -> torch.Tensor:
     """(J^T J + mu I)^-1 J^T at ``q_ref``, mu = damping * largest eigenvalue of J^T J: (7, D) float64."""
     if not damping > 0:
         raise ValueError(f"damping must be > 0, got {damping!r}")
-    J = keypoint_jacobian(torch.as_tensor(q_ref, dtype=torch.float64), backend)
+    q = tuple(float(v) for v in torch.as_tensor(q_ref, dtype=torch.float64).reshape(-1))
+    return _damped_pinv(q, float(damping), robot.check_backend(backend)).clone()
+
+
+@lru_cache(maxsize=64)
+def _damped_pinv(q_ref: tuple, damping: float, backend: str) -> torch.Tensor:
+    # cached: a planner rebuilds its solver for every call, and the same checkpoint plans many tasks
+    J = keypoint_jacobian(torch.tensor(q_ref, dtype=torch.float64), backend)
     jtj = J.T @ J
     mu = damping * torch.linalg.eigvalsh(jtj).max()
     return torch.linalg.solve(jtj + mu * torch.eye(jtj.shape[0], dtype=torch.float64), J.T)

@@ -242,8 +242,8 @@ def _gl_context():
     EGL state, after which no new context loads GL, so renderers share this one (MuJoCo frees it at exit)."""
     global _GL_CONTEXT
     if _GL_CONTEXT is None:
-        # chosen here, not by mujoco.gl_context, which reads MUJOCO_GL once at import (pytorch-kinematics imports
-        # mujoco early): headless EGL unless the user set MUJOCO_GL
+        # chosen here, not by mujoco.gl_context, which reads MUJOCO_GL once at import (another library may
+        # import mujoco early): headless EGL unless the user set MUJOCO_GL
         gl = os.environ.get("MUJOCO_GL", "egl").lower()
         if gl == "osmesa":
             from mujoco.osmesa import GLContext
