@@ -72,6 +72,8 @@ class RLPreset:
     demo_copies: int = 0  # SAC from scratch: the training demos replayed into the replay buffer this many times
     gail_every: int = 500  # env steps between discriminator updates
     gail_steps: int = 20  # gradient steps per update
+    keep_best: bool = True  # score the policy of the best training window, not the last one (see ``BestPolicy``)
+    best_window: int = 20  # training episodes per window
 
     def validate(self) -> "RLPreset":
         from tirl_irl.names import COST_NAMES
@@ -94,6 +96,8 @@ class RLPreset:
             raise ValueError("demo_copies fills SAC's replay buffer: it needs algo='sac'")
         if self.demo_copies < 0:
             raise ValueError(f"demo_copies must be >= 0, got {self.demo_copies}")
+        if self.best_window < 1:
+            raise ValueError(f"best_window must be >= 1 episode, got {self.best_window}")
         if self.timesteps < 1 or self.eval_goals < 1 or self.eval_every < 1 or not self.seeds:
             raise ValueError("timesteps, eval_goals and eval_every must be >= 1, and seeds non-empty")
         return self
@@ -205,6 +209,32 @@ def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_co
     return out
 
 
+class BestPolicy:
+    """Keeps a copy of the policy whenever the success rate over the last ``window`` *training* episodes
+    (true success, from the env's ``info["is_success"]``, with the exploring policy) reaches a new best
+    (ties go to the later policy). Model selection on training episodes only, like early stopping: SAC's
+    success can collapse late (seed 1 of the full preset fell from 100% to 0% after 25k steps)."""
+
+    def __init__(self, window: int):
+        self.window, self.recent = window, []
+        self.best, self.best_step, self.state = -1.0, None, None
+
+    def update(self, policy, infos, dones, step: int) -> None:
+        import copy
+        for info, done in zip(infos, dones):
+            if done:
+                self.recent = (self.recent + [float(bool(info.get("is_success", False)))])[-self.window:]
+                if len(self.recent) == self.window and np.mean(self.recent) >= self.best:
+                    self.best, self.best_step = float(np.mean(self.recent)), step
+                    self.state = copy.deepcopy(policy.state_dict())
+
+    def restore(self, policy) -> bool:
+        if self.state is None:
+            return False
+        policy.load_state_dict(self.state)
+        return True
+
+
 class ZeroResidual:
     """The policy a = 0 of a residual agent: its cost's plan, executed as is."""
 
@@ -238,8 +268,10 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
         def __init__(self):
             super().__init__()
             self.points = []
+            self.best = BestPolicy(preset.best_window)
 
         def _on_step(self) -> bool:
+            self.best.update(self.model.policy, self.locals["infos"], self.locals["dones"], self.num_timesteps)
             if kind == "gail" and self.num_timesteps % preset.gail_every == 0 and \
                     self.model.replay_buffer.size() >= 64:
                 update_discriminator(learned, self.model, preset.gail_steps)
@@ -266,9 +298,16 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     model.learn(preset.timesteps, callback=curve, tb_log_name=f"{reward.replace('/', '-')}-s{seed}")
     t_train = time.perf_counter() - t0
     env.close()
+    last = None
+    if preset.keep_best and curve.best.state is not None:
+        last = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed, plan_cost,
+                              preset.residual_scale)  # the last policy, for comparison
+        curve.best.restore(model.policy)
     result = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed, plan_cost,
                             preset.residual_scale)
     return {"reward": reward, "seed": seed, "eval": result, "plan_alone": plan_alone, "potential_scale": scale,
+            "last_policy": last, "best_training_success": None if last is None else curve.best.best,
+            "best_at_step": None if last is None else curve.best.best_step,
             "learning_curve": curve.points, "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}
 
 
@@ -345,6 +384,15 @@ def to_markdown(results: dict) -> str:
         cells = [f"{100 * by_d[d]['success_rate']:.0f}%{held(by_d[d])} | {by_d[d]['final_distance_cm']:.2f} | "
                  f"{by_d[d]['speed_error_cm2']:.2f}" for d in durs]
         L.append(f"| {reward} | " + " | ".join(cells) + " |")
+    kept = [a for a in results.get("agents", []) if a.get("last_policy")]
+    if kept:
+        L += ["", f"Scored: the policy of the best window of {p.get('best_window')} training episodes (`keep_best`). "
+              "The last policy, for comparison (success per duration):", "",
+              "| agent | seed | best training window | at step | " + " | ".join(f"last policy {d} s" for d in durs) + " |",
+              "|---|---|---|---|" + "---|" * len(durs)]
+        for a in kept:
+            L.append(f"| {a['reward']} | {a['seed']} | {100 * a['best_training_success']:.0f}% | {a['best_at_step']} | "
+                     + " | ".join(f"{100 * a['last_policy'][d]['success_rate']:.0f}%" for d in durs) + " |")
     return "\n".join(L) + "\n"
 
 

@@ -192,3 +192,20 @@ def test_rl_preset_refuses_demos_in_replay_without_a_replay_buffer():
         RLPreset(name="t", algo="ppo", gail=False, demo_copies=2).validate()
     with pytest.raises(ValueError, match="demo_copies must be >= 0"):
         RLPreset(name="t", demo_copies=-1).validate()
+
+
+def test_best_policy_keeps_the_policy_of_the_best_training_window():
+    import torch
+
+    from benchmarks.rl import BestPolicy
+    policy = torch.nn.Linear(1, 1)
+    best = BestPolicy(window=2)
+    outcomes = [(0, 0.0), (1, 1.0), (1, 2.0), (0, 3.0), (1, 4.0), (1, 5.0), (0, 6.0)]  # (success, weight)
+    for step, (ok, w) in enumerate(outcomes):
+        with torch.no_grad():
+            policy.weight.fill_(w)
+        best.update(policy, [{"is_success": bool(ok)}, {}], [True, False], step)  # the 2nd env is mid-episode
+    # windows: [0,1] [1,1] [1,0] [0,1] [1,1] [1,0]: the last 100% window ends at step 5 (ties go later)
+    assert (best.best, best.best_step) == (1.0, 5)
+    assert best.restore(policy) and policy.weight.item() == 5.0
+    assert not BestPolicy(window=3).restore(policy)

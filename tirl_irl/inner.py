@@ -131,11 +131,15 @@ class GaussNewton:
         u = u0
         scale = step_scale.to(u.dtype).reshape(-1, *[1] * (u.ndim - 1))
         M = self.pinv.to(u.dtype)
+        known = None  # planning with line search: the accepted trial's rollout is the next step's
         for _ in range(self.steps):
             # the step needs dC/dz only: when u does not depend on the cost (the first step from fixed
             # actions) the rollout is a constant and needs no graph
-            with torch.set_grad_enabled(u.requires_grad):
-                z, _ = problem.rollout(u)
+            if known is not None:
+                z = known
+            else:
+                with torch.set_grad_enabled(u.requires_grad):
+                    z, _ = problem.rollout(u)
             if not z.requires_grad:
                 z = z.detach().requires_grad_(True)
             value = problem.cost(z)
@@ -143,23 +147,30 @@ class GaussNewton:
             gq = gz[:, 1:] @ M.T  # (B, T, 7): joint direction of states 1..T
             step = self.lr * scale * torch.flip(torch.cumsum(torch.flip(gq, [1]), 1), [1])
             if self.line_search:
-                step = step * self._factors(problem, u.detach(), step.detach(), value.detach())
+                factors, known = self._factors(problem, u.detach(), step.detach(), value.detach())
+                step = step * factors
+                known = None if create_graph else known
             u = u - step
             if not create_graph:
                 u = u.detach()
         return u
 
-    def _factors(self, problem, u, step, value) -> torch.Tensor:
-        """Per-trajectory step factors 2^-k (B, 1, 1): the largest tried that does not raise the objective."""
+    def _factors(self, problem, u, step, value) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Per-trajectory step factors 2^-k (B, 1, 1): the largest tried that does not raise the objective;
+        and the keypoints of the accepted trials (None if a trajectory used up its halvings untried)."""
         factor = torch.ones(len(u), dtype=u.dtype)
         todo = torch.ones(len(u), dtype=torch.bool)
+        accepted = None
         with torch.no_grad():
             for _ in range(self.max_halvings):
-                todo = todo & ~(problem.value(u - factor[:, None, None] * step) <= value)
+                z = problem.rollout(u - factor[:, None, None] * step)[0]
+                ok = problem.cost(z) <= value
+                accepted = z if accepted is None else torch.where((todo & ok)[:, None, None], z, accepted)
+                todo = todo & ~ok
                 if not todo.any():
                     break
                 factor = torch.where(todo, factor * 0.5, factor)
-        return factor[:, None, None]
+        return factor[:, None, None], None if bool(todo.any()) else accepted
 
 
 def _check(steps: int, lr: float) -> None:
