@@ -104,6 +104,23 @@ def test_closed_form_action_gradient_equals_autograd(name, steps, lr):
     np.testing.assert_allclose(p_fast.joint_positions, p_slow.joint_positions, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("name", ["rbf", "dtw-rbf", "lambda-rbf", "mlp", "lambda-mlp"])
+def test_closed_form_cost_gradients_equal_autograd(name):
+    batch = kinematic_batch()
+    cost = fd_cost(name, batch)
+    phase = cost.phase(batch.horizons, batch.n_steps).double()
+    z = batch.keypoints[:, 1:] + torch.randn_like(batch.keypoints[:, 1:]) * 0.5
+    args = (phase, z, batch.goals, batch.mask)
+    closed = cost.total_grad(*args, create_graph=True)
+    auto = costs.Cost.total_grad(cost, *args, create_graph=True)  # the base class's autograd version
+    torch.testing.assert_close(closed, auto, rtol=1e-10, atol=1e-14)
+    assert not cost.total_grad(*args).requires_grad  # no graph unless asked
+    params = [p_ for p_ in cost.parameters()][: (-1 if "mlp" in name else None)]  # the output bias has no effect
+    w = torch.randn_like(closed)
+    for a, b in zip(torch.autograd.grad((closed * w).sum(), params), torch.autograd.grad((auto * w).sum(), params)):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-14)
+
+
 def test_closed_form_step_steps_aside_at_a_joint_limit():
     model = KinematicModel(dtype=torch.float64)
     q0 = torch.as_tensor(robot.START_Q)[None].clone()

@@ -79,6 +79,22 @@ class Cost(nn.Module):
         per_step = self(phase, z, goal, mask)
         return (per_step * mask).sum(1) / mask.sum(1).clamp_min(1)
 
+    def total_grad(self, phase, z, goal, mask, *, create_graph: bool = False) -> torch.Tensor:
+        """d total / d z, (B, T, D), differentiable w.r.t. the parameters when ``create_graph``.
+
+        This default differentiates ``total`` by autograd; the built-in costs override it with their closed
+        forms (fewer operations, and the outer gradient then needs no double backward; tests check both
+        against autograd in float64)."""
+        with torch.enable_grad():
+            z = z if z.requires_grad else z.detach().requires_grad_(True)
+            (g,) = torch.autograd.grad(self.total(phase, z, goal, mask).sum(), z, create_graph=create_graph)
+        return g
+
+    @staticmethod
+    def _step_weights_of_mean(mask) -> torch.Tensor:
+        """mask / (number of steps), (B, T, 1): the masked mean's weight on each step."""
+        return (mask / mask.sum(1, keepdim=True).clamp_min(1))[..., None]
+
 
 class RBFCost(Cost):
     """C = mean_t sum_d (K w)[t, d] (z - g)^2[t, d], Gaussian kernels K over the time input.
@@ -114,6 +130,11 @@ class RBFCost(Cost):
     def forward(self, phase, z, goal, mask):
         self.check_inputs(phase, z, goal, mask)
         return (self.step_weights(phase) * (z - goal[:, None]) ** 2).sum(-1)
+
+    def total_grad(self, phase, z, goal, mask, *, create_graph: bool = False) -> torch.Tensor:
+        self.check_inputs(phase, z, goal, mask)
+        with torch.set_grad_enabled(create_graph):
+            return 2 * self.step_weights(phase) * (z - goal[:, None]) * self._step_weights_of_mean(mask)
 
 
 class LambdaRBFCost(RBFCost):
@@ -165,6 +186,15 @@ class MLPCost(Cost):
     def forward(self, phase, z, goal, mask):
         self.check_inputs(phase, z, goal, mask)
         return self.net(self.features(phase, z, goal))[..., 0]
+
+    def total_grad(self, phase, z, goal, mask, *, create_graph: bool = False) -> torch.Tensor:
+        self.check_inputs(phase, z, goal, mask)
+        first, _, last = self.net
+        with torch.set_grad_enabled(create_graph):
+            err = z - goal[:, None]
+            h = torch.sigmoid(first(self.features(phase, z, goal)))
+            d_features = (h * (1 - h) * last.weight[0]) @ first.weight[:, : self.keypoint_dim]  # (B, T, D)
+            return d_features * (2 * self.feature_scale) * err * self._step_weights_of_mean(mask)
 
 
 class LambdaMLPCost(MLPCost):

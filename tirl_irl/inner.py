@@ -27,6 +27,17 @@ class Problem:
     rollout: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
     cost: Callable[[torch.Tensor], torch.Tensor]
     linearise: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor] | None] | None = None
+    #: dC/dz (B, T+1, D) in closed form, ``cost_grad(z, create_graph)``; None: autograd on ``cost``
+    cost_grad: Callable[..., torch.Tensor] | None = None
+
+    def grad_z(self, z: torch.Tensor, *, create_graph: bool) -> torch.Tensor:
+        """dC/dz at keypoints z (B, T+1, D), kept differentiable w.r.t. the cost's parameters when asked."""
+        if self.cost_grad is not None:
+            return self.cost_grad(z, create_graph=create_graph)
+        with torch.enable_grad():
+            z = z if z.requires_grad else z.detach().requires_grad_(True)
+            (g,) = torch.autograd.grad(self.cost(z).sum(), z, create_graph=create_graph)
+        return g
 
     def value(self, u: torch.Tensor) -> torch.Tensor:
         return self.cost(self.rollout(u)[0])
@@ -45,8 +56,7 @@ class Problem:
         if lin is None:
             return None
         z, jac = lin
-        z = z.requires_grad_(True)
-        (gz,) = torch.autograd.grad(self.cost(z).sum(), z, create_graph=create_graph)
+        gz = self.grad_z(z, create_graph=create_graph)
         gq = (gz[:, 1:, None, :] @ jac[:, 1:])[:, :, 0]  # (B, T, 7): J(q_t)^T dC/dz_t
         return torch.flip(torch.cumsum(torch.flip(gq, [1]), 1), [1])
 
@@ -140,14 +150,13 @@ class GaussNewton:
             else:
                 with torch.set_grad_enabled(u.requires_grad):
                     z, _ = problem.rollout(u)
-            if not z.requires_grad:
-                z = z.detach().requires_grad_(True)
-            value = problem.cost(z)
-            (gz,) = torch.autograd.grad(value.sum(), z, create_graph=create_graph)
+            gz = problem.grad_z(z, create_graph=create_graph)
             gq = gz[:, 1:] @ M.T  # (B, T, 7): joint direction of states 1..T
             step = self.lr * scale * torch.flip(torch.cumsum(torch.flip(gq, [1]), 1), [1])
             if self.line_search:
-                factors, known = self._factors(problem, u.detach(), step.detach(), value.detach())
+                with torch.no_grad():
+                    value = problem.cost(z)
+                factors, known = self._factors(problem, u.detach(), step.detach(), value)
                 step = step * factors
                 known = None if create_graph else known
             u = u - step

@@ -25,7 +25,9 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
     linearise = getattr(model, "linearise", None)
     problem = Problem(rollout=lambda u: model.rollout(q0, u),
                       cost=lambda z: cost.total(phase, z[:, 1:], goals, mask),
-                      linearise=None if linearise is None else (lambda u: linearise(q0, u)))
+                      linearise=None if linearise is None else (lambda u: linearise(q0, u)),
+                      cost_grad=lambda z, create_graph: torch.nn.functional.pad(  # dC/dz_0 = 0
+                          cost.total_grad(phase, z[:, 1:], goals, mask, create_graph=create_graph), (0, 0, 1, 0)))
     u0 = torch.zeros(B, T, robot.N_JOINTS, dtype=goals.dtype)
     u = solver.solve(problem, u0, step_scale, create_graph=create_graph)
     if not create_graph:  # planning only: the final rollout needs no graph
