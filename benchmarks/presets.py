@@ -14,13 +14,15 @@ from tirl_irl.rules import INNER_RULES, SETTINGS_PROFILES, default_profile
 
 @dataclass(frozen=True)
 class Variant:
-    """How a cell is trained and run: the inner rule, the settings profile and the env's compliance.
+    """How a cell is trained and run: the inner rule, the settings profile, the env's compliance, and whether
+    the training demos get rotated copies (``augment``, ours: ``tirl_irl.augment``; label suffix ``/rot``).
 
     ``inner="none"`` marks the rows without a cost: the naive movers (``settings="none"``, label ``naive``)
     and the baselines trained on the demos (``settings="baseline"``, label ``baseline``)."""
     inner: str = "gn"
     settings: str = "tuned"
     compliant: bool = True
+    augment: bool = False
 
     @property
     def label(self) -> str:
@@ -28,7 +30,13 @@ class Variant:
             base = "naive" if self.settings == "none" else self.settings
         else:
             base = f"{self.inner}/{self.settings}"
-        return base + ("" if self.compliant else "/stiff")
+        return base + ("" if self.compliant else "/stiff") + ("/rot" if self.augment else "")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        if not self.augment:
+            del d["augment"]  # cells from before the field existed keep their config hashes
+        return d
 
     @property
     def slug(self) -> str:
@@ -36,6 +44,8 @@ class Variant:
 
     def validate(self) -> "Variant":
         if self.inner == "none":
+            if self.augment:
+                raise ValueError("augment applies to learned costs; a variant without an inner rule has none")
             if self.settings not in ("none", "baseline"):
                 raise ValueError(f"a variant without an inner rule is 'none' (naive) or 'baseline', got "
                                  f"{self.settings!r}")
@@ -142,6 +152,10 @@ PRESETS: dict[str, Preset] = {
     "transfer": Preset(name="transfer", contexts=("c",), seeds=(0,), variants=(Variant("gn", "tuned", True),),
                        baselines=(), backends=("pybullet", "mujoco"),
                        transfer=(("other", 5.0), ("home", 10.0), ("home", 20.0))),
+    # Ours: the costs trained on the demos and 4 copies turned about the arm's first joint to span the env's goal
+    # range (tirl_irl.augment), context c, 3 seeds, both envs; compare with the paper preset's gn/tuned rows.
+    "augment": Preset(name="augment", costs=("rbf", "lambda-rbf", "mlp", "lambda-mlp"), contexts=("c",),
+                      variants=(Variant("gn", "tuned", True, augment=True),), baselines=(), naive=False),
     # For tests: the whole pipeline in well under a minute.
     "micro": Preset(name="micro", envs=("TIRL-Place-v0",), costs=("rbf", "lambda-rbf"), contexts=("b",),
                     seeds=(0,), epochs_structured=5, epochs_mlp=5, bc_epochs=20, durations=(2.0, 4.0), bins_cm=(1.0, 5.0),

@@ -70,7 +70,7 @@ class Cell:
 
     def to_dict(self) -> dict:
         return {"env": self.env, "cost": self.cost, "context": self.context, "seed": self.seed,
-                "variant": self.variant.__dict__, **({} if self.backend == "pybullet" else {"backend": self.backend})}
+                "variant": self.variant.to_dict(), **({} if self.backend == "pybullet" else {"backend": self.backend})}
 
     def targets(self, preset: Preset) -> list[tuple[str, float]]:
         """The (backend, control_hz) of each transfer evaluation of this cell."""
@@ -208,7 +208,7 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
             train = training_demos(results, cell.env, cell.context, cell.seed, cell.variant.compliant, cell.backend)
             t_demos = time.perf_counter() - t0
             cost, hist = fit(cell.cost, train, inner=cell.variant.inner, settings=cell.variant.settings,
-                             epochs=preset.epochs_for(cell.cost), seed=cell.seed)
+                             epochs=preset.epochs_for(cell.cost), seed=cell.seed, augment=cell.variant.augment)
             t_train = time.perf_counter() - t0 - t_demos
             cost.training_info.update({"context": cell.context})
             save_cost(cost, results / "cells" / cell.key / "cost")

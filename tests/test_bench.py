@@ -255,3 +255,12 @@ def test_leaderboard_reports_peghole_success_with_the_grasp_held():
     assert "| lambda-rbf [gn/tuned] | 75.00 (35.36) | 25.00 (35.36) |" in leaderboard.to_markdown(lb)
     old = [{k: v for k, v in r.items() if k != "grasp_intact"} for r in rows]  # rows from before the field
     assert np.isnan(leaderboard.build(old, [])["envs"]["TIRL-PegHole-v0"]["test_held_success"]["lambda-rbf [gn/tuned]"][0])
+
+
+def test_augment_variant_is_labelled_and_leaves_other_cells_config_unchanged():
+    from benchmarks.presets import Variant
+    assert Variant().to_dict() == {"inner": "gn", "settings": "tuned", "compliant": True}  # as before the field
+    v = Variant("gn", "tuned", True, augment=True)
+    assert v.label == "gn/tuned/rot" and v.to_dict()["augment"] is True
+    with pytest.raises(ValueError, match="augment applies to learned costs"):
+        Variant("none", "baseline", True, augment=True).validate()

@@ -382,3 +382,32 @@ def test_outer_adam_is_bitwise_torch_adam(dtype):
         assert torch.equal(a, b)
     with pytest.raises(ValueError, match="lr must be > 0"):
         Adam(ours, lr=0.0)
+
+
+def test_base_rotations_are_exact_for_the_kinematic_model_and_span_the_goal_range():
+    from tirl_envs.envs.base import MAX_GOAL_OFFSET
+    from tirl_irl.augment import rotate_about_base, rotation_angles, with_base_rotations
+    batch = kinematic_batch()
+    model = KinematicModel(dtype=torch.float64)
+    angles = rotation_angles(batch, MAX_GOAL_OFFSET)
+    assert len(angles) == 5 and angles[2] == 0 and angles[0] == -angles[-1]
+    turned = rotate_about_base(batch, angles[-1])
+    # the rotated joints' keypoints are the rotated keypoints (a wrong sense of rotation would miss by cm)
+    torch.testing.assert_close(model.keypoints(turned.joints), turned.keypoints, atol=1e-9, rtol=0)
+    torch.testing.assert_close(model.keypoints(batch.joints), batch.keypoints, atol=1e-9, rtol=0)
+    moved = (turned.goals - batch.goals).reshape(len(batch), -1, 3)[..., :2].norm(dim=-1).mean() / 100
+    assert float(moved) == pytest.approx(MAX_GOAL_OFFSET, rel=0.05)  # the chord of the arc, a little shorter
+    both = with_base_rotations(batch, angles)
+    n = len(batch)
+    assert len(both) == 5 * n and torch.equal(both.keypoints[2 * n: 3 * n], batch.keypoints)  # angle 0: the demos
+
+
+def test_fit_with_augment_records_the_angles_and_trains_on_the_copies():
+    batch = kinematic_batch(dtype=torch.float32)
+    cost, hist = fit("lambda-rbf", batch, epochs=3, augment=True)
+    info = cost.training_info
+    assert info["augment"]["kind"] == "base-rotations" and len(info["augment"]["angles_rad"]) == 5
+    assert info["n_demos"] == len(batch)
+    plain, _ = fit("lambda-rbf", batch, epochs=3)
+    assert "augment" not in plain.training_info
+    assert not torch.equal(cost.weights, plain.weights)

@@ -5,9 +5,11 @@ from typing import Sequence
 
 import torch
 
+from tirl_envs.envs.base import MAX_GOAL_OFFSET
 from tirl_irl import costs as costs_mod
 from tirl_irl import rules
 from tirl_irl.align import align_to, slowest
+from tirl_irl.augment import rotation_angles, with_base_rotations
 from tirl_irl.costs import Cost, DTWRBFCost
 from tirl_irl.data import DemoBatch, base_horizon, from_demos
 from tirl_irl.dynamics import KinematicModel
@@ -36,7 +38,7 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
         epochs: int | None = None,
         inner_steps: int | None = None, inner_lr: float | None = None, outer_lr: float | None = None,
         lr_decay: float | None = None, inner_optimizer: str | None = None, damping: float | None = None,
-        line_search: bool | None = None, dtw_reference: str = "slowest",
+        line_search: bool | None = None, dtw_reference: str = "slowest", augment: bool = False,
         heldout: Sequence | None = None, seed: int = 0, progress: bool = False,
         cost_kwargs: dict | None = None, threads: int = DEFAULT_THREADS) -> tuple[Cost, History]:
     """Train a cost named ``cost_name`` on ``demos`` (``tirl_envs.demos.Demo`` records of one env).
@@ -46,17 +48,19 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
     default under the paper rule). Unset values take ``rules.defaults_for(cost_name, inner, settings)``. The returned cost
     carries its env id, base horizon and training settings (``cost.training_info``), which its checkpoint
     stores and ``plan`` reads back. ``threads``: torch threads while training (see ``tirl_irl.threads``).
+    ``augment`` (ours, off by default): train on the demos and 4 copies turned about the arm's first joint to
+    span the env's goal range (``tirl_irl.augment``); the angles are recorded in the settings.
     """
     costs_mod.cost_class(cost_name)  # rejects an unknown name before any work
     with torch_threads(threads):
         return _fit(cost_name, demos, inner=inner, settings=settings, epochs=epochs, inner_steps=inner_steps,
                     inner_lr=inner_lr, outer_lr=outer_lr, lr_decay=lr_decay, inner_optimizer=inner_optimizer,
                     damping=damping, line_search=line_search, dtw_reference=dtw_reference, heldout=heldout,
-                    seed=seed, progress=progress, cost_kwargs=cost_kwargs)
+                    seed=seed, progress=progress, cost_kwargs=cost_kwargs, augment=augment)
 
 
 def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, outer_lr, lr_decay, inner_optimizer,
-         damping, line_search, dtw_reference, heldout, seed, progress, cost_kwargs):
+         damping, line_search, dtw_reference, heldout, seed, progress, cost_kwargs, augment):
     batch = demos if isinstance(demos, DemoBatch) else from_demos(demos)
     held = None if heldout is None else (heldout if isinstance(heldout, DemoBatch) else from_demos(heldout))
     if held is not None and (held.env_id, held.backend) != (batch.env_id, batch.backend):
@@ -82,7 +86,12 @@ def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, ou
             ref = slowest(batch)
         batch = align_to(batch, ref)
         extra["dtw_reference_index"] = ref  # held-out demos stay unaligned: rbf is scored on real timing
-    cfg = {**settings_for(cost_name, batch, inner=inner, settings=settings, **overrides), "seed": int(seed), "n_demos": len(batch),
+    if augment:
+        angles = rotation_angles(batch, MAX_GOAL_OFFSET)
+        batch = with_base_rotations(batch, angles)
+        extra["augment"] = {"kind": "base-rotations", "angles_rad": [float(a) for a in angles]}
+    cfg = {**settings_for(cost_name, batch, inner=inner, settings=settings, **overrides), "seed": int(seed),
+           "n_demos": len(batch) // (len(extra["augment"]["angles_rad"]) if augment else 1),
            **extra}
     if batch.backend != "pybullet":  # the arm of the demos (and of reference_q); absent means PyBullet's
         cfg["backend"] = batch.backend
