@@ -209,3 +209,11 @@ def test_best_policy_keeps_the_policy_of_the_best_training_window():
     assert (best.best, best.best_step) == (1.0, 5)
     assert best.restore(policy) and policy.weight.item() == 5.0
     assert not BestPolicy(window=3).restore(policy)
+
+
+def test_bench_cli_presets_are_the_librarys_presets():
+    from benchmarks.cli import build_parser
+    from benchmarks.presets import PRESETS
+    bench = build_parser()._subparsers._group_actions[0].choices["bench"]
+    choices = {a.dest: tuple(a.choices) for a in bench._actions if a.choices}
+    assert set(choices["preset"]) == set(PRESETS)
