@@ -46,8 +46,8 @@ class Problem:
         """dC/du at actions u that do not depend on the cost's parameters, in closed form, or None.
 
         q_t = q_0 + u_0 + ... + u_{t-1} (no limit reached), so dC/du_s = sum_{t > s} J(q_t)^T dC/dz_t: the
-        rollout needs no graph and no backward pass; only dC/dz is taken by autograd (kept differentiable
-        w.r.t. the cost's parameters when ``create_graph``). Equal to autograd's dC/du (tests check it).
+        rollout needs no graph and no backward pass; dC/dz comes from ``grad_z`` (kept differentiable w.r.t.
+        the cost's parameters when ``create_graph``). Equal to autograd's dC/du (tests check it).
         """
         if self.linearise is None or u.requires_grad:
             return None
@@ -63,7 +63,8 @@ class Problem:
 
 @dataclass(frozen=True)
 class GradientDescent:
-    """Plain gradient descent via ``torch.autograd.grad`` (the fast path)."""
+    """Plain gradient descent on the actions: dC/du in closed form while the actions are constants
+    (``Problem.action_gradient``), else by ``torch.autograd.grad`` through the rollout."""
     steps: int = 1
     lr: float = 0.01
 
