@@ -48,7 +48,6 @@ def _serial_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[st
     t = lambda x: torch.as_tensor(np.ascontiguousarray(x), dtype=dtype)
     return {"F": t(F), "P1": t(F @ K), "P2": t(F @ K @ K),
             "axes": t(c.axes),  # (7, 3) joint axes in their own frames (= in the frame after F_j)
-            "joint_origin": t(c.fixed[:, :3, 3]), "joint_rotation": t(c.fixed[:, :3, :3]),
             # keypoints in homogeneous flange coordinates (4, K)
             "offsets_h": t(np.concatenate([offsets.T, np.ones((1, len(offsets)))]))}
 
