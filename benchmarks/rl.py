@@ -220,13 +220,12 @@ class BestPolicy:
         self.best, self.best_step, self.state = -1.0, None, None
 
     def update(self, policy, infos, dones, step: int) -> None:
-        import copy
         for info, done in zip(infos, dones):
             if done:
                 self.recent = (self.recent + [float(bool(info.get("is_success", False)))])[-self.window:]
                 if len(self.recent) == self.window and np.mean(self.recent) >= self.best:
                     self.best, self.best_step = float(np.mean(self.recent)), step
-                    self.state = copy.deepcopy(policy.state_dict())
+                    self.state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
 
     def restore(self, policy) -> bool:
         if self.state is None:

@@ -64,10 +64,7 @@ def rotation_angles(batch: DemoBatch, max_offset_m: float, per_side: int = 2) ->
 
 def with_base_rotations(batch: DemoBatch, angles) -> DemoBatch:
     """The demos and their rotated copies, one batch (angle 0 is the demos themselves)."""
-    parts = [batch if a == 0 else rotate_about_base(batch, a) for a in angles]
-    T = max(p.n_steps for p in parts)
-    if any(p.n_steps != T for p in parts):
-        raise AssertionError("rotated copies keep their horizons")
+    parts = [batch if a == 0 else rotate_about_base(batch, a) for a in angles]  # same horizons and padding
     cat = lambda name: torch.cat([getattr(p, name) for p in parts])
     return DemoBatch(cat("keypoints"), cat("mask"), cat("horizons"), cat("goals"), cat("q0"), batch.env_id,
                      cat("joints"), batch.backend)

@@ -57,8 +57,13 @@ class Problem:
             return None
         z, jac = lin
         gz = self.grad_z(z, create_graph=create_graph)
-        gq = (gz[:, 1:, None, :] @ jac[:, 1:])[:, :, 0]  # (B, T, 7): J(q_t)^T dC/dz_t
-        return torch.flip(torch.cumsum(torch.flip(gq, [1]), 1), [1])
+        return sum_over_later_steps((gz[:, 1:, None, :] @ jac[:, 1:])[:, :, 0])  # J(q_t)^T dC/dz_t, (B, T, 7)
+
+
+def sum_over_later_steps(per_state: torch.Tensor) -> torch.Tensor:
+    """(B, T, 7) joint terms of states 1..T -> the direction of each action: action s moves every later
+    state, so its direction is the sum of the terms of states s+1..T."""
+    return torch.flip(torch.cumsum(torch.flip(per_state, [1]), 1), [1])
 
 
 @dataclass(frozen=True)
@@ -153,7 +158,7 @@ class GaussNewton:
                     z, _ = problem.rollout(u)
             gz = problem.grad_z(z, create_graph=create_graph)
             gq = gz[:, 1:] @ M.T  # (B, T, 7): joint direction of states 1..T
-            step = self.lr * scale * torch.flip(torch.cumsum(torch.flip(gq, [1]), 1), [1])
+            step = self.lr * scale * sum_over_later_steps(gq)
             if self.line_search:
                 with torch.no_grad():
                     value = problem.cost(z)
