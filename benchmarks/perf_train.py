@@ -30,7 +30,8 @@ from tirl_irl import costs, rules
 from tirl_irl.data import base_horizon, from_demos
 from tirl_irl.dynamics import KinematicModel
 from tirl_irl.fit import fit, settings_for
-from tirl_irl.plan import plan
+from tirl_irl.adam import Adam
+from tirl_irl.plan import held_start, plan
 from tirl_irl.train import outer_loss
 
 ENV = "TIRL-Place-v0"
@@ -54,18 +55,21 @@ def epoch_times(batch, name: str, rule: str, repeats: int, **overrides) -> tuple
     cost = costs.make(name, keypoint_dim=batch.keypoint_dim, base_horizon=base_horizon(batch))
     d = settings_for(name, batch, inner=rule, **overrides)
     solver = rules.solver_for(d)
-    opt = torch.optim.Adam(cost.parameters(), lr=d["outer_lr"])
+    opt = Adam(cost.parameters(), lr=d["outer_lr"])  # the trainer's
     singles = [batch.select([i]) for i in range(len(batch))]
+    # as the trainer does: the rollout of the initial (zero) actions is computed once, not every epoch
+    start = held_start(model, batch.q0, batch.n_steps)
+    starts = [held_start(model, one.q0, one.n_steps) for one in singles]
 
     def batched():
         opt.zero_grad()
-        outer_loss(cost, model, solver, batch).backward()
+        outer_loss(cost, model, solver, batch, start=start).backward()
         opt.step()
 
     def looped():
-        for one in singles:
+        for one, one_start in zip(singles, starts):
             opt.zero_grad()
-            outer_loss(cost, model, solver, one).backward()
+            outer_loss(cost, model, solver, one, start=one_start).backward()
             opt.step()
 
     return _median_time(batched, repeats), _median_time(looped, repeats)

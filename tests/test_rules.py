@@ -63,6 +63,34 @@ def test_line_search_never_raises_the_inner_objective():
         prev = now
 
 
+def test_batched_line_search_equals_each_trajectory_alone():
+    # at lr 200 every step overshoots this quadratic cost, and the two trajectories halve theirs a different
+    # number of times (1/16 and 1/32 in the second step): the per-row bookkeeping is exercised
+    batch = kinematic_batch()
+    model = KinematicModel(dtype=torch.float64)
+    cost = make_cost("lambda-rbf", batch)
+    with torch.no_grad():
+        cost.weights.fill_(0.01)
+    solver = _gn(batch, steps=3, lr=200.0, line_search=True)
+    solve = lambda b: optimise(cost, model, solver, b.q0, b.goals, b.horizons, b.mask, create_graph=False)
+    z, q, u = solve(batch)
+    for i in range(len(batch)):
+        zi, qi, ui = solve(batch.select([i]))
+        T = int(batch.horizons[i])
+        torch.testing.assert_close(u[i, :T], ui[0, :T], rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(z[i, :T + 1], zi[0, :T + 1], rtol=1e-12, atol=1e-12)
+
+
+def test_planning_from_the_cached_start_pose_equals_planning_from_the_same_pose_given():
+    batch = kinematic_batch(dtype=torch.float32)
+    cost, _ = fit("lambda-mlp", batch, epochs=3)
+    goals = task_for(ENV).desired_keypoints((0.02, -0.01))[None].repeat(2, 0)
+    a = plan(cost, goal=goals, duration=2.0)  # the shared linearisation of the start pose
+    b = plan(cost, goal=goals, duration=2.0, q0=robot.arm("pybullet").start_q)  # computed for this call
+    np.testing.assert_array_equal(a.joint_positions, b.joint_positions)
+    np.testing.assert_array_equal(a.keypoints, b.keypoints)
+
+
 def test_reference_pose_comes_from_the_training_demos_only(tmp_path):
     batch = kinematic_batch(durations=(1.0, 1.6), offsets=((0, 0), (0.01, 0)), dtype=torch.float32)
     mids = [batch.joints[i, int(h) // 2].numpy() for i, h in enumerate(batch.horizons)]

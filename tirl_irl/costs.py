@@ -183,16 +183,22 @@ class MLPCost(Cost):
     def features(self, phase, z, goal) -> torch.Tensor:
         return self.feature_scale * (z - goal[:, None]) ** 2
 
+    def hidden_layer(self, features: torch.Tensor) -> torch.Tensor:
+        # the layers' functions called directly: a module call costs more than these tiny products
+        first = self.net[0]
+        return torch.sigmoid(nn.functional.linear(features, first.weight, first.bias))
+
     def forward(self, phase, z, goal, mask):
         self.check_inputs(phase, z, goal, mask)
-        return self.net(self.features(phase, z, goal))[..., 0]
+        last = self.net[2]
+        return nn.functional.linear(self.hidden_layer(self.features(phase, z, goal)), last.weight, last.bias)[..., 0]
 
     def total_grad(self, phase, z, goal, mask, *, create_graph: bool = False) -> torch.Tensor:
         self.check_inputs(phase, z, goal, mask)
         first, _, last = self.net
         with torch.set_grad_enabled(create_graph):
             err = z - goal[:, None]
-            h = torch.sigmoid(first(self.features(phase, z, goal)))
+            h = self.hidden_layer(self.features(phase, z, goal))
             d_features = (h * (1 - h) * last.weight[0]) @ first.weight[:, : self.keypoint_dim]  # (B, T, D)
             return d_features * (2 * self.feature_scale) * err * self._step_weights_of_mean(mask)
 

@@ -23,41 +23,51 @@ class Problem:
 
     ``linearise(u) -> (z, J)`` (optional) gives the rollout's keypoints and their Jacobians dz_t/dq_t
     (B, T+1, D, 7) without a graph, or None where it does not apply (a joint limit reached).
+    ``start`` (optional) is ``linearise(u0)`` for the initial actions u0 handed to the solver: it does not
+    depend on the cost, so a caller that solves from the same u0 again and again (the trainer, once per
+    epoch) computes it once. Solvers use it for their first step.
     """
     rollout: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
     cost: Callable[[torch.Tensor], torch.Tensor]
     linearise: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor] | None] | None = None
-    #: dC/dz (B, T+1, D) in closed form, ``cost_grad(z, create_graph)``; None: autograd on ``cost``
+    #: dC/dz of states 1..T (B, T, D) in closed form, ``cost_grad(z, create_graph)`` for keypoints z
+    #: (B, T+1, D); None: autograd on ``cost``
     cost_grad: Callable[..., torch.Tensor] | None = None
+    start: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def grad_z(self, z: torch.Tensor, *, create_graph: bool) -> torch.Tensor:
-        """dC/dz at keypoints z (B, T+1, D), kept differentiable w.r.t. the cost's parameters when asked."""
+        """dC/dz_t of states t = 1..T (B, T, D) at keypoints z (B, T+1, D), kept differentiable w.r.t. the
+        cost's parameters when asked. The start z_0 is fixed, so it has no gradient to give."""
         if self.cost_grad is not None:
             return self.cost_grad(z, create_graph=create_graph)
         with torch.enable_grad():
             z = z if z.requires_grad else z.detach().requires_grad_(True)
             (g,) = torch.autograd.grad(self.cost(z).sum(), z, create_graph=create_graph)
-        return g
+        return g[:, 1:]
 
     def value(self, u: torch.Tensor) -> torch.Tensor:
         return self.cost(self.rollout(u)[0])
 
-    def action_gradient(self, u: torch.Tensor, *, create_graph: bool) -> torch.Tensor | None:
+    def action_gradient(self, u: torch.Tensor, *, create_graph: bool, at_start: bool = False) -> torch.Tensor | None:
         """dC/du at actions u that do not depend on the cost's parameters, in closed form, or None.
 
         q_t = q_0 + u_0 + ... + u_{t-1} (no limit reached), so dC/du_s = sum_{t > s} J(q_t)^T dC/dz_t: the
         rollout needs no graph and no backward pass; dC/dz comes from ``grad_z`` (kept differentiable w.r.t.
         the cost's parameters when ``create_graph``). Equal to autograd's dC/du (tests check it).
+        ``at_start``: u is the solver's initial actions, so ``start`` (if given) is their linearisation.
         """
         if self.linearise is None or u.requires_grad:
             return None
-        with torch.no_grad():
-            lin = self.linearise(u)
+        if at_start and self.start is not None:
+            lin = self.start
+        else:
+            with torch.no_grad():
+                lin = self.linearise(u)
         if lin is None:
             return None
         z, jac = lin
         gz = self.grad_z(z, create_graph=create_graph)
-        return sum_over_later_steps((gz[:, 1:, None, :] @ jac[:, 1:])[:, :, 0])  # J(q_t)^T dC/dz_t, (B, T, 7)
+        return sum_over_later_steps((gz[:, :, None, :] @ jac[:, 1:])[:, :, 0])  # J(q_t)^T dC/dz_t, (B, T, 7)
 
 
 def sum_over_later_steps(per_state: torch.Tensor) -> torch.Tensor:
@@ -80,8 +90,9 @@ class GradientDescent:
               create_graph: bool) -> torch.Tensor:
         u = u0
         scale = step_scale.to(u.dtype).reshape(-1, *[1] * (u.ndim - 1))
-        for _ in range(self.steps):
-            g = problem.action_gradient(u, create_graph=create_graph)  # closed form while u is a constant
+        for k in range(self.steps):
+            # closed form while u is a constant
+            g = problem.action_gradient(u, create_graph=create_graph, at_start=k == 0)
             if g is None:
                 if not u.requires_grad:
                     u = u.detach().requires_grad_(True)
@@ -145,47 +156,65 @@ class GaussNewton:
     def solve(self, problem: "Problem", u0: torch.Tensor, step_scale: torch.Tensor, *,
               create_graph: bool) -> torch.Tensor:
         u = u0
-        scale = step_scale.to(u.dtype).reshape(-1, *[1] * (u.ndim - 1))
-        M = self.pinv.to(u.dtype)
-        known = None  # planning with line search: the accepted trial's rollout is the next step's
+        lr_scale = self.lr * step_scale.to(u.dtype).reshape(-1, *[1] * (u.ndim - 1))
+        M_T = self.pinv.to(u.dtype).T
+        # the rollout at hand: the initial actions' (``problem.start``), then, when planning with line
+        # search, the accepted trial's
+        known = None if problem.start is None else problem.start[0]
+        value = None  # the objective at ``known``, when the line search has it
         for _ in range(self.steps):
             # the step needs dC/dz only: when u does not depend on the cost (the first step from fixed
             # actions) the rollout is a constant and needs no graph
             if known is not None:
-                z = known
+                z, known = known, None
             else:
                 with torch.set_grad_enabled(u.requires_grad):
                     z, _ = problem.rollout(u)
             gz = problem.grad_z(z, create_graph=create_graph)
-            gq = gz[:, 1:] @ M.T  # (B, T, 7): joint direction of states 1..T
-            step = self.lr * scale * sum_over_later_steps(gq)
+            gq = gz @ M_T  # (B, T, 7): joint direction of states 1..T
+            step = lr_scale * sum_over_later_steps(gq)
             if self.line_search:
-                with torch.no_grad():
-                    value = problem.cost(z)
-                factors, known = self._factors(problem, u.detach(), step.detach(), value)
-                step = step * factors
-                known = None if create_graph else known
+                if value is None:
+                    with torch.no_grad():
+                        value = problem.cost(z)
+                factors, known, value = self._factors(problem, u.detach(), step.detach(), value)
+                if factors is not None:  # None: the full step, taken by every trajectory
+                    step = step * factors
+                if create_graph:
+                    known = value = None
             u = u - step
             if not create_graph:
                 u = u.detach()
         return u
 
-    def _factors(self, problem, u, step, value) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def _factors(self, problem, u, step, value):
         """Per-trajectory step factors 2^-k (B, 1, 1): the largest tried that does not raise the objective;
-        and the keypoints of the accepted trials (None if a trajectory used up its halvings untried)."""
-        factor = torch.ones(len(u), dtype=u.dtype)
-        todo = torch.ones(len(u), dtype=torch.bool)
-        accepted = None
+        then the keypoints of the accepted trials and their objective (both None if a trajectory used up
+        its halvings untried). The factors are None when every trajectory takes the full step (the usual
+        case, tried first without the bookkeeping of the halvings)."""
         with torch.no_grad():
-            for _ in range(self.max_halvings):
+            z = problem.rollout(u - step)[0]
+            trial = problem.cost(z)
+            ok = trial <= value
+            if bool(ok.all()):
+                return None, z, trial
+            factor = torch.where(ok, 1.0, 0.5).to(u.dtype)
+            todo = ~ok
+            accepted, accepted_value = z, trial
+            for _ in range(self.max_halvings - 1):
                 z = problem.rollout(u - factor[:, None, None] * step)[0]
-                ok = problem.cost(z) <= value
-                accepted = z if accepted is None else torch.where((todo & ok)[:, None, None], z, accepted)
+                trial = problem.cost(z)
+                ok = trial <= value
+                take = todo & ok
+                accepted = torch.where(take[:, None, None], z, accepted)
+                accepted_value = torch.where(take, trial, accepted_value)
                 todo = todo & ~ok
                 if not todo.any():
                     break
                 factor = torch.where(todo, factor * 0.5, factor)
-        return factor[:, None, None], None if bool(todo.any()) else accepted
+        if bool(todo.any()):
+            return factor[:, None, None], None, None
+        return factor[:, None, None], accepted, accepted_value
 
 
 def _check(steps: int, lr: float) -> None:

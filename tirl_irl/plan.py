@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -15,25 +16,65 @@ from tirl_irl.inner import Problem
 from tirl_irl.threads import DEFAULT_THREADS, torch_threads
 
 
+def held_start(model: DynamicsModel, q0: torch.Tensor, n_steps: int):
+    """``model.linearise`` of zero actions from q0: the arm stays at q0, so its keypoints (B, T+1, D) and
+    Jacobians (B, T+1, D, 7) are those of q0 held for ``n_steps`` + 1 states, from one forward kinematics of
+    B configurations. None if the model has no ``linearise`` or q0 is at a joint limit."""
+    linearise = getattr(model, "linearise", None)
+    if linearise is None:
+        return None
+    with torch.no_grad():
+        lin = linearise(q0, q0.new_zeros(len(q0), 0, robot.N_JOINTS))
+    if lin is None:
+        return None
+    z, jac = lin
+    return z.expand(-1, n_steps + 1, -1), jac.expand(-1, n_steps + 1, -1, -1)
+
+
+@lru_cache(maxsize=16)
+def _held_start_pose(backend: str, dtype: torch.dtype):
+    """``held_start`` of the arm's start configuration, one row and one state (read only: it is shared)."""
+    model = KinematicModel(dtype=dtype, backend=backend)
+    return held_start(model, model.start(1), 0)
+
+
 def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: torch.Tensor,
-             horizons: torch.Tensor, mask: torch.Tensor, *, create_graph: bool):
-    """Inner loop from zero actions; returns planned keypoints (B, T+1, D), joints (B, T+1, 7), actions."""
+             horizons: torch.Tensor, mask: torch.Tensor, *, create_graph: bool, start=None):
+    """Inner loop from zero actions; returns planned keypoints (B, T+1, D), joints (B, T+1, 7), actions.
+
+    ``start``: ``held_start(model, q0, T)``, if the caller has it (the trainer computes it once, since it
+    does not change between epochs); otherwise it is computed here."""
     B, T = mask.shape
+    if start is None:
+        start = held_start(model, q0, T)
     phase = cost.phase(horizons, T).to(goals.dtype)
     step_scale = cost.step_scale(horizons).to(goals.dtype)  # lambda for lambda-costs, else 1
 
     linearise = getattr(model, "linearise", None)
-    problem = Problem(rollout=lambda u: model.rollout(q0, u),
+    last = {}  # planning: the latest rollout, which is often the plan's own (a line search's accepted trial)
+
+    def rollout(u):
+        out = model.rollout(q0, u)
+        if not create_graph:
+            last.update(u=u, out=out)
+        return out
+
+    problem = Problem(rollout=rollout,
                       cost=lambda z: cost.total(phase, z[:, 1:], goals, mask),
                       linearise=None if linearise is None else (lambda u: linearise(q0, u)),
-                      cost_grad=lambda z, create_graph: torch.nn.functional.pad(  # dC/dz_0 = 0
-                          cost.total_grad(phase, z[:, 1:], goals, mask, create_graph=create_graph), (0, 0, 1, 0)))
+                      cost_grad=lambda z, create_graph: cost.total_grad(phase, z[:, 1:], goals, mask,
+                                                                        create_graph=create_graph),
+                      start=start)
     u0 = torch.zeros(B, T, robot.N_JOINTS, dtype=goals.dtype)
     u = solver.solve(problem, u0, step_scale, create_graph=create_graph)
     if not create_graph:  # planning only: the final rollout needs no graph
         u = u.detach()
-        with torch.no_grad():
-            z, q = model.rollout(q0, u)
+        seen = last.get("u")
+        if seen is not None and seen.shape == u.shape and torch.equal(seen, u):
+            z, q = last["out"]
+        else:
+            with torch.no_grad():
+                z, q = model.rollout(q0, u)
         return z, q, u
     z, q = model.rollout(q0, u)
     return z, q, u
@@ -86,6 +127,7 @@ def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, dur
     dtype = next(cost.parameters()).dtype
     if model is not None and getattr(model, "backend", backend) != backend:
         raise ValueError(f"model is for the {model.backend!r} arm, the plan is for {backend!r}")
+    own_model = model is None
     model = model or KinematicModel(dtype=dtype, backend=backend)
     if goal is None:
         raise ValueError("goal is required: target keypoints (B, K, 3) or (B, K*3) in metres")
@@ -101,9 +143,13 @@ def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, dur
     hz, _ = check_control_hz(control_hz)
     T = horizon_for(check_duration(duration), hz)
     horizons = torch.full((B,), T)
+    held = None  # from the start pose, every plan begins with the same linearisation: computed once
+    if q0 is None and own_model:
+        one = _held_start_pose(backend, dtype)
+        held = None if one is None else (one[0].expand(B, T + 1, -1), one[1].expand(B, T + 1, -1, -1))
     with torch.enable_grad(), torch_threads(threads):
         z, qs, u = optimise(cost, model, solver, torch.as_tensor(q.copy(), dtype=dtype),
                             torch.as_tensor(g * UNITS_PER_METRE, dtype=dtype), horizons,
-                            torch.ones(B, T, dtype=dtype), create_graph=False)
+                            torch.ones(B, T, dtype=dtype), create_graph=False, start=held)
     kp = z.detach().numpy().astype(np.float64) / UNITS_PER_METRE
     return Plan(qs.detach().numpy().astype(np.float64), kp.reshape(B, T + 1, -1, 3), u.detach().numpy())

@@ -23,7 +23,7 @@ from tirl_irl.adam import Adam
 from tirl_irl.costs import Cost
 from tirl_irl.data import DemoBatch
 from tirl_irl.dynamics import DynamicsModel
-from tirl_irl.plan import optimise
+from tirl_irl.plan import held_start, optimise
 
 
 def irl_loss(z_pred: torch.Tensor, batch: DemoBatch) -> torch.Tensor:
@@ -32,9 +32,10 @@ def irl_loss(z_pred: torch.Tensor, batch: DemoBatch) -> torch.Tensor:
     return (per_step * batch.mask).sum(1) / batch.mask.sum(1)
 
 
-def outer_loss(cost: Cost, model: DynamicsModel, solver, batch: DemoBatch) -> torch.Tensor:
-    """Mean IRL loss of the plans made through the (differentiable) inner loop."""
-    z, _, _ = optimise(cost, model, solver, batch.q0, batch.goals, batch.horizons, batch.mask, create_graph=True)
+def outer_loss(cost: Cost, model: DynamicsModel, solver, batch: DemoBatch, *, start=None) -> torch.Tensor:
+    """Mean IRL loss of the plans made through the (differentiable) inner loop. ``start``: see ``optimise``."""
+    z, _, _ = optimise(cost, model, solver, batch.q0, batch.goals, batch.horizons, batch.mask, create_graph=True,
+                       start=start)
     return irl_loss(z, batch).mean()
 
 
@@ -79,10 +80,11 @@ def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs:
     opt = Adam(cost.parameters(), lr=outer_lr)  # torch.optim.Adam's update, without its import of torch._dynamo
     gamma = lr_decay ** (1.0 / max(epochs, 1))
     hist = History()
+    start = held_start(model, demos.q0, demos.n_steps)  # the same every epoch
     bar = tqdm(range(epochs), desc=f"train {cost.name}", disable=not progress, leave=False, mininterval=0.5)
     for epoch in bar:
         opt.zero_grad(set_to_none=True)
-        loss = outer_loss(cost, model, solver, demos)
+        loss = outer_loss(cost, model, solver, demos, start=start)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"IRL loss became {loss.item()} at epoch {epoch}; lower the inner lr")
         loss.backward()
