@@ -264,3 +264,20 @@ def test_augment_variant_is_labelled_and_leaves_other_cells_config_unchanged():
     assert v.label == "gn/tuned/rot" and v.to_dict()["augment"] is True
     with pytest.raises(ValueError, match="augment applies to learned costs"):
         Variant("none", "baseline", True, augment=True).validate()
+
+
+def test_lambda_mlp_inits_writes_one_row_per_run(tmp_path, monkeypatch):
+    from benchmarks import lambda_mlp_inits
+    real_fit = lambda_mlp_inits.fit
+    monkeypatch.setattr(lambda_mlp_inits, "fit", lambda *a, **k: real_fit(*a, epochs=3, **k))
+    lambda_mlp_inits.main(["--seeds", "0", "--inits", "2", "--out", str(tmp_path)])
+    runs = json.loads((tmp_path / "lambda_mlp_inits.json").read_text())["runs"]
+    assert [(r["seed"], r["init"]) for r in runs] == [(0, 0), (0, 1)]
+    assert runs[0]["train_loss"] != runs[1]["train_loss"]  # the inits differ
+    for r in runs:
+        assert np.isfinite([r["train_loss"], r["rotated_loss"], r["planned_cm"]]).all()
+        assert set(r["planned_cm_by_bin"]) == {"1", "3", "5"}
+    text = (tmp_path / "lambda_mlp_inits.md").read_text()
+    assert text.count("\n| 0 | ") == 2 and "Spearman" in text
+    with pytest.raises(SystemExit):
+        lambda_mlp_inits.main(["--inits", "0", "--out", str(tmp_path)])
