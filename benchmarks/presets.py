@@ -140,7 +140,7 @@ class Preset:
 
 PRESETS: dict[str, Preset] = {
     # What `make bench` runs: one seed, context c, each variant's own (converged) settings, 27 test tasks;
-    # ~4 min on 2 cores (3.8 min on 2026-12-15). (At 300 epochs the Gauss-Newton costs are far from converged: see train_curves.)
+    # ~4 min on 2 cores (3.5 min on 2026-12-16). (At 300 epochs the Gauss-Newton costs are far from converged: see train_curves.)
     "quick": Preset(name="quick", contexts=("c",), seeds=(0,), durations=(2.0, 4.0, 6.0), goals_per_bin=3),
     # The paper's protocol: 3 seeds, contexts a/b/c, 150 test tasks; ours (gn) beside the paper's setting.
     "paper": Preset(name="paper"),
