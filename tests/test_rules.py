@@ -91,6 +91,17 @@ def test_planning_from_the_cached_start_pose_equals_planning_from_the_same_pose_
     np.testing.assert_array_equal(a.keypoints, b.keypoints)
 
 
+def test_a_start_made_for_other_demos_is_refused():
+    from tirl_irl.plan import held_start
+    from tirl_irl.train import outer_loss
+    batch = kinematic_batch()
+    model = KinematicModel(dtype=torch.float64)
+    cost = make_cost("lambda-rbf", batch)
+    wrong = held_start(model, batch.q0, batch.n_steps + 1)
+    with pytest.raises(ValueError, match="held_start"):
+        outer_loss(cost, model, _gn(batch), batch, start=wrong)
+
+
 def test_reference_pose_comes_from_the_training_demos_only(tmp_path):
     batch = kinematic_batch(durations=(1.0, 1.6), offsets=((0, 0), (0.01, 0)), dtype=torch.float32)
     mids = [batch.joints[i, int(h) // 2].numpy() for i, h in enumerate(batch.horizons)]

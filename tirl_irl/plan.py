@@ -47,6 +47,9 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
     B, T = mask.shape
     if start is None:
         start = held_start(model, q0, T)
+    elif tuple(start[0].shape[:2]) != (B, T + 1):
+        raise ValueError(f"start holds {tuple(start[0].shape[:2])} (trajectories, states); this problem has "
+                         f"{(B, T + 1)}: make it with held_start(model, q0, {T}) for these demos or tasks")
     phase = cost.phase(horizons, T).to(goals.dtype)
     step_scale = cost.step_scale(horizons).to(goals.dtype)  # lambda for lambda-costs, else 1
 
