@@ -18,6 +18,15 @@ def _gn(batch, steps=1, lr=8.0, line_search=False):
                              line_search=line_search)
 
 
+def _uniform_lambda_rbf():
+    """A float64 batch, model and lambda-RBF cost with every weight 0.01: a plain quadratic pull to the goal."""
+    batch = kinematic_batch()
+    cost = make_cost("lambda-rbf", batch)
+    with torch.no_grad():
+        cost.weights.fill_(0.01)
+    return batch, KinematicModel(dtype=torch.float64), cost
+
+
 @pytest.mark.parametrize("name, steps", [("lambda-rbf", 1), ("lambda-rbf", 2), ("lambda-mlp", 2)])
 def test_gauss_newton_hypergradient_matches_finite_differences(name, steps):
     batch = kinematic_batch()
@@ -26,11 +35,7 @@ def test_gauss_newton_hypergradient_matches_finite_differences(name, steps):
 
 
 def test_gauss_newton_step_moves_the_keypoints_towards_the_goal_where_the_gradient_step_does_not():
-    batch = kinematic_batch()
-    model = KinematicModel(dtype=torch.float64)
-    cost = make_cost("lambda-rbf", batch)
-    with torch.no_grad():
-        cost.weights.fill_(0.01)
+    batch, model, cost = _uniform_lambda_rbf()
     q0 = model.start(1)
     z0 = model.keypoints(q0)[0]
     goal = z0 + torch.tensor([1.0, 0.0, 0.0] * 2, dtype=torch.float64)  # the held object 1 cm forward
@@ -66,11 +71,7 @@ def test_line_search_never_raises_the_inner_objective():
 def test_batched_line_search_equals_each_trajectory_alone():
     # at lr 200 every step overshoots this quadratic cost, and the two trajectories halve theirs a different
     # number of times (1/16 and 1/32 in the second step): the per-row bookkeeping is exercised
-    batch = kinematic_batch()
-    model = KinematicModel(dtype=torch.float64)
-    cost = make_cost("lambda-rbf", batch)
-    with torch.no_grad():
-        cost.weights.fill_(0.01)
+    batch, model, cost = _uniform_lambda_rbf()
     solver = _gn(batch, steps=3, lr=200.0, line_search=True)
     solve = lambda b: optimise(cost, model, solver, b.q0, b.goals, b.horizons, b.mask, create_graph=False)
     z, q, u = solve(batch)
