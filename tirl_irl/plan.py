@@ -25,14 +25,19 @@ def held_start(model: DynamicsModel, q0: torch.Tensor, n_steps: int):
         return None
     with torch.no_grad():
         lin = linearise(q0, q0.new_zeros(len(q0), 0, robot.N_JOINTS))
+    return _held(lin, len(q0), n_steps)
+
+
+def _held(lin, rows: int, n_steps: int):
+    """A linearisation of single states (rows or 1, 1, ...) expanded to ``rows`` x (n_steps + 1) states."""
     if lin is None:
         return None
     z, jac = lin
-    return z.expand(-1, n_steps + 1, -1), jac.expand(-1, n_steps + 1, -1, -1)
+    return z.expand(rows, n_steps + 1, -1), jac.expand(rows, n_steps + 1, -1, -1)
 
 
 @lru_cache(maxsize=16)
-def _held_start_pose(backend: str, dtype: torch.dtype):
+def _start_pose_linearisation(backend: str, dtype: torch.dtype):
     """``held_start`` of the arm's start configuration, one row and one state (read only: it is shared)."""
     model = KinematicModel(dtype=dtype, backend=backend)
     return held_start(model, model.start(1), 0)
@@ -146,10 +151,8 @@ def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, dur
     hz, _ = check_control_hz(control_hz)
     T = horizon_for(check_duration(duration), hz)
     horizons = torch.full((B,), T)
-    held = None  # from the start pose, every plan begins with the same linearisation: computed once
-    if q0 is None and own_model:
-        one = _held_start_pose(backend, dtype)
-        held = None if one is None else (one[0].expand(B, T + 1, -1), one[1].expand(B, T + 1, -1, -1))
+    # from the start pose, every plan begins with the same linearisation: computed once per arm
+    held = _held(_start_pose_linearisation(backend, dtype), B, T) if q0 is None and own_model else None
     with torch.enable_grad(), torch_threads(threads):
         z, qs, u = optimise(cost, model, solver, torch.as_tensor(q.copy(), dtype=dtype),
                             torch.as_tensor(g * UNITS_PER_METRE, dtype=dtype), horizons,
