@@ -362,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--agents", type=lambda t: tuple(x for x in t.split(",") if x), default=None,
                    help="comma-separated agent names instead of the preset's, e.g. "
                         "lambda-rbf/potential+plan,env+plan:lambda-rbf (see benchmarks/rl.py)")
-    r.add_argument("--env-reward", default=None, choices=("dense", "dense-grasp", "sparse"),
+    r.add_argument("--env-reward", default=None, choices=("dense", "dense-grasp", "sparse", "staged"),
                    help="the env's reward_type for the env agents and under the potential mode (None: the "
                         "preset's, dense-grasp)")
     r.add_argument("--mode", default=None, choices=("raw", "potential", "tracking"),

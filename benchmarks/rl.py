@@ -9,6 +9,8 @@ Rewards:
 
 * ``env``: the env's own reward of ``env_reward_type`` (``dense-grasp``: −distance, −1 while the grasp is
   lost, +1 on success);
+* ``env/<reward_type>``: the env's own reward of another type; ``env/staged`` is the engineered baseline, a
+  hand-designed reward that tells the agent the strategy (``tirl_envs.envs.base.staged_reward``);
 * ``<cost>/<mode>``: a cost learned by bi-level IRL (gn/tuned) from the context-c demos of the same seed,
   as a reward in ``mode`` (``tirl_irl.rewards.REWARD_MODES``). ``potential`` (the default) shapes the env
   reward with Φ = −scale·C, the scale giving Φ a unit range on the training demos;
@@ -121,7 +123,8 @@ RL_PRESETS = {
 
 
 def parse_agent(name: str) -> tuple[str, str | None, str | None, str | None]:
-    """An agent name -> (reward kind 'env' | 'gail' | 'cost', reward cost, reward mode, plan cost)."""
+    """An agent name -> (reward kind 'env' | 'gail' | 'cost', reward cost, reward mode, plan cost). For an env
+    agent the mode is its env ``reward_type`` (``env/staged``), None for the preset's (``env``)."""
     from tirl_irl.names import COST_NAMES
     from tirl_irl.rewards import REWARD_MODES
     base, plan_cost = name, None
@@ -132,6 +135,10 @@ def parse_agent(name: str) -> tuple[str, str | None, str | None, str | None]:
         plan_cost = base.split("/")[0]
     if base in ("env", "gail"):
         kind, cost, mode = base, None, None
+    elif base.startswith("env/"):  # an env agent on another of the env's reward types
+        kind, cost, mode = "env", None, base[len("env/"):]
+        if mode not in REWARD_TYPES:
+            raise ValueError(f"agent {name!r}: 'env/<reward_type>' takes a reward type from {list(REWARD_TYPES)}")
     else:
         kind, (cost, _, mode) = "cost", base.partition("/")
         if cost not in COST_NAMES or mode not in REWARD_MODES:
@@ -150,7 +157,8 @@ def make_env(preset: RLPreset, reward: str, learned, seed: int, plan_cost=None, 
     from tirl_irl.residual import PlanResidual
     from tirl_irl.rewards import LearnedCostReward
     kind, _, mode, _ = parse_agent(reward)
-    env = RandomTaskReset(gym.make(preset.env, reward_type=preset.env_reward_type), durations=(2.0, 6.0),
+    reward_type = mode if kind == "env" and mode else preset.env_reward_type
+    env = RandomTaskReset(gym.make(preset.env, reward_type=reward_type), durations=(2.0, 6.0),
                           goal_radius=0.01)
     if kind == "gail":
         env = GAILReward(env, learned)

@@ -217,3 +217,16 @@ def test_bench_cli_presets_are_the_librarys_presets():
     bench = build_parser()._subparsers._group_actions[0].choices["bench"]
     choices = {a.dest: tuple(a.choices) for a in bench._actions if a.choices}
     assert set(choices["preset"]) == set(PRESETS)
+
+
+def test_rl_env_agent_names_pick_the_envs_reward_type():
+    from benchmarks.rl import RLPreset, make_env, parse_agent
+    preset = RLPreset(name="t", gail=False, extra=("env/staged",)).validate()
+    assert parse_agent("env") == ("env", None, None, None)
+    assert parse_agent("env/staged") == ("env", None, "staged", None)
+    for name, want in (("env", "dense-grasp"), ("env/staged", "staged"), ("env/sparse", "sparse")):
+        env = make_env(preset, name, None, seed=0)
+        assert env.unwrapped.reward_type == want, name
+        env.close()
+    with pytest.raises(ValueError, match="takes a reward type from"):
+        RLPreset(name="t", extra=("env/shaped",)).validate()

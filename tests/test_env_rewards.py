@@ -82,3 +82,34 @@ def test_bad_reward_type_and_missing_info_are_refused():
         env.compute_reward(np.zeros(6), np.zeros(6), None)
     assert gym.make("TIRL-Place-v0").unwrapped.compute_reward(np.zeros(6), np.ones(6), None) < 0  # dense: no info
     env.close()
+
+
+@pytest.mark.parametrize("env_id", sorted(tirl_envs.ENVS))
+def test_staged_reward_pays_each_stage_of_the_expert_more_and_a_naive_mover_less(env_id):
+    from tirl_envs.naive import NAIVE_MOVERS, naive_plan
+    _, _, _, infos, expert = _episode(env_id, "staged", "expert")
+    assert np.all(np.diff(expert) > -1e-3) and expert[-1] == pytest.approx(2.0, abs=0.01) and infos[-1]["is_success"]
+    env = gym.make(env_id, duration=2.0, reward_type="staged")
+    try:
+        for mover in NAIVE_MOVERS:
+            obs, _ = env.reset(seed=0)
+            follow = PlanFollower(naive_plan(env_id, mover, 2.0), env.unwrapped.max_delta)
+            rews = [env.step(follow(obs))[1] for _ in range(env.unwrapped.horizon)]
+            assert sum(rews) < 0.8 * expert.sum() and rews[-1] < 1.0, mover  # no success bonus
+    finally:
+        env.close()
+
+
+def test_staged_reward_opens_the_descent_only_above_the_target_and_pays_nothing_without_the_grasp():
+    env = gym.make("TIRL-Place-v0", reward_type="staged").unwrapped
+    task = env.task
+    goal = task.desired_keypoints((0.0, 0.0))
+    above = goal + np.array([0.0, 0.0, task.approach_height])
+    low_behind_wall = goal + np.array([-0.06, 0.0, 0.05])  # closer to the goal than `above`, but not over it
+    kp = np.stack([above, low_behind_wall, goal]).reshape(3, -1)
+    held = [{"grasp_intact": True}] * 3
+    r = env.compute_reward(kp, np.repeat(goal.reshape(1, -1), 3, 0), held)
+    assert r[1] < 0.5 <= r[0] < 1.0 and r[2] == pytest.approx(2.0)
+    assert env.compute_reward(kp, np.repeat(goal.reshape(1, -1), 3, 0), [{"grasp_intact": False}] * 3).tolist() \
+        == [0.0, 0.0, 0.0]
+    env.close()

@@ -53,6 +53,9 @@ class Task:
     held_half_extents: tuple[float, float, float]
     held_rgba: tuple[float, float, float, float] = (0.85, 0.35, 0.2, 1.0)
     fixtures_at_centre: tuple[Box, ...] = field(default_factory=tuple)
+    #: The ``staged`` reward's descent stage opens when the tip is this close (m, horizontally) to the target:
+    #: close enough that descending from there clears the fixtures the strategy goes around.
+    descend_radius: float = 0.01
 
     def target_xy(self, goal_offset) -> np.ndarray:
         return self.goal_centre + np.asarray(goal_offset, dtype=np.float64)
@@ -73,6 +76,11 @@ class Task:
         target_tip = self.desired_keypoints(goal_offset)[-1]
         above = np.array([target_tip[0], target_tip[1], start_tip[2]])
         return np.stack([start_tip, above, target_tip])
+
+    @property
+    def approach_height(self) -> float:
+        """How far (m) the strategy's waypoint above the target (``expert_waypoints``) is above the target."""
+        return float(start_keypoints()[-1, 2] - self.target_tip_z)
 
     def evaluate(self, keypoints: np.ndarray, goal_offset, grasp_intact: bool) -> dict[str, float | bool]:
         """Success and task terms for keypoints (K, 3). Same keys at every step."""
@@ -141,9 +149,10 @@ class PlaceTask(Task):
 
 
 def place_task() -> PlaceTask:
+    # descend_radius: the near wall's inner face is 6 cm behind the target and the box 2 cm half-wide
     return PlaceTask(name="place", goal_centre=_PLACE_CENTRE.copy(), target_tip_z=_BIN_FLOOR_Z + 0.003,
                      held_half_extents=(0.02, 0.02, robot.HELD_LENGTH / 2),
-                     fixtures_at_centre=_bin(*_PLACE_CENTRE))
+                     fixtures_at_centre=_bin(*_PLACE_CENTRE), descend_radius=0.03)
 
 
 # --- PegHole: a block with a square hole, 3 mm clearance per side and a 45-degree chamfer (2 cm wide) at its
@@ -217,7 +226,8 @@ def peg_hole_task() -> PegHoleTask:
     return PegHoleTask(name="peg_hole", goal_centre=_PEG_CENTRE.copy(),
                        target_tip_z=_BLOCK_TOP - _HOLE_DEPTH + 0.01,
                        held_half_extents=(_PEG_HALF, _PEG_HALF, robot.HELD_LENGTH / 2),
-                       held_rgba=(0.9, 0.75, 0.2, 1.0), fixtures_at_centre=_holed_block(*_PEG_CENTRE))
+                       held_rgba=(0.9, 0.75, 0.2, 1.0), fixtures_at_centre=_holed_block(*_PEG_CENTRE),
+                       descend_radius=0.01)  # inside the chamfer's capture range (2 cm) with room to spare
 
 
 _TASKS = {"TIRL-Place-v0": place_task, "TIRL-PegHole-v0": peg_hole_task}

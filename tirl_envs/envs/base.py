@@ -22,8 +22,9 @@ MAX_GOAL_OFFSET = 0.08  # m
 MAX_JOINT_SPEED = 2.0  # rad/s
 #: ``reward_type`` values. ``dense``: −distance (m), the default. ``dense-grasp``: −distance − LOST_PENALTY
 #: while the grasp is lost + SUCCESS_BONUS on success. ``sparse``: 0 on success, else −1 (goal-env style).
+#: ``staged``: a hand-designed reward that carries the task's strategy (``staged_reward``).
 #: Success in a reward = the task's goal test on the (relabelled) goals and the grasp intact.
-REWARD_TYPES = ("dense", "dense-grasp", "sparse")
+REWARD_TYPES = ("dense", "dense-grasp", "sparse", "staged")
 LOST_PENALTY = 1.0
 SUCCESS_BONUS = 1.0
 
@@ -126,6 +127,28 @@ def make_observation(q, qd, keypoints, phase: float, desired_keypoints) -> dict:
         "achieved_goal": kp.astype(np.float32),
         "desired_goal": np.asarray(desired_keypoints, dtype=np.float64).ravel().astype(np.float32),
     }
+
+
+def staged_reward(task: Task, achieved_goal, desired_goal, intact: np.ndarray, success: np.ndarray) -> np.ndarray:
+    """The ``staged`` reward, in the style of robosuite's staged rewards: the best of two stages, each a
+    bounded progress, so that every stage pays more than the one before it.
+
+    * carry, in [0, 0.5]: ``0.5 * (1 - tanh(5 d_above))``, d_above the keypoint distance to the goal's keypoints
+      raised by ``task.approach_height`` (the expert's waypoint above the target);
+    * descend, in [0.5, 1], once the tip is within ``task.descend_radius`` of the target horizontally:
+      ``0.5 + 0.5 * (1 - tanh(5 d))``;
+    * +1 on success (grasp intact); 0 while the grasp is lost, whatever the stage.
+
+    It is the engineered-reward baseline: it tells the agent the strategy (go above, then down) that the
+    learned costs are meant to infer from demonstrations."""
+    a = np.asarray(achieved_goal, dtype=np.float64)
+    d = np.asarray(desired_goal, dtype=np.float64)
+    a3, d3 = a.reshape(*a.shape[:-1], -1, 3), d.reshape(*d.shape[:-1], -1, 3)
+    above = d3 + np.array([0.0, 0.0, task.approach_height])
+    carry = 0.5 * (1.0 - np.tanh(5.0 * keypoint_distance(a3, above)))
+    near = np.linalg.norm(a3[..., -1, :2] - d3[..., -1, :2], axis=-1) < task.descend_radius
+    descend = np.where(near, 0.5 + 0.5 * (1.0 - np.tanh(5.0 * keypoint_distance(a3, d3))), 0.0)
+    return np.where(intact, np.maximum(carry, descend) + success, 0.0)
 
 
 def info_column(info, key: str, n: int) -> np.ndarray:
@@ -270,6 +293,8 @@ class TIRLEnv(gym.Env):
         success = self.task.goal_reached(achieved_goal, desired_goal) & intact
         if self.reward_type == "sparse":
             return success.astype(np.float64) - 1.0
+        if self.reward_type == "staged":
+            return staged_reward(self.task, achieved_goal, desired_goal, intact, success)
         lost = ~intact
         return -distance - LOST_PENALTY * lost + SUCCESS_BONUS * success
 

@@ -30,7 +30,10 @@ class PegHoleEnv(TIRLEnv):
 
     ## Rewards
     ``reward_type="dense"`` (default): ``-distance``, the mean keypoint distance (m). ``"dense-grasp"``:
-    ``-distance - 1 * (grasp lost) + 1 * success``. ``"sparse"``: 0 on success, else -1. In a reward,
+    ``-distance - 1 * (grasp lost) + 1 * success``. ``"sparse"``: 0 on success, else -1. ``"staged"``: the
+    hand-designed strategy reward (``tirl_envs.envs.base.staged_reward``): up to 0.5 for carrying the peg to
+    the waypoint above the hole at the start height, 0.5-1 for lowering it once its tip is within 1 cm of the
+    hole's axis, +1 on success, 0 while the grasp is lost. In a reward,
     success is the insertion test on the given goals (tip within the hole around the desired tip's axis,
     3 cm deep, tilt <= 0.15 rad) *and* the grasp intact (``info["is_success"]`` does not ask for the
     grasp). ``compute_reward`` is vectorised (``info``: one dict or one per goal) and equals the step reward.
@@ -67,6 +70,7 @@ class PegHoleEnv(TIRLEnv):
 
     ## Version History
     * v0 (tirl 0.2.x): ``backend`` (default ``"pybullet"``, unchanged) and ``backend="mujoco"``.
+    * v0 (tirl 0.2.x): ``reward_type="staged"``.
     * v0 (tirl 0.2.x): ``reward_type`` (default ``"dense"``, the reward of earlier versions).
     * v0 (tirl 0.2): the chamfer meets the block top 1.5 mm inside the hole (a peg 3-4 mm off axis used to
       come to rest on a 0.1 mm ledge and tip over when let go); compliant 5 N grasp by default; step reward

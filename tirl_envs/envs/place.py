@@ -35,7 +35,10 @@ class PlaceEnv(TIRLEnv):
     ## Rewards
     ``reward_type="dense"`` (default): ``-distance``, the mean Euclidean distance (m) between achieved and
     desired keypoints. ``"dense-grasp"``: ``-distance - 1 * (grasp lost) + 1 * success``. ``"sparse"``: 0 on
-    success, else -1. In a reward, success is ``distance < 0.02`` m on the given goals with the grasp
+    success, else -1. ``"staged"``: a hand-designed reward that tells the agent the strategy
+    (``tirl_envs.envs.base.staged_reward``): up to 0.5 for carrying the box to the waypoint above the target
+    at the start height, 0.5-1 for lowering it once its tip is within 3 cm of the target horizontally (clear
+    of the near wall), +1 on success, 0 while the grasp is lost. In a reward, success is ``distance < 0.02`` m on the given goals with the grasp
     intact, so it can be recomputed for relabelled goals (HER). ``compute_reward(achieved_goal,
     desired_goal, info)`` is vectorised (``info``: one dict or one per goal, with ``grasp_intact``) and
     equals the step reward exactly.
@@ -85,6 +88,7 @@ class PlaceEnv(TIRLEnv):
       Before, the arm's wrist came to rest on the wall's top edge (about 700 N) at the end of every expert
       demo, so every demo ended 0.53 cm from its target and every learned cost learned that offset.
     * v0 (tirl 0.2.x): ``backend`` (default ``"pybullet"``, unchanged) and ``backend="mujoco"``.
+    * v0 (tirl 0.2.x): ``reward_type="staged"``.
     * v0 (tirl 0.2.x): ``reward_type`` (default ``"dense"``, the reward of earlier versions).
     * v0 (tirl 0.2): the near wall is 4 cm higher (top at 0.22 m), so the joint-space straight line fails
       too (it cleared the 0.18 m wall on 90% of tasks); compliant 5 N grasp by default; the step reward is
