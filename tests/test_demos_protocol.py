@@ -147,16 +147,18 @@ def test_naive_mover_names_are_checked():
         naive_plan("TIRL-Place-v0", "teleport", 2.0)
 
 
-def _off_axis_successes(compliant: bool, miss_m: float, n: int = 6) -> int:
-    """Expert plans aimed ``miss_m`` off the hole's axis, executed in the compliant or the stiff PegHole."""
+def _off_axis_successes(compliant: bool, miss_m: float, n: int = 6, first_angle: float = 0.0) -> int:
+    """Expert plans aimed ``miss_m`` off the hole's axis, executed in the compliant or the stiff PegHole:
+    the insertions that end with the grasp still held (a dropped peg can fall in too)."""
     env = gym.make("TIRL-PegHole-v0", compliant=compliant)
     wins = 0
     for i in range(n):
-        angle = 2 * np.pi * i / n
+        angle = first_angle + 2 * np.pi * i / n
         miss = miss_m * np.array([np.cos(angle), np.sin(angle)])
         task = protocol.Task((2.0, 4.0)[i % 2], (0.0, 0.0), 0.0)
-        wins += protocol.execute("TIRL-PegHole-v0", task, expert_plan("TIRL-PegHole-v0", task.duration, miss)[0],
-                                 env=env).success
+        res = protocol.execute("TIRL-PegHole-v0", task, expert_plan("TIRL-PegHole-v0", task.duration, miss)[0],
+                               env=env)
+        wins += res.success and res.final_info["grasp_intact"]
     env.close()
     return wins
 
@@ -164,6 +166,37 @@ def _off_axis_successes(compliant: bool, miss_m: float, n: int = 6) -> int:
 def test_compliant_peg_hole_forgives_a_plan_that_misses_the_axis_and_the_stiff_one_does_not():
     assert _off_axis_successes(True, 0.016) == 6
     assert _off_axis_successes(False, 0.016) <= 3
+
+
+def test_a_diagonal_miss_is_caught_thanks_to_the_grasps_firm_axial_hold(monkeypatch):
+    # A peg 6 mm off along a diagonal meets two chamfer faces at once. With 5 N along the axis too, the grasp
+    # slipped axially before either sideways bound gave way, and let the peg go.
+    assert _off_axis_successes(True, 0.006, n=4, first_angle=np.pi / 4) == 4
+    import dataclasses
+
+    import tirl_envs.envs.base as env_base
+    monkeypatch.setattr(env_base, "COMPLIANT", dataclasses.replace(env_base.COMPLIANT, grasp_axial_max_force=None))
+    assert _off_axis_successes(True, 0.006, n=4, first_angle=np.pi / 4) <= 1
+
+
+def test_the_round_peg_goes_in_whatever_its_turn_about_its_axis():
+    # The keypoints lie on the peg's axis, so a plan cannot see the flange's turn about it: the peg is round.
+    from scipy.spatial.transform import Rotation
+
+    from tirl_envs import kinematics, robot
+    from tirl_envs.expert import along_path, min_jerk
+    from tirl_envs.tasks import task_for
+    task, duration = protocol.Task(4.0, (0.0, 0.0), 0.0), 4.0
+    tips = along_path(task_for("TIRL-PegHole-v0").expert_waypoints(np.zeros(2)),
+                      min_jerk(np.linspace(0.0, 1.0, 21)))
+    env = gym.make("TIRL-PegHole-v0")
+    for turn in (np.radians(30.0), np.radians(-45.0)):
+        orientation = Rotation.from_rotvec([0.0, 0.0, turn]).as_matrix() @ robot.EE_DOWN
+        q = kinematics.solve_ik(tips - orientation @ robot.KEYPOINT_OFFSETS[-1], orientation, robot.arm().start_q)
+        q[0] = robot.arm().start_q
+        res = protocol.execute("TIRL-PegHole-v0", task, q, env=env)
+        assert res.success and res.final_info["grasp_intact"], turn
+    env.close()
 
 
 @pytest.mark.parametrize("compliant", [True, False])

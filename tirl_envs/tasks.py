@@ -52,10 +52,16 @@ class Task:
     target_tip_z: float  # height of the held object's tip at the target
     held_half_extents: tuple[float, float, float]
     held_rgba: tuple[float, float, float, float] = (0.85, 0.35, 0.2, 1.0)
+    #: ``"box"``, or ``"cylinder"`` of radius ``held_half_extents[0]`` along the held object's axis
+    held_shape: str = "box"
     fixtures_at_centre: tuple[Box, ...] = field(default_factory=tuple)
     #: The ``staged`` reward's descent stage opens when the tip is this close (m, horizontally) to the target:
     #: close enough that descending from there clears the fixtures the strategy goes around.
     descend_radius: float = 0.01
+
+    def __post_init__(self):
+        if self.held_shape not in ("box", "cylinder"):
+            raise ValueError(f"held_shape must be 'box' or 'cylinder', got {self.held_shape!r}")
 
     def target_xy(self, goal_offset) -> np.ndarray:
         return self.goal_centre + np.asarray(goal_offset, dtype=np.float64)
@@ -155,8 +161,8 @@ def place_task() -> PlaceTask:
                      fixtures_at_centre=_bin(*_PLACE_CENTRE), descend_radius=0.03)
 
 
-# --- PegHole: a block with a square hole, 3 mm clearance per side and a 45-degree chamfer (2 cm wide) at its
-# mouth that guides a nearly aligned peg in; move above the hole, then descend. ---
+# --- PegHole: a block with a square hole, 3 mm clearance per side for a round peg and a 45-degree chamfer (2 cm
+# wide) at its mouth that guides a nearly aligned peg in; move above the hole, then descend. ---
 _BLOCK_TOP = 0.12
 _HOLE_DEPTH = 0.05
 _HOLE_HALF = 0.015
@@ -227,6 +233,9 @@ def peg_hole_task() -> PegHoleTask:
                        target_tip_z=_BLOCK_TOP - _HOLE_DEPTH + 0.01,
                        held_half_extents=(_PEG_HALF, _PEG_HALF, robot.HELD_LENGTH / 2),
                        held_rgba=(0.9, 0.75, 0.2, 1.0), fixtures_at_centre=_holed_block(*_PEG_CENTRE),
+                       # round, as robosuite's peg-in-hole: the keypoints lie on the peg's axis, so a plan
+                       # cannot see (or correct) the peg's turn about it, which a square peg must match
+                       held_shape="cylinder",
                        descend_radius=0.01)  # inside the chamfer's capture range (2 cm) with room to spare
 
 

@@ -19,27 +19,36 @@ class Compliance:
 
     ``joint_position_gain``: the joint position servo's gain (PyBullet's ``positionGain``; its default is 0.1,
     stiff); ``joint_max_force``: its torque bound (N m) (both PyBullet only: MuJoCo's servos use the iiwa's own
-    torque limits, see ``mujoco_backend``); ``grasp_max_force``: the grasp constraint's force bound
-    (N); ``grasp_slip_limit``: how far (m) the object may slide in the grasp before it is let go.
+    torque limits, see ``mujoco_backend``); ``grasp_max_force``: the grasp's force bound (N) across the held
+    object's axis and on its rotation (N m); ``grasp_axial_max_force``: the bound along the axis (None: the
+    same); ``grasp_slip_limit``: how far (m) the object may slide in the grasp before it is let go.
     """
     joint_position_gain: float
     joint_max_force: float
     grasp_max_force: float
     grasp_slip_limit: float
+    grasp_axial_max_force: float | None = None
+
+    @property
+    def axial_force(self) -> float:
+        return self.grasp_max_force if self.grasp_axial_max_force is None else self.grasp_axial_max_force
 
 
 #: The first build: a stiff servo that pushes on until the grasp (30 N) has slipped 3 cm and lets go.
 STIFF = Compliance(joint_position_gain=0.1, joint_max_force=300.0, grasp_max_force=30.0, grasp_slip_limit=0.03)
-#: The default: a compliant grasp (a soft-fingered or compliant-wrist hold) that yields at 5 N, so a peg pressed
-#: against the chamfer slides sideways into the hole instead of jamming. Lower servo gains were tried and made
-#: insertion worse (they only add tracking lag in PyBullet's position servo).
-COMPLIANT = Compliance(joint_position_gain=0.1, joint_max_force=300.0, grasp_max_force=5.0, grasp_slip_limit=0.03)
+#: The default: a compliant grasp (a soft-fingered or compliant-wrist hold) that yields sideways at 5 N, so a peg
+#: pressed against the chamfer slides into the hole instead of jamming, and holds 15 N along the object's axis,
+#: as fingers gripping its sides do. With 5 N along the axis too, a peg that met two chamfer faces at once (any
+#: diagonal offset) slipped up the grasp before either sideways bound gave way, and was let go. Lower servo
+#: gains were tried and made insertion worse (they only add tracking lag in PyBullet's position servo).
+COMPLIANT = Compliance(joint_position_gain=0.1, joint_max_force=300.0, grasp_max_force=5.0, grasp_slip_limit=0.03,
+                       grasp_axial_max_force=15.0)
 
 
 class Backend(Protocol):
     def build(self, fixtures: Sequence[Box], held_half_extents: Sequence[float],
-              held_rgba: Sequence[float]) -> None:
-        """Create the scene once. Later resets only move bodies."""
+              held_rgba: Sequence[float], held_shape: str = "box") -> None:
+        """Create the scene once. Later resets only move bodies. ``held_shape``: ``Task.held_shape``."""
 
     def reset(self, q: np.ndarray, fixtures: Sequence[Box]) -> None:
         """Set the joints to q (7,), move the fixtures to the given boxes, re-attach the held object."""

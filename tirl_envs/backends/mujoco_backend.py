@@ -8,7 +8,7 @@ model, primitive boxes), compiled once, then driven directly through ``mujoco`` 
 * **Grasp.** The same model as PyBullet's: a hold whose force is bounded. The held box hangs from the flange on
   3 slide and 3 hinge joints through its centre, each pulled back to its rest by a stiff servo whose force is
   bounded by ``compliance.grasp_max_force`` (N, or N m for the hinges, as PyBullet bounds every row of its
-  constraint). A blocked object is pushed sideways in the grasp; once its centre is
+  constraint), the slide along the object's axis by ``compliance.axial_force``. A blocked object is pushed sideways in the grasp; once its centre is
   ``compliance.grasp_slip_limit`` from where the grasp holds it, the servos are switched off: six unforced joints
   make it a free body, and it falls.
 * **Time step.** ``SUBSTEPS_PER_TICK`` MuJoCo steps per 1/240 s physics tick (the control rates stay those of
@@ -49,12 +49,12 @@ def _import_mujoco():
         import mujoco
         from robosuite.models import MujocoWorldBase
         from robosuite.models.arenas import EmptyArena
-        from robosuite.models.objects import BoxObject
+        from robosuite.models.objects import BoxObject, CylinderObject
         from robosuite.models.robots import IIWA
     except ImportError as e:
         raise MissingExtraError(f"backend='mujoco' needs robosuite and mujoco ({e}): pip install 'tirl[mujoco]'") \
             from None
-    return mujoco, MujocoWorldBase, EmptyArena, BoxObject, IIWA
+    return mujoco, MujocoWorldBase, EmptyArena, BoxObject, CylinderObject, IIWA
 
 
 def _quat(rpy) -> str:
@@ -87,9 +87,9 @@ class MuJoCoBackend:
         self._finalizer = weakref.finalize(self, _free, self._resources)
 
     # -- scene -------------------------------------------------------------------------------------
-    def build(self, fixtures: Sequence[Box], held_half_extents, held_rgba) -> None:
+    def build(self, fixtures: Sequence[Box], held_half_extents, held_rgba, held_shape: str = "box") -> None:
         mj = self._mj
-        World, EmptyArena, BoxObject, IIWA = self._models
+        World, EmptyArena, BoxObject, CylinderObject, IIWA = self._models
         world = World()
         option = world.root.find("option")
         option.set("timestep", f"{1.0 / (robot.PHYSICS_HZ * SUBSTEPS_PER_TICK):.12g}")
@@ -120,7 +120,7 @@ class MuJoCoBackend:
             grasp.append(grasp.makeelement("joint", {"name": name, "type": kind, "axis": axis,
                                                      "armature": f"{_GRASP_ARMATURE:g}"}))
             kp = GRASP_KP_SLIDE if kind == "slide" else GRASP_KP_HINGE
-            bound = self.compliance.grasp_max_force
+            bound = self.compliance.axial_force if name == "grasp_slide_2" else self.compliance.grasp_max_force
             arm.actuator.append(arm.actuator.makeelement("position", {
                 "name": f"servo_{name}", "joint": name, "kp": f"{kp:g}", "dampratio": "1",
                 "forcelimited": "true", "forcerange": f"{-bound:g} {bound:g}"}))
@@ -133,9 +133,15 @@ class MuJoCoBackend:
             for geom in obj.get_obj().iter("geom"):
                 geom.set("priority", "1")  # this geom's (PyBullet-combined) friction rules its contacts
             world.worldbody.append(obj.get_obj())
-        volume = 8 * float(np.prod(held_half_extents))
-        held = BoxObject(name="held", size=held_half_extents, rgba=held_rgba, density=HELD_MASS / volume,
-                         friction=(HELD_FRICTION, 0.005, 0.0001), joints=None)  # rigidly part of the grasp body
+        friction = (HELD_FRICTION, 0.005, 0.0001)
+        if held_shape == "cylinder":  # along its z axis, the held object's axis
+            r, half = float(held_half_extents[0]), float(held_half_extents[2])
+            held = CylinderObject(name="held", size=(r, half), rgba=held_rgba, density=HELD_MASS / (np.pi * r * r * 2 * half),
+                                  friction=friction, joints=None)
+        else:
+            volume = 8 * float(np.prod(held_half_extents))
+            held = BoxObject(name="held", size=held_half_extents, rgba=held_rgba, density=HELD_MASS / volume,
+                             friction=friction, joints=None)  # rigidly part of the grasp body
         held_body = held.get_obj()
         held_body.set("pos", "0 0 0")
         _set_collision_bits(held_body, _HELD_BITS, _HELD_BITS)

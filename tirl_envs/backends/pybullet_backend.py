@@ -16,9 +16,18 @@ from tirl_envs.tasks import Box, keypoints_in_object_frame
 HELD_MASS = 0.1  # kg
 
 
+#: The axial hold's spring reaches its bound this far (m) along the axis from where the grasp holds the object.
+AXIAL_HOLD_TRAVEL = 0.005
+
+
 class PyBulletBackend:
     """The grasp is a fixed constraint whose force is bounded, so a blocked object slips instead of passing
-    through; once it is ``compliance.grasp_slip_limit`` from where the grasp holds it, it is let go."""
+    through; once it is ``compliance.grasp_slip_limit`` from where the grasp holds it, it is let go.
+
+    PyBullet bounds every row of a constraint alike, so a firmer hold along the object's axis
+    (``compliance.axial_force`` above ``grasp_max_force``) is a spring-damper along the flange's axis between
+    flange and object, applied every physics tick, bounded by the difference and stiff enough to reach it
+    within ``AXIAL_HOLD_TRAVEL``."""
 
     def __init__(self, compliance: Compliance = COMPLIANT) -> None:
         self.compliance = compliance
@@ -38,9 +47,13 @@ class PyBulletBackend:
         self._grasp = -1
         self._kp_local = keypoints_in_object_frame()
         self._grasp_pos = (0.0, 0.0, robot.HELD_CENTRE_OFFSET)
+        self._axial_extra = max(0.0, compliance.axial_force - compliance.grasp_max_force)
+        self._axial_k = self._axial_extra / AXIAL_HOLD_TRAVEL
+        self._axial_c = 2.0 * np.sqrt(self._axial_k * HELD_MASS)  # critically damped on the held mass
+        self._axial_prev = 0.0
 
     # -- scene -------------------------------------------------------------------------------------
-    def build(self, fixtures: Sequence[Box], held_half_extents, held_rgba) -> None:
+    def build(self, fixtures: Sequence[Box], held_half_extents, held_rgba, held_shape: str = "box") -> None:
         for box in fixtures:
             col = p.createCollisionShape(p.GEOM_BOX, halfExtents=box.half_extents, **self._c)
             vis = p.createVisualShape(p.GEOM_BOX, halfExtents=box.half_extents, rgbaColor=box.rgba, **self._c)
@@ -48,8 +61,13 @@ class PyBulletBackend:
                                      baseOrientation=p.getQuaternionFromEuler(box.rpy), **self._c)
             p.changeDynamics(body, -1, lateralFriction=box.friction, **self._c)
             self._fixture_ids.append(body)
-        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=held_half_extents, **self._c)
-        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=held_half_extents, rgbaColor=held_rgba, **self._c)
+        if held_shape == "cylinder":  # PyBullet's cylinders lie along their z axis, as the held object's axis
+            r, length = float(held_half_extents[0]), 2.0 * float(held_half_extents[2])
+            col = p.createCollisionShape(p.GEOM_CYLINDER, radius=r, height=length, **self._c)
+            vis = p.createVisualShape(p.GEOM_CYLINDER, radius=r, length=length, rgbaColor=held_rgba, **self._c)
+        else:
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=held_half_extents, **self._c)
+            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=held_half_extents, rgbaColor=held_rgba, **self._c)
         self.held_id = p.createMultiBody(HELD_MASS, col, vis, basePosition=(0, 0, 1), **self._c)
         p.changeDynamics(self.held_id, -1, lateralFriction=0.6, **self._c)
         for link in range(-1, robot.N_JOINTS):  # the grasped object never collides with the arm itself
@@ -74,6 +92,7 @@ class PyBulletBackend:
                                          (0, 0, 0), frame_pos, (0, 0, 0), parentFrameOrientation=frame_orn,
                                          **self._c)
         p.changeConstraint(self._grasp, maxForce=self.compliance.grasp_max_force, **self._c)
+        self._axial_prev = 0.0
 
     # -- control -----------------------------------------------------------------------------------
     def set_joint_targets(self, q_target: np.ndarray) -> None:
@@ -85,10 +104,28 @@ class PyBulletBackend:
 
     def step(self, n_substeps: int) -> None:
         for _ in range(n_substeps):
+            if self._axial_extra and self._grasp >= 0:
+                self._hold_axially()
             p.stepSimulation(**self._c)
         if self._grasp >= 0 and self._slip() > self.compliance.grasp_slip_limit:
             p.removeConstraint(self._grasp, **self._c)
             self._grasp = -1
+
+    def _hold_axially(self) -> None:
+        """The axial spring-damper for the next tick (external forces last one ``stepSimulation``)."""
+        ls = p.getLinkState(self.robot_id, robot.EE_LINK_INDEX, computeForwardKinematics=True, **self._c)
+        held_at, _ = p.multiplyTransforms(ls[4], ls[5], self._grasp_pos, (0, 0, 0, 1))
+        pos, _ = p.getBasePositionAndOrientation(self.held_id, **self._c)
+        axis = np.asarray(p.getMatrixFromQuaternion(ls[5]))[[2, 5, 8]]
+        along = float(np.dot(np.subtract(pos, held_at), axis))
+        rate = (along - self._axial_prev) * robot.PHYSICS_HZ
+        self._axial_prev = along
+        force = float(np.clip(-self._axial_k * along - self._axial_c * rate, -self._axial_extra, self._axial_extra))
+        if force:
+            f = (force * axis).tolist()
+            p.applyExternalForce(self.held_id, -1, f, pos, p.WORLD_FRAME, **self._c)
+            p.applyExternalForce(self.robot_id, robot.EE_LINK_INDEX, [-x for x in f], held_at, p.WORLD_FRAME,
+                                 **self._c)
 
     def _slip(self) -> float:
         ls = p.getLinkState(self.robot_id, robot.EE_LINK_INDEX, computeForwardKinematics=True, **self._c)

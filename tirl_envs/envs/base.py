@@ -216,7 +216,7 @@ class TIRLEnv(gym.Env):
             "achieved_goal": goal_box, "desired_goal": goal_box,
         })
         self._backend = _make_backend(backend, COMPLIANT if self.compliant else STIFF)
-        self._backend.build(task.fixtures(self.goal_offset), task.held_half_extents, task.held_rgba)
+        self._backend.build(task.fixtures(self.goal_offset), task.held_half_extents, task.held_rgba, task.held_shape)
         self._episode_duration = self.duration
         self._episode_offset = self.goal_offset
         self._t = 0
