@@ -9,8 +9,8 @@ from tirl_envs.tasks import peg_hole_task
 class PegHoleEnv(TIRLEnv):
     """
     ## Description
-    A Kuka iiwa 7-DoF arm (PyBullet or MuJoCo, see Backends; 240 Hz physics ticks) holds a 2.4 x 2.4 x 8 cm peg by a force-bounded grasp
-    above a block (top at z = 0.12 m) with a 3 x 3 cm, 5 cm deep square hole built from primitive boxes.
+    A Kuka iiwa 7-DoF arm (PyBullet or MuJoCo, see Backends; 240 Hz physics ticks) holds a round peg (2.4 cm across, 8 cm long) by a force-bounded
+    grasp above a block (top at z = 0.12 m) with a 3 x 3 cm, 5 cm deep square hole built from primitive boxes.
     The hole is to the robot's right. The strategy: **move above the hole, then descend**. A smooth (mu 0.1)
     45-degree, 2 cm chamfer at the mouth meets the block top 1.5 mm inside the hole's edge, so no flat ledge
     is left at the rim. Both naive movers (``tirl_envs.naive``: the Cartesian and the joint-space straight
@@ -48,20 +48,21 @@ class PegHoleEnv(TIRLEnv):
     ``joint_positions`` and ``joint_velocities`` at every step.
 
     ## Compliance
-    ``compliant=True`` (default): the grasp yields at 5 N (a soft-fingered or compliant-wrist hold), so a peg
-    that lands on the chamfer is pushed sideways in the grasp and slides into the hole instead of jamming:
-    expert plans aimed 12, 16 and 20 mm off the axis succeed 24/24 each (measured on 2, 4 and 6 s
-    episodes). ``compliant=False``: the stiff 30 N grasp of the first build, where the arm keeps pushing
-    until the grasp has slipped 3 cm and lets go: 24/24 at 12 mm, 6/24 at 16 mm. The grasp lets go past
-    3 cm of slip in both. A lower servo gain was tried as compliance and made insertion worse (in PyBullet
-    it only adds tracking lag).
+    ``compliant=True`` (default): the grasp yields at 5 N across the peg's axis (a soft-fingered or
+    compliant-wrist hold) and holds 15 N along it, so a peg that lands on the chamfer is pushed sideways in
+    the grasp and slides into the hole instead of jamming: expert plans aimed 4, 8, 12, 16 and 20 mm off the
+    axis in 8 directions succeed with the grasp held on 24/24 each (2, 4 and 6 s episodes). ``compliant=False``:
+    the stiff 30 N grasp of the first build, where the arm keeps pushing until the grasp has slipped 3 cm and
+    lets go: 3/24 held at 4 mm and 0/24 from 8 mm on (most pegs drop in). The grasp lets go past 3 cm of slip in
+    both. A lower servo gain was tried as compliance and made insertion worse (in PyBullet it only adds
+    tracking lag).
 
     ## Backends
     As for TIRL-Place-v0: ``backend="pybullet"`` (default) or ``"mujoco"`` (robosuite's models driven through
     ``mujoco``; extra ``tirl[mujoco]``), with the same spaces, rewards, info keys and success rules. Measured on
-    the 150 protocol tasks in MuJoCo: the expert 150/150; the Cartesian line 11/150 and the joint line 8/150,
-    all at 2 s, where a fast diagonal approach slides down the chamfer. Capture range of the compliant grasp,
-    expert aimed off axis (12 episodes at 2/4/6 s): 12/12 at 4, 12, 16 and 20 mm.
+    the 150 protocol tasks in MuJoCo: the expert 150/150; the Cartesian line 2/150 and the joint line 8/150.
+    Capture range of the compliant grasp in MuJoCo: 24, 23, 23, 24 and 24 of 24 held at 4, 8, 12, 16 and
+    20 mm (the same 8 directions and 3 durations).
 
     ## Arguments
     As for TIRL-Place-v0 (``backend`` too): ``duration`` in [1, 10] s, ``|goal_offset| <= 0.08`` m, ``control_hz`` dividing 240
@@ -69,6 +70,10 @@ class PegHoleEnv(TIRLEnv):
     ``duration`` and ``goal_offset``.
 
     ## Version History
+    * v0 (tirl 0.2.x): the peg is round (it was square), since its keypoints lie on its axis and a plan cannot
+      see its turn about it: learned plans turned it ~30 degrees and it jammed in the square hole. The compliant
+      grasp holds 15 N along the peg's axis (was 5 N, as across it): a peg that met two chamfer faces at once
+      (any diagonal miss of 4 mm or more) slipped up the grasp and was let go before it could slide in.
     * v0 (tirl 0.2.x): ``backend`` (default ``"pybullet"``, unchanged) and ``backend="mujoco"``.
     * v0 (tirl 0.2.x): ``reward_type="staged"``.
     * v0 (tirl 0.2.x): ``reward_type`` (default ``"dense"``, the reward of earlier versions).

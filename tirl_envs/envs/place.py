@@ -14,8 +14,8 @@ class PlaceEnv(TIRLEnv):
     The bin's near wall (top at z = 0.22 m, floor at z = 0.10 m, inner face 6 cm behind the target) lies
     between the start and the target, so only the demonstrated strategy works: move **forward first** at the start height until above the
     target, **then down**. Both naive movers (``tirl_envs.naive``) catch the wall's top edge, the grasp slips
-    and the box drops: on the 150 protocol tasks the Cartesian straight line fails on all and the joint-space
-    straight line to the goal's IK solution on 145 (PyBullet), while the expert succeeds on all 150 and ends
+    and the box drops: on the 150 protocol tasks the Cartesian straight line and the joint-space straight line
+    to the goal's IK solution fail on all 150 (PyBullet), while the expert succeeds on all 150 and ends
     on its target (< 0.01 mm) without the arm touching the wall. The bin moves with ``goal_offset``.
 
     ## Action Space
@@ -54,9 +54,10 @@ class PlaceEnv(TIRLEnv):
     ``joint_velocities`` at every step.
 
     ## Compliance
-    ``compliant=True`` (default): the grasp is a fixed constraint bounded at 5 N, a soft-fingered or
-    compliant-wrist hold: a blocked object is pushed sideways in the grasp instead of stopping the arm.
-    ``compliant=False``: the stiff 30 N grasp of the first build. In both, an object that has slipped 3 cm
+    ``compliant=True`` (default): a soft-fingered or compliant-wrist hold that yields at 5 N across the box's
+    axis (and 5 N m on its rotation) and holds 15 N along it, as fingers gripping its sides do: a blocked
+    object is pushed sideways in the grasp instead of stopping the arm (``tirl_envs.backends.COMPLIANT``).
+    ``compliant=False``: the stiff 30 N grasp of the first build, alike on every axis. In both, an object that has slipped 3 cm
     from where the grasp holds it is let go. The joint servo is PyBullet's position control (gain 0.1,
     300 N m) in both.
 
@@ -70,8 +71,8 @@ class PlaceEnv(TIRLEnv):
     same 3 cm slip; held-object/fixture friction is PyBullet's combined (product) coefficient
     (``tirl_envs.backends.mujoco_backend``). Same spaces, rewards, info keys and success
     rules; the start configuration is each arm's own (``robot.arm(backend).start_q``, the same flange pose).
-    Measured on the 150 protocol tasks in MuJoCo: the expert 150/150 (0.12 mm from its target), the Cartesian
-    line 0/150 and the joint-space line 13/150 (it was 0/150 with the near wall 1 cm closer). Renders headless
+    Measured on the 150 protocol tasks in MuJoCo: the expert 150/150, the Cartesian line 0/150 and the
+    joint-space line 4/150. Renders headless
     through MuJoCo's EGL renderer (``MUJOCO_GL=osmesa`` to use OSMesa instead).
 
     ## Arguments
@@ -84,6 +85,8 @@ class PlaceEnv(TIRLEnv):
     garbage-collected.
 
     ## Version History
+    * v0 (tirl 0.2.x): the compliant grasp holds 15 N along the box's axis (was 5 N, as across it). The joint-space
+      line now fails on all 150 protocol tasks in PyBullet (was 145) and on 146 in MuJoCo (was 137).
     * v0 (tirl 0.2.x): the near wall stands 1 cm further back (inner face 6 cm behind the target, was 5 cm).
       Before, the arm's wrist came to rest on the wall's top edge (about 700 N) at the end of every expert
       demo, so every demo ended 0.53 cm from its target and every learned cost learned that offset.
