@@ -313,3 +313,14 @@ def test_success_with_the_grasp_held_is_reported_beside_success():
     s = summarise(dropped)
     assert s["success_rate"] == 1.0 and s["success_with_grasp_rate"] == 0.5
     assert np.isnan(summarise([{k: v for k, v in rows[0].items() if k != "grasp_intact"}])["success_with_grasp_rate"])
+
+
+def test_task_held_shape_is_checked_and_the_grasp_is_firmer_along_the_axis_only_when_compliant():
+    import dataclasses
+
+    from tirl_envs.backends import COMPLIANT, STIFF
+    from tirl_envs.tasks import task_for
+    with pytest.raises(ValueError, match="held_shape must be 'box' or 'cylinder'"):
+        dataclasses.replace(task_for("TIRL-PegHole-v0"), held_shape="sphere")
+    assert task_for("TIRL-PegHole-v0").held_shape == "cylinder" and task_for("TIRL-Place-v0").held_shape == "box"
+    assert COMPLIANT.axial_force == 15.0 > COMPLIANT.grasp_max_force and STIFF.axial_force == STIFF.grasp_max_force
