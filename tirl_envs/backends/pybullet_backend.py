@@ -16,7 +16,10 @@ from tirl_envs.tasks import Box, keypoints_in_object_frame
 HELD_MASS = 0.1  # kg
 
 
-#: The axial hold's spring reaches its bound this far (m) along the axis from where the grasp holds the object.
+#: The axial hold's spring engages past this slip (m) along the axis: within it the 5 N constraint holds alone,
+#: so motion in free space is what it was without the hold.
+AXIAL_HOLD_SLACK = 0.0005
+#: ... and reaches its bound this much (m) further.
 AXIAL_HOLD_TRAVEL = 0.005
 
 
@@ -26,8 +29,8 @@ class PyBulletBackend:
 
     PyBullet bounds every row of a constraint alike, so a firmer hold along the object's axis
     (``compliance.axial_force`` above ``grasp_max_force``) is a spring-damper along the flange's axis between
-    flange and object, applied every physics tick, bounded by the difference and stiff enough to reach it
-    within ``AXIAL_HOLD_TRAVEL``."""
+    flange and object, applied every physics tick past ``AXIAL_HOLD_SLACK`` of axial slip, bounded by the
+    difference and stiff enough to reach it within ``AXIAL_HOLD_TRAVEL``."""
 
     def __init__(self, compliance: Compliance = COMPLIANT) -> None:
         self.compliance = compliance
@@ -112,20 +115,25 @@ class PyBulletBackend:
             self._grasp = -1
 
     def _hold_axially(self) -> None:
-        """The axial spring-damper for the next tick (external forces last one ``stepSimulation``)."""
-        ls = p.getLinkState(self.robot_id, robot.EE_LINK_INDEX, computeForwardKinematics=True, **self._c)
-        held_at, _ = p.multiplyTransforms(ls[4], ls[5], self._grasp_pos, (0, 0, 0, 1))
-        pos, _ = p.getBasePositionAndOrientation(self.held_id, **self._c)
-        axis = np.asarray(p.getMatrixFromQuaternion(ls[5]))[[2, 5, 8]]
-        along = float(np.dot(np.subtract(pos, held_at), axis))
+        """The axial spring-damper for the next tick (external forces last one ``stepSimulation``). Plain floats:
+        this runs every tick, and NumPy's per-call overhead on 3-vectors was most of its cost."""
+        c = self._c
+        link, (x, y, z, w) = p.getLinkState(self.robot_id, robot.EE_LINK_INDEX, **c)[4:6]  # as of the last tick
+        ax, ay, az = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)  # the flange's z axis
+        h = self._grasp_pos[2]
+        at = (link[0] + h * ax, link[1] + h * ay, link[2] + h * az)
+        pos = p.getBasePositionAndOrientation(self.held_id, **c)[0]
+        along = (pos[0] - at[0]) * ax + (pos[1] - at[1]) * ay + (pos[2] - at[2]) * az
         rate = (along - self._axial_prev) * robot.PHYSICS_HZ
         self._axial_prev = along
-        force = float(np.clip(-self._axial_k * along - self._axial_c * rate, -self._axial_extra, self._axial_extra))
-        if force:
-            f = (force * axis).tolist()
-            p.applyExternalForce(self.held_id, -1, f, pos, p.WORLD_FRAME, **self._c)
-            p.applyExternalForce(self.robot_id, robot.EE_LINK_INDEX, [-x for x in f], held_at, p.WORLD_FRAME,
-                                 **self._c)
+        beyond = max(0.0, abs(along) - AXIAL_HOLD_SLACK)  # slack: free motion stays the constraint's alone
+        if beyond == 0.0:
+            return
+        force = -self._axial_k * beyond * (1.0 if along > 0 else -1.0) - self._axial_c * rate
+        force = min(self._axial_extra, max(-self._axial_extra, force))
+        f = (force * ax, force * ay, force * az)
+        p.applyExternalForce(self.held_id, -1, f, pos, p.WORLD_FRAME, **c)
+        p.applyExternalForce(self.robot_id, robot.EE_LINK_INDEX, (-f[0], -f[1], -f[2]), at, p.WORLD_FRAME, **c)
 
     def _slip(self) -> float:
         ls = p.getLinkState(self.robot_id, robot.EE_LINK_INDEX, computeForwardKinematics=True, **self._c)
