@@ -199,6 +199,62 @@ def test_the_round_peg_goes_in_whatever_its_turn_about_its_axis():
     env.close()
 
 
+def _tilted_insertions(tilt: float, backend: str = "pybullet") -> list[tuple[bool, bool, float]]:
+    """Expert tip paths executed with the flange (and the peg) tilted ``tilt`` rad about x and about y:
+    (success, grasp held, final tilt) per path."""
+    from scipy.spatial.transform import Rotation
+
+    from tirl_envs import kinematics, robot
+    from tirl_envs.expert import along_path, min_jerk
+    from tirl_envs.tasks import task_for
+    task = protocol.Task(4.0, (0.0, 0.0), 0.0)
+    tips = along_path(task_for("TIRL-PegHole-v0").expert_waypoints(np.zeros(2)),
+                      min_jerk(np.linspace(0.0, 1.0, 21)))
+    env, out = gym.make("TIRL-PegHole-v0", backend=backend), []
+    start_q = robot.arm(backend).start_q
+    for axis in ([tilt, 0.0, 0.0], [0.0, -tilt, 0.0]):
+        orientation = Rotation.from_rotvec(axis).as_matrix() @ robot.EE_DOWN
+        q = kinematics.solve_ik(tips - orientation @ robot.KEYPOINT_OFFSETS[-1], orientation, start_q,
+                                backend=backend)
+        q[0] = start_q
+        res = protocol.execute("TIRL-PegHole-v0", task, q, env=env)
+        out.append((res.success, res.final_info["grasp_intact"], res.final_info["tilt"]))
+    env.close()
+    return out
+
+
+def test_a_tilted_peg_is_turned_upright_by_the_hole_thanks_to_the_grasps_soft_rotation(monkeypatch):
+    # Learned plans reached the depth with the peg tilted ~0.19 rad, more than the 0.15 rad success allows;
+    # a grasp that held rotation at 5 N m kept that tilt.
+    for success, held, tilt in _tilted_insertions(0.19):
+        assert success and held and tilt < 0.15, (success, held, tilt)
+    import dataclasses
+
+    import tirl_envs.envs.base as env_base
+    monkeypatch.setattr(env_base, "COMPLIANT", dataclasses.replace(env_base.COMPLIANT, grasp_max_torque=None))
+    assert not any(success and held for success, held, _ in _tilted_insertions(0.19))
+
+
+@pytest.mark.parametrize("compliant", [True, False])
+def test_a_grasp_lets_go_of_an_object_turned_past_its_slip_limit(compliant):
+    # A 1 N m twist exceeds the compliant grasp's 0.2 N m rotation bound but not the stiff one's 30 N m; turning
+    # moves the object's ends, and the grasp lets go once one has moved the slip limit (3 cm, ~0.75 rad).
+    import pybullet as p
+    env = gym.make("TIRL-PegHole-v0", compliant=compliant)
+    env.reset(seed=0)
+    backend, turned = env.unwrapped._backend, 0
+    start = backend.held_keypoints()
+    for _ in range(240):
+        p.applyExternalTorque(backend.held_id, -1, (1.0, 0.0, 0.0), p.WORLD_FRAME, **backend._c)
+        backend.step(1)
+        turned = max(turned, float(np.max(np.linalg.norm(backend.held_keypoints() - start, axis=1))))
+        if not backend.grasp_intact:
+            break
+    assert backend.grasp_intact is not compliant, turned
+    assert (0.02 < turned < 0.2) if compliant else turned < 0.005
+    env.close()
+
+
 @pytest.mark.parametrize("compliant", [True, False])
 def test_expert_succeeds_on_sampled_tasks_in_both_compliance_settings(compliant):
     env = gym.make("TIRL-PegHole-v0", compliant=compliant)
@@ -324,3 +380,6 @@ def test_task_held_shape_is_checked_and_the_grasp_is_firmer_along_the_axis_only_
         dataclasses.replace(task_for("TIRL-PegHole-v0"), held_shape="sphere")
     assert task_for("TIRL-PegHole-v0").held_shape == "cylinder" and task_for("TIRL-Place-v0").held_shape == "box"
     assert COMPLIANT.axial_force == 15.0 > COMPLIANT.grasp_max_force and STIFF.axial_force == STIFF.grasp_max_force
+    assert COMPLIANT.torque == pytest.approx(0.2) and STIFF.torque == STIFF.grasp_max_force
+    with pytest.raises(ValueError, match="grasp_max_torque must be a positive finite number"):
+        dataclasses.replace(COMPLIANT, grasp_max_torque=float("nan"))

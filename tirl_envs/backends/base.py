@@ -10,6 +10,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
+from tirl_envs import robot
 from tirl_envs.tasks import Box
 
 
@@ -20,18 +21,32 @@ class Compliance:
     ``joint_position_gain``: the joint position servo's gain (PyBullet's ``positionGain``; its default is 0.1,
     stiff); ``joint_max_force``: its torque bound (N m) (both PyBullet only: MuJoCo's servos use the iiwa's own
     torque limits, see ``mujoco_backend``); ``grasp_max_force``: the grasp's force bound (N) across the held
-    object's axis and on its rotation (N m); ``grasp_axial_max_force``: the bound along the axis (None: the
-    same); ``grasp_slip_limit``: how far (m) the object may slide in the grasp before it is let go.
+    object's axis; ``grasp_axial_max_force``: the bound along the axis (None: the same); ``grasp_max_torque``:
+    the bound (N m) on the object's rotation in the grasp (None: ``grasp_max_force``'s number, PyBullet's one
+    bound for every row of a constraint); ``grasp_slip_limit``: how far (m) either end of the held object (a
+    keypoint) may move in the grasp, by sliding or turning, before the object is let go.
     """
     joint_position_gain: float
     joint_max_force: float
     grasp_max_force: float
     grasp_slip_limit: float
     grasp_axial_max_force: float | None = None
+    grasp_max_torque: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("joint_position_gain", "joint_max_force", "grasp_max_force", "grasp_slip_limit",
+                     "grasp_axial_max_force", "grasp_max_torque"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise ValueError(f"Compliance.{name} must be a positive finite number, got {v!r}")
 
     @property
     def axial_force(self) -> float:
         return self.grasp_max_force if self.grasp_axial_max_force is None else self.grasp_axial_max_force
+
+    @property
+    def torque(self) -> float:
+        return self.grasp_max_force if self.grasp_max_torque is None else self.grasp_max_torque
 
 
 #: The first build: a stiff servo that pushes on until the grasp (30 N) has slipped 3 cm and lets go.
@@ -39,10 +54,13 @@ STIFF = Compliance(joint_position_gain=0.1, joint_max_force=300.0, grasp_max_for
 #: The default: a compliant grasp (a soft-fingered or compliant-wrist hold) that yields sideways at 5 N, so a peg
 #: pressed against the chamfer slides into the hole instead of jamming, and holds 15 N along the object's axis,
 #: as fingers gripping its sides do. With 5 N along the axis too, a peg that met two chamfer faces at once (any
-#: diagonal offset) slipped up the grasp before either sideways bound gave way, and was let go. Lower servo
-#: gains were tried and made insertion worse (they only add tracking lag in PyBullet's position servo).
+#: diagonal offset) slipped up the grasp before either sideways bound gave way, and was let go. It yields in
+#: rotation at 0.2 N m, the torque of its 5 N sideways bound at the held object's end (4 cm from the grasp), so a
+#: peg that enters the hole tilted is turned upright by its walls; at 5 N m (the first compliant build, PyBullet's
+#: one bound for every row) it kept the plan's tilt. Lower servo gains were tried and made insertion worse
+#: (they only add tracking lag in PyBullet's position servo).
 COMPLIANT = Compliance(joint_position_gain=0.1, joint_max_force=300.0, grasp_max_force=5.0, grasp_slip_limit=0.03,
-                       grasp_axial_max_force=15.0)
+                       grasp_axial_max_force=15.0, grasp_max_torque=5.0 * robot.HELD_LENGTH / 2)
 
 
 class Backend(Protocol):

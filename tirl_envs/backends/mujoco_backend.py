@@ -7,10 +7,10 @@ model, primitive boxes), compiled once, then driven directly through ``mujoco`` 
   position-controlled arm, as PyBullet's position control is.
 * **Grasp.** The same model as PyBullet's: a hold whose force is bounded. The held box hangs from the flange on
   3 slide and 3 hinge joints through its centre, each pulled back to its rest by a stiff servo whose force is
-  bounded by ``compliance.grasp_max_force`` (N, or N m for the hinges, as PyBullet bounds every row of its
-  constraint), the slide along the object's axis by ``compliance.axial_force``. A blocked object is pushed sideways in the grasp; once its centre is
-  ``compliance.grasp_slip_limit`` from where the grasp holds it, the servos are switched off: six unforced joints
-  make it a free body, and it falls.
+  bounded by ``compliance.grasp_max_force`` (N), the slide along the object's axis by ``compliance.axial_force``
+  and the hinges by ``compliance.torque`` (N m). A blocked object is pushed sideways or turned in the grasp; once
+  an end of it (a keypoint) is ``compliance.grasp_slip_limit`` from where the grasp holds it, the servos are
+  switched off: six unforced joints make it a free body, and it falls.
 * **Time step.** ``SUBSTEPS_PER_TICK`` MuJoCo steps per 1/240 s physics tick (the control rates stay those of
   ``robot.PHYSICS_HZ``): the stiff grasp servos need the shorter step to stay stable.
 * **Contacts.** The arm collides with the floor and the fixtures, never with the held object (collision bits).
@@ -120,7 +120,8 @@ class MuJoCoBackend:
             grasp.append(grasp.makeelement("joint", {"name": name, "type": kind, "axis": axis,
                                                      "armature": f"{_GRASP_ARMATURE:g}"}))
             kp = GRASP_KP_SLIDE if kind == "slide" else GRASP_KP_HINGE
-            bound = self.compliance.axial_force if name == "grasp_slide_2" else self.compliance.grasp_max_force
+            bound = {"grasp_slide_2": self.compliance.axial_force}.get(
+                name, self.compliance.grasp_max_force if kind == "slide" else self.compliance.torque)
             arm.actuator.append(arm.actuator.makeelement("position", {
                 "name": f"servo_{name}", "joint": name, "kp": f"{kp:g}", "dampratio": "1",
                 "forcelimited": "true", "forcerange": f"{-bound:g} {bound:g}"}))
@@ -192,10 +193,12 @@ class MuJoCoBackend:
             self._intact = False
 
     def _slip(self) -> float:
-        """How far the object's centre is from where the grasp holds it: the slide joints' displacement (the
-        hinges turn about the centre, so they do not move it)."""
-        x = self.data.qpos[self._grasp_qpos[:3]]
-        return float(np.sqrt(x @ x))
+        """How far (m) the held object's farthest keypoint is from where the grasp holds it (the flange's frame,
+        moved to the grasp point): sliding and turning both count."""
+        d, f = self.data, self._flange_body
+        rot = d.xmat[f].reshape(3, 3)
+        rest = d.xpos[f] + rot @ np.array([0.0, 0.0, robot.HELD_CENTRE_OFFSET]) + self._kp_local @ rot.T
+        return float(np.max(np.linalg.norm(self.held_keypoints() - rest, axis=1)))
 
     # -- state -------------------------------------------------------------------------------------
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:

@@ -25,14 +25,21 @@ AXIAL_HOLD_TRAVEL = 0.005
 
 class PyBulletBackend:
     """The grasp is a fixed constraint whose force is bounded, so a blocked object slips instead of passing
-    through; once it is ``compliance.grasp_slip_limit`` from where the grasp holds it, it is let go.
+    through; once an end of it (a keypoint) is ``compliance.grasp_slip_limit`` from where the grasp holds it, it
+    is let go.
 
-    PyBullet bounds every row of a constraint alike, so a firmer hold along the object's axis
+    PyBullet bounds every row of a constraint alike. A softer hold on rotation (``compliance.torque`` below
+    ``grasp_max_force``) is therefore two constraints at the object's centre: a fixed one bounded by the torque
+    (its linear rows add that many newtons to the hold) and a point-to-point one by the rest of the force. A
+    firmer hold along the object's axis
     (``compliance.axial_force`` above ``grasp_max_force``) is a spring-damper along the flange's axis between
     flange and object, applied every physics tick past ``AXIAL_HOLD_SLACK`` of axial slip, bounded by the
     difference and stiff enough to reach it within ``AXIAL_HOLD_TRAVEL``."""
 
     def __init__(self, compliance: Compliance = COMPLIANT) -> None:
+        if compliance.torque > compliance.grasp_max_force:
+            raise ValueError(f"PyBullet bounds a grasp's rotation by at most its force bound's number: "
+                             f"grasp_max_torque {compliance.torque!r} > grasp_max_force {compliance.grasp_max_force!r}")
         self.compliance = compliance
         self._client = p.connect(p.DIRECT)
         self._c = {"physicsClientId": self._client}
@@ -48,6 +55,7 @@ class PyBulletBackend:
         self._fixture_ids: list[int] = []
         self.held_id = -1
         self._grasp = -1
+        self._grasp_extra = -1  # the point-to-point half of a grasp that is softer on rotation
         self._kp_local = keypoints_in_object_frame()
         self._grasp_pos = (0.0, 0.0, robot.HELD_CENTRE_OFFSET)
         self._axial_extra = max(0.0, compliance.axial_force - compliance.grasp_max_force)
@@ -82,8 +90,7 @@ class PyBulletBackend:
         for j in self._joints:
             p.resetJointState(self.robot_id, j, float(q[j]), 0.0, **self._c)
         self.set_joint_targets(q)
-        if self._grasp >= 0:
-            p.removeConstraint(self._grasp, **self._c)
+        self._release()
         ls = p.getLinkState(self.robot_id, robot.EE_LINK_INDEX, computeForwardKinematics=True, **self._c)
         pos, orn = p.multiplyTransforms(ls[4], ls[5], self._grasp_pos, (0, 0, 0, 1))
         p.resetBasePositionAndOrientation(self.held_id, pos, orn, **self._c)
@@ -91,11 +98,23 @@ class PyBulletBackend:
         # Constraint frames are relative to the link's centre of mass, not its URDF frame.
         inv_pos, inv_orn = p.invertTransform(ls[2], ls[3])
         frame_pos, frame_orn = p.multiplyTransforms(inv_pos, inv_orn, self._grasp_pos, (0, 0, 0, 1))
-        self._grasp = p.createConstraint(self.robot_id, robot.EE_LINK_INDEX, self.held_id, -1, p.JOINT_FIXED,
-                                         (0, 0, 0), frame_pos, (0, 0, 0), parentFrameOrientation=frame_orn,
-                                         **self._c)
-        p.changeConstraint(self._grasp, maxForce=self.compliance.grasp_max_force, **self._c)
+        force, torque = self.compliance.grasp_max_force, self.compliance.torque
+        self._grasp = self._constrain(p.JOINT_FIXED, min(force, torque), frame_pos, frame_orn)
+        if torque < force:
+            self._grasp_extra = self._constrain(p.JOINT_POINT2POINT, force - torque, frame_pos, frame_orn)
         self._axial_prev = 0.0
+
+    def _constrain(self, kind: int, max_force: float, frame_pos, frame_orn) -> int:
+        uid = p.createConstraint(self.robot_id, robot.EE_LINK_INDEX, self.held_id, -1, kind, (0, 0, 0), frame_pos,
+                                 (0, 0, 0), parentFrameOrientation=frame_orn, **self._c)
+        p.changeConstraint(uid, maxForce=max_force, **self._c)
+        return uid
+
+    def _release(self) -> None:
+        for uid in (self._grasp, self._grasp_extra):
+            if uid >= 0:
+                p.removeConstraint(uid, **self._c)
+        self._grasp = self._grasp_extra = -1
 
     # -- control -----------------------------------------------------------------------------------
     def set_joint_targets(self, q_target: np.ndarray) -> None:
@@ -111,8 +130,7 @@ class PyBulletBackend:
                 self._hold_axially()
             p.stepSimulation(**self._c)
         if self._grasp >= 0 and self._slip() > self.compliance.grasp_slip_limit:
-            p.removeConstraint(self._grasp, **self._c)
-            self._grasp = -1
+            self._release()
 
     def _hold_axially(self) -> None:
         """The axial spring-damper for the next tick (external forces last one ``stepSimulation``). Plain floats:
@@ -136,10 +154,13 @@ class PyBulletBackend:
         p.applyExternalForce(self.robot_id, robot.EE_LINK_INDEX, (-f[0], -f[1], -f[2]), at, p.WORLD_FRAME, **c)
 
     def _slip(self) -> float:
+        """How far (m) the held object's farthest keypoint is from where the grasp holds it: sliding and turning
+        both count."""
         ls = p.getLinkState(self.robot_id, robot.EE_LINK_INDEX, computeForwardKinematics=True, **self._c)
-        held_at, _ = p.multiplyTransforms(ls[4], ls[5], self._grasp_pos, (0, 0, 0, 1))
-        pos, _ = p.getBasePositionAndOrientation(self.held_id, **self._c)
-        return float(np.linalg.norm(np.subtract(pos, held_at)))
+        held_at, held_orn = p.multiplyTransforms(ls[4], ls[5], self._grasp_pos, (0, 0, 0, 1))
+        rot = np.array(p.getMatrixFromQuaternion(held_orn)).reshape(3, 3)
+        rest = np.asarray(held_at)[None, :] + self._kp_local @ rot.T
+        return float(np.max(np.linalg.norm(self.held_keypoints() - rest, axis=1)))
 
     # -- state -------------------------------------------------------------------------------------
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:

@@ -49,20 +49,23 @@ class PegHoleEnv(TIRLEnv):
 
     ## Compliance
     ``compliant=True`` (default): the grasp yields at 5 N across the peg's axis (a soft-fingered or
-    compliant-wrist hold) and holds 15 N along it, so a peg that lands on the chamfer is pushed sideways in
-    the grasp and slides into the hole instead of jamming: expert plans aimed 4, 8, 12, 16 and 20 mm off the
-    axis in 8 directions succeed with the grasp held on 24/24 each (2, 4 and 6 s episodes). ``compliant=False``:
-    the stiff 30 N grasp of the first build, where the arm keeps pushing until the grasp has slipped 3 cm and
-    lets go: 3/24 held at 4 mm and 0/24 from 8 mm on (most pegs drop in). The grasp lets go past 3 cm of slip in
-    both. A lower servo gain was tried as compliance and made insertion worse (in PyBullet it only adds
-    tracking lag).
+    compliant-wrist hold), holds 15 N along it, and yields at 0.2 N m on the peg's rotation (the torque of
+    5 N at the peg's end). A peg that lands on the chamfer is pushed sideways in the grasp and slides into
+    the hole instead of jamming: expert plans aimed 4, 8, 12, 16 and 20 mm off the axis in 8 directions
+    succeed with the grasp held on 24/24 each (2, 4 and 6 s episodes). A peg that enters tilted is
+    turned upright by the hole's walls: the expert path with the flange tilted 0.19 rad ends within 0.13 rad
+    of upright, held (at 5 N m it stayed at 0.18 rad and failed). ``compliant=False``: the stiff 30 N grasp
+    of the first build, where the arm keeps pushing until the grasp has slipped 3 cm and lets go:
+    3/24 held at 4 mm and 0/24 from 8 mm on (most pegs drop in). In both, the grasp lets go once an end of the peg has moved
+    3 cm from where the grasp holds it, by sliding or turning. A lower servo gain was tried as compliance
+    and made insertion worse (in PyBullet it only adds tracking lag).
 
     ## Backends
     As for TIRL-Place-v0: ``backend="pybullet"`` (default) or ``"mujoco"`` (robosuite's models driven through
     ``mujoco``; extra ``tirl[mujoco]``), with the same spaces, rewards, info keys and success rules. Measured on
     the 150 protocol tasks in MuJoCo: the expert 150/150; the Cartesian line 2/150 and the joint line 8/150.
-    Capture range of the compliant grasp in MuJoCo: 24, 23, 23, 24 and 24 of 24 held at 4, 8, 12, 16 and
-    20 mm (the same 8 directions and 3 durations).
+    Capture range of the compliant grasp in MuJoCo: 24, 23, 23, 24 and 24 of 24 held at 4, 8, 12, 16 and 20 mm (the
+    same 8 directions and 3 durations).
 
     ## Arguments
     As for TIRL-Place-v0 (``backend`` too): ``duration`` in [1, 10] s, ``|goal_offset| <= 0.08`` m, ``control_hz`` dividing 240
@@ -70,6 +73,10 @@ class PegHoleEnv(TIRLEnv):
     ``duration`` and ``goal_offset``.
 
     ## Version History
+    * v0 (tirl 0.2.x): the compliant grasp yields at 0.2 N m on the peg's rotation (was 5 N m, the number of
+      PyBullet's one bound for every row): learned plans that reached the depth tilted 0.19 rad kept that tilt
+      and failed the 0.15 rad rule. The grasp lets go once an end of the peg has moved 3 cm (it was its
+      centre). The expert and the naive movers score as before on the 150 protocol tasks in both backends.
     * v0 (tirl 0.2.x): the peg is round (it was square), since its keypoints lie on its axis and a plan cannot
       see its turn about it: learned plans turned it ~30 degrees and it jammed in the square hole. The compliant
       grasp holds 15 N along the peg's axis (was 5 N, as across it): a peg that met two chamfer faces at once

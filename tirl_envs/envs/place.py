@@ -55,24 +55,25 @@ class PlaceEnv(TIRLEnv):
 
     ## Compliance
     ``compliant=True`` (default): a soft-fingered or compliant-wrist hold that yields at 5 N across the box's
-    axis (and 5 N m on its rotation) and holds 15 N along it, as fingers gripping its sides do: a blocked
-    object is pushed sideways in the grasp instead of stopping the arm (``tirl_envs.backends.COMPLIANT``).
-    ``compliant=False``: the stiff 30 N grasp of the first build, alike on every axis. In both, an object that has slipped 3 cm
-    from where the grasp holds it is let go. The joint servo is PyBullet's position control (gain 0.1,
+    axis (and 0.2 N m on its rotation, the torque of 5 N at its end) and holds 15 N along it, as fingers
+    gripping its sides do: a blocked object is pushed sideways or turned in the grasp instead of stopping the
+    arm (``tirl_envs.backends.COMPLIANT``). ``compliant=False``: the stiff 30 N grasp of the first build,
+    alike on every axis (30 N m on rotation). In both, an object is let go once an end of it has moved 3 cm
+    from where the grasp holds it, by sliding or turning. The joint servo is PyBullet's position control (gain 0.1,
     300 N m) in both.
 
     ## Backends
     ``backend="pybullet"`` (default): the iiwa 14 of ``pybullet_data`` (``kuka_iiwa/model.urdf``), PyBullet's
-    position control and a fixed grasp constraint bounded at the grasp force. ``backend="mujoco"`` (extra
-    ``tirl[mujoco]``): the scene composed from robosuite 1.5.1's models (empty arena, its IIWA, an iiwa 7, and
+    position control and a grasp of two constraints at the box's centre (a fixed one bounded by the grasp
+    torque, a point-to-point one by the rest of the grasp force). ``backend="mujoco"`` (extra ``tirl[mujoco]``): the scene composed from robosuite 1.5.1's models (empty arena, its IIWA, an iiwa 7, and
     primitive boxes of the same geometry), driven through ``mujoco`` directly: joint position servos
     (kp 20000 N m/rad, critically damped, bounded by the iiwa's own torque limits) with gravity compensation,
-    and a grasp of six servo joints through the box's centre bounded at the grasp force, switched off past the
-    same 3 cm slip; held-object/fixture friction is PyBullet's combined (product) coefficient
+    and a grasp of six servo joints through the box's centre bounded at the grasp force and torque, switched off
+    past the same 3 cm slip; held-object/fixture friction is PyBullet's combined (product) coefficient
     (``tirl_envs.backends.mujoco_backend``). Same spaces, rewards, info keys and success
     rules; the start configuration is each arm's own (``robot.arm(backend).start_q``, the same flange pose).
     Measured on the 150 protocol tasks in MuJoCo: the expert 150/150, the Cartesian line 0/150 and the
-    joint-space line 4/150. Renders headless
+    joint-space line 2/150. Renders headless
     through MuJoCo's EGL renderer (``MUJOCO_GL=osmesa`` to use OSMesa instead).
 
     ## Arguments
@@ -85,6 +86,9 @@ class PlaceEnv(TIRLEnv):
     garbage-collected.
 
     ## Version History
+    * v0 (tirl 0.2.x): the compliant grasp yields at 0.2 N m on the box's rotation (was 5 N m), and lets go
+      once an end of the box has moved 3 cm (it was its centre). The joint-space line succeeds on 2/150
+      protocol tasks in MuJoCo (was 4); the expert and the other movers score as before.
     * v0 (tirl 0.2.x): the compliant grasp holds 15 N along the box's axis (was 5 N, as across it). The joint-space
       line now fails on all 150 protocol tasks in PyBullet (was 145) and on 146 in MuJoCo (was 137).
     * v0 (tirl 0.2.x): the near wall stands 1 cm further back (inner face 6 cm behind the target, was 5 cm).
