@@ -69,6 +69,11 @@ class RLPreset:
     residual: bool = False  # the learned-reward agents act as residuals on their own cost's plan ("+plan")
     residual_scale: float = 0.25
     warm_start: bool = True  # residual agents start at the plan: the actor's mean layer is zeroed
+    #: SAC residual agents: the actor's initial exploration std (pre-tanh; None: SB3's, about 1), and env steps
+    #: after ``learning_starts`` during which only the critic learns (a critic burn-in, as residual policy
+    #: learning uses), so the first actor updates follow a critic that has seen the plan's returns
+    residual_init_std: float | None = None
+    critic_burn_in: int = 0
     potential_scale: float | None = None  # None: unit range of Φ on the training demos
     ent_coef: str = "auto_0.1"  # SAC's entropy coefficient, auto-tuned from 0.1 (SB3's default starts at 1)
     demo_copies: int = 0  # SAC from scratch: the training demos replayed into the replay buffer this many times
@@ -98,6 +103,11 @@ class RLPreset:
             raise ValueError("demo_copies fills SAC's replay buffer: it needs algo='sac'")
         if self.demo_copies < 0:
             raise ValueError(f"demo_copies must be >= 0, got {self.demo_copies}")
+        if self.residual_init_std is not None and not (np.isfinite(self.residual_init_std)
+                                                       and self.residual_init_std > 0):
+            raise ValueError(f"residual_init_std must be a positive number or None, got {self.residual_init_std!r}")
+        if self.critic_burn_in < 0:
+            raise ValueError(f"critic_burn_in must be >= 0 env steps, got {self.critic_burn_in}")
         if self.best_window < 1:
             raise ValueError(f"best_window must be >= 1 episode, got {self.best_window}")
         if self.timesteps < 1 or self.eval_goals < 1 or self.eval_every < 1 or not self.seeds:
@@ -176,12 +186,18 @@ def make_agent(preset: RLPreset, env, logdir: Path, seed: int, residual: bool = 
     """SB3's agent; a residual one (``warm_start``) has its actor's mean layer zeroed, so its deterministic
     policy starts as the plan (a = 0) and learns corrections from there."""
     import torch
-    from stable_baselines3 import PPO, SAC
+    from stable_baselines3 import PPO
     common = {"seed": seed, "device": "cpu", "verbose": 0, "tensorboard_log": None if logdir is None else str(logdir)}
     if preset.algo == "sac":
-        model = SAC("MultiInputPolicy", env, learning_starts=min(1000, preset.timesteps // 2),
-                    ent_coef=preset.ent_coef, **common)
+        starts = min(1000, preset.timesteps // 2)
+        burn_in = starts + preset.critic_burn_in if residual else 0
+        model = _burn_in_sac()("MultiInputPolicy", env, learning_starts=starts, ent_coef=preset.ent_coef,
+                               critic_only_until=burn_in, **common)
         mean = model.actor.mu
+        if residual and preset.residual_init_std is not None:
+            with torch.no_grad():
+                model.actor.log_std.weight.zero_()
+                model.actor.log_std.bias.fill_(float(np.log(preset.residual_init_std)))
     else:
         model = PPO("MultiInputPolicy", env, n_steps=512, batch_size=64, **common)
         mean = model.policy.action_net
@@ -190,6 +206,26 @@ def make_agent(preset: RLPreset, env, logdir: Path, seed: int, residual: bool = 
             mean.weight.zero_()
             mean.bias.zero_()
     return model
+
+
+def _burn_in_sac():
+    """SB3's SAC whose actor and entropy coefficient stay fixed (learning rate 0) until ``critic_only_until``
+    env steps: SAC reapplies its learning rates at every ``train`` call, so this is where to hold them."""
+    from stable_baselines3 import SAC
+
+    class BurnInSAC(SAC):
+        def __init__(self, *args, critic_only_until: int = 0, **kwargs):
+            self.critic_only_until = int(critic_only_until)
+            super().__init__(*args, **kwargs)
+
+        def _update_learning_rate(self, optimizers) -> None:
+            super()._update_learning_rate(optimizers)
+            if self.num_timesteps < self.critic_only_until:
+                for opt in (self.actor.optimizer, self.ent_coef_optimizer):
+                    for group in ([] if opt is None else opt.param_groups):
+                        group["lr"] = 0.0
+
+    return BurnInSAC
 
 
 def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_cost=None,

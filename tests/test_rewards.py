@@ -328,6 +328,31 @@ def test_a_warm_started_residual_agent_acts_as_the_plan():
     env.close()
 
 
+def test_a_residual_sacs_critic_burn_in_holds_the_actor_and_its_initial_std_is_set():
+    from benchmarks.rl import RLPreset, make_agent
+    from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+    env = ObserveDuration(RandomTaskReset(gym.make(ENV, duration=1.0)))
+    preset = RLPreset(name="t", timesteps=120, critic_burn_in=100, residual_init_std=0.1)
+    model = make_agent(preset, env, None, 0, residual=True)
+    assert model.critic_only_until == 160  # learning_starts (60) + the burn-in
+    assert torch.allclose(model.actor.log_std(torch.zeros(1, model.actor.log_std.in_features)),
+                          torch.full((1, 7), float(np.log(0.1))))
+    actor = [q.detach().clone() for q in model.actor.parameters()]
+    critic = [q.detach().clone() for q in model.critic.parameters()]
+    model.learn(120)  # 60 gradient steps, all inside the burn-in
+    assert all(torch.equal(a, b) for a, b in zip(actor, model.actor.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(critic, model.critic.parameters()))
+    model.critic_only_until = 0  # after it, the actor learns
+    model.learn(20, reset_num_timesteps=False)
+    assert not all(torch.equal(a, b) for a, b in zip(actor, model.actor.parameters()))
+    assert make_agent(preset, env, None, 0, residual=False).critic_only_until == 0
+    with pytest.raises(ValueError, match="critic_burn_in must be >= 0"):
+        RLPreset(name="t", critic_burn_in=-1).validate()
+    with pytest.raises(ValueError, match="residual_init_std must be a positive number"):
+        RLPreset(name="t", residual_init_std=0.0).validate()
+    env.close()
+
+
 def test_demos_replayed_into_sacs_buffer_are_the_demos_own_transitions():
     from stable_baselines3 import SAC
     from benchmarks.rl import add_demos_to_replay
