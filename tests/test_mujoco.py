@@ -51,6 +51,12 @@ def test_a_blocked_object_slips_and_is_let_go_in_mujoco():
     env.close()
 
 
+def test_a_tilted_peg_is_turned_upright_by_the_hole_in_mujoco_too():
+    from tests.test_demos_protocol import _tilted_insertions
+    for success, held, tilt in _tilted_insertions(0.19, "mujoco"):
+        assert success and held and tilt < 0.15, (success, held, tilt)
+
+
 @pytest.fixture(scope="module")
 def mujoco_demos():
     return demos.collect("TIRL-Place-v0", "b", 0, backend="mujoco")
