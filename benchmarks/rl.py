@@ -127,8 +127,11 @@ RL_PRESETS = {
     # a smoke run (1.8 min on 2 cores, 2026-12-15): from scratch, and as residuals on the λ-rbf plan
     "quick": RLPreset(name="quick", costs=("lambda-rbf",), residual=True, extra=("env+plan:lambda-rbf",)),
     # 6 agents x 30k steps, 2 at a time: 29 min on Place, 31 min on PegHole (2 cores, 2026-12-15)
+    # residual exploration starts near the plan (std 0.1) and the actor waits 2000 steps for the critic: without
+    # both, PegHole's training success fell from the random warm-up's 18-23% to 0-1% once SAC's updates began;
+    # with both it rose to 85-94% (λ-RBF, seed 0, 10k-step probes; chosen on training episodes' success)
     "full": RLPreset(name="full", timesteps=30000, cost_epochs=None, eval_goals=10, eval_every=5000,
-                     residual=True, extra=("env+plan:lambda-rbf",)),
+                     residual=True, extra=("env+plan:lambda-rbf",), residual_init_std=0.1, critic_burn_in=2000),
 }
 
 
