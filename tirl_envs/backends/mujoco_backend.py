@@ -120,8 +120,10 @@ class MuJoCoBackend:
             grasp.append(grasp.makeelement("joint", {"name": name, "type": kind, "axis": axis,
                                                      "armature": f"{_GRASP_ARMATURE:g}"}))
             kp = GRASP_KP_SLIDE if kind == "slide" else GRASP_KP_HINGE
-            bound = {"grasp_slide_2": self.compliance.axial_force}.get(
-                name, self.compliance.grasp_max_force if kind == "slide" else self.compliance.torque)
+            if kind == "hinge":
+                bound = self.compliance.torque
+            else:
+                bound = self.compliance.axial_force if name == "grasp_slide_2" else self.compliance.grasp_max_force
             arm.actuator.append(arm.actuator.makeelement("position", {
                 "name": f"servo_{name}", "joint": name, "kp": f"{kp:g}", "dampratio": "1",
                 "forcelimited": "true", "forcerange": f"{-bound:g} {bound:g}"}))
