@@ -37,6 +37,7 @@ import multiprocessing as mp
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
+from functools import lru_cache
 from pathlib import Path
 
 import gymnasium as gym
@@ -211,8 +212,9 @@ def make_agent(preset: RLPreset, env, logdir: Path, seed: int, residual: bool = 
     return model
 
 
+@lru_cache(maxsize=None)
 def _burn_in_sac():
-    """SB3's SAC whose actor and entropy coefficient stay fixed (learning rate 0) until ``critic_only_until``
+    """(One class per process.) SB3's SAC whose actor and entropy coefficient stay fixed (learning rate 0) until ``critic_only_until``
     env steps: SAC reapplies its learning rates at every ``train`` call, so this is where to hold them."""
     from stable_baselines3 import SAC
 

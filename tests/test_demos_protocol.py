@@ -179,21 +179,28 @@ def test_a_diagonal_miss_is_caught_thanks_to_the_grasps_firm_axial_hold(monkeypa
     assert _off_axis_successes(True, 0.006, n=4, first_angle=np.pi / 4) <= 1
 
 
-def test_the_round_peg_goes_in_whatever_its_turn_about_its_axis():
-    # The keypoints lie on the peg's axis, so a plan cannot see the flange's turn about it: the peg is round.
-    from scipy.spatial.transform import Rotation
-
+def _expert_path_with_flange(rotation, backend: str = "pybullet") -> np.ndarray:
+    """The expert's tip path to the hole's centre (4 s at 5 Hz), solved by IK with the flange turned by
+    ``rotation`` (3, 3) from pointing down: a joint plan (21, 7)."""
     from tirl_envs import kinematics, robot
     from tirl_envs.expert import along_path, min_jerk
     from tirl_envs.tasks import task_for
-    task, duration = protocol.Task(4.0, (0.0, 0.0), 0.0), 4.0
     tips = along_path(task_for("TIRL-PegHole-v0").expert_waypoints(np.zeros(2)),
                       min_jerk(np.linspace(0.0, 1.0, 21)))
+    orientation = rotation @ robot.EE_DOWN
+    start_q = robot.arm(backend).start_q
+    q = kinematics.solve_ik(tips - orientation @ robot.KEYPOINT_OFFSETS[-1], orientation, start_q, backend=backend)
+    q[0] = start_q
+    return q
+
+
+def test_the_round_peg_goes_in_whatever_its_turn_about_its_axis():
+    # The keypoints lie on the peg's axis, so a plan cannot see the flange's turn about it: the peg is round.
+    from scipy.spatial.transform import Rotation
+    task = protocol.Task(4.0, (0.0, 0.0), 0.0)
     env = gym.make("TIRL-PegHole-v0")
     for turn in (np.radians(30.0), np.radians(-45.0)):
-        orientation = Rotation.from_rotvec([0.0, 0.0, turn]).as_matrix() @ robot.EE_DOWN
-        q = kinematics.solve_ik(tips - orientation @ robot.KEYPOINT_OFFSETS[-1], orientation, robot.arm().start_q)
-        q[0] = robot.arm().start_q
+        q = _expert_path_with_flange(Rotation.from_rotvec([0.0, 0.0, turn]).as_matrix())
         res = protocol.execute("TIRL-PegHole-v0", task, q, env=env)
         assert res.success and res.final_info["grasp_intact"], turn
     env.close()
@@ -203,20 +210,10 @@ def _tilted_insertions(tilt: float, backend: str = "pybullet") -> list[tuple[boo
     """Expert tip paths executed with the flange (and the peg) tilted ``tilt`` rad about x and about y:
     (success, grasp held, final tilt) per path."""
     from scipy.spatial.transform import Rotation
-
-    from tirl_envs import kinematics, robot
-    from tirl_envs.expert import along_path, min_jerk
-    from tirl_envs.tasks import task_for
     task = protocol.Task(4.0, (0.0, 0.0), 0.0)
-    tips = along_path(task_for("TIRL-PegHole-v0").expert_waypoints(np.zeros(2)),
-                      min_jerk(np.linspace(0.0, 1.0, 21)))
     env, out = gym.make("TIRL-PegHole-v0", backend=backend), []
-    start_q = robot.arm(backend).start_q
     for axis in ([tilt, 0.0, 0.0], [0.0, -tilt, 0.0]):
-        orientation = Rotation.from_rotvec(axis).as_matrix() @ robot.EE_DOWN
-        q = kinematics.solve_ik(tips - orientation @ robot.KEYPOINT_OFFSETS[-1], orientation, start_q,
-                                backend=backend)
-        q[0] = start_q
+        q = _expert_path_with_flange(Rotation.from_rotvec(axis).as_matrix(), backend)
         res = protocol.execute("TIRL-PegHole-v0", task, q, env=env)
         out.append((res.success, res.final_info["grasp_intact"], res.final_info["tilt"]))
     env.close()
