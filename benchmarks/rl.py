@@ -81,7 +81,7 @@ class RLPreset:
     gail_every: int = 500  # env steps between discriminator updates
     gail_steps: int = 20  # gradient steps per update
     keep_best: bool = True  # score the policy of the best training window, not the last one (see ``BestPolicy``)
-    best_window: int = 20  # training episodes per window
+    best_window: int = 10  # training episodes per window and per duration group (the groups: ``eval_durations``)
 
     def validate(self) -> "RLPreset":
         from tirl_irl.names import COST_NAMES
@@ -259,21 +259,43 @@ def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_co
 
 
 class BestPolicy:
-    """Keeps a copy of the policy whenever the success rate over the last ``window`` *training* episodes
-    (true success, from the env's ``info["is_success"]``, with the exploring policy) reaches a new best
-    (ties go to the later policy). Model selection on training episodes only, like early stopping: SAC's
-    success can collapse late (seed 1 of the full preset fell from 100% to 0% after 25k steps)."""
+    """Keeps a copy of the policy whenever its score on recent *training* episodes (the exploring policy)
+    reaches a new best (ties go to the later policy). Model selection on training episodes only, like early
+    stopping: SAC's success can collapse late (seed 1 of the full preset fell from 100% to 0% after 25k steps).
 
-    def __init__(self, window: int):
-        self.window, self.recent = window, []
+    An episode counts as a success when ``info["is_success"]`` holds *and* the grasp is intact (PegHole's
+    ``is_success`` does not ask for the grasp, and a PegHole agent that drops the peg in the hole learned
+    nothing we score). Episodes are grouped by commanded duration, each in the group of its nearest
+    ``durations`` entry (episode duration = ``info["horizon"] / control_hz``); the score is the *lowest*
+    group's success rate over that group's last ``window`` episodes, so a policy that fails fast episodes is
+    not kept for its slow ones. ``durations=None``: one group."""
+
+    def __init__(self, window: int, *, durations=None, control_hz: float | None = None):
+        if window < 1:
+            raise ValueError(f"window must be >= 1 episode, got {window}")
+        if durations is not None and control_hz is None:
+            raise ValueError("grouping by duration needs the env's control_hz")
+        self.window, self.control_hz = window, control_hz
+        self.durations = None if durations is None else np.asarray(sorted(durations), dtype=float)
+        self.recent = {i: [] for i in range(1 if durations is None else len(self.durations))}
         self.best, self.best_step, self.state = -1.0, None, None
+
+    def _group(self, info: dict) -> int:
+        if self.durations is None:
+            return 0
+        return int(np.argmin(np.abs(self.durations - info["horizon"] / self.control_hz)))
 
     def update(self, policy, infos, dones, step: int) -> None:
         for info, done in zip(infos, dones):
-            if done:
-                self.recent = (self.recent + [float(bool(info.get("is_success", False)))])[-self.window:]
-                if len(self.recent) == self.window and np.mean(self.recent) >= self.best:
-                    self.best, self.best_step = float(np.mean(self.recent)), step
+            if not done:
+                continue
+            ok = bool(info.get("is_success", False)) and bool(info.get("grasp_intact", True))
+            group = self._group(info)
+            self.recent[group] = (self.recent[group] + [float(ok)])[-self.window:]
+            if all(len(r) == self.window for r in self.recent.values()):
+                score = min(float(np.mean(r)) for r in self.recent.values())
+                if score >= self.best:
+                    self.best, self.best_step = score, step
                     self.state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
 
     def restore(self, policy) -> bool:
@@ -316,7 +338,8 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
         def __init__(self):
             super().__init__()
             self.points = []
-            self.best = BestPolicy(preset.best_window)
+            self.best = BestPolicy(preset.best_window, durations=preset.eval_durations,
+                                   control_hz=env.unwrapped.control_hz)
 
         def _on_step(self) -> bool:
             self.best.update(self.model.policy, self.locals["infos"], self.locals["dones"], self.num_timesteps)
@@ -434,7 +457,8 @@ def to_markdown(results: dict) -> str:
         L.append(f"| {reward} | " + " | ".join(cells) + " |")
     kept = [a for a in results.get("agents", []) if a.get("last_policy")]
     if kept:
-        L += ["", f"Scored: the policy of the best window of {p.get('best_window')} training episodes (`keep_best`). "
+        L += ["", f"Scored: the policy of the best training window (`keep_best`: the last {p.get('best_window')} episodes "
+              "of each duration group, scored by the lowest group's success with the grasp held). "
               "The last policy, for comparison (success per duration):", "",
               "| agent | seed | best training window | at step | " + " | ".join(f"last policy {d} s" for d in durs) + " |",
               "|---|---|---|---|" + "---|" * len(durs)]

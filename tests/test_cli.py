@@ -211,6 +211,32 @@ def test_best_policy_keeps_the_policy_of_the_best_training_window():
     assert not BestPolicy(window=3).restore(policy)
 
 
+def test_best_policy_scores_the_worst_duration_group_and_asks_for_the_grasp():
+    import torch
+
+    from benchmarks.rl import BestPolicy
+    policy = torch.nn.Linear(1, 1)
+    best = BestPolicy(window=1, durations=(2.0, 6.0), control_hz=10.0)
+
+    def episode(w, horizon, ok, intact=True):
+        with torch.no_grad():
+            policy.weight.fill_(w)
+        best.update(policy, [{"is_success": ok, "grasp_intact": intact, "horizon": horizon}], [True], int(w))
+
+    episode(1, 60, True)  # only the slow group has an episode: nothing is kept yet
+    assert best.state is None
+    episode(2, 25, False)  # 2.5 s is nearest 2 s: that group fails, score 0
+    assert best.best == 0.0
+    episode(3, 20, True, intact=False)  # in the hole, peg dropped: still a failure
+    assert best.best == 0.0 and best.best_step == 3
+    episode(4, 21, True)  # both groups succeed
+    assert (best.best, best.best_step) == (1.0, 4)
+    episode(5, 55, False)  # the slow group fails: not kept
+    assert best.restore(policy) and policy.weight.item() == 4.0
+    with pytest.raises(ValueError, match="control_hz"):
+        BestPolicy(window=2, durations=(2.0,))
+
+
 def test_bench_cli_presets_are_the_librarys_presets():
     from benchmarks.cli import build_parser
     from benchmarks.presets import PRESETS
