@@ -78,6 +78,7 @@ class RLPreset:
     potential_scale: float | None = None  # None: unit range of Φ on the training demos
     ent_coef: str = "auto_0.1"  # SAC's entropy coefficient, auto-tuned from 0.1 (SB3's default starts at 1)
     demo_copies: int = 0  # SAC from scratch: the training demos replayed into the replay buffer this many times
+    clone_steps: int = 3000  # "+bc" agents: behaviour-cloning steps on the replayed demos before SAC
     gail_every: int = 500  # env steps between discriminator updates
     gail_steps: int = 20  # gradient steps per update
     keep_best: bool = True  # score the policy of the best training window, not the last one (see ``BestPolicy``)
@@ -104,6 +105,10 @@ class RLPreset:
             raise ValueError("demo_copies fills SAC's replay buffer: it needs algo='sac'")
         if self.demo_copies < 0:
             raise ValueError(f"demo_copies must be >= 0, got {self.demo_copies}")
+        if self.clone_steps < 1:
+            raise ValueError(f"clone_steps must be >= 1, got {self.clone_steps}")
+        if self.algo != "sac" and any(r.endswith("+bc") for r in self.rewards):
+            raise ValueError("'+bc' agents clone the demos from SAC's replay buffer: they need algo='sac'")
         if self.residual_init_std is not None and not (np.isfinite(self.residual_init_std)
                                                        and self.residual_init_std > 0):
             raise ValueError(f"residual_init_std must be a positive number or None, got {self.residual_init_std!r}")
@@ -142,6 +147,10 @@ def parse_agent(name: str) -> tuple[str, str | None, str | None, str | None]:
     from tirl_irl.names import COST_NAMES
     from tirl_irl.rewards import REWARD_MODES
     base, plan_cost = name, None
+    if name.endswith("+bc"):  # a from-scratch agent whose actor is first fitted to the demos (see ``clone_demos``)
+        base = name = name[:-len("+bc")]
+        if "+plan" in name:
+            raise ValueError(f"agent {name}+bc: '+bc' is for agents from scratch; a '+plan' agent starts at its plan")
     if name.startswith("env+plan:"):
         base, plan_cost = "env", name.split(":", 1)[1]
     elif name.endswith("+plan"):
@@ -186,19 +195,22 @@ def make_env(preset: RLPreset, reward: str, learned, seed: int, plan_cost=None, 
     return env
 
 
-def make_agent(preset: RLPreset, env, logdir: Path, seed: int, residual: bool = False):
+def make_agent(preset: RLPreset, env, logdir: Path, seed: int, residual: bool = False, cloned: bool = False):
     """SB3's agent; a residual one (``warm_start``) has its actor's mean layer zeroed, so its deterministic
-    policy starts as the plan (a = 0) and learns corrections from there."""
+    policy starts as the plan (a = 0) and learns corrections from there. A residual or a ``cloned`` one (its
+    actor fitted to the demos before SAC, ``clone_demos``) starts from a policy worth keeping, so it also gets
+    ``residual_init_std`` and ``critic_burn_in``."""
     import torch
     from stable_baselines3 import PPO
     common = {"seed": seed, "device": "cpu", "verbose": 0, "tensorboard_log": None if logdir is None else str(logdir)}
     if preset.algo == "sac":
         starts = min(1000, preset.timesteps // 2)
-        burn_in = starts + preset.critic_burn_in if residual else 0
+        warm = residual or cloned
+        burn_in = starts + preset.critic_burn_in if warm else 0
         model = _burn_in_sac()("MultiInputPolicy", env, learning_starts=starts, ent_coef=preset.ent_coef,
                                critic_only_until=burn_in, **common)
         mean = model.actor.mu
-        if residual and preset.residual_init_std is not None:
+        if warm and preset.residual_init_std is not None:
             with torch.no_grad():
                 model.actor.log_std.weight.zero_()
                 model.actor.log_std.bias.fill_(float(np.log(preset.residual_init_std)))
@@ -324,7 +336,8 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     kind, reward_cost, _, plan_name = parse_agent(reward)
-    train_demos = demos.collect(preset.env, "c", seed) if kind != "env" or plan_name else None
+    cloned = reward.endswith("+bc")
+    train_demos = demos.collect(preset.env, "c", seed) if kind != "env" or plan_name or cloned else None
     fitted = {c: fit(c, train_demos, epochs=preset.cost_epochs, seed=seed)[0]
               for c in dict.fromkeys(x for x in (reward_cost, plan_name) if x)}
     learned = Discriminator(train_demos, seed=seed) if kind == "gail" else fitted.get(reward_cost)
@@ -362,9 +375,15 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     plan_alone = None if plan_cost is None else evaluate_agent(  # a = 0: the floor a residual starts from
         preset.env, ZeroResidual(), preset.eval_durations, preset.eval_goals, seed, plan_cost, preset.residual_scale)
     env = make_env(preset, reward, learned, seed, plan_cost, potential_scale=scale or 1.0)
-    model = make_agent(preset, env, out / "tensorboard", seed, residual=plan_cost is not None)
-    if preset.demo_copies and plan_cost is None:
-        add_demos_to_replay(model, env, train_demos or demos.collect(preset.env, "c", seed), preset.demo_copies)
+    model = make_agent(preset, env, out / "tensorboard", seed, residual=plan_cost is not None, cloned=cloned)
+    clone_loss = None
+    if (preset.demo_copies or cloned) and plan_cost is None:
+        added = add_demos_to_replay(model, env, train_demos or demos.collect(preset.env, "c", seed),
+                                    max(1, preset.demo_copies))
+        if cloned:
+            clone_loss = clone_demos(model, added, steps=preset.clone_steps, seed=seed)
+    cloned_alone = None if clone_loss is None else evaluate_agent(  # the cloned actor before SAC: its floor
+        preset.env, model, preset.eval_durations, preset.eval_goals, seed)
     curve = Curve()
     model.learn(preset.timesteps, callback=curve, tb_log_name=f"{reward.replace('/', '-')}-s{seed}")
     t_train = time.perf_counter() - t0
@@ -377,9 +396,30 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     result = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed, plan_cost,
                             preset.residual_scale)
     return {"reward": reward, "seed": seed, "eval": result, "plan_alone": plan_alone, "potential_scale": scale,
+            "clone_loss": clone_loss, "cloned_alone": cloned_alone,
             "last_policy": last, "best_training_success": None if last is None else curve.best.best,
             "best_at_step": None if last is None else curve.best.best_step,
             "learning_curve": curve.points, "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}
+
+
+def clone_demos(model, n_transitions: int, *, steps: int, seed: int, batch: int = 256, lr: float = 1e-3) -> float:
+    """Behaviour cloning before SAC (ours, as in SAC-from-demonstrations setups): fit the actor's deterministic
+    action to the first ``n_transitions`` of the replay buffer (the replayed demos) by mean squared error in
+    SB3's scaled action space, ``steps`` Adam steps. Returns the last batch's loss."""
+    import torch
+    buf = model.replay_buffer
+    obs = {k: torch.as_tensor(v[:n_transitions, 0]) for k, v in buf.observations.items()}
+    actions = torch.as_tensor(buf.actions[:n_transitions, 0])
+    opt = torch.optim.Adam(model.actor.parameters(), lr=lr)
+    gen = torch.Generator().manual_seed(seed)
+    loss = torch.zeros(())
+    for _ in range(steps):
+        idx = torch.randint(0, n_transitions, (min(batch, n_transitions),), generator=gen)
+        loss = ((model.actor({k: v[idx] for k, v in obs.items()}, deterministic=True) - actions[idx]) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return float(loss.detach())
 
 
 def add_demos_to_replay(model, env, train_demos, copies: int) -> int:
@@ -465,6 +505,15 @@ def to_markdown(results: dict) -> str:
         for a in kept:
             L.append(f"| {a['reward']} | {a['seed']} | {100 * a['best_training_success']:.0f}% | {a['best_at_step']} | "
                      + " | ".join(f"{100 * a['last_policy'][d]['success_rate']:.0f}%" for d in durs) + " |")
+    starts = [(a, k) for a in results.get("agents", []) for k in ("plan_alone", "cloned_alone") if a.get(k)]
+    if starts:
+        L += ["", "Where SAC started (no RL): a residual's plan (a = 0), or a `+bc` agent's cloned actor:", "",
+              "| agent | seed | start | " + " | ".join(f"{d} s success | {d} s cm" for d in durs) + " |",
+              "|---|---|---|" + "---|---|" * len(durs)]
+        for a, k in starts:
+            L.append(f"| {a['reward']} | {a['seed']} | {'plan' if k == 'plan_alone' else 'cloned actor'} | " +
+                     " | ".join(f"{100 * a[k][d]['success_rate']:.0f}%{held(a[k][d])} | "
+                                f"{a[k][d]['final_distance_cm']:.2f}" for d in durs) + " |")
     return "\n".join(L) + "\n"
 
 

@@ -372,3 +372,30 @@ def test_demos_replayed_into_sacs_buffer_are_the_demos_own_transitions():
     assert np.allclose(model.policy.unscale_action(buf.actions[0:2 * first.horizon:2, 0]), first.actions, atol=1e-6)
     assert buf.timeouts[2 * first.horizon - 1, 0] and not buf.timeouts[0, 0]
     env.close()
+
+
+def test_cloning_fits_sacs_actor_to_the_replayed_demos_and_bc_agents_are_named_from_scratch():
+    from benchmarks.rl import RLPreset, add_demos_to_replay, clone_demos, make_agent, parse_agent
+    from tirl_envs import demos
+    from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+    env = ObserveDuration(RandomTaskReset(gym.make(ENV, reward_type="dense-grasp")))
+    preset = RLPreset(name="t", timesteps=120, critic_burn_in=100, residual_init_std=0.1)
+    model = make_agent(preset, env, None, 0, cloned=True)
+    assert model.critic_only_until == 160  # a cloned actor is held while the critic learns, as a residual is
+    n = add_demos_to_replay(model, env, demos.collect(ENV, "b", 0)[:2], copies=1)
+    buf = model.replay_buffer
+    obs = {k: torch.as_tensor(v[:n, 0]) for k, v in buf.observations.items()}
+
+    def error():
+        with torch.no_grad():
+            return float(((model.actor(obs, deterministic=True) - torch.as_tensor(buf.actions[:n, 0])) ** 2).mean())
+
+    before = error()
+    clone_demos(model, n, steps=200, seed=0)
+    assert error() < 0.1 * before
+    assert parse_agent("env+bc") == parse_agent("env") and parse_agent("gail+bc") == parse_agent("gail")
+    with pytest.raises(ValueError, match="'\\+bc' is for agents from scratch"):
+        parse_agent("lambda-rbf/potential+plan+bc")
+    with pytest.raises(ValueError, match="need algo='sac'"):
+        RLPreset(name="t", algo="ppo", gail=False, agents=("env+bc",)).validate()
+    env.close()
