@@ -68,8 +68,16 @@ _PAPER_STRUCTURED = {"epochs": 1000, "inner_steps": 1, "inner_lr": 1e-3, "outer_
 _PAPER_MLP = {"epochs": 1000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-3, "lr_decay": 1.0}
 
 
+#: the tuned profile's epoch budgets. The choice rule (``benchmarks.train_curves``) takes the full budget when the
+#: loss still falls by > 10% over its last two thirds. The structured costs' curves still fell at a 3000-epoch
+#: budget and still fall at 9000 (docs/train_curves_structured.md); the MLP costs' budget stays 3000, as their
+#: training is 5-8x slower per epoch.
+TUNED_EPOCHS = {"structured": 9000, "mlp": 3000}
+
+
 def _tuned(base: dict, **changes) -> dict:
-    return {**base, "epochs": 3000, **changes}
+    kind = "structured" if base["inner_steps"] == 1 else "mlp"
+    return {**base, "epochs": TUNED_EPOCHS[kind], **changes}
 
 
 #: (rule, profile, cost) -> settings. "tuned" rows are the choices printed by ``benchmarks.train_curves``
@@ -86,7 +94,7 @@ _SETTINGS = {
     ("paper", "tuned", "lambda-mlp"): _tuned(_PAPER_MLP),
     ("gn", "tuned", "rbf"): _tuned(_PAPER_STRUCTURED, inner_lr=4.0, **_GN),
     ("gn", "tuned", "dtw-rbf"): _tuned(_PAPER_STRUCTURED, inner_lr=4.0, **_GN),
-    ("gn", "tuned", "lambda-rbf"): _tuned(_PAPER_STRUCTURED, inner_lr=8.0, **_GN),
+    ("gn", "tuned", "lambda-rbf"): _tuned(_PAPER_STRUCTURED, inner_lr=4.0, **_GN),
     ("gn", "tuned", "mlp"): _tuned(_PAPER_MLP, inner_lr=3.0, outer_lr=3e-2, **{**_GN, "line_search": True}),
     ("gn", "tuned", "lambda-mlp"): _tuned(_PAPER_MLP, inner_lr=8.0, outer_lr=1e-2, **{**_GN, "line_search": True}),
 }
