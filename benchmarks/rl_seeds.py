@@ -3,9 +3,9 @@
     python -m benchmarks.rl_seeds results/rl-full3 results/rl-place-seeds12b --out docs/rl_seeds_place
 
 Each input is a results directory (or its ``results.json``) written by ``tirl rl``. The runs must share
-every preset setting except ``seeds``, ``agents``, ``extra`` and ``name`` (an agent trained under other
-settings is not the same agent), and no (agent, seed) may appear twice. Writes ``<out>.json`` (the
-agents, and per agent and duration the mean over seeds) and ``<out>.md``.
+every preset setting except ``FREE_FIELDS`` (an agent trained under other settings is not the same agent; a
+field only one run has, added by a later version, is not compared), and no (agent, seed) may appear twice.
+Writes ``<out>.json`` (the agents, and per agent and duration the mean over seeds) and ``<out>.md``.
 """
 from __future__ import annotations
 
@@ -42,7 +42,8 @@ def merge(runs: list[dict]) -> dict:
     common = {k: v for k, v in runs[0]["preset"].items() if k not in FREE_FIELDS}
     for r in runs[1:]:
         other = {k: v for k, v in r["preset"].items() if k not in FREE_FIELDS}
-        diff = sorted(k for k in set(common) | set(other) if common.get(k) != other.get(k))
+        # a field only one run has was added by a later version, at a default that keeps earlier behaviour
+        diff = sorted(k for k in set(common) & set(other) if common[k] != other[k])
         if diff:
             raise ValueError(f"the runs differ in preset settings {diff}: only {list(FREE_FIELDS)} may differ")
     agents, seen = [], set()

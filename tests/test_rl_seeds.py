@@ -20,7 +20,7 @@ def run(seeds, **preset):
 
 
 def test_merge_means_over_seeds_and_writes_a_row_per_seed():
-    merged = merge([run([0]), run([1, 2], name="other", gail=False)])
+    merged = merge([run([0]), run([1, 2], name="other", gail=False, clone_steps=5)])  # a field only one run has
     by_d = merged["rewards"]["lambda-rbf/potential+plan"]
     assert by_d["seeds"] == [0, 1, 2]
     assert by_d["2.0"]["success_rate"] == pytest.approx(0.5)  # (0 + 0.5 + 1) / 3
