@@ -19,7 +19,10 @@ Rewards:
 * a ``+plan`` suffix (``<cost>/<mode>+plan``, or ``residual=True`` for every cost) or ``env+plan:<cost>``:
   the agent acts as a residual on the cost's own plan for the episode (``tirl_irl.residual.PlanResidual``),
   rewarded as before the suffix. Residual agents start at the plan (``warm_start``: the actor's mean
-  layer is zeroed).
+  layer is zeroed);
+* a ``+bc`` suffix on an agent from scratch (``env+bc``, ours): the training demos are replayed into SAC's
+  buffer and the actor is first fitted to them by behaviour cloning (``clone_demos``), then SAC continues
+  on the agent's reward.
 
 SAC's entropy coefficient is auto-tuned from 0.1 rather than SB3's 1.0: from 1.0 the exploration noise
 swamped the residual's corrections (training success of the λ-rbf residual fell from 25% to 5% before
