@@ -110,7 +110,7 @@ class RLPreset:
             raise ValueError(f"demo_copies must be >= 0, got {self.demo_copies}")
         if self.clone_steps < 1:
             raise ValueError(f"clone_steps must be >= 1, got {self.clone_steps}")
-        if self.algo != "sac" and any(r.endswith("+bc") for r in self.rewards):
+        if self.algo != "sac" and any(clones_demos(r) for r in self.rewards):
             raise ValueError("'+bc' agents clone the demos from SAC's replay buffer: they need algo='sac'")
         if self.residual_init_std is not None and not (np.isfinite(self.residual_init_std)
                                                        and self.residual_init_std > 0):
@@ -150,7 +150,7 @@ def parse_agent(name: str) -> tuple[str, str | None, str | None, str | None]:
     from tirl_irl.names import COST_NAMES
     from tirl_irl.rewards import REWARD_MODES
     base, plan_cost = name, None
-    if name.endswith("+bc"):  # a from-scratch agent whose actor is first fitted to the demos (see ``clone_demos``)
+    if clones_demos(name):  # a from-scratch agent whose actor is first fitted to the demos (see ``clone_demos``)
         base = name = name[:-len("+bc")]
         if "+plan" in name:
             raise ValueError(f"agent {name}+bc: '+bc' is for agents from scratch; a '+plan' agent starts at its plan")
@@ -339,7 +339,7 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     kind, reward_cost, _, plan_name = parse_agent(reward)
-    cloned = reward.endswith("+bc")
+    cloned = clones_demos(reward)
     train_demos = demos.collect(preset.env, "c", seed) if kind != "env" or plan_name or cloned else None
     fitted = {c: fit(c, train_demos, epochs=preset.cost_epochs, seed=seed)[0]
               for c in dict.fromkeys(x for x in (reward_cost, plan_name) if x)}
@@ -466,16 +466,27 @@ def run(preset: RLPreset, out: Path, *, workers: int = 2) -> dict:
     else:
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
             agents = list(pool.map(train_agent, *zip(*[(preset, r, s, out) for r, s in jobs])))
-    results = {"preset": asdict(preset), "wall_s": time.perf_counter() - t0, "rewards": {}, "agents": agents}
-    for reward in preset.rewards:
-        mine = [a for a in agents if a["reward"] == reward]
-        results["rewards"][reward] = {
-            d: {k: float(np.mean([a["eval"][d][k] for a in mine])) for k in mine[0]["eval"][d]}
-            for d in mine[0]["eval"]}
+    results = {"preset": asdict(preset), "wall_s": time.perf_counter() - t0, "rewards": mean_over_seeds(agents),
+               "agents": agents}
     atomic_write_bytes(out / "results.json", json.dumps(results, indent=1).encode())
     atomic_write_bytes(out / "results.md", to_markdown(results).encode())
     plot_curves(results, out / "learning_curves.png")
     return results
+
+
+def mean_over_seeds(agents: list[dict]) -> dict:
+    """Per agent name (in first-seen order) and duration, each metric of ``eval`` averaged over its seeds."""
+    out = {}
+    for name in dict.fromkeys(a["reward"] for a in agents):
+        mine = [a for a in agents if a["reward"] == name]
+        out[name] = {d: {k: float(np.mean([a["eval"][d][k] for a in mine])) for k in mine[0]["eval"][d]}
+                     for d in mine[0]["eval"]}
+    return out
+
+
+def clones_demos(agent: str) -> bool:
+    """A ``+bc`` agent: its actor is fitted to the demos before SAC (``clone_demos``)."""
+    return agent.endswith("+bc")
 
 
 def held(scores: dict) -> str:

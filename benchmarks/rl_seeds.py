@@ -13,13 +13,11 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
+from benchmarks.rl import held, mean_over_seeds
 from tirl_envs.demos import atomic_write_bytes
 
 #: preset fields that may differ between the merged runs: which agents and seeds each one trained
 FREE_FIELDS = ("name", "seeds", "agents", "extra", "gail")
-METRICS = ("success_rate", "success_with_grasp_rate", "final_distance_cm", "speed_error_cm2")
 
 
 def load(path: Path) -> dict:
@@ -54,13 +52,10 @@ def merge(runs: list[dict]) -> dict:
                 raise ValueError(f"agent {a['reward']!r} on seed {a['seed']} appears in more than one run")
             seen.add(key)
             agents.append(a)
-    rewards = {}
-    for name in dict.fromkeys(a["reward"] for a in agents):
-        mine = sorted((a for a in agents if a["reward"] == name), key=lambda a: a["seed"])
-        rewards[name] = {"seeds": [a["seed"] for a in mine], **{
-            d: {k: float(np.mean([a["eval"][d].get(k, a["eval"][d]["success_rate"]) for a in mine]))
-                for k in METRICS} for d in mine[0]["eval"]}}
-    return {"preset": common, "wall_s": [r.get("wall_s") for r in runs], "rewards": rewards, "agents": agents}
+    seeds = {name: sorted(a["seed"] for a in agents if a["reward"] == name) for name in
+             dict.fromkeys(a["reward"] for a in agents)}
+    return {"preset": common, "wall_s": [r.get("wall_s") for r in runs], "seeds": seeds,
+            "rewards": mean_over_seeds(agents), "agents": agents}
 
 
 def to_markdown(merged: dict, title: str) -> str:
@@ -74,9 +69,7 @@ def to_markdown(merged: dict, title: str) -> str:
          "|---|---|" + "---|" * len(durs) + "---|---|"]
 
     def cell(s: dict) -> str:
-        held = s.get("success_with_grasp_rate", s["success_rate"])
-        extra = "" if held == s["success_rate"] else f" ({100 * held:.0f}% held)"
-        return f"{100 * s['success_rate']:.0f}%{extra} / {s['final_distance_cm']:.2f} / {s['speed_error_cm2']:.2f}"
+        return f"{100 * s['success_rate']:.0f}%{held(s)} / {s['final_distance_cm']:.2f} / {s['speed_error_cm2']:.2f}"
 
     def successes(scores: dict | None) -> str:
         return "–" if not scores else " / ".join(f"{100 * scores[d]['success_rate']:.0f}" for d in durs) + " %"

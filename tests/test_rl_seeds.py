@@ -22,7 +22,7 @@ def run(seeds, **preset):
 def test_merge_means_over_seeds_and_writes_a_row_per_seed():
     merged = merge([run([0]), run([1, 2], name="other", gail=False, clone_steps=5)])  # a field only one run has
     by_d = merged["rewards"]["lambda-rbf/potential+plan"]
-    assert by_d["seeds"] == [0, 1, 2]
+    assert merged["seeds"] == {"lambda-rbf/potential+plan": [0, 1, 2]}
     assert by_d["2.0"]["success_rate"] == pytest.approx(0.5)  # (0 + 0.5 + 1) / 3
     assert by_d["4.0"]["success_with_grasp_rate"] == pytest.approx(0.5)
     md = to_markdown(merged, "t")
