@@ -367,6 +367,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "preset's, dense-grasp)")
     r.add_argument("--mode", default=None, choices=("raw", "potential", "tracking"),
                    help="learned-reward mode (None: the preset's, potential)")
+    r.add_argument("--end-at-horizon", action=argparse.BooleanOptionalAction, default=None,
+                   help="training episodes end as terminated at the horizon, so the learner does not bootstrap "
+                        "past it (tirl_envs.wrappers.EndAtHorizon; None: the preset's)")
     r.add_argument("--workers", type=positive_int, default=2, help="agents trained in parallel processes")
     r.add_argument("--out", default=None, help="results directory (None: results/rl-<preset>)")
     r.set_defaults(func=cmd_rl)

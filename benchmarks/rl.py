@@ -49,7 +49,7 @@ import numpy as np
 from tirl_envs import check_env_id, protocol
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.envs.base import REWARD_TYPES
-from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+from tirl_envs.wrappers import EndAtHorizon, ObserveDuration, RandomTaskReset
 
 
 @dataclass(frozen=True)
@@ -86,6 +86,9 @@ class RLPreset:
     gail_steps: int = 20  # gradient steps per update
     keep_best: bool = True  # score the policy of the best training window, not the last one (see ``BestPolicy``)
     best_window: int = 10  # training episodes per window and per duration group (the groups: ``eval_durations``)
+    #: training episodes end as terminated at the horizon, not truncated (``tirl_envs.wrappers.EndAtHorizon``):
+    #: the agent sees the phase, so the learner should not bootstrap past the end
+    end_at_horizon: bool = False
 
     def validate(self) -> "RLPreset":
         from tirl_irl.names import COST_NAMES
@@ -192,6 +195,8 @@ def make_env(preset: RLPreset, reward: str, learned, seed: int, plan_cost=None, 
         env = LearnedCostReward(env, learned, mode=mode, potential_scale=potential_scale)
     if plan_cost is not None:
         env = PlanResidual(env, plan_cost, scale=preset.residual_scale)
+    if preset.end_at_horizon:
+        env = EndAtHorizon(env)
     env = Monitor(ObserveDuration(env), info_keywords=("is_success", "distance"))
     env.reset(seed=seed)
     env.action_space.seed(seed)
@@ -559,6 +564,7 @@ def main(args) -> int:
     changes = {k: v for k, v in {"env": args.env, "algo": args.algo, "timesteps": args.timesteps,
                                  "seeds": args.seeds if args.seed is None else (args.seed,), "mode": args.mode,
                                  "env_reward_type": args.env_reward,
+                                 "end_at_horizon": getattr(args, "end_at_horizon", None),
                                  "agents": None if args.agents is None else tuple(args.agents)}.items()
                if v is not None}
     p = replace(p, **changes).validate()

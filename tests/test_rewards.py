@@ -252,6 +252,39 @@ def test_observe_duration_passes_the_checkers_and_follows_the_episode():
     env.close()
 
 
+def test_end_at_horizon_terminates_where_the_env_truncates_and_changes_nothing_else():
+    from gymnasium.utils.env_checker import check_env
+    from tirl_envs.wrappers import EndAtHorizon
+    plain, wrapped = gym.make(ENV, duration=2.0), EndAtHorizon(gym.make(ENV, duration=2.0))
+    check_env(EndAtHorizon(gym.make(ENV, duration=2.0)), skip_render_check=True)
+    obs_p, _ = plain.reset(seed=3)
+    obs_w, _ = wrapped.reset(seed=3)
+    rng = np.random.default_rng(0)
+    ends = []
+    for _ in range(plain.unwrapped.horizon):
+        a = rng.uniform(-1, 1, plain.action_space.shape).astype(np.float32)
+        op, rp, tp, up, ip = plain.step(a)
+        ow, rw, tw, uw, iw = wrapped.step(a)
+        assert rp == rw and all(np.array_equal(op[k], ow[k]) for k in op) and ip["phase"] == iw["phase"]
+        ends.append((tp, up, tw, uw))
+    assert ends[-1] == (False, True, True, False)  # the env truncates; the wrapper terminates
+    assert all(e == (False, False, False, False) for e in ends[:-1])
+    plain.close(), wrapped.close()
+
+
+def test_the_rl_preset_ends_training_episodes_at_the_horizon_when_asked():
+    from benchmarks.rl import RLPreset, make_env
+    from tirl_envs.wrappers import EndAtHorizon
+    for flag in (False, True):
+        env = make_env(RLPreset(name="t", end_at_horizon=flag), "env", None, seed=0)
+        wrappers, e = [], env
+        while hasattr(e, "env"):
+            wrappers.append(type(e))
+            e = e.env
+        assert (EndAtHorizon in wrappers) == flag
+        env.close()
+
+
 def test_tracking_mode_rewards_the_distance_to_the_costs_own_plan():
     from tirl_envs import demos
     from tirl_irl.fit import fit

@@ -56,3 +56,23 @@ class ObserveDuration(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     def compute_reward(self, achieved_goal, desired_goal, info):
         """The wrapped env's (or reward wrapper's) ``compute_reward``: the duration is not a reward input."""
         return self.env.get_wrapper_attr("compute_reward")(achieved_goal, desired_goal, info)
+
+
+class EndAtHorizon(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Reports the end of an episode at its horizon as ``terminated`` rather than ``truncated``.
+
+    The TIRL envs truncate at their horizon, Gymnasium's convention for a time limit that is not part of the
+    task, and off-policy learners then bootstrap past it. Here the horizon *is* part of the task: success is
+    judged at the horizon and the phase t/T is observed, so the state at the horizon is terminal and its value
+    should not be bootstrapped (Pardo et al., "Time Limits in Reinforcement Learning", ICML 2018). Wrap for
+    agents that see the phase; rewards, observations and ``info`` are unchanged."""
+
+    def __init__(self, env: gym.Env):
+        gym.utils.RecordConstructorArgs.__init__(self)
+        super().__init__(env)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if truncated and info.get("phase", 0.0) >= 1.0:
+            terminated, truncated = True, False
+        return obs, reward, terminated, truncated, info
