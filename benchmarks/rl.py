@@ -21,8 +21,11 @@ Rewards:
   rewarded as before the suffix. Residual agents start at the plan (``warm_start``: the actor's mean
   layer is zeroed);
 * a ``+bc`` suffix on an agent from scratch (``env+bc``, ours): the training demos are replayed into SAC's
-  buffer and the actor is first fitted to them by behaviour cloning (``clone_demos``), then SAC continues
-  on the agent's reward.
+  buffer and the actor is first fitted to them by behaviour cloning (``rl_demos.clone_demos``), then SAC
+  continues on the agent's reward;
+* a ``+bcq`` suffix (``env+bcq``, ours): as ``+bc``, and the cloning stays in the actor's loss during SAC as a
+  Q-filtered term (``rl_demos.keep_demo_bc``; weight ``bc_alpha``), so SAC improves on the demos only where
+  its critic rates its own action above the demo's.
 
 SAC's entropy coefficient is auto-tuned from 0.1 rather than SB3's 1.0: from 1.0 the exploration noise
 swamped the residual's corrections (training success of the λ-rbf residual fell from 25% to 5% before
@@ -50,6 +53,8 @@ from tirl_envs import check_env_id, protocol
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.envs.base import REWARD_TYPES
 from tirl_envs.wrappers import EndAtHorizon, ObserveDuration, RandomTaskReset
+
+from benchmarks.rl_demos import add_demos_to_replay, clone_demos, keep_demo_bc
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,7 @@ class RLPreset:
     ent_coef: str = "auto_0.1"  # SAC's entropy coefficient, auto-tuned from 0.1 (SB3's default starts at 1)
     demo_copies: int = 0  # SAC from scratch: the training demos replayed into the replay buffer this many times
     clone_steps: int = 3000  # "+bc" agents: behaviour-cloning steps on the replayed demos before SAC
+    bc_alpha: float = 2.5  # "+bcq" agents: TD3+BC's alpha for the Q-filtered cloning term (``rl_demos``)
     gail_every: int = 500  # env steps between discriminator updates
     gail_steps: int = 20  # gradient steps per update
     keep_best: bool = True  # score the policy of the best training window, not the last one (see ``BestPolicy``)
@@ -111,6 +117,8 @@ class RLPreset:
             raise ValueError("demo_copies fills SAC's replay buffer: it needs algo='sac'")
         if self.demo_copies < 0:
             raise ValueError(f"demo_copies must be >= 0, got {self.demo_copies}")
+        if not (np.isfinite(self.bc_alpha) and self.bc_alpha > 0):
+            raise ValueError(f"bc_alpha must be a positive number, got {self.bc_alpha!r}")
         if self.clone_steps < 1:
             raise ValueError(f"clone_steps must be >= 1, got {self.clone_steps}")
         if self.algo != "sac" and any(clones_demos(r) for r in self.rewards):
@@ -153,10 +161,12 @@ def parse_agent(name: str) -> tuple[str, str | None, str | None, str | None]:
     from tirl_irl.names import COST_NAMES
     from tirl_irl.rewards import REWARD_MODES
     base, plan_cost = name, None
-    if clones_demos(name):  # a from-scratch agent whose actor is first fitted to the demos (see ``clone_demos``)
-        base = name = name[:-len("+bc")]
+    if clones_demos(name):  # a from-scratch agent whose actor is first fitted to the demos (``rl_demos``)
+        suffix = name[name.rindex("+"):]
+        base = name = name[:-len(suffix)]
         if "+plan" in name:
-            raise ValueError(f"agent {name}+bc: '+bc' is for agents from scratch; a '+plan' agent starts at its plan")
+            raise ValueError(f"agent {name}{suffix}: '{suffix}' is for agents from scratch; a '+plan' agent starts "
+                             f"at its plan")
     if name.startswith("env+plan:"):
         base, plan_cost = "env", name.split(":", 1)[1]
     elif name.endswith("+plan"):
@@ -390,6 +400,8 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
                                     max(1, preset.demo_copies))
         if cloned:
             clone_loss = clone_demos(model, added, steps=preset.clone_steps, seed=seed)
+        if reward.endswith("+bcq"):
+            keep_demo_bc(model, added, alpha=preset.bc_alpha, seed=seed)
     cloned_alone = None if clone_loss is None else evaluate_agent(  # the cloned actor before SAC: its floor
         preset.env, model, preset.eval_durations, preset.eval_goals, seed)
     curve = Curve()
@@ -408,45 +420,6 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
             "last_policy": last, "best_training_success": None if last is None else curve.best.best,
             "best_at_step": None if last is None else curve.best.best_step,
             "learning_curve": curve.points, "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}
-
-
-def clone_demos(model, n_transitions: int, *, steps: int, seed: int, batch: int = 256, lr: float = 1e-3) -> float:
-    """Behaviour cloning before SAC (ours, as in SAC-from-demonstrations setups): fit the actor's deterministic
-    action to the first ``n_transitions`` of the replay buffer (the replayed demos) by mean squared error in
-    SB3's scaled action space, ``steps`` Adam steps. Returns the last batch's loss."""
-    import torch
-    buf = model.replay_buffer
-    obs = {k: torch.as_tensor(v[:n_transitions, 0]) for k, v in buf.observations.items()}
-    actions = torch.as_tensor(buf.actions[:n_transitions, 0])
-    opt = torch.optim.Adam(model.actor.parameters(), lr=lr)
-    gen = torch.Generator().manual_seed(seed)
-    loss = torch.zeros(())
-    for _ in range(steps):
-        idx = torch.randint(0, n_transitions, (min(batch, n_transitions),), generator=gen)
-        loss = ((model.actor({k: v[idx] for k, v in obs.items()}, deterministic=True) - actions[idx]) ** 2).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    return float(loss.detach())
-
-
-def add_demos_to_replay(model, env, train_demos, copies: int) -> int:
-    """Replay each demo's actions in the training env (its duration and goal; the physics is deterministic, so
-    these are the demo's own transitions, rewarded as the agent is) and store them ``copies`` times in SAC's
-    replay buffer. Returns the number of transitions added. Leaves the env to be reset by ``learn``."""
-    added = 0
-    for d in train_demos:
-        obs, _ = env.reset(options={"duration": d.duration, "goal_offset": d.env_kwargs["goal_offset"]})
-        for a in d.actions:
-            next_obs, r, term, trunc, info = env.step(a)
-            info = {**info, "TimeLimit.truncated": trunc and not term}
-            batched = [{k: v[None] for k, v in o.items()} for o in (obs, next_obs)]
-            for _ in range(copies):
-                model.replay_buffer.add(*batched, model.policy.scale_action(np.asarray(a)[None]), np.array([r]),
-                                        np.array([term or trunc]), [info])
-            added += copies
-            obs = next_obs
-    return added
 
 
 def update_discriminator(discriminator, model, steps: int, batch: int = 256) -> float:
@@ -490,8 +463,8 @@ def mean_over_seeds(agents: list[dict]) -> dict:
 
 
 def clones_demos(agent: str) -> bool:
-    """A ``+bc`` agent: its actor is fitted to the demos before SAC (``clone_demos``)."""
-    return agent.endswith("+bc")
+    """A ``+bc`` or ``+bcq`` agent: its actor is fitted to the demos before SAC (``rl_demos.clone_demos``)."""
+    return agent.endswith(("+bc", "+bcq"))
 
 
 def held(scores: dict) -> str:

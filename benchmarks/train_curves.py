@@ -152,6 +152,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="processes (default %(default)s)")
     ap.add_argument("--envs", default=",".join(ENVS), help="comma-separated env ids (default: both)")
     ap.add_argument("--costs", default=",".join(COSTS), help="comma-separated costs (default: all five)")
+    ap.add_argument("--rules", default="paper,gn", help="comma-separated inner rules (default: both)")
     ap.add_argument("--replot", action="store_true", help="only remake the table and plot from --out/curves.json")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -159,6 +160,9 @@ def main(argv=None) -> int:
     if args.replot:
         return _write(out, json.loads((out / "curves.json").read_text())["curves"])
     jobs = []
+    rules = set(args.rules.split(","))
+    if not rules or not rules <= {"paper", "gn"}:
+        raise SystemExit(f"--rules takes a comma-separated subset of paper,gn; got {args.rules!r}")
     from tirl_irl.costs import is_structured
     for env in args.envs.split(","):
         path = out / f"demos_{env}_c_s0_{scene_fingerprint(env)}.npz"  # never demos of another scene
@@ -166,7 +170,8 @@ def main(argv=None) -> int:
             demos_mod.save(demos_mod.collect(env, "c", 0), path)
         for cost in args.costs.split(","):
             kind = "structured" if is_structured(cost) else "mlp"
-            jobs += [(env, cost, cand, args.epochs, str(path)) for cand in CANDIDATES if cand.kind == kind]
+            jobs += [(env, cost, cand, args.epochs, str(path)) for cand in CANDIDATES
+                     if cand.kind == kind and cand.rule in rules]
     import multiprocessing as mp
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("spawn")) as pool:
         # a partial rerun (--envs) keeps the other envs' curves, since one setting serves both envs

@@ -388,7 +388,7 @@ def test_a_residual_sacs_critic_burn_in_holds_the_actor_and_its_initial_std_is_s
 
 def test_demos_replayed_into_sacs_buffer_are_the_demos_own_transitions():
     from stable_baselines3 import SAC
-    from benchmarks.rl import add_demos_to_replay
+    from benchmarks.rl_demos import add_demos_to_replay
     from tirl_envs import demos
     from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
     ds = demos.collect(ENV, "b", 0)[:2]
@@ -408,7 +408,8 @@ def test_demos_replayed_into_sacs_buffer_are_the_demos_own_transitions():
 
 
 def test_cloning_fits_sacs_actor_to_the_replayed_demos_and_bc_agents_are_named_from_scratch():
-    from benchmarks.rl import RLPreset, add_demos_to_replay, clone_demos, make_agent, parse_agent
+    from benchmarks.rl import RLPreset, make_agent, parse_agent
+    from benchmarks.rl_demos import add_demos_to_replay, clone_demos
     from tirl_envs import demos
     from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
     env = ObserveDuration(RandomTaskReset(gym.make(ENV, reward_type="dense-grasp")))
@@ -427,8 +428,44 @@ def test_cloning_fits_sacs_actor_to_the_replayed_demos_and_bc_agents_are_named_f
     clone_demos(model, n, steps=200, seed=0)
     assert error() < 0.1 * before
     assert parse_agent("env+bc") == parse_agent("env") and parse_agent("gail+bc") == parse_agent("gail")
+    assert parse_agent("env+bcq") == parse_agent("env")
+    with pytest.raises(ValueError, match="'\\+bcq' is for agents from scratch"):
+        parse_agent("lambda-rbf/potential+plan+bcq")
     with pytest.raises(ValueError, match="'\\+bc' is for agents from scratch"):
         parse_agent("lambda-rbf/potential+plan+bc")
     with pytest.raises(ValueError, match="need algo='sac'"):
         RLPreset(name="t", algo="ppo", gail=False, agents=("env+bc",)).validate()
+    env.close()
+
+
+def test_the_filtered_cloning_term_pulls_only_where_the_critic_prefers_the_demo():
+    from benchmarks.rl_demos import filtered_bc_loss
+    pi = torch.zeros(4, 2, requires_grad=True)
+    demo = torch.ones(4, 2)
+    q_demo, q_pi = torch.ones(4), torch.tensor([-2.0, -2.0, 2.0, 2.0])
+    loss = filtered_bc_loss(pi, demo, q_demo, q_pi, alpha=2.0)  # mean |Q(s, pi)| = 2 -> weight 1
+    loss.backward()
+    assert float(loss) == pytest.approx(2 * 2 / 8)  # two states kept, each 2 dims of error 1, mean over 8
+    assert torch.all(pi.grad[2:] == 0) and torch.all(pi.grad[:2] < 0)  # only the kept states pull toward 1
+    pi.grad = None
+    filtered_bc_loss(pi, demo, q_demo - 5.0, q_pi, alpha=2.0).backward()  # the critic prefers pi everywhere
+    assert torch.all(pi.grad == 0)
+
+
+def test_a_bcq_agent_keeps_the_cloning_term_in_every_actor_update():
+    from benchmarks.rl import RLPreset, make_agent
+    from benchmarks.rl_demos import add_demos_to_replay, demo_batch, keep_demo_bc
+    from tirl_envs import demos
+    from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+    env = ObserveDuration(RandomTaskReset(gym.make(ENV, reward_type="dense-grasp")))
+    model = make_agent(RLPreset(name="t", timesteps=200), env, None, 0, cloned=True)
+    n = add_demos_to_replay(model, env, demos.collect(ENV, "b", 0)[:2], copies=1)
+    calls = []
+    handle = keep_demo_bc(model, n, alpha=2.5, seed=0)
+    model.actor.optimizer.register_step_pre_hook(lambda *a: calls.append(1))
+    model.learn(160)  # learning starts at 100: 60 actor updates
+    assert len(calls) == 60
+    obs, actions = demo_batch(model, n)
+    assert actions.shape == (n, env.action_space.shape[0]) and obs["observation"].shape[0] == n
+    handle.remove()
     env.close()
