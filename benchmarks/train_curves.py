@@ -109,9 +109,10 @@ def plot(curves: list[dict], path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(len(ENVS), len(COSTS), figsize=(4 * len(COSTS), 3.2 * len(ENVS)), squeeze=False)
+    costs = [cost for cost in COSTS if any(c["cost"] == cost for c in curves)]  # a partial run: its own costs
+    fig, axes = plt.subplots(len(ENVS), len(costs), figsize=(4 * len(costs), 3.2 * len(ENVS)), squeeze=False)
     for i, env in enumerate(ENVS):
-        for j, cost in enumerate(COSTS):
+        for j, cost in enumerate(costs):
             ax = axes[i][j]
             for c in curves:
                 if c["env"] == env and c["cost"] == cost:

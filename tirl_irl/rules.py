@@ -68,16 +68,19 @@ _PAPER_STRUCTURED = {"epochs": 1000, "inner_steps": 1, "inner_lr": 1e-3, "outer_
 _PAPER_MLP = {"epochs": 1000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-3, "lr_decay": 1.0}
 
 
-#: the tuned profile's epoch budgets. The choice rule (``benchmarks.train_curves``) takes the full budget when the
-#: loss still falls by > 10% over its last two thirds. The structured costs' curves still fell at a 3000-epoch
-#: budget and still fall at 9000 (docs/train_curves_structured.md); the MLP costs' budget stays 3000, as their
-#: training is 5-8x slower per epoch.
-TUNED_EPOCHS = {"structured": 9000, "mlp": 3000}
+#: the tuned profile's epoch budgets, per (rule, kind of cost). The choice rule (``benchmarks.train_curves``)
+#: takes the full budget when the loss still falls by > 10% over its last two thirds. At a 3000-epoch budget
+#: every chosen curve but the paper rule's MLP still fell, so the budget was raised to 9000: the structured
+#: costs' curves still fall there (docs/train_curves_structured.md), and so does λ-MLP's under gn, which keeps
+#: its setting (docs/train_curves_lambda_mlp.md). MLP under gn gets the same budget, its setting not rerun at
+#: 9000 (its 3000-epoch PegHole curve still fell by 32%). The paper rule's λ-MLP (ablation only) keeps 3000.
+TUNED_EPOCHS = {("paper", "structured"): 9000, ("gn", "structured"): 9000, ("paper", "mlp"): 3000,
+                ("gn", "mlp"): 9000}
 
 
-def _tuned(base: dict, **changes) -> dict:
+def _tuned(rule: str, base: dict, **changes) -> dict:
     kind = "structured" if base["inner_steps"] == 1 else "mlp"
-    return {**base, "epochs": TUNED_EPOCHS[kind], **changes}
+    return {**base, "epochs": TUNED_EPOCHS[rule, kind], **changes}
 
 
 #: (rule, profile, cost) -> settings. "tuned" rows are the choices printed by ``benchmarks.train_curves``
@@ -87,16 +90,17 @@ _SETTINGS = {
     ("paper", "paper", "mlp"): _PAPER_MLP,
     ("gn", "paper", "structured"): {**_PAPER_STRUCTURED, "inner_lr": 8.0, **_GN},
     ("gn", "paper", "mlp"): {**_PAPER_MLP, "inner_lr": 3.0, **_GN, "line_search": True},
-    ("paper", "tuned", "rbf"): _tuned(_PAPER_STRUCTURED),
-    ("paper", "tuned", "dtw-rbf"): _tuned(_PAPER_STRUCTURED),
-    ("paper", "tuned", "lambda-rbf"): _tuned(_PAPER_STRUCTURED),
+    ("paper", "tuned", "rbf"): _tuned("paper", _PAPER_STRUCTURED),
+    ("paper", "tuned", "dtw-rbf"): _tuned("paper", _PAPER_STRUCTURED),
+    ("paper", "tuned", "lambda-rbf"): _tuned("paper", _PAPER_STRUCTURED),
     ("paper", "tuned", "mlp"): {**_PAPER_MLP, "outer_lr": 1e-2},
-    ("paper", "tuned", "lambda-mlp"): _tuned(_PAPER_MLP),
-    ("gn", "tuned", "rbf"): _tuned(_PAPER_STRUCTURED, inner_lr=4.0, **_GN),
-    ("gn", "tuned", "dtw-rbf"): _tuned(_PAPER_STRUCTURED, inner_lr=4.0, **_GN),
-    ("gn", "tuned", "lambda-rbf"): _tuned(_PAPER_STRUCTURED, inner_lr=4.0, **_GN),
-    ("gn", "tuned", "mlp"): _tuned(_PAPER_MLP, inner_lr=3.0, outer_lr=3e-2, **{**_GN, "line_search": True}),
-    ("gn", "tuned", "lambda-mlp"): _tuned(_PAPER_MLP, inner_lr=8.0, outer_lr=1e-2, **{**_GN, "line_search": True}),
+    ("paper", "tuned", "lambda-mlp"): _tuned("paper", _PAPER_MLP),
+    ("gn", "tuned", "rbf"): _tuned("gn", _PAPER_STRUCTURED, inner_lr=4.0, **_GN),
+    ("gn", "tuned", "dtw-rbf"): _tuned("gn", _PAPER_STRUCTURED, inner_lr=4.0, **_GN),
+    ("gn", "tuned", "lambda-rbf"): _tuned("gn", _PAPER_STRUCTURED, inner_lr=4.0, **_GN),
+    ("gn", "tuned", "mlp"): _tuned("gn", _PAPER_MLP, inner_lr=3.0, outer_lr=3e-2, **{**_GN, "line_search": True}),
+    ("gn", "tuned", "lambda-mlp"): _tuned("gn", _PAPER_MLP, inner_lr=8.0, outer_lr=1e-2,
+                                          **{**_GN, "line_search": True}),
 }
 
 
