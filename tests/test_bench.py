@@ -281,3 +281,14 @@ def test_lambda_mlp_inits_writes_one_row_per_run(tmp_path, monkeypatch):
     assert text.count("\n| 0 | ") == 2 and "Spearman" in text
     with pytest.raises(SystemExit):
         lambda_mlp_inits.main(["--inits", "0", "--out", str(tmp_path)])
+
+
+def test_lambda_mlp_epochs_tracks_a_validation_loss_on_rotated_copies(tmp_path):
+    import json
+    from benchmarks.lambda_mlp_epochs import main
+    assert main(["--seeds", "0", "--epochs", "12", "--workers", "1", "--out", str(tmp_path)]) == 0
+    run = json.loads((tmp_path / "lambda_mlp_epochs.json").read_text())["runs"][0]
+    assert run["rotated_epochs"] == [0, 10, 11] and len(run["train_loss"]) == 12
+    assert len(run["angles_rad"]) == 4 and 0.0 not in run["angles_rad"]  # the copies only, never the demos
+    assert all(v > 0 for v in run["rotated_loss"])
+    assert "| TIRL-Place-v0 | 0 |" in (tmp_path / "lambda_mlp_epochs.md").read_text()
