@@ -30,6 +30,9 @@ Rewards:
 SAC's entropy coefficient is auto-tuned from 0.1 rather than SB3's 1.0: from 1.0 the exploration noise
 swamped the residual's corrections (training success of the λ-rbf residual fell from 25% to 5% before
 recovering; from 0.1 it rose to 80% by 5k steps). That choice was made on training episodes' success.
+The presets end training episodes as terminated at the horizon (``end_at_horizon``): the policy sees the
+phase, so the state at the horizon is terminal, and bootstrapping past it (the env truncates) made PegHole's
+training success collapse; that choice was made on training episodes' success too.
 
 Every agent is scored the same way, on the env's *true* success, final distance and speed error (executed
 keypoints against the expert's at that duration) at 2, 4 and 6 s, and evaluated during training for the
@@ -93,7 +96,8 @@ class RLPreset:
     keep_best: bool = True  # score the policy of the best training window, not the last one (see ``BestPolicy``)
     best_window: int = 10  # training episodes per window and per duration group (the groups: ``eval_durations``)
     #: training episodes end as terminated at the horizon, not truncated (``tirl_envs.wrappers.EndAtHorizon``):
-    #: the agent sees the phase, so the learner should not bootstrap past the end
+    #: the agent sees the phase, so the learner should not bootstrap past the end (False: the env's truncation,
+    #: as before 2026-12-17; the presets turn it on)
     end_at_horizon: bool = False
 
     def validate(self) -> "RLPreset":
@@ -145,13 +149,18 @@ class RLPreset:
 
 RL_PRESETS = {
     # a smoke run (1.8 min on 2 cores, 2026-12-15): from scratch, and as residuals on the λ-rbf plan
-    "quick": RLPreset(name="quick", costs=("lambda-rbf",), residual=True, extra=("env+plan:lambda-rbf",)),
+    "quick": RLPreset(name="quick", costs=("lambda-rbf",), residual=True, extra=("env+plan:lambda-rbf",),
+                      end_at_horizon=True),
     # 6 agents x 30k steps, 2 at a time: 29 min on Place, 31 min on PegHole (2 cores, 2026-12-15)
     # residual exploration starts near the plan (std 0.1) and the actor waits 2000 steps for the critic: without
     # both, PegHole's training success fell from the random warm-up's 18-23% to 0-1% once SAC's updates began;
     # with both it rose to 85-94% (λ-RBF, seed 0, 10k-step probes; chosen on training episodes' success)
+    # training episodes end as terminated at the horizon since 2026-12-17: on PegHole (λ-MLP + plan, seeds 0-2)
+    # truncated episodes' training success collapsed (seed 2: 0.74 at 10k steps, 0.00 from 25k) and terminated
+    # ones rose to 0.92-0.99 and stayed (chosen on training episodes' success; docs/rl_end_at_horizon_peghole.md)
     "full": RLPreset(name="full", timesteps=30000, cost_epochs=None, eval_goals=10, eval_every=5000,
-                     residual=True, extra=("env+plan:lambda-rbf",), residual_init_std=0.1, critic_burn_in=2000),
+                     residual=True, extra=("env+plan:lambda-rbf",), residual_init_std=0.1, critic_burn_in=2000,
+                     end_at_horizon=True),
 }
 
 
