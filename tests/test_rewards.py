@@ -445,7 +445,7 @@ def test_the_filtered_cloning_term_pulls_only_where_the_critic_prefers_the_demo(
     q_demo, q_pi = torch.ones(4), torch.tensor([-2.0, -2.0, 2.0, 2.0])
     loss = filtered_bc_loss(pi, demo, q_demo, q_pi, alpha=2.0)  # mean |Q(s, pi)| = 2 -> weight 1
     loss.backward()
-    assert float(loss) == pytest.approx(2 * 2 / 8)  # two states kept, each 2 dims of error 1, mean over 8
+    assert float(loss.detach()) == pytest.approx(2 * 2 / 8)  # two states kept, each 2 dims of error 1, mean over 8
     assert torch.all(pi.grad[2:] == 0) and torch.all(pi.grad[:2] < 0)  # only the kept states pull toward 1
     pi.grad = None
     filtered_bc_loss(pi, demo, q_demo - 5.0, q_pi, alpha=2.0).backward()  # the critic prefers pi everywhere
