@@ -157,7 +157,8 @@ RL_PRESETS = {
     # with both it rose to 85-94% (λ-RBF, seed 0, 10k-step probes; chosen on training episodes' success)
     # training episodes end as terminated at the horizon since 2026-12-17: on PegHole (λ-MLP + plan, seeds 0-2)
     # truncated episodes' training success collapsed (seed 2: 0.74 at 10k steps, 0.00 from 25k) and terminated
-    # ones rose to 0.88-0.99 by 10k steps and stayed (chosen on training episodes' success; docs/rl_end_at_horizon_peghole.md)
+    # ones rose to 0.88-0.99 by 10k steps and stayed (chosen on training episodes' success;
+    # docs/rl_end_at_horizon_peghole.md)
     "full": RLPreset(name="full", timesteps=30000, cost_epochs=None, eval_goals=10, eval_every=5000,
                      residual=True, extra=("env+plan:lambda-rbf",), residual_init_std=0.1, critic_burn_in=2000,
                      end_at_horizon=True),
