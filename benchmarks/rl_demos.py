@@ -58,7 +58,6 @@ def filtered_bc_loss(policy_actions, demo_actions, q_demo, q_policy, alpha: floa
     own (Nair et al. 2018's Q-filter), weighted by mean |Q(s, pi(s))| / ``alpha`` (TD3+BC's normalisation,
     written for a loss in which -Q has weight 1; Fujimoto and Gu 2021 use alpha = 2.5). Shapes: actions (B, A),
     Q values (B,)."""
-    import torch
     keep = (q_demo > q_policy).to(policy_actions.dtype)
     weight = q_policy.abs().mean() / alpha
     return weight.detach() * (keep[:, None] * (policy_actions - demo_actions) ** 2).mean()
