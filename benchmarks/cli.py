@@ -182,8 +182,8 @@ def cmd_train(args) -> int:
     cost, hist = fit(args.cost, train, inner=args.inner, settings=args.settings, epochs=args.epochs,
                      inner_steps=args.inner_steps, inner_lr=args.inner_lr, outer_lr=args.outer_lr,
                      lr_decay=args.lr_decay, inner_optimizer=args.inner_optimizer, damping=args.damping,
-                     line_search=args.line_search, dtw_reference=args.dtw_reference, augment=args.augment, heldout=held, seed=args.seed,
-                     progress=True, threads=args.threads)
+                     line_search=args.line_search, dtw_reference=args.dtw_reference, augment=args.augment, select_epoch=args.select_epoch,
+                     heldout=held, seed=args.seed, progress=True, threads=args.threads)
     cost.training_info.update({"context": args.context, "demos": args.demos, "dataset": args.dataset})
     save_cost(cost, out)
     metrics = {"cost": cost.name, "env_id": args.env, "base_horizon": cost.base_horizon,
@@ -289,6 +289,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--augment", action="store_true",
                    help="ours: also train on 4 copies of the demos turned about the arm's first joint, spanning the "
                         "env's goal range (tirl_irl.augment)")
+    t.add_argument("--select-epoch", default=None, choices=["last", "rotated"],
+                   help="ours: keep the last epoch's parameters, or those with the lowest IRL loss on rotated "
+                        "copies of the demos (None: the settings' choice, rotated for MLP costs under gn/tuned)")
     t.add_argument("--heldout", action="store_true", help="also track IRL loss on held-out demos (seed + 1000)")
     t.add_argument("--threads", type=positive_int, default=1, help=threads_help)
     t.add_argument("--out", required=True, help="checkpoint directory (weights, cost.json, metrics.json)")

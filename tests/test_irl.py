@@ -212,6 +212,61 @@ def test_training_is_deterministic():
     assert any(not torch.equal(x, z) for x, z in zip(a.state_dict().values(), c.state_dict().values()))
 
 
+def test_rotated_selection_returns_the_parameters_of_the_lowest_validation_loss():
+    from tirl_envs.envs.base import MAX_GOAL_OFFSET
+    from tirl_irl import rules
+    from tirl_irl.augment import rotation_angles, with_base_rotations
+    from tirl_irl.train import evaluate_loss
+    batch = kinematic_batch(dtype=torch.float32)
+    cost, hist = fit("lambda-mlp", batch, epochs=40, select_epoch="rotated", seed=1)
+    sel = cost.training_info["selection"]
+    assert cost.training_info["select_epoch"] == "rotated" and hist.validation_epochs == [10, 20, 30, 40]
+    best = int(np.argmin(hist.validation_loss))
+    assert sel["epochs_trained"] == hist.selected_epochs == hist.validation_epochs[best]
+    assert sel["rotated_loss"] == min(hist.validation_loss) and len(sel["angles_rad"]) == 4
+    # the returned cost scores exactly the recorded loss on the rotated copies...
+    val = with_base_rotations(batch, [a for a in rotation_angles(batch, MAX_GOAL_OFFSET) if a != 0.0])
+    solver = rules.solver_for(cost.training_info)
+    assert evaluate_loss(cost, KinematicModel(dtype=torch.float32), solver, val) == pytest.approx(sel["rotated_loss"])
+    # ...and equals training for just that many epochs
+    short, _ = fit("lambda-mlp", batch, epochs=sel["epochs_trained"], select_epoch="last", seed=1)
+    for x, y in zip(cost.state_dict().values(), short.state_dict().values()):
+        assert torch.equal(x, y)
+
+
+def test_select_best_keeps_an_early_epoch_when_the_validation_loss_rises():
+    from tirl_irl.train import evaluate_loss
+    train_batch, val = kinematic_batch(), kinematic_batch(durations=(3.0, 1.0), offsets=((0, 0), (0, 0)))
+    solver, model = inner.GradientDescent(steps=1, lr=1e-2), KinematicModel()
+    runs = {}
+    for epochs, select in ((30, True), (3, False)):
+        cost = make_cost("lambda-rbf", train_batch)
+        hist = train(cost, model, solver, train_batch, epochs=epochs, outer_lr=0.1, validation=val,
+                     select_best=select, eval_every=3)
+        runs[epochs] = cost, hist
+    cost, hist = runs[30]
+    assert hist.selected_epochs == 3 and max(hist.validation_loss) > hist.validation_loss[0]  # it did rise
+    assert evaluate_loss(cost, model, solver, val) == pytest.approx(hist.validation_loss[0], rel=1e-12)
+    for x, y in zip(cost.state_dict().values(), runs[3][0].state_dict().values()):
+        assert torch.equal(x, y)
+
+
+def test_epoch_selection_defaults_and_bad_input():
+    batch = kinematic_batch(dtype=torch.float32)
+    assert fit("lambda-mlp", batch, epochs=2)[0].training_info["select_epoch"] == "rotated"  # gn/tuned MLP
+    assert fit("lambda-mlp", batch, epochs=2, inner="paper")[0].training_info["select_epoch"] == "last"
+    assert fit("lambda-rbf", batch, epochs=2)[0].training_info["select_epoch"] == "last"
+    assert fit("lambda-mlp", batch, epochs=2, augment=True)[0].training_info["select_epoch"] == "last"
+    with pytest.raises(ValueError, match="augment"):
+        fit("lambda-mlp", batch, epochs=2, augment=True, select_epoch="rotated")
+    with pytest.raises(ValueError, match="known: last, rotated"):
+        fit("lambda-mlp", batch, epochs=2, select_epoch="best")
+    cost = make_cost("lambda-rbf", kinematic_batch())
+    with pytest.raises(ValueError, match="validation batch"):
+        train(cost, KinematicModel(), inner.GradientDescent(steps=1, lr=1e-3), kinematic_batch(), epochs=3,
+              select_best=True)
+
+
 def test_end_to_end_lambda_rbf_at_heldout_duration_reaches_goal():
     train_demos = demos_mod.collect(ENV, "c", seed=0)  # durations ~3 s and ~5 s only
     cost, _ = fit("lambda-rbf", train_demos)

@@ -13,8 +13,11 @@ from tirl_irl.augment import rotation_angles, with_base_rotations
 from tirl_irl.costs import Cost, DTWRBFCost
 from tirl_irl.data import DemoBatch, base_horizon, from_demos
 from tirl_irl.dynamics import KinematicModel
+from tirl_irl.names import EPOCH_SELECTIONS
 from tirl_irl.threads import DEFAULT_THREADS, torch_threads
 from tirl_irl.train import History, choose_dtw_reference, train
+
+EVAL_EVERY = 10  # epochs between the validation scores of select_epoch="rotated"
 
 
 def settings_for(cost_name: str, batch: DemoBatch, *, inner: str = rules.DEFAULT_RULE, settings: str | None = None,
@@ -39,7 +42,7 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
         inner_steps: int | None = None, inner_lr: float | None = None, outer_lr: float | None = None,
         lr_decay: float | None = None, inner_optimizer: str | None = None, damping: float | None = None,
         line_search: bool | None = None, dtw_reference: str = "slowest", augment: bool = False,
-        heldout: Sequence | None = None, seed: int = 0, progress: bool = False,
+        select_epoch: str | None = None, heldout: Sequence | None = None, seed: int = 0, progress: bool = False,
         cost_kwargs: dict | None = None, threads: int = DEFAULT_THREADS) -> tuple[Cost, History]:
     """Train a cost named ``cost_name`` on ``demos`` (``tirl_envs.demos.Demo`` records of one env).
 
@@ -50,17 +53,24 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
     stores and ``plan`` reads back. ``threads``: torch threads while training (see ``tirl_irl.threads``).
     ``augment`` (ours, off by default): train on the demos and 4 copies turned about the arm's first joint to
     span the env's goal range (``tirl_irl.augment``); the angles are recorded in the settings.
+    ``select_epoch`` (None: the settings' choice, ``"rotated"`` for the MLP costs' tuned profile under gn
+    without ``augment``, else ``"last"``): ``"rotated"`` (ours) scores the IRL loss every 10 epochs on those 4 rotated copies, never
+    trained on, and returns the parameters where it was lowest (``training_info["selection"]`` records where).
+    It exists because training longer fits λ-MLP's 1 cm training range better and its wider goals worse
+    (docs/lambda_mlp_epochs.md). It cannot be combined with ``augment``, which trains on those copies.
     """
     costs_mod.cost_class(cost_name)  # rejects an unknown name before any work
+    if select_epoch is not None and select_epoch not in EPOCH_SELECTIONS:
+        raise ValueError(f"unknown select_epoch {select_epoch!r}; known: {', '.join(EPOCH_SELECTIONS)}")
     with torch_threads(threads):
         return _fit(cost_name, demos, inner=inner, settings=settings, epochs=epochs, inner_steps=inner_steps,
                     inner_lr=inner_lr, outer_lr=outer_lr, lr_decay=lr_decay, inner_optimizer=inner_optimizer,
                     damping=damping, line_search=line_search, dtw_reference=dtw_reference, heldout=heldout,
-                    seed=seed, progress=progress, cost_kwargs=cost_kwargs, augment=augment)
+                    seed=seed, progress=progress, cost_kwargs=cost_kwargs, augment=augment, select_epoch=select_epoch)
 
 
 def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, outer_lr, lr_decay, inner_optimizer,
-         damping, line_search, dtw_reference, heldout, seed, progress, cost_kwargs, augment):
+         damping, line_search, dtw_reference, heldout, seed, progress, cost_kwargs, augment, select_epoch):
     batch = demos if isinstance(demos, DemoBatch) else from_demos(demos)
     held = None if heldout is None else (heldout if isinstance(heldout, DemoBatch) else from_demos(heldout))
     if held is not None and (held.env_id, held.backend) != (batch.env_id, batch.backend):
@@ -86,13 +96,23 @@ def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, ou
             ref = slowest(batch)
         batch = align_to(batch, ref)
         extra["dtw_reference_index"] = ref  # held-out demos stay unaligned: rbf is scored on real timing
+    select = select_epoch or ("last" if augment else
+                              rules.defaults_for(cost_name, inner, settings).get("select_epoch", "last"))
+    if select == "rotated" and augment:
+        raise ValueError("select_epoch='rotated' validates on the rotated copies that augment=True trains on; "
+                         "use one of them")
+    validation = None
+    if select == "rotated":
+        angles = [a for a in rotation_angles(batch, MAX_GOAL_OFFSET) if a != 0.0]
+        validation = with_base_rotations(batch, angles)
+        extra["selection"] = {"kind": "rotated", "angles_rad": [float(a) for a in angles], "eval_every": EVAL_EVERY}
     if augment:
         angles = rotation_angles(batch, MAX_GOAL_OFFSET)
         batch = with_base_rotations(batch, angles)
         extra["augment"] = {"kind": "base-rotations", "angles_rad": [float(a) for a in angles]}
     cfg = {**settings_for(cost_name, batch, inner=inner, settings=settings, **overrides), "seed": int(seed),
            "n_demos": len(batch) // (len(extra["augment"]["angles_rad"]) if augment else 1),
-           **extra}
+           **extra, "select_epoch": select}
     if batch.backend != "pybullet":  # the arm of the demos (and of reference_q); absent means PyBullet's
         cfg["backend"] = batch.backend
     solver = rules.solver_for(cfg)
@@ -101,6 +121,10 @@ def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, ou
                           **kwargs).to(batch.keypoints.dtype)
     cost.env_id = batch.env_id
     hist = train(cost, model, solver, batch, epochs=cfg["epochs"], outer_lr=cfg["outer_lr"],
-                 lr_decay=cfg["lr_decay"], heldout=held, seed=seed, progress=progress)
+                 lr_decay=cfg["lr_decay"], heldout=held, validation=validation, select_best=validation is not None,
+                 eval_every=EVAL_EVERY, seed=seed, progress=progress)
+    if validation is not None:
+        i = hist.validation_epochs.index(hist.selected_epochs)
+        cfg["selection"].update(epochs_trained=hist.selected_epochs, rotated_loss=hist.validation_loss[i])
     cost.training_info = cfg
     return cost, hist

@@ -8,3 +8,6 @@ DEFAULT_RULE = "gn"
 SETTINGS_PROFILES = ("tuned", "paper")
 #: Non-IRL baselines trained on the same demos (``tirl_irl.bc``).
 BASELINE_NAMES = ("bc",)
+#: How ``fit`` picks the parameters it returns: those of the last epoch, or (ours) those with the lowest IRL
+#: loss on rotated copies of the training demos (``tirl_irl.augment``), scored along training.
+EPOCH_SELECTIONS = ("last", "rotated")

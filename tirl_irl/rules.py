@@ -74,6 +74,9 @@ _PAPER_MLP = {"epochs": 1000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-
 #: costs' curves still fall there (docs/train_curves_structured.md), and so does λ-MLP's under gn, which keeps
 #: its setting (docs/train_curves_lambda_mlp.md). MLP under gn gets the same budget, its setting not rerun at
 #: 9000 (its 3000-epoch PegHole curve still fell by 32%). The paper rule's λ-MLP (ablation only) keeps 3000.
+#: Over 9000 epochs λ-MLP fits its 1 cm training range ever better and wider goals worse, which a loss on
+#: rotated copies of the training demos sees (docs/lambda_mlp_epochs.md); so the MLP costs under gn return
+#: the parameters of their lowest rotated-copy loss (``select_epoch="rotated"``, see ``fit``).
 TUNED_EPOCHS = {("paper", "structured"): 9000, ("gn", "structured"): 9000, ("paper", "mlp"): 3000,
                 ("gn", "mlp"): 9000}
 
@@ -98,9 +101,10 @@ _SETTINGS = {
     ("gn", "tuned", "rbf"): _tuned("gn", _PAPER_STRUCTURED, inner_lr=4.0, **_GN),
     ("gn", "tuned", "dtw-rbf"): _tuned("gn", _PAPER_STRUCTURED, inner_lr=4.0, **_GN),
     ("gn", "tuned", "lambda-rbf"): _tuned("gn", _PAPER_STRUCTURED, inner_lr=4.0, **_GN),
-    ("gn", "tuned", "mlp"): _tuned("gn", _PAPER_MLP, inner_lr=3.0, outer_lr=3e-2, **{**_GN, "line_search": True}),
+    ("gn", "tuned", "mlp"): _tuned("gn", _PAPER_MLP, inner_lr=3.0, outer_lr=3e-2,
+                                   **{**_GN, "line_search": True}, select_epoch="rotated"),
     ("gn", "tuned", "lambda-mlp"): _tuned("gn", _PAPER_MLP, inner_lr=8.0, outer_lr=1e-2,
-                                          **{**_GN, "line_search": True}),
+                                          **{**_GN, "line_search": True}, select_epoch="rotated"),
 }
 
 

@@ -10,6 +10,10 @@ One epoch is one outer step on the mean IRL loss over all training demos, comput
 
 The settings per cost and inner rule live in ``tirl_irl.rules.defaults_for``. ``lr_decay`` is an
 exponential schedule: the outer lr falls smoothly to ``lr_decay`` times its start over the epochs.
+
+``validation`` (ours): a second batch scored every ``eval_every`` epochs; with ``select_best`` the cost
+ends with the parameters of its lowest validation loss (early stopping by selection: all epochs still run,
+so the result does not depend on a patience setting).
 """
 from __future__ import annotations
 
@@ -52,10 +56,14 @@ class History:
     train_loss: list[float] = field(default_factory=list)
     heldout_loss: list[float] = field(default_factory=list)
     heldout_epochs: list[int] = field(default_factory=list)
+    validation_loss: list[float] = field(default_factory=list)
+    validation_epochs: list[int] = field(default_factory=list)  # outer steps taken before each evaluation
+    selected_epochs: int | None = None  # outer steps behind the returned parameters (None: all of them)
 
     def to_dict(self) -> dict:
         return {"train_loss": self.train_loss, "heldout_loss": self.heldout_loss,
-                "heldout_epochs": self.heldout_epochs}
+                "heldout_epochs": self.heldout_epochs, "validation_loss": self.validation_loss,
+                "validation_epochs": self.validation_epochs, "selected_epochs": self.selected_epochs}
 
 
 def check_batch(cost: Cost, batch: DemoBatch, what: str = "demos") -> None:
@@ -66,20 +74,30 @@ def check_batch(cost: Cost, batch: DemoBatch, what: str = "demos") -> None:
 
 
 def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs: int, outer_lr: float = 1e-3,
-          lr_decay: float = 1.0, heldout: DemoBatch | None = None, eval_every: int = 10, seed: int = 0,
-          progress: bool = False) -> History:
-    """Train ``cost`` in place on ``demos`` (already aligned for dtw-rbf; see ``fit``). Deterministic per seed."""
+          lr_decay: float = 1.0, heldout: DemoBatch | None = None, validation: DemoBatch | None = None,
+          select_best: bool = False, eval_every: int = 10, seed: int = 0, progress: bool = False) -> History:
+    """Train ``cost`` in place on ``demos`` (already aligned for dtw-rbf; see ``fit``). Deterministic per seed.
+
+    ``heldout`` and ``validation`` are both scored every ``eval_every`` epochs (and after the last);
+    ``select_best`` restores the parameters of the lowest validation loss at the end."""
     if epochs < 0:
         raise ValueError(f"epochs must be >= 0, got {epochs}")
     if not 0 < lr_decay <= 1:
         raise ValueError(f"lr_decay must be in (0, 1], got {lr_decay!r}")
+    if not (isinstance(eval_every, int) and eval_every >= 1):
+        raise ValueError(f"eval_every must be a positive int, got {eval_every!r}")
+    if select_best and (validation is None or epochs < 1):
+        raise ValueError("select_best needs a validation batch and at least one epoch")
     check_batch(cost, demos)
     if heldout is not None:
         check_batch(cost, heldout, "held-out demos")
+    if validation is not None:
+        check_batch(cost, validation, "validation demos")
     torch.manual_seed(seed)
     opt = Adam(cost.parameters(), lr=outer_lr)  # torch.optim.Adam's update, without its import of torch._dynamo
     gamma = lr_decay ** (1.0 / max(epochs, 1))
     hist = History()
+    best = (float("inf"), None)
     start = held_start(model, demos.q0, demos.n_steps)  # the same every epoch
     bar = tqdm(range(epochs), desc=f"train {cost.name}", disable=not progress, leave=False, mininterval=0.5)
     for epoch in bar:
@@ -96,7 +114,18 @@ def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs:
         if heldout is not None and (epoch % eval_every == 0 or epoch == epochs - 1):
             hist.heldout_loss.append(evaluate_loss(cost, model, solver, heldout))
             hist.heldout_epochs.append(epoch)
+        if validation is not None and ((epoch + 1) % eval_every == 0 or epoch == epochs - 1):
+            val = evaluate_loss(cost, model, solver, validation)
+            hist.validation_loss.append(val)
+            hist.validation_epochs.append(epoch + 1)
+            if select_best and val < best[0]:  # a NaN never wins, so a diverged epoch is never kept
+                best = (val, {k: v.detach().clone() for k, v in cost.state_dict().items()})
+                hist.selected_epochs = epoch + 1
         bar.set_postfix(loss=f"{hist.train_loss[-1]:.3f}")
+    if select_best:
+        if best[1] is None:
+            raise FloatingPointError("the validation loss was never finite; nothing to select")
+        cost.load_state_dict(best[1])
     return hist
 
 
