@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from benchmarks.pool import process_pool
 from tirl_envs.demos import atomic_write_bytes
 
 MARKS = (1000, 3000, 6000, 9000)
@@ -76,7 +75,7 @@ def main(argv=None) -> int:
         raise SystemExit(f"--epochs must be >= 1, got {args.epochs}")
     seeds = [int(s) for s in args.seeds.split(",")]
     jobs = [(args.env, s, args.epochs) for s in seeds]
-    with ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("spawn")) as pool:
+    with process_pool(args.workers) as pool:
         runs = list(pool.map(_run, jobs))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

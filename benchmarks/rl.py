@@ -42,9 +42,7 @@ learning_curves.png and TensorBoard logs. Agents run in parallel processes, one 
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from functools import lru_cache
 from pathlib import Path
@@ -57,6 +55,7 @@ from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.envs.base import REWARD_TYPES
 from tirl_envs.wrappers import EndAtHorizon, ObserveDuration, RandomTaskReset
 
+from benchmarks.pool import process_pool
 from benchmarks.rl_demos import add_demos_to_replay, clone_demos, keep_demo_bc
 
 
@@ -452,7 +451,7 @@ def run(preset: RLPreset, out: Path, *, workers: int = 2) -> dict:
     if workers <= 1:
         agents = [train_agent(preset, r, s, out) for r, s in jobs]
     else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        with process_pool(workers) as pool:
             agents = list(pool.map(train_agent, *zip(*[(preset, r, s, out) for r, s in jobs])))
     results = {"preset": asdict(preset), "wall_s": time.perf_counter() - t0, "rewards": mean_over_seeds(agents),
                "agents": agents}

@@ -12,9 +12,10 @@ from __future__ import annotations
 import argparse
 import glob
 import json
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
+
+from benchmarks.pool import process_pool
 
 SETTINGS = ((None, 0), (0.1, 0), (None, 2000), (0.1, 2000))  # (residual_init_std, critic_burn_in)
 
@@ -44,7 +45,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/rl-residual-probe")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    with ProcessPoolExecutor(2) as pool:
+    with process_pool(2) as pool:
         rows = list(pool.map(probe, *zip(*[(args.env, args.timesteps, s, b, out / f"std{s}_burn{b}")
                                            for s, b in SETTINGS])))
     for row in rows:

@@ -20,7 +20,7 @@ import hashlib
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from benchmarks.pool import process_pool
 from benchmarks.presets import Preset, Variant
 from tirl_envs import demos as demos_mod
 from tirl_envs import protocol
@@ -299,8 +300,7 @@ def run(preset: Preset, results: str | os.PathLike, *, workers: int = 1, progres
             records[c.key] = run_cell(c, preset, results)
             bar.update()
     else:
-        import multiprocessing as mp
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        with process_pool(workers) as pool:
             futures = {pool.submit(run_cell, c, preset, results): c for c in todo}
             for f in as_completed(futures):
                 records[futures[f].key] = f.result()

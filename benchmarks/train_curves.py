@@ -23,10 +23,10 @@ import argparse
 import io
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from benchmarks.pool import process_pool
 from tirl_envs import demos as demos_mod
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.tasks import scene_fingerprint
@@ -173,8 +173,7 @@ def main(argv=None) -> int:
             kind = "structured" if is_structured(cost) else "mlp"
             jobs += [(env, cost, cand, args.epochs, str(path)) for cand in CANDIDATES
                      if cand.kind == kind and cand.rule in rules]
-    import multiprocessing as mp
-    with ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("spawn")) as pool:
+    with process_pool(args.workers) as pool:
         # a partial rerun (--envs) keeps the other envs' curves, since one setting serves both envs
         curves = kept_curves(out, set(args.envs.split(",")))
         for res in pool.map(_run, jobs):
