@@ -182,8 +182,8 @@ def cmd_train(args) -> int:
     cost, hist = fit(args.cost, train, inner=args.inner, settings=args.settings, epochs=args.epochs,
                      inner_steps=args.inner_steps, inner_lr=args.inner_lr, outer_lr=args.outer_lr,
                      lr_decay=args.lr_decay, inner_optimizer=args.inner_optimizer, damping=args.damping,
-                     line_search=args.line_search, dtw_reference=args.dtw_reference, augment=args.augment, select_epoch=args.select_epoch,
-                     heldout=held, seed=args.seed, progress=True, threads=args.threads)
+                     line_search=args.line_search, dtw_reference=args.dtw_reference, augment=args.augment,
+                     select_epoch=args.select_epoch, heldout=held, seed=args.seed, progress=True, threads=args.threads)
     cost.training_info.update({"context": args.context, "demos": args.demos, "dataset": args.dataset})
     save_cost(cost, out)
     metrics = {"cost": cost.name, "env_id": args.env, "base_horizon": cost.base_horizon,
@@ -192,7 +192,9 @@ def cmd_train(args) -> int:
     atomic_write_bytes(out / "metrics.json", json.dumps(metrics, indent=2).encode())
     print(f"trained {cost.name} ({cost.training_info['inner_rule']}/{cost.training_info['settings']}) on "
           f"{len(train)} demos of {args.env}: IRL loss {hist.train_loss[0]:.3f} -> {hist.train_loss[-1]:.3f} cm^2"
-          + (f", held-out {hist.heldout_loss[-1]:.3f}" if hist.heldout_loss else "") + f"; wrote {out}")
+          + (f", held-out {hist.heldout_loss[-1]:.3f}" if hist.heldout_loss else "")
+          + (f"; kept epoch {hist.selected_epochs} (rotated-copy loss {min(hist.validation_loss):.3f})"
+             if hist.selected_epochs else "") + f"; wrote {out}")
     return 0
 
 

@@ -32,6 +32,25 @@ def test_demos_train_eval_roundtrip(tmp_path, capsys):
     assert "duration" in capsys.readouterr().out
 
 
+def test_train_select_epoch_flag(tmp_path, capsys):
+    demos = tmp_path / "d.npz"
+    assert main(["demos", "--env", "TIRL-Place-v0", "--context", "b", "--out", str(demos)]) == 0
+    for choice in ("rotated", "last"):
+        run = tmp_path / choice
+        assert main(["train", "--env", "TIRL-Place-v0", "--cost", "lambda-mlp", "--demos", str(demos), "--epochs", "20",
+                     "--select-epoch", choice, "--out", str(run)]) == 0
+        metrics = json.loads((run / "metrics.json").read_text())
+        assert metrics["training"]["select_epoch"] == choice
+        if choice == "rotated":
+            assert metrics["validation_epochs"] == [10, 20] and metrics["selected_epochs"] in (10, 20)
+            assert metrics["training"]["selection"]["rotated_loss"] == min(metrics["validation_loss"])
+            assert "kept epoch" in capsys.readouterr().out
+        else:
+            assert metrics["validation_loss"] == [] and "selection" not in metrics["training"]
+    with pytest.raises(SystemExit, match="2"):
+        main(["train", "--select-epoch", "best", "--out", str(tmp_path / "z")])
+
+
 def test_backend_and_rate_flags(tmp_path, capsys):
     demos = tmp_path / "d.npz"
     assert main(["demos", "--env", "TIRL-Place-v0", "--context", "b", "--backend", "mujoco", "--out", str(demos)]) == 0
