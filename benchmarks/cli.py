@@ -341,6 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="epochs of the RBF costs (None: each variant's settings)")
     b.add_argument("--epochs-mlp", type=positive_int, default=None,
                    help="epochs of the MLP costs (None: each variant's settings)")
+    b.add_argument("--select-epoch", default=None, choices=("last", "rotated"),
+                   help="ours: each cost keeps its last epoch, or the one with the lowest IRL loss on rotated copies "
+                        "of its demos (None: each variant's settings, rotated for the MLP costs under gn/tuned)")
     b.add_argument("--durations", type=durations, default=None, help="test durations (s) (None: the preset's)")
     b.add_argument("--bins", type=bins, default=None, help="goal bins (cm) (None: the preset's)")
     b.add_argument("--goals-per-bin", type=positive_int, default=None, help="goals per bin (None: the preset's)")

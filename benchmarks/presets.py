@@ -8,7 +8,7 @@ from tirl_envs import ENVS
 from tirl_envs.robot import BACKENDS
 from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_control_hz, check_duration
 from tirl_irl.costs import COST_NAMES
-from tirl_irl.names import BASELINE_NAMES
+from tirl_irl.names import BASELINE_NAMES, EPOCH_SELECTIONS
 from tirl_irl.rules import INNER_RULES, SETTINGS_PROFILES, default_profile
 
 
@@ -81,6 +81,8 @@ class Preset:
     bc_epochs: int | None = None  # None: tirl_irl.bc.DEFAULT_SETTINGS
     epochs_structured: int | None = None  # None: the variant's settings (tirl_irl.rules.defaults_for)
     epochs_mlp: int | None = None
+    #: How the costs pick their returned epoch (``fit(select_epoch=...)``); None: each variant's settings.
+    select_epoch: str | None = None
     durations: tuple[float, ...] = (2.0, 3.0, 4.0, 5.0, 6.0)
     bins_cm: tuple[float, ...] = (1.0, 3.0, 5.0)
     goals_per_bin: int = 10
@@ -126,6 +128,8 @@ class Preset:
             if where not in ("home", "other"):
                 raise ValueError(f"a transfer target is ('home' or 'other', control_hz), got {(where, hz)!r}")
             check_control_hz(hz)
+        if self.select_epoch is not None and self.select_epoch not in EPOCH_SELECTIONS:
+            raise ValueError(f"unknown select_epoch {self.select_epoch!r}; known: {', '.join(EPOCH_SELECTIONS)}")
         for v in (self.epochs_structured, self.epochs_mlp, self.bc_epochs):
             if v is not None and v < 1:
                 raise ValueError(f"epochs must be >= 1, got {v}")

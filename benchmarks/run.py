@@ -107,6 +107,8 @@ def cell_config(cell: Cell, preset: Preset) -> dict:
         settings, epochs = bc_settings(preset), preset.bc_epochs
     else:
         settings, epochs = defaults_for(cell.cost, cell.variant.inner, cell.variant.settings), preset.epochs_for(cell.cost)
+        if preset.select_epoch is not None:
+            settings = {**settings, "select_epoch": preset.select_epoch}
     return {"cell": cell.to_dict(), "epochs": epochs,
             "settings": settings, "durations": list(preset.durations), "bins_cm": list(preset.bins_cm),
             "goals_per_bin": preset.goals_per_bin, "task_seed": preset.task_seed, "eval_train": preset.eval_train,
@@ -209,7 +211,8 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
             train = training_demos(results, cell.env, cell.context, cell.seed, cell.variant.compliant, cell.backend)
             t_demos = time.perf_counter() - t0
             cost, hist = fit(cell.cost, train, inner=cell.variant.inner, settings=cell.variant.settings,
-                             epochs=preset.epochs_for(cell.cost), seed=cell.seed, augment=cell.variant.augment)
+                             epochs=preset.epochs_for(cell.cost), seed=cell.seed, augment=cell.variant.augment,
+                             select_epoch=preset.select_epoch)
             t_train = time.perf_counter() - t0 - t_demos
             cost.training_info.update({"context": cell.context})
             save_cost(cost, results / "cells" / cell.key / "cost")
@@ -359,6 +362,7 @@ def main(args) -> int:
                          backends=args.backend,
                          seeds=args.seeds,
                          variants=variants, epochs_structured=args.epochs_structured, epochs_mlp=args.epochs_mlp,
+                         select_epoch=args.select_epoch,
                          durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     out = Path(args.out or f"results/{p.name}")

@@ -266,6 +266,19 @@ def test_augment_variant_is_labelled_and_leaves_other_cells_config_unchanged():
         Variant("none", "baseline", True, augment=True).validate()
 
 
+def test_select_epoch_override_reaches_the_cell_config_and_is_checked():
+    preset = presets.override(presets.get("paper"), costs=("lambda-mlp", "lambda-rbf"), contexts=("c",), seeds=(0,))
+    cells = {(c.cost, c.variant.label): c for c in bench.cells_of(preset) if not (c.naive or c.baseline)}
+    mlp, rbf = cells["lambda-mlp", "gn/tuned"], cells["lambda-rbf", "gn/tuned"]
+    assert bench.cell_config(mlp, preset)["settings"]["select_epoch"] == "rotated"  # the settings' default
+    assert "select_epoch" not in bench.cell_config(rbf, preset)["settings"]
+    last = presets.override(preset, select_epoch="last")
+    assert bench.cell_config(mlp, last)["settings"]["select_epoch"] == "last"
+    assert bench.config_hash(bench.cell_config(mlp, last)) != bench.config_hash(bench.cell_config(mlp, preset))
+    with pytest.raises(ValueError, match="unknown select_epoch 'best'"):
+        presets.override(preset, select_epoch="best")
+
+
 def test_lambda_mlp_inits_writes_one_row_per_run(tmp_path, monkeypatch):
     from benchmarks import lambda_mlp_inits
     real_fit = lambda_mlp_inits.fit
