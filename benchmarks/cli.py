@@ -13,7 +13,7 @@ import os
 import sys
 from pathlib import Path
 
-from tirl_irl.names import BASELINE_NAMES, COST_NAMES, INNER_RULES, SETTINGS_PROFILES
+from tirl_irl.names import BASELINE_NAMES, COST_NAMES, EPOCH_SELECTIONS, INNER_RULES, SETTINGS_PROFILES
 from tirl_envs.robot import BACKENDS
 
 ENV_IDS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
@@ -182,8 +182,9 @@ def cmd_train(args) -> int:
     cost, hist = fit(args.cost, train, inner=args.inner, settings=args.settings, epochs=args.epochs,
                      inner_steps=args.inner_steps, inner_lr=args.inner_lr, outer_lr=args.outer_lr,
                      lr_decay=args.lr_decay, inner_optimizer=args.inner_optimizer, damping=args.damping,
-                     line_search=args.line_search, dtw_reference=args.dtw_reference, augment=args.augment,
-                     select_epoch=args.select_epoch, heldout=held, seed=args.seed, progress=True, threads=args.threads)
+                     line_search=args.line_search, dtw_reference=args.dtw_reference,
+                     augment=args.augment, select_epoch=args.select_epoch, heldout=held, seed=args.seed,
+                     progress=True, threads=args.threads)
     cost.training_info.update({"context": args.context, "demos": args.demos, "dataset": args.dataset})
     save_cost(cost, out)
     metrics = {"cost": cost.name, "env_id": args.env, "base_horizon": cost.base_horizon,
@@ -291,7 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--augment", action="store_true",
                    help="ours: also train on 4 copies of the demos turned about the arm's first joint, spanning the "
                         "env's goal range (tirl_irl.augment)")
-    t.add_argument("--select-epoch", default=None, choices=["last", "rotated"],
+    t.add_argument("--select-epoch", default=None, choices=EPOCH_SELECTIONS,
                    help="ours: keep the last epoch's parameters, or those with the lowest IRL loss on rotated "
                         "copies of the demos (None: the settings' choice, rotated for MLP costs under gn/tuned)")
     t.add_argument("--heldout", action="store_true", help="also track IRL loss on held-out demos (seed + 1000)")
@@ -341,7 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="epochs of the RBF costs (None: each variant's settings)")
     b.add_argument("--epochs-mlp", type=positive_int, default=None,
                    help="epochs of the MLP costs (None: each variant's settings)")
-    b.add_argument("--select-epoch", default=None, choices=("last", "rotated"),
+    b.add_argument("--select-epoch", default=None, choices=EPOCH_SELECTIONS,
                    help="ours: each cost keeps its last epoch, or the one with the lowest IRL loss on rotated copies "
                         "of its demos (None: each variant's settings, rotated for the MLP costs under gn/tuned)")
     b.add_argument("--durations", type=durations, default=None, help="test durations (s) (None: the preset's)")

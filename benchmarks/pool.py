@@ -4,8 +4,8 @@
 (SIGTERM, SIGKILL, an out-of-memory kill): they finish their cell or agent, minutes later, on cores the next
 run needs. Here each worker asks the kernel to send it SIGTERM when its parent dies (Linux ``prctl``), and
 an exception in the parent (Ctrl-C included) cancels the queued jobs and stops the running ones instead of
-waiting for them. Results
-are written atomically, so a killed job leaves no half-written file; a rerun resumes where it stopped.
+waiting for them. Results are written atomically, so a killed job leaves no half-written file; a rerun
+resumes where it stopped.
 """
 from __future__ import annotations
 

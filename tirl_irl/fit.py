@@ -54,8 +54,9 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
     ``augment`` (ours, off by default): train on the demos and 4 copies turned about the arm's first joint to
     span the env's goal range (``tirl_irl.augment``); the angles are recorded in the settings.
     ``select_epoch`` (None: the settings' choice, ``"rotated"`` for the MLP costs' tuned profile under gn
-    without ``augment``, else ``"last"``): ``"rotated"`` (ours) scores the IRL loss every 10 epochs on those 4 rotated copies, never
-    trained on, and returns the parameters where it was lowest (``training_info["selection"]`` records where).
+    without ``augment``, else ``"last"``): ``"rotated"`` (ours) scores the IRL loss every 10 epochs on those 4
+    rotated copies, never trained on, and returns the parameters where it was lowest
+    (``training_info["selection"]`` records where).
     It exists because training longer fits λ-MLP's 1 cm training range better and its wider goals worse
     (docs/lambda_mlp_epochs.md). It cannot be combined with ``augment``, which trains on those copies.
     """
