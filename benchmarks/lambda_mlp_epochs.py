@@ -27,15 +27,15 @@ def _run(job) -> dict:
     torch.set_num_threads(1)
     from tirl_envs import demos as demos_mod
     from tirl_envs.envs.base import MAX_GOAL_OFFSET
-    from tirl_irl.augment import rotation_angles, with_base_rotations
+    from tirl_irl.augment import rotated_copies
     from tirl_irl.data import from_demos
     from tirl_irl.fit import fit
     env, seed, epochs = job
     batch = from_demos(demos_mod.collect(env, "c", seed))
-    angles = [a for a in rotation_angles(batch, MAX_GOAL_OFFSET) if a != 0.0]
+    rotated, angles = rotated_copies(batch, MAX_GOAL_OFFSET)
     t0 = time.perf_counter()
     _, hist = fit("lambda-mlp", batch, inner="gn", settings="tuned", epochs=epochs,
-                  heldout=with_base_rotations(batch, angles), seed=seed)
+                  heldout=rotated, seed=seed)
     return {"env": env, "seed": seed, "epochs": epochs, "angles_rad": angles, "wall_s": time.perf_counter() - t0,
             "train_loss": hist.train_loss, "rotated_loss": hist.heldout_loss, "rotated_epochs": hist.heldout_epochs}
 

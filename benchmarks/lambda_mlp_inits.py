@@ -29,7 +29,7 @@ from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.envs.base import MAX_GOAL_OFFSET
 from tirl_envs.tasks import keypoint_distance, task_for
 from tirl_irl import rules
-from tirl_irl.augment import rotation_angles, with_base_rotations
+from tirl_irl.augment import rotated_copies
 from tirl_irl.data import from_demos
 from tirl_irl.dynamics import KinematicModel
 from tirl_irl.fit import fit
@@ -53,7 +53,7 @@ def planned_distances(cost, env_id: str, tasks) -> list[float]:
 def one_run(env_id: str, seed: int, init: int) -> dict:
     demos = demos_mod.collect(env_id, "c", seed)
     batch = from_demos(demos)
-    rotated = with_base_rotations(batch, [a for a in rotation_angles(batch, MAX_GOAL_OFFSET) if a != 0])
+    rotated, _ = rotated_copies(batch, MAX_GOAL_OFFSET)
     cost, hist = fit("lambda-mlp", demos, seed=seed + 1000 * init)
     val = evaluate_loss(cost, KinematicModel(dtype=batch.keypoints.dtype), rules.solver_for(cost.training_info),
                         rotated)

@@ -62,6 +62,13 @@ def rotation_angles(batch: DemoBatch, max_offset_m: float, per_side: int = 2) ->
     return [span * k / per_side for k in range(-per_side, per_side + 1)]
 
 
+def rotated_copies(batch: DemoBatch, max_offset_m: float) -> tuple[DemoBatch, list[float]]:
+    """The 4 rotated copies of ``rotation_angles`` without the demos themselves (a validation set made from
+    the training demos), and their angles."""
+    angles = [a for a in rotation_angles(batch, max_offset_m) if a != 0.0]
+    return with_base_rotations(batch, angles), angles
+
+
 def with_base_rotations(batch: DemoBatch, angles) -> DemoBatch:
     """The demos and their rotated copies, one batch (angle 0 is the demos themselves)."""
     parts = [batch if a == 0 else rotate_about_base(batch, a) for a in angles]  # same horizons and padding

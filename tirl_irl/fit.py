@@ -9,7 +9,7 @@ from tirl_envs.envs.base import MAX_GOAL_OFFSET
 from tirl_irl import costs as costs_mod
 from tirl_irl import rules
 from tirl_irl.align import align_to, slowest
-from tirl_irl.augment import rotation_angles, with_base_rotations
+from tirl_irl.augment import rotated_copies, rotation_angles, with_base_rotations
 from tirl_irl.costs import Cost, DTWRBFCost
 from tirl_irl.data import DemoBatch, base_horizon, from_demos
 from tirl_irl.dynamics import KinematicModel
@@ -104,8 +104,7 @@ def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, ou
                          "use one of them")
     validation = None
     if select == "rotated":
-        angles = [a for a in rotation_angles(batch, MAX_GOAL_OFFSET) if a != 0.0]
-        validation = with_base_rotations(batch, angles)
+        validation, angles = rotated_copies(batch, MAX_GOAL_OFFSET)
         extra["selection"] = {"kind": "rotated", "angles_rad": [float(a) for a in angles], "eval_every": EVAL_EVERY}
     if augment:
         angles = rotation_angles(batch, MAX_GOAL_OFFSET)
@@ -125,7 +124,6 @@ def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, ou
                  lr_decay=cfg["lr_decay"], heldout=held, validation=validation, select_best=validation is not None,
                  eval_every=EVAL_EVERY, seed=seed, progress=progress)
     if validation is not None:
-        i = hist.validation_epochs.index(hist.selected_epochs)
-        cfg["selection"].update(epochs_trained=hist.selected_epochs, rotated_loss=hist.validation_loss[i])
+        cfg["selection"].update(epochs_trained=hist.selected_epochs, rotated_loss=min(hist.validation_loss))
     cost.training_info = cfg
     return cost, hist
