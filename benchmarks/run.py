@@ -109,6 +109,9 @@ def cell_config(cell: Cell, preset: Preset) -> dict:
         settings, epochs = defaults_for(cell.cost, cell.variant.inner, cell.variant.settings), preset.epochs_for(cell.cost)
         if preset.select_epoch is not None:
             settings = {**settings, "select_epoch": preset.select_epoch}
+        if cell.variant.augment and settings.get("select_epoch") == "rotated":
+            # augmented cells once kept their last epoch under the same settings; this keeps their hashes apart
+            settings = {**settings, "selection_kind": "rotated-between"}
     return {"cell": cell.to_dict(), "epochs": epochs,
             "settings": settings, "durations": list(preset.durations), "bins_cm": list(preset.bins_cm),
             "goals_per_bin": preset.goals_per_bin, "task_seed": preset.task_seed, "eval_train": preset.eval_train,

@@ -264,6 +264,10 @@ def test_augment_variant_is_labelled_and_leaves_other_cells_config_unchanged():
     assert v.label == "gn/tuned/rot" and v.to_dict()["augment"] is True
     with pytest.raises(ValueError, match="augment applies to learned costs"):
         Variant("none", "baseline", True, augment=True).validate()
+    # augmented MLP cells choose their epoch between the trained angles: their config says so
+    preset = presets.override(presets.get("augment"), costs=("lambda-mlp", "lambda-rbf"), seeds=(0,))
+    cfg = {c.cost: bench.cell_config(c, preset)["settings"] for c in bench.cells_of(preset)}
+    assert cfg["lambda-mlp"]["selection_kind"] == "rotated-between" and "selection_kind" not in cfg["lambda-rbf"]
 
 
 def test_select_epoch_override_reaches_the_cell_config_and_is_checked():
@@ -305,3 +309,37 @@ def test_lambda_mlp_epochs_tracks_a_validation_loss_on_rotated_copies(tmp_path):
     assert len(run["angles_rad"]) == 4 and 0.0 not in run["angles_rad"]  # the copies only, never the demos
     assert all(v > 0 for v in run["rotated_loss"])
     assert "| TIRL-Place-v0 | 0 |" in (tmp_path / "lambda_mlp_epochs.md").read_text()
+
+
+def test_augment_choice_scores_angles_neither_run_saw_and_reads_seed_0(tmp_path, monkeypatch):
+    import torch
+    from benchmarks import augment_choice
+    from tirl_envs.envs.base import MAX_GOAL_OFFSET
+    from tirl_irl import save_cost
+    from tirl_irl.augment import between_angles, rotation_angles
+    from tirl_irl.fit import fit
+    from tests.test_irl import kinematic_batch
+    batch = kinematic_batch(dtype=torch.float32)
+    angles = augment_choice.choice_angles(batch)
+    seen = rotation_angles(batch, MAX_GOAL_OFFSET) + between_angles(rotation_angles(batch, MAX_GOAL_OFFSET))
+    assert len(angles) == 8 and angles == sorted(angles) and angles[0] == pytest.approx(-angles[-1])
+    assert min(abs(a - s) for a in angles for s in seen) > 1e-3
+    # two fake results directories, one cell each, scored on the same copies
+    monkeypatch.setattr(bench, "training_demos", lambda *a, **k: batch)
+    monkeypatch.setattr(augment_choice, "from_demos", lambda b: b)
+    rows = []
+    for name, aug in (("plain", False), ("aug", True)):
+        cost, _ = fit("lambda-rbf", batch, epochs=3, augment=aug)
+        cell = {"key": "k", "env": batch.env_id, "cost": "lambda-rbf", "context": "c", "seed": 0,
+                "test": {"final_distance_cm_mean": 1.0, "success_rate": 1.0}}
+        save_cost(cost, tmp_path / name / "cells" / "k" / "cost")
+        rows.append(augment_choice.score_cell(tmp_path / name, cell))
+    assert [r["augmented"] for r in rows] == [False, True] and rows[0]["choice_loss"] != rows[1]["choice_loss"]
+    assert all(r["choice_loss"] > 0 and r["angles_rad"] == pytest.approx(angles) for r in rows)
+    fake = [{**r, "env": env, "choice_loss": loss, "seed": seed} for r, env, loss, seed in
+            ((rows[0], "A", 2.0, 0), (rows[1], "A", 1.0, 0), (rows[0], "B", 1.0, 0), (rows[1], "B", 3.0, 0),
+             (rows[1], "B", 0.1, 1))]  # seed 1 is shown, never read
+    choice = augment_choice.choose(fake)["lambda-rbf"]
+    assert choice["ratios"] == {"A": 0.5, "B": 3.0} and choice["geometric_mean"] == pytest.approx(1.5 ** 0.5)
+    assert choice["augment"] is False
+    assert "| lambda-rbf | A: 0.50, B: 3.00 | 1.22 | no |" in augment_choice.report(fake, {"lambda-rbf": choice}, "cmd")

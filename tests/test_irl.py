@@ -234,6 +234,21 @@ def test_rotated_selection_returns_the_parameters_of_the_lowest_validation_loss(
         assert torch.equal(x, y)
 
 
+def test_rotated_selection_with_augment_validates_between_the_trained_angles():
+    from tirl_envs.envs.base import MAX_GOAL_OFFSET
+    from tirl_irl.augment import between_angles, rotation_angles
+    batch = kinematic_batch(dtype=torch.float32)
+    cost, hist = fit("lambda-mlp", batch, epochs=20, augment=True, seed=1)
+    info = cost.training_info
+    trained, val = info["augment"]["angles_rad"], info["selection"]["angles_rad"]
+    assert info["select_epoch"] == "rotated" and info["selection"]["kind"] == "rotated-between"
+    assert trained == pytest.approx(rotation_angles(batch, MAX_GOAL_OFFSET)) and len(val) == 4
+    assert val == pytest.approx(between_angles(trained))
+    assert all(min(abs(v - t) for t in trained) > 1e-3 for v in val)  # never one of the trained angles
+    assert all(abs(v) < max(trained) for v in val) and info["selection"]["rotated_loss"] == min(hist.validation_loss)
+    assert between_angles([0.2, -0.2, 0.0]) == pytest.approx([-0.1, 0.1])
+
+
 def test_select_best_keeps_an_early_epoch_when_the_validation_loss_rises():
     from tirl_irl.train import evaluate_loss
     train_batch, val = kinematic_batch(), kinematic_batch(durations=(3.0, 1.0), offsets=((0, 0), (0, 0)))
@@ -256,9 +271,7 @@ def test_epoch_selection_defaults_and_bad_input():
     assert fit("lambda-mlp", batch, epochs=2)[0].training_info["select_epoch"] == "rotated"  # gn/tuned MLP
     assert fit("lambda-mlp", batch, epochs=2, inner="paper")[0].training_info["select_epoch"] == "last"
     assert fit("lambda-rbf", batch, epochs=2)[0].training_info["select_epoch"] == "last"
-    assert fit("lambda-mlp", batch, epochs=2, augment=True)[0].training_info["select_epoch"] == "last"
-    with pytest.raises(ValueError, match="augment"):
-        fit("lambda-mlp", batch, epochs=2, augment=True, select_epoch="rotated")
+    assert fit("lambda-rbf", batch, epochs=2, augment=True)[0].training_info["select_epoch"] == "last"
     with pytest.raises(ValueError, match="known: last, rotated"):
         fit("lambda-mlp", batch, epochs=2, select_epoch="best")
     cost = make_cost("lambda-rbf", kinematic_batch())

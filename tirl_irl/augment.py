@@ -62,10 +62,18 @@ def rotation_angles(batch: DemoBatch, max_offset_m: float, per_side: int = 2) ->
     return [span * k / per_side for k in range(-per_side, per_side + 1)]
 
 
-def rotated_copies(batch: DemoBatch, max_offset_m: float) -> tuple[DemoBatch, list[float]]:
-    """The 4 rotated copies of ``rotation_angles`` without the demos themselves (a validation set made from
-    the training demos), and their angles."""
-    angles = [a for a in rotation_angles(batch, max_offset_m) if a != 0.0]
+def between_angles(angles) -> list[float]:
+    """The midpoints of neighbouring ``angles`` (sorted): angles that a set of copies at ``angles`` leaves out."""
+    a = sorted(float(v) for v in angles)
+    return [(x + y) / 2 for x, y in zip(a, a[1:])]
+
+
+def rotated_copies(batch: DemoBatch, max_offset_m: float, *, between: bool = False) -> tuple[DemoBatch, list[float]]:
+    """A validation set made from the training demos, and its angles: the 4 rotated copies of
+    ``rotation_angles`` without the demos themselves; or, with ``between`` (for a cost trained on those
+    copies, ``augment``), the 4 copies at the midpoints between them, which it was not trained on."""
+    angles = rotation_angles(batch, max_offset_m)
+    angles = between_angles(angles) if between else [a for a in angles if a != 0.0]
     return with_base_rotations(batch, angles), angles
 
 

@@ -53,12 +53,13 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
     stores and ``plan`` reads back. ``threads``: torch threads while training (see ``tirl_irl.threads``).
     ``augment`` (ours, off by default): train on the demos and 4 copies turned about the arm's first joint to
     span the env's goal range (``tirl_irl.augment``); the angles are recorded in the settings.
-    ``select_epoch`` (None: the settings' choice, ``"rotated"`` for the MLP costs' tuned profile under gn
-    without ``augment``, else ``"last"``): ``"rotated"`` (ours) scores the IRL loss every 10 epochs on those 4
-    rotated copies, never trained on, and returns the parameters where it was lowest
-    (``training_info["selection"]`` records where).
+    ``select_epoch`` (None: the settings' choice, ``"rotated"`` for the MLP costs' tuned profile under gn,
+    else ``"last"``): ``"rotated"`` (ours) scores the IRL loss every 10 epochs on those 4 rotated copies,
+    never trained on, and returns the parameters where it was lowest (``training_info["selection"]`` records
+    where). With ``augment``, which trains on those copies, it scores the 4 copies at the angles between
+    them instead (kind ``"rotated-between"``).
     It exists because training longer fits λ-MLP's 1 cm training range better and its wider goals worse
-    (docs/lambda_mlp_epochs.md). It cannot be combined with ``augment``, which trains on those copies.
+    (docs/lambda_mlp_epochs.md).
     """
     costs_mod.cost_class(cost_name)  # rejects an unknown name before any work
     if select_epoch is not None and select_epoch not in EPOCH_SELECTIONS:
@@ -97,15 +98,12 @@ def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, ou
             ref = slowest(batch)
         batch = align_to(batch, ref)
         extra["dtw_reference_index"] = ref  # held-out demos stay unaligned: rbf is scored on real timing
-    select = select_epoch or ("last" if augment else
-                              rules.defaults_for(cost_name, inner, settings).get("select_epoch", "last"))
-    if select == "rotated" and augment:
-        raise ValueError("select_epoch='rotated' validates on the rotated copies that augment=True trains on; "
-                         "use one of them")
+    select = select_epoch or rules.defaults_for(cost_name, inner, settings).get("select_epoch", "last")
     validation = None
-    if select == "rotated":
-        validation, angles = rotated_copies(batch, MAX_GOAL_OFFSET)
-        extra["selection"] = {"kind": "rotated", "angles_rad": [float(a) for a in angles], "eval_every": EVAL_EVERY}
+    if select == "rotated":  # with augment, on the copies between the trained ones (never trained on)
+        validation, angles = rotated_copies(batch, MAX_GOAL_OFFSET, between=augment)
+        extra["selection"] = {"kind": "rotated-between" if augment else "rotated",
+                              "angles_rad": [float(a) for a in angles], "eval_every": EVAL_EVERY}
     if augment:
         angles = rotation_angles(batch, MAX_GOAL_OFFSET)
         batch = with_base_rotations(batch, angles)
