@@ -2,7 +2,8 @@
 
     python -m benchmarks.augment_choice --plain results/paper --augmented results/augment [--out docs]
 
-Reads the finished cells of two benchmark runs, one without and one with ``augment`` (gn/tuned, context c),
+Reads the finished cells of benchmark runs without and with ``augment`` (gn/tuned, context c; several
+directories each, if the cells were run apart),
 and scores every trained cost by its IRL loss on 8 copies of its own training demos turned about joint 1
 (``tirl_irl.augment``) at the odd eighths of the env's goal range, ±a/8 ... ±7a/8. Neither run trained on
 those angles or chose its epoch on them: the augmented costs train at 0, ±a/2, ±a and choose on ±a/4, ±3a/4;
@@ -109,16 +110,16 @@ def report(rows: list[dict], choice: dict, command: str) -> str:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--plain", type=Path, required=True, help="a benchmark results directory without augment")
-    ap.add_argument("--augmented", type=Path, required=True, help="one with augment (the augment preset)")
+    ap.add_argument("--plain", type=Path, nargs="+", required=True, help="benchmark results directories without augment")
+    ap.add_argument("--augmented", type=Path, nargs="+", required=True, help="ones with augment (the augment preset)")
     ap.add_argument("--out", type=Path, default=Path("docs"))
     args = ap.parse_args(argv)
-    for d in (args.plain, args.augmented):
+    for d in (*args.plain, *args.augmented):
         if not (d / "cells").is_dir():
             raise SystemExit(f"{d}: no cells/ directory; give a results directory of `tirl bench`")
     import torch
     torch.set_num_threads(1)
-    rows = [score_cell(d, c) for d, aug in ((args.plain, False), (args.augmented, True))
+    rows = [score_cell(d, c) for dirs, aug in ((args.plain, False), (args.augmented, True)) for d in dirs
             for c in cells_of(d, augmented=aug)]
     if not rows:
         raise SystemExit("no gn/tuned context-c cells found in either directory")

@@ -343,3 +343,21 @@ def test_augment_choice_scores_angles_neither_run_saw_and_reads_seed_0(tmp_path,
     assert choice["ratios"] == {"A": 0.5, "B": 3.0} and choice["geometric_mean"] == pytest.approx(1.5 ** 0.5)
     assert choice["augment"] is False
     assert "| lambda-rbf | A: 0.50, B: 3.00 | 1.22 | no |" in augment_choice.report(fake, {"lambda-rbf": choice}, "cmd")
+
+
+def test_plan_reach_tables_every_direction_and_step_count(tmp_path, capsys):
+    import torch
+    from benchmarks import plan_reach
+    from tirl_irl import save_cost
+    from tirl_irl.fit import fit
+    from tests.test_irl import kinematic_batch
+    cost, _ = fit("lambda-rbf", kinematic_batch(dtype=torch.float32), epochs=2)
+    save_cost(cost, tmp_path / "cost")
+    plan_reach.main([str(tmp_path / "cost"), "--steps", "1,2", "--out", str(tmp_path / "reach.md")])
+    text = (tmp_path / "reach.md").read_text()
+    assert "| goal | 1 steps (trained) | 2 steps |" in text and text.count("\n| forward ") == 3
+    table = plan_reach.reach_table(cost, [1, 2])
+    assert len(table) == 12 and all(v > 0 and np.isfinite(v) for row in table.values() for v in row.values())
+    assert table["forward", 5.0][1] != table["forward", 5.0][2]  # the cut-off matters
+    with pytest.raises(SystemExit, match="--steps"):
+        plan_reach.main([str(tmp_path / "cost"), "--steps", "0"])
