@@ -38,6 +38,7 @@ def whole_number(minimum: int):
 
 positive_int = whole_number(1)
 seed = whole_number(0)
+nonnegative_int = whole_number(0)
 
 
 def positive_float(text: str) -> float:
@@ -183,6 +184,7 @@ def cmd_train(args) -> int:
                      inner_steps=args.inner_steps, inner_lr=args.inner_lr, outer_lr=args.outer_lr,
                      lr_decay=args.lr_decay, inner_optimizer=args.inner_optimizer, damping=args.damping,
                      line_search=args.line_search, dtw_reference=args.dtw_reference,
+                     step_doublings=args.step_doublings,
                      augment=args.augment, select_epoch=args.select_epoch, heldout=held, seed=args.seed,
                      progress=True, threads=args.threads)
     cost.training_info.update({"context": args.context, "demos": args.demos, "dataset": args.dataset})
@@ -295,6 +297,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--select-epoch", default=None, choices=EPOCH_SELECTIONS,
                    help="ours: keep the last epoch's parameters, or those with the lowest IRL loss on rotated "
                         "copies of the demos (None: the settings' choice, rotated for MLP costs under gn/tuned)")
+    t.add_argument("--step-doublings", type=nonnegative_int, default=None,
+                   help="ours, gn with line search only: a full inner step that was accepted is doubled up to this "
+                        "many times while the cost keeps falling (None: 0)")
     t.add_argument("--heldout", action="store_true", help="also track IRL loss on held-out demos (seed + 1000)")
     t.add_argument("--threads", type=positive_int, default=1, help=threads_help)
     t.add_argument("--out", required=True, help="checkpoint directory (weights, cost.json, metrics.json)")
@@ -345,6 +350,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--select-epoch", default=None, choices=EPOCH_SELECTIONS,
                    help="ours: each cost keeps its last epoch, or the one with the lowest IRL loss on rotated copies "
                         "of its demos (None: each variant's settings, rotated for the MLP costs under gn/tuned)")
+    b.add_argument("--step-doublings", type=nonnegative_int, default=None,
+                   help="ours: longer inner steps for the costs with line search (the MLP costs under gn); see "
+                        "tirl train --step-doublings (None: each variant's settings, 0)")
     b.add_argument("--durations", type=durations, default=None, help="test durations (s) (None: the preset's)")
     b.add_argument("--bins", type=bins, default=None, help="goal bins (cm) (None: the preset's)")
     b.add_argument("--goals-per-bin", type=positive_int, default=None, help="goals per bin (None: the preset's)")

@@ -83,6 +83,9 @@ class Preset:
     epochs_mlp: int | None = None
     #: How the costs pick their returned epoch (``fit(select_epoch=...)``); None: each variant's settings.
     select_epoch: str | None = None
+    #: Ours: longer inner steps for the rules with line search (``fit(step_doublings=...)``, ``inner.GaussNewton``);
+    #: None: each variant's settings (none doubles). Costs without line search ignore it.
+    step_doublings: int | None = None
     durations: tuple[float, ...] = (2.0, 3.0, 4.0, 5.0, 6.0)
     bins_cm: tuple[float, ...] = (1.0, 3.0, 5.0)
     goals_per_bin: int = 10
@@ -130,6 +133,8 @@ class Preset:
             check_control_hz(hz)
         if self.select_epoch is not None and self.select_epoch not in EPOCH_SELECTIONS:
             raise ValueError(f"unknown select_epoch {self.select_epoch!r}; known: {', '.join(EPOCH_SELECTIONS)}")
+        if self.step_doublings is not None and (not isinstance(self.step_doublings, int) or self.step_doublings < 0):
+            raise ValueError(f"step_doublings must be an integer >= 0, got {self.step_doublings!r}")
         for v in (self.epochs_structured, self.epochs_mlp, self.bc_epochs):
             if v is not None and v < 1:
                 raise ValueError(f"epochs must be >= 1, got {v}")

@@ -109,6 +109,8 @@ def cell_config(cell: Cell, preset: Preset) -> dict:
         settings, epochs = defaults_for(cell.cost, cell.variant.inner, cell.variant.settings), preset.epochs_for(cell.cost)
         if preset.select_epoch is not None:
             settings = {**settings, "select_epoch": preset.select_epoch}
+        if doublings_for(cell, preset) is not None:
+            settings = {**settings, "step_doublings": preset.step_doublings}
         if cell.variant.augment and settings.get("select_epoch") == "rotated":
             # augmented cells once kept their last epoch under the same settings; this keeps their hashes apart
             settings = {**settings, "selection_kind": "rotated-between"}
@@ -117,6 +119,14 @@ def cell_config(cell: Cell, preset: Preset) -> dict:
             "goals_per_bin": preset.goals_per_bin, "task_seed": preset.task_seed, "eval_train": preset.eval_train,
             "tirl_version": __version__, "scene": scene_fingerprint(cell.env),
             **({"transfer": cell.targets(preset)} if preset.transfer and not (cell.naive or cell.baseline) else {})}
+
+
+def doublings_for(cell: Cell, preset: Preset) -> int | None:
+    """The preset's step_doublings where the cell's rule has a line search to lengthen, else None."""
+    from tirl_irl.rules import defaults_for
+    if preset.step_doublings is None or cell.naive or cell.baseline or cell.variant.inner != "gn":
+        return None
+    return preset.step_doublings if defaults_for(cell.cost, "gn", cell.variant.settings).get("line_search") else None
 
 
 def bc_settings(preset: Preset) -> dict:
@@ -215,7 +225,7 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
             t_demos = time.perf_counter() - t0
             cost, hist = fit(cell.cost, train, inner=cell.variant.inner, settings=cell.variant.settings,
                              epochs=preset.epochs_for(cell.cost), seed=cell.seed, augment=cell.variant.augment,
-                             select_epoch=preset.select_epoch)
+                             select_epoch=preset.select_epoch, step_doublings=doublings_for(cell, preset))
             t_train = time.perf_counter() - t0 - t_demos
             cost.training_info.update({"context": cell.context})
             save_cost(cost, results / "cells" / cell.key / "cost")
@@ -365,7 +375,7 @@ def main(args) -> int:
                          backends=args.backend,
                          seeds=args.seeds,
                          variants=variants, epochs_structured=args.epochs_structured, epochs_mlp=args.epochs_mlp,
-                         select_epoch=args.select_epoch,
+                         select_epoch=args.select_epoch, step_doublings=args.step_doublings,
                          durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     out = Path(args.out or f"results/{p.name}")

@@ -361,3 +361,17 @@ def test_plan_reach_tables_every_direction_and_step_count(tmp_path, capsys):
     assert table["forward", 5.0][1] != table["forward", 5.0][2]  # the cut-off matters
     with pytest.raises(SystemExit, match="--steps"):
         plan_reach.main([str(tmp_path / "cost"), "--steps", "0"])
+
+
+def test_step_doublings_reach_only_the_cells_with_a_line_search():
+    preset = presets.override(presets.get("paper"), costs=("lambda-mlp", "lambda-rbf"), contexts=("c",), seeds=(0,),
+                              step_doublings=3)
+    cells = {(c.cost, c.variant.label): c for c in bench.cells_of(preset) if not (c.naive or c.baseline)}
+    assert bench.cell_config(cells["lambda-mlp", "gn/tuned"], preset)["settings"]["step_doublings"] == 3
+    for key in (("lambda-rbf", "gn/tuned"), ("lambda-mlp", "paper/paper")):
+        assert bench.doublings_for(cells[key], preset) is None
+        assert "step_doublings" not in bench.cell_config(cells[key], preset)["settings"]
+    plain = presets.override(presets.get("paper"), costs=("lambda-mlp",), contexts=("c",), seeds=(0,))
+    assert "step_doublings" not in bench.cell_config(cells["lambda-mlp", "gn/tuned"], plain)["settings"]
+    with pytest.raises(ValueError, match="step_doublings"):
+        presets.override(preset, step_doublings=-1)

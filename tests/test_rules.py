@@ -68,6 +68,32 @@ def test_line_search_never_raises_the_inner_objective():
         prev = now
 
 
+def test_step_doublings_go_further_downhill_and_keep_an_exact_hypergradient():
+    batch, model, cost = _uniform_lambda_rbf()
+    pinv = _gn(batch).pinv
+    T = batch.n_steps
+    phase = cost.phase(batch.horizons, T).double()
+    value = lambda u: cost.total(phase, model.rollout(batch.q0, u)[0][:, 1:], batch.goals, batch.mask).detach()
+    ends = {}
+    for d in (0, 3):  # lr 0.5: every full step is accepted and falls short of this quadratic's minimum
+        solver = inner.GaussNewton(pinv, steps=2, lr=0.5, line_search=True, max_doublings=d)
+        ends[d] = value(optimise(cost, model, solver, batch.q0, batch.goals, batch.horizons, batch.mask,
+                                 create_graph=False)[2])
+    assert torch.all(ends[3] < 0.8 * ends[0])
+    b = kinematic_batch()
+    assert_hypergradient_matches_fd(fd_cost("lambda-mlp", b), KinematicModel(dtype=torch.float64),
+                                    inner.GaussNewton(pinv, steps=2, lr=0.5, line_search=True, max_doublings=2), b)
+    with pytest.raises(ValueError, match="needs line_search"):
+        inner.GaussNewton(pinv, max_doublings=1)
+    with pytest.raises(ValueError, match="max_doublings"):
+        inner.GaussNewton(pinv, line_search=True, max_doublings=-1)
+    with pytest.raises(ValueError, match="step_doublings"):
+        rules.check_settings({"inner_rule": "gn", "inner_steps": 1, "inner_lr": 1.0, "damping": 1e-3,
+                              "reference_q": [0.0] * 7, "step_doublings": 2})
+    with pytest.raises(ValueError, match="do not apply"):
+        fit("lambda-mlp", batch, epochs=1, inner="paper", step_doublings=2)
+
+
 def test_batched_line_search_equals_each_trajectory_alone():
     # at lr 200 every step overshoots this quadratic cost, and the two trajectories halve theirs a different
     # number of times (1/16 and 1/32 in the second step): the per-row bookkeeping is exercised

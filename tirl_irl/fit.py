@@ -25,7 +25,7 @@ def settings_for(cost_name: str, batch: DemoBatch, *, inner: str = rules.DEFAULT
     """The full training settings: ``rules.defaults_for(cost_name, inner, settings)`` with the non-None
     overrides, plus what the rule derives from the training demos (the Gauss-Newton reference pose)."""
     cfg = {"inner_rule": rules.check_rule(inner), **rules.defaults_for(cost_name, inner, settings)}
-    known = (set(cfg) - {"settings", "inner_rule"}) | ({"inner_optimizer"} if inner == "paper" else set())
+    known = (set(cfg) - {"settings", "inner_rule"}) | ({"inner_optimizer"} if inner == "paper" else {"step_doublings"})
     bad = {k for k, v in overrides.items() if v is not None} - known
     if bad:
         raise ValueError(f"settings {sorted(bad)} do not apply to the {inner!r} rule; it takes {sorted(known)}")
@@ -41,7 +41,8 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
         epochs: int | None = None,
         inner_steps: int | None = None, inner_lr: float | None = None, outer_lr: float | None = None,
         lr_decay: float | None = None, inner_optimizer: str | None = None, damping: float | None = None,
-        line_search: bool | None = None, dtw_reference: str = "slowest", augment: bool = False,
+        line_search: bool | None = None, step_doublings: int | None = None, dtw_reference: str = "slowest",
+        augment: bool = False,
         select_epoch: str | None = None, heldout: Sequence | None = None, seed: int = 0, progress: bool = False,
         cost_kwargs: dict | None = None, threads: int = DEFAULT_THREADS) -> tuple[Cost, History]:
     """Train a cost named ``cost_name`` on ``demos`` (``tirl_envs.demos.Demo`` records of one env).
@@ -51,6 +52,7 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
     default under the paper rule). Unset values take ``rules.defaults_for(cost_name, inner, settings)``. The returned cost
     carries its env id, base horizon and training settings (``cost.training_info``), which its checkpoint
     stores and ``plan`` reads back. ``threads``: torch threads while training (see ``tirl_irl.threads``).
+    ``step_doublings`` (gn with line search only; ours, 0 unless set): see ``inner.GaussNewton.max_doublings``.
     ``augment`` (ours, off by default): train on the demos and 4 copies turned about the arm's first joint to
     span the env's goal range (``tirl_irl.augment``); the angles are recorded in the settings.
     ``select_epoch`` (None: the settings' choice, ``"rotated"`` for the MLP costs' tuned profile under gn,
@@ -67,12 +69,14 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
     with torch_threads(threads):
         return _fit(cost_name, demos, inner=inner, settings=settings, epochs=epochs, inner_steps=inner_steps,
                     inner_lr=inner_lr, outer_lr=outer_lr, lr_decay=lr_decay, inner_optimizer=inner_optimizer,
-                    damping=damping, line_search=line_search, dtw_reference=dtw_reference, heldout=heldout,
+                    damping=damping, line_search=line_search, step_doublings=step_doublings,
+                    dtw_reference=dtw_reference, heldout=heldout,
                     seed=seed, progress=progress, cost_kwargs=cost_kwargs, augment=augment, select_epoch=select_epoch)
 
 
 def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, outer_lr, lr_decay, inner_optimizer,
-         damping, line_search, dtw_reference, heldout, seed, progress, cost_kwargs, augment, select_epoch):
+         damping, line_search, step_doublings, dtw_reference, heldout, seed, progress, cost_kwargs, augment,
+         select_epoch):
     batch = demos if isinstance(demos, DemoBatch) else from_demos(demos)
     held = None if heldout is None else (heldout if isinstance(heldout, DemoBatch) else from_demos(heldout))
     if held is not None and (held.env_id, held.backend) != (batch.env_id, batch.backend):
@@ -80,7 +84,7 @@ def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, ou
                          f"{batch.env_id!r} on {batch.backend!r}")
     overrides = {"epochs": epochs, "inner_steps": inner_steps, "inner_lr": inner_lr, "outer_lr": outer_lr,
                  "lr_decay": lr_decay, "inner_optimizer": inner_optimizer, "damping": damping,
-                 "line_search": line_search}
+                 "line_search": line_search, "step_doublings": step_doublings}
     torch.manual_seed(seed)
     model = KinematicModel(dtype=batch.keypoints.dtype, backend=batch.backend)
     kwargs = dict(cost_kwargs or {})

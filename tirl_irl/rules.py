@@ -156,6 +156,10 @@ def check_settings(settings: dict, *, where: str = "training settings") -> None:
             raise ValueError(f"{where}: 'reference_q' must be 7 joint angles (rad), got {q!r}")
         if not isinstance(settings.get("damping"), (int, float)) or not settings["damping"] > 0:
             raise ValueError(f"{where}: 'damping' must be a positive number, got {settings.get('damping')!r}")
+        d = settings.get("step_doublings", 0)
+        if not isinstance(d, int) or isinstance(d, bool) or d < 0 or (d and not settings.get("line_search")):
+            raise ValueError(f"{where}: 'step_doublings' must be an integer >= 0, and > 0 only with line_search; "
+                             f"got {d!r}")
 
 
 def carry_pose(q, source: str, target: str) -> np.ndarray:
@@ -182,4 +186,5 @@ def solver_for(settings: dict, *, backend: str | None = None):
     backend = robot.check_backend(backend or trained_on)
     q_ref = carry_pose(settings["reference_q"], trained_on, backend)
     return inner.GaussNewton(damped_pinv(q_ref, float(settings["damping"]), backend), steps=steps,
-                             lr=lr, line_search=bool(settings.get("line_search", False)))
+                             lr=lr, line_search=bool(settings.get("line_search", False)),
+                             max_doublings=int(settings.get("step_doublings", 0)))
