@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 from tirl_envs.demos import atomic_write_bytes
@@ -124,7 +125,7 @@ def main(argv=None) -> None:
     if not rows:
         raise SystemExit("no gn/tuned context-c cells found in either directory")
     choice = choose(rows)
-    command = "python -m benchmarks.augment_choice " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
+    command = "python -m benchmarks.augment_choice " + " ".join(sys.argv[1:] if argv is None else argv)
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(args.out / "augment_choice.json",
                        json.dumps({"command": command, "rows": rows, "choice": choice}, indent=1).encode())

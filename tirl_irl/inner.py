@@ -225,7 +225,6 @@ class GaussNewton:
             return factor[:, None, None], None, None
         return factor[:, None, None], accepted, accepted_value
 
-
     def _longer(self, problem, u, step, factors, known, value):
         """For the trajectories that took the full step: double it while the objective keeps falling (up to
         ``max_doublings`` times). Returns factors (B, 1, 1), the accepted keypoints and their objective."""
