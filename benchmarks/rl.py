@@ -25,7 +25,11 @@ Rewards:
   continues on the agent's reward;
 * a ``+bcq`` suffix (``env+bcq``, ours): as ``+bc``, and the cloning stays in the actor's loss during SAC as a
   Q-filtered term (``rl_demos.keep_demo_bc``; weight ``bc_alpha``), so SAC improves on the demos only where
-  its critic rates its own action above the demo's.
+  its critic rates its own action above the demo's;
+* a ``+rlpd`` suffix (``env+rlpd``, ours after Ball et al. 2023): the training demos are replayed into SAC's
+  buffer once and every batch draws ``demo_fraction`` of its transitions from them (RLPD's symmetric sampling,
+  ``rl_demos.mix_demos_into_batches``), with a LayerNorm in the critics (``rl_demos.layer_norm_critics``);
+  the actor starts from scratch.
 
 SAC's entropy coefficient is auto-tuned from 0.1 rather than SB3's 1.0: from 1.0 the exploration noise
 swamped the residual's corrections (training success of the λ-rbf residual fell from 25% to 5% before
@@ -56,7 +60,8 @@ from tirl_envs.envs.base import REWARD_TYPES
 from tirl_envs.wrappers import EndAtHorizon, ObserveDuration, RandomTaskReset
 
 from benchmarks.pool import process_pool
-from benchmarks.rl_demos import add_demos_to_replay, clone_demos, keep_demo_bc
+from benchmarks.rl_demos import add_demos_to_replay, clone_demos, keep_demo_bc, layer_norm_critics, \
+    mix_demos_into_batches
 
 
 @dataclass(frozen=True)
@@ -90,6 +95,7 @@ class RLPreset:
     demo_copies: int = 0  # SAC from scratch: the training demos replayed into the replay buffer this many times
     clone_steps: int = 3000  # "+bc" agents: behaviour-cloning steps on the replayed demos before SAC
     bc_alpha: float = 2.5  # "+bcq" agents: TD3+BC's alpha for the Q-filtered cloning term (``rl_demos``)
+    demo_fraction: float = 0.5  # "+rlpd" agents: the share of every batch drawn from the demos (RLPD's 0.5)
     gail_every: int = 500  # env steps between discriminator updates
     gail_steps: int = 20  # gradient steps per update
     keep_best: bool = True  # score the policy of the best training window, not the last one (see ``BestPolicy``)
@@ -124,8 +130,11 @@ class RLPreset:
             raise ValueError(f"bc_alpha must be a positive number, got {self.bc_alpha!r}")
         if self.clone_steps < 1:
             raise ValueError(f"clone_steps must be >= 1, got {self.clone_steps}")
-        if self.algo != "sac" and any(clones_demos(r) for r in self.rewards):
-            raise ValueError("'+bc' agents clone the demos from SAC's replay buffer: they need algo='sac'")
+        if self.algo != "sac" and any(replays_demos(r) for r in self.rewards):
+            raise ValueError("'+bc', '+bcq' and '+rlpd' agents use the demos in SAC's replay buffer: they need "
+                             "algo='sac'")
+        if not 0.0 < self.demo_fraction < 1.0:
+            raise ValueError(f"demo_fraction must be in (0, 1), got {self.demo_fraction!r}")
         if self.residual_init_std is not None and not (np.isfinite(self.residual_init_std)
                                                        and self.residual_init_std > 0):
             raise ValueError(f"residual_init_std must be a positive number or None, got {self.residual_init_std!r}")
@@ -170,7 +179,7 @@ def parse_agent(name: str) -> tuple[str, str | None, str | None, str | None]:
     from tirl_irl.names import COST_NAMES
     from tirl_irl.rewards import REWARD_MODES
     base, plan_cost = name, None
-    if clones_demos(name):  # a from-scratch agent whose actor is first fitted to the demos (``rl_demos``)
+    if replays_demos(name):  # a from-scratch agent that learns from the demos too (``rl_demos``)
         suffix = name[name.rindex("+"):]
         base = name = name[:-len(suffix)]
         if "+plan" in name:
@@ -363,8 +372,9 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     kind, reward_cost, _, plan_name = parse_agent(reward)
-    cloned = clones_demos(reward)
-    train_demos = demos.collect(preset.env, "c", seed) if kind != "env" or plan_name or cloned else None
+    cloned, rlpd = clones_demos(reward), reward.endswith("+rlpd")
+    train_demos = demos.collect(preset.env, "c", seed) if kind != "env" or plan_name or replays_demos(reward) \
+        else None
     fitted = {c: fit(c, train_demos, epochs=preset.cost_epochs, seed=seed)[0]
               for c in dict.fromkeys(x for x in (reward_cost, plan_name) if x)}
     learned = Discriminator(train_demos, seed=seed) if kind == "gail" else fitted.get(reward_cost)
@@ -403,10 +413,14 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
         preset.env, ZeroResidual(), preset.eval_durations, preset.eval_goals, seed, plan_cost, preset.residual_scale)
     env = make_env(preset, reward, learned, seed, plan_cost, potential_scale=scale or 1.0)
     model = make_agent(preset, env, out / "tensorboard", seed, residual=plan_cost is not None, cloned=cloned)
+    if rlpd:
+        layer_norm_critics(model)
     clone_loss = None
-    if (preset.demo_copies or cloned) and plan_cost is None:
+    if (preset.demo_copies or replays_demos(reward)) and plan_cost is None:
         added = add_demos_to_replay(model, env, train_demos or demos.collect(preset.env, "c", seed),
-                                    max(1, preset.demo_copies))
+                                    1 if rlpd else max(1, preset.demo_copies))
+        if rlpd:
+            mix_demos_into_batches(model, added, fraction=preset.demo_fraction, seed=seed)
         if cloned:
             clone_loss = clone_demos(model, added, steps=preset.clone_steps, seed=seed)
         if reward.endswith("+bcq"):
@@ -474,6 +488,11 @@ def mean_over_seeds(agents: list[dict]) -> dict:
 def clones_demos(agent: str) -> bool:
     """A ``+bc`` or ``+bcq`` agent: its actor is fitted to the demos before SAC (``rl_demos.clone_demos``)."""
     return agent.endswith(("+bc", "+bcq"))
+
+
+def replays_demos(agent: str) -> bool:
+    """A ``+bc``, ``+bcq`` or ``+rlpd`` agent: the training demos are replayed into SAC's buffer."""
+    return clones_demos(agent) or agent.endswith("+rlpd")
 
 
 def held(scores: dict) -> str:

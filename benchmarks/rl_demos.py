@@ -1,6 +1,6 @@
 """Expert demos in SAC (ours): replayed into the replay buffer, cloned into the actor before SAC, and kept as a
-Q-filtered behaviour-cloning term in the actor's loss during SAC. Used by ``benchmarks.rl``'s ``+bc`` and
-``+bcq`` agents."""
+Q-filtered behaviour-cloning term in the actor's loss during SAC, or mixed into every batch with an RLPD critic.
+Used by ``benchmarks.rl``'s ``+bc``, ``+bcq`` and ``+rlpd`` agents."""
 from __future__ import annotations
 
 import numpy as np
@@ -83,3 +83,48 @@ def keep_demo_bc(model, n_transitions: int, *, alpha: float, seed: int, batch: i
         filtered_bc_loss(pi, a, q_demo, q_pi, alpha).backward()
 
     return model.actor.optimizer.register_step_pre_hook(add_bc_gradient)
+
+
+def mix_demos_into_batches(model, n_transitions: int, *, fraction: float, seed: int) -> None:
+    """RLPD's symmetric sampling (Ball et al. 2023): every batch SAC samples takes ``fraction`` of its
+    transitions from the first ``n_transitions`` of the replay buffer (the replayed demos) and the rest from
+    the agent's own, uniformly within each. Until the agent has transitions of its own, all come from the
+    demos. Replaces the buffer's ``sample`` (its own generator, seeded, so runs repeat)."""
+    buf = model.replay_buffer
+    if not 0.0 < fraction < 1.0:
+        raise ValueError(f"fraction must be in (0, 1), got {fraction!r}")
+    if not 0 < n_transitions < buf.buffer_size:
+        raise ValueError(f"n_transitions must be in [1, {buf.buffer_size}), got {n_transitions}")
+    rng = np.random.default_rng(seed)
+
+    def sample(batch_size: int, env=None):
+        if buf.full:  # the demos would have been overwritten
+            raise RuntimeError("the replay buffer wrapped around; give SAC a buffer_size above the run's steps")
+        n_demo = int(round(fraction * batch_size)) if buf.pos > n_transitions else batch_size
+        demo = rng.integers(0, n_transitions, n_demo)
+        own = rng.integers(n_transitions, max(buf.pos, n_transitions + 1), batch_size - n_demo)
+        return buf._get_samples(np.concatenate([demo, own]), env=env)
+
+    buf.sample = sample
+
+
+def layer_norm_critics(model) -> None:
+    """RLPD's critic: a LayerNorm after every hidden linear layer of SB3 SAC's Q-networks (and their targets),
+    which bounds Q's extrapolation to actions the data never took. Rebuilds the critic's optimizer; call it
+    before training."""
+    from torch import nn
+    policy = model.policy
+    for critic in (policy.critic, policy.critic_target):
+        for i, q in enumerate(critic.q_networks):
+            layers = []
+            for layer in q:
+                layers.append(layer)
+                if isinstance(layer, nn.Linear) and layer is not q[-1]:
+                    layers.append(nn.LayerNorm(layer.out_features))
+            q_new = nn.Sequential(*layers)
+            critic.q_networks[i] = q_new
+            critic.add_module(f"qf{i}", q_new)
+    policy.critic_target.load_state_dict(policy.critic.state_dict())
+    params = [p for name, p in policy.critic.named_parameters()
+              if not (policy.share_features_extractor and "features_extractor" in name)]
+    policy.critic.optimizer = policy.optimizer_class(params, lr=model.lr_schedule(1), **policy.optimizer_kwargs)

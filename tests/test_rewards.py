@@ -469,3 +469,41 @@ def test_a_bcq_agent_keeps_the_cloning_term_in_every_actor_update():
     assert actions.shape == (n, env.action_space.shape[0]) and obs["observation"].shape[0] == n
     handle.remove()
     env.close()
+
+
+def test_an_rlpd_agent_samples_half_of_every_batch_from_the_demos_through_layer_normed_critics():
+    from benchmarks.rl import RLPreset, make_agent, parse_agent
+    from benchmarks.rl_demos import add_demos_to_replay, layer_norm_critics, mix_demos_into_batches
+    from tirl_envs import demos
+    from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+    env = ObserveDuration(RandomTaskReset(gym.make(ENV, reward_type="dense-grasp")))
+    model = make_agent(RLPreset(name="t", timesteps=200), env, None, 0)
+    layer_norm_critics(model)
+    for critic in (model.critic, model.critic_target):
+        assert sum(isinstance(m, torch.nn.LayerNorm) for m in critic.modules()) == 2 * 2  # 2 hidden layers x 2 Qs
+    assert all(torch.equal(a, b) for a, b in zip(model.critic.parameters(), model.critic_target.parameters()))
+    critic_params = {id(p) for p in model.critic.parameters()}
+    assert {id(p) for g in model.critic.optimizer.param_groups for p in g["params"]} == critic_params
+    n = add_demos_to_replay(model, env, demos.collect(ENV, "b", 0)[:2], copies=1)
+    mix_demos_into_batches(model, n, fraction=0.5, seed=0)
+    demo_durations = set(np.round(model.replay_buffer.observations["duration"][:n, 0, 0], 4))
+    only_demos = model.replay_buffer.sample(64)  # no transitions of the agent's own yet
+    assert set(np.round(only_demos.observations["duration"][:, 0].numpy(), 4)) <= demo_durations
+    before = [p.detach().clone() for p in model.critic.parameters()]
+    model.learn(160)  # SAC's updates run through the mixed sampler and the new critics
+    assert any(not torch.equal(a, b) for a, b in zip(before, model.critic.parameters()))
+    buf = model.replay_buffer
+    assert buf.pos == n + 160
+    marker = buf.rewards.copy()
+    buf.rewards[:n] = 7.0  # tag the demos' transitions to count them in a batch
+    counts = [int((model.replay_buffer.sample(100).rewards.numpy() == 7.0).sum()) for _ in range(5)]
+    buf.rewards[:] = marker
+    assert counts == [50] * 5
+    with pytest.raises(ValueError, match="fraction must be in"):
+        mix_demos_into_batches(model, n, fraction=1.0, seed=0)
+    with pytest.raises(ValueError, match="demo_fraction must be in"):
+        RLPreset(name="t", demo_fraction=0.0).validate()
+    assert parse_agent("env+rlpd") == parse_agent("env")
+    with pytest.raises(ValueError, match="need algo='sac'"):
+        RLPreset(name="t", algo="ppo", gail=False, agents=("env+rlpd",)).validate()
+    env.close()
