@@ -167,8 +167,10 @@ RL_PRESETS = {
     # truncated episodes' training success collapsed (seed 2: 0.74 at 10k steps, 0.00 from 25k) and terminated
     # ones rose to 0.88-0.99 by 10k steps and stayed (chosen on training episodes' success;
     # docs/rl_end_at_horizon_peghole.md)
+    # env+rlpd (2026-12-17): the env reward with the demos in half of every batch, the first env-reward agent
+    # that succeeds (100% at 4 s on seeds 0-2; docs/rl_env_rlpd.md); RLPD's published settings, none tuned here
     "full": RLPreset(name="full", timesteps=30000, cost_epochs=None, eval_goals=10, eval_every=5000,
-                     residual=True, extra=("env+plan:lambda-rbf",), residual_init_std=0.1, critic_burn_in=2000,
+                     residual=True, extra=("env+plan:lambda-rbf", "env+rlpd"), residual_init_std=0.1, critic_burn_in=2000,
                      end_at_horizon=True),
 }
 
