@@ -54,8 +54,9 @@ def by_bin(t: Table, context: str, path: Path) -> None:
         ax.set_xticks(np.arange(len(bins)) + width * (len(methods) - 1) / 2, [f"{b:g} cm" for b in bins])
         ax.set_title(f"{env}: {m['name']} by goal bin (context {context})")
         ax.set_ylabel(m["name"])
-    axes[0][0].legend(fontsize=8)
-    fig.text(0.01, -0.02, "bars: mean over seeds and episodes; whiskers: 95% normal CI over episodes", fontsize=7)
+    handles, labels = axes[0][0].get_legend_handles_labels()  # below the bars, which a legend inside would hide
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=4, fontsize=8, frameon=False)
+    fig.text(0.01, -0.14, "bars: mean over seeds and episodes; whiskers: 95% normal CI over episodes", fontsize=7)
     _save(fig, path)
 
 
