@@ -170,8 +170,8 @@ RL_PRESETS = {
     # env+rlpd (2026-12-17): the env reward with the demos in half of every batch, the first env-reward agent
     # that succeeds (100% at 4 s on seeds 0-2; docs/rl_env_rlpd.md); RLPD's published settings, none tuned here
     "full": RLPreset(name="full", timesteps=30000, cost_epochs=None, eval_goals=10, eval_every=5000,
-                     residual=True, extra=("env+plan:lambda-rbf", "env+rlpd"), residual_init_std=0.1, critic_burn_in=2000,
-                     end_at_horizon=True),
+                     residual=True, extra=("env+plan:lambda-rbf", "env+rlpd"), residual_init_std=0.1,
+                     critic_burn_in=2000, end_at_horizon=True),
 }
 
 
