@@ -159,7 +159,8 @@ RL_PRESETS = {
     # a smoke run (1.8 min on 2 cores, 2026-12-15): from scratch, and as residuals on the λ-rbf plan
     "quick": RLPreset(name="quick", costs=("lambda-rbf",), residual=True, extra=("env+plan:lambda-rbf",),
                       end_at_horizon=True),
-    # 6 agents x 30k steps, 2 at a time: 29 min on Place, 31 min on PegHole (2 cores, 2026-12-15)
+    # 6 agents x 30k steps, 2 at a time: 29 min on Place, 31 min on PegHole (2 cores, 2026-12-15; 7 agents since
+    # env+rlpd, not timed whole)
     # residual exploration starts near the plan (std 0.1) and the actor waits 2000 steps for the critic: without
     # both, PegHole's training success fell from the random warm-up's 18-23% to 0-1% once SAC's updates began;
     # with both it rose to 85-94% (λ-RBF, seed 0, 10k-step probes; chosen on training episodes' success)
