@@ -52,30 +52,63 @@ def _serial_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[st
             "offsets_h": t(np.concatenate([offsets.T, np.ones((1, len(offsets)))]))}
 
 
+# Transforms are kept as their top 3 rows (the bottom row of a rigid transform is 0 0 0 1) in
+# structure-of-arrays layout, (3, 4, ..., N) with the N configurations last: a product of two is then one
+# broadcast multiply and one sum over N-long rows. Batched 4x4 matmuls (N, 4, 4) cost 2-4x more here, since
+# each tiny matrix pays the kernel's per-matrix overhead. The sums run in the matmul's order: keypoints and
+# Jacobians are bitwise those of the (N, 4, 4) products (tests check the simulators' FK and autograd).
+
+
+@lru_cache(maxsize=8)
+def _soa_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[str, torch.Tensor]:
+    """``_serial_parameters`` in the layout of ``_compose``: F, P1, P2 (3, 4, 8, 1), joint axes (3, 7, 1) and
+    the homogeneous keypoint offsets (1, 4, K, 1)."""
+    p = _serial_parameters(dtype, backend)
+    top = lambda m: m[:, :3, :].permute(1, 2, 0)[..., None].contiguous()
+    return {"F": top(p["F"]), "P1": top(p["P1"]), "P2": top(p["P2"]),
+            "axes": p["axes"].T[:, :, None].contiguous(), "offsets_h": p["offsets_h"][None, :, :, None].contiguous()}
+
+
+def _compose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Products of rigid transforms a b, each (3, 4, ...) (top rows, configurations last)."""
+    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=b.dtype).reshape(1, 4, *[1] * (b.ndim - 2))
+    b = torch.cat([b, bottom.expand(1, 4, *b.shape[2:])])  # b's implicit bottom row carries a's translation
+    return (a[:, :, None] * b[None]).sum(1)  # (a faster backward than adding a's translation in place)
+
+
 def _factors(q: torch.Tensor, backend: str) -> torch.Tensor:
-    """The 8 factors A_j(q_j), (N, 8, 4, 4), for joints q (..., 7)."""
-    prm = _serial_parameters(q.dtype, backend)
-    angles = torch.nn.functional.pad(q.reshape(-1, robot.N_JOINTS), (0, 1))  # tail: θ = 0
-    s, c = torch.sin(angles)[..., None, None], torch.cos(angles)[..., None, None]
-    return prm["F"] + s * prm["P1"] + (1 - c) * prm["P2"]
+    """The 8 factors A_j(q_j), (3, 4, 8, N), for joints q (..., 7)."""
+    prm = _soa_parameters(q.dtype, backend)
+    angles = torch.nn.functional.pad(q.reshape(-1, robot.N_JOINTS), (0, 1)).T  # (8, N); tail: θ = 0
+    return prm["F"] + torch.sin(angles) * prm["P1"] + (1 - torch.cos(angles)) * prm["P2"]
 
 
 def _flange_transform(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
-    """Homogeneous flange transforms (N, 4, 4) for joints q (..., 7): the product A_0 ... A_7, taken as a
-    balanced tree (3 batched matmuls instead of 7 sequential ones)."""
+    """Flange transforms (3, 4, N) for joints q (..., 7): the product A_0 ... A_7, taken as a balanced tree
+    (3 products instead of 7 sequential ones)."""
     a = _factors(q, backend)
-    while a.shape[1] > 1:
-        a = a[:, 0::2] @ a[:, 1::2]
-    return a[:, 0]
+    while a.shape[2] > 1:
+        a = _compose(a[:, :, 0::2], a[:, :, 1::2])
+    return a[:, :, 0]
 
 
 def _prefix_transforms(q: torch.Tensor, backend: str) -> torch.Tensor:
-    """All prefix products A_0 ... A_i, i = 0..7, (N, 8, 4, 4): a log-depth scan (3 batched matmuls) that
-    forms the last one, the flange, in the same order as ``_flange_transform``."""
+    """All prefix products A_0 ... A_i, i = 0..7, (3, 4, 8, N): a log-depth scan (3 products) that forms the
+    last one, the flange, in the same order as ``_flange_transform``."""
     x = _factors(q, backend)
     for shift in (1, 2, 4):
-        x = torch.cat([x[:, :shift], x[:, :-shift] @ x[:, shift:]], dim=1)
+        x = torch.cat([x[:, :, :shift], _compose(x[:, :, :-shift], x[:, :, shift:])], dim=2)
     return x
+
+
+def _keypoints_of(flange: torch.Tensor, q: torch.Tensor, backend: str) -> torch.Tensor:
+    """Keypoints (3, K, N) of flange transforms (3, 4, N)."""
+    return (flange[:, :, None] * _soa_parameters(q.dtype, backend)["offsets_h"]).sum(1)
+
+
+def _batch_first(kp: torch.Tensor, lead) -> torch.Tensor:
+    """(3, K, N) -> (*lead, K, 3)."""
+    return kp.permute(2, 1, 0).reshape(*lead, kp.shape[1], 3)
 
 
 def ee_pose(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
@@ -86,21 +119,20 @@ def ee_pose(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, t
     Tests check it against the simulators' own forward kinematics.
     """
     m = _flange_transform(q, backend)
-    return m[:, :3, 3].reshape(*q.shape[:-1], 3), m[:, :3, :3].reshape(*q.shape[:-1], 3, 3)
+    return m[:, 3].T.reshape(*q.shape[:-1], 3), m[:, :3].permute(2, 0, 1).reshape(*q.shape[:-1], 3, 3)
 
 
 def keypoints(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
     """Held-object keypoints (..., K, 3) in metres for joints q (..., 7). Differentiable."""
-    kp = (_flange_transform(q, backend) @ _serial_parameters(q.dtype, backend)["offsets_h"])[:, :3].transpose(-1, -2)
-    return kp.reshape(*q.shape[:-1], *kp.shape[1:])
+    return _batch_first(_keypoints_of(_flange_transform(q, backend), q, backend), q.shape[:-1])
 
 
 def _joint_axes(x: torch.Tensor, backend: str) -> tuple[torch.Tensor, torch.Tensor]:
-    """World axes (N, 7, 3) and origins (N, 7, 3) of the revolute joints from the prefix transforms.
+    """World axes (3, 7, N) and origins (3, 7, N) of the revolute joints from the prefix transforms.
     A_j = F_j R_j with R_j a rotation about the joint axis through joint j's origin, so the prefix up to
     A_j has joint j's origin as its translation and maps its axis a_j to the world axis."""
-    axes = (x[:, :robot.N_JOINTS, :3, :3] @ _serial_parameters(x.dtype, backend)["axes"][..., None])[..., 0]
-    return axes, x[:, :robot.N_JOINTS, :3, 3]
+    axes = (x[:, :3, :robot.N_JOINTS] * _soa_parameters(x.dtype, backend)["axes"][None]).sum(1)
+    return axes, x[:, 3, :robot.N_JOINTS]
 
 
 def keypoints_and_jacobian(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
@@ -108,20 +140,20 @@ def keypoints_and_jacobian(q: torch.Tensor, backend: str = "pybullet") -> tuple[
     column j is axis_j x (kp - origin_j) for revolute joint j. Equal to autograd's Jacobian of ``keypoints``
     (tests check it), without a backward pass."""
     x = _prefix_transforms(q, backend)
-    kp = (x[:, -1] @ _serial_parameters(q.dtype, backend)["offsets_h"])[:, :3].transpose(-1, -2)  # (N, K, 3)
+    kp = _keypoints_of(x[:, :, -1], q, backend)  # (3, K, N)
     axes, origins = _joint_axes(x, backend)
-    lever = kp[:, :, None, :] - origins[:, None]  # (N, K, 7, 3)
-    jac = torch.linalg.cross(axes[:, None].expand_as(lever), lever, dim=-1).transpose(-1, -2)  # (N, K, 3, 7)
+    lever = kp[:, :, None] - origins[:, None]  # (3, K, 7, N)
+    jac = torch.linalg.cross(axes[:, None].expand_as(lever), lever, dim=0)  # (3, K, 7, N)
     lead = q.shape[:-1]
-    return kp.reshape(*lead, *kp.shape[1:]), jac.reshape(*lead, *jac.shape[1:])
+    return _batch_first(kp, lead), jac.permute(3, 1, 0, 2).reshape(*lead, kp.shape[1], 3, robot.N_JOINTS)
 
 
 def ee_jacobian(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
     """Geometric Jacobian of the flange (N, 6, 7) for joints q (N, 7): linear rows, then angular, base frame."""
     x = _prefix_transforms(q, backend)
     axes, origins = _joint_axes(x, backend)
-    linear = torch.linalg.cross(axes, x[:, -1, None, :3, 3] - origins, dim=-1)
-    return torch.cat([linear, axes], dim=-1).transpose(-1, -2)
+    linear = torch.linalg.cross(axes, x[:, 3, -1, None] - origins, dim=0)
+    return torch.cat([linear, axes], dim=0).permute(2, 0, 1)
 
 
 def keypoints_np(q: np.ndarray, backend: str = "pybullet") -> np.ndarray:
