@@ -68,6 +68,44 @@ def test_line_search_never_raises_the_inner_objective():
         prev = now
 
 
+class _Counting:
+    """The kinematic model, counting rollouts that carry a graph; ``attach=False`` hides ``attach``."""
+
+    def __init__(self, *, attach: bool):
+        self.model = KinematicModel(dtype=torch.float64)
+        self.keypoint_dim, self.joints, self.linearise = self.model.keypoint_dim, self.model.joints, self.model.linearise
+        self.graph_rollouts = 0
+        if attach:
+            self.attach = self.model.attach
+
+    def rollout(self, q0, u):
+        self.graph_rollouts += int(u.requires_grad and torch.is_grad_enabled())
+        return self.model.rollout(q0, u)
+
+
+# λ-MLP at lr 0.5: every full step accepted; the uniform λ-RBF at lr 20: both trajectories halve their later
+# steps, and the first step's full trial reaches a joint limit (no linearisation there: rolled out again)
+@pytest.mark.parametrize("name, lr", [("lambda-mlp", 0.5), ("uniform-lambda-rbf", 20.0)])
+def test_line_search_training_attaches_to_accepted_trials_and_equals_rolling_out_again(name, lr):
+    from tirl_irl.train import outer_loss
+    batch = kinematic_batch()
+    cost = fd_cost(name, batch) if name == "lambda-mlp" else _uniform_lambda_rbf()[2]
+    solver = _gn(batch, steps=3, lr=lr, line_search=True)
+    params = list(cost.parameters())
+    out = {}
+    for attach in (True, False):
+        model = _Counting(attach=attach)
+        loss = outer_loss(cost, model, solver, batch)
+        out[attach] = (loss.detach(), torch.autograd.grad(loss, params, allow_unused=True), model.graph_rollouts)
+    assert torch.equal(out[True][0], out[False][0])  # the attached keypoints are the trials' own
+    for a, b in zip(out[True][1], out[False][1]):
+        if a is not None or b is not None:
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    assert out[False][2] == 3  # steps 2 and 3 and the final rollout
+    assert out[True][2] < out[False][2]
+    assert_hypergradient_matches_fd(cost, KinematicModel(dtype=torch.float64), solver, batch)
+
+
 def test_step_doublings_go_further_downhill_and_keep_an_exact_hypergradient():
     batch, model, cost = _uniform_lambda_rbf()
     pinv = _gn(batch).pinv

@@ -72,6 +72,16 @@ class KinematicModel:
         return (UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1),
                 UNITS_PER_METRE * jac.reshape(*jac.shape[:-3], -1, jac.shape[-1]))
 
+    def attach(self, q0: torch.Tensor, actions: torch.Tensor, lin: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+        """Keypoints (B, T+1, D) equal to ``lin[0]``, the keypoints of ``linearise(q0, actions)`` (no limit
+        reached), with the actions' graph through its Jacobians: for a backward pass, the rollout without
+        its FK. Forward values are exactly ``lin[0]`` (plus zeros); the first derivatives are J dq/du, the
+        rollout's own; higher ones treat J as a constant, so only for callers that differentiate once."""
+        z, jac = lin
+        q = self.joints(q0, actions)
+        dq = q - q.detach()  # zeros that carry the graph
+        return z + (jac * dq[..., None, :]).sum(-1)
+
     def _check(self, actions: torch.Tensor) -> None:
         if actions.ndim != 3 or actions.shape[-1] != robot.N_JOINTS:
             raise ValueError(f"actions must have shape (B, T, {robot.N_JOINTS}), got {tuple(actions.shape)}")

@@ -26,6 +26,8 @@ class Problem:
     ``start`` (optional) is ``linearise(u0)`` for the initial actions u0 handed to the solver: it does not
     depend on the cost, so a caller that solves from the same u0 again and again (the trainer, once per
     epoch) computes it once. Solvers use it for their first step.
+    ``attach(u, lin) -> z`` (optional) gives keypoints equal to ``lin[0]``, the linearisation at u's values,
+    that carry u's graph through ``lin[1]``: the rollout of u for one backward pass, without its FK again.
     """
     rollout: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
     cost: Callable[[torch.Tensor], torch.Tensor]
@@ -34,6 +36,20 @@ class Problem:
     #: (B, T+1, D); None: autograd on ``cost``
     cost_grad: Callable[..., torch.Tensor] | None = None
     start: tuple[torch.Tensor, torch.Tensor] | None = None
+    attach: Callable[[torch.Tensor, tuple[torch.Tensor, torch.Tensor]], torch.Tensor] | None = None
+    #: ``returned(u, lin)`` (optional): a solver that knows the linearisation of the actions it returns hands
+    #: it over, so the caller's final rollout can ``attach`` to it
+    returned: Callable[[torch.Tensor, tuple[torch.Tensor, torch.Tensor]], None] | None = None
+
+    def trial(self, u: torch.Tensor, *, linearised: bool) -> tuple[torch.Tensor, tuple | None]:
+        """Keypoints (B, T+1, D) at constant actions u, no graph, and (when ``linearised`` and available)
+        their linearisation ``(z, J)`` for ``attach``; else None."""
+        with torch.no_grad():
+            if linearised and self.linearise is not None and self.attach is not None:
+                lin = self.linearise(u)
+                if lin is not None:
+                    return lin[0], lin
+            return self.rollout(u)[0], None
 
     def grad_z(self, z: torch.Tensor, *, create_graph: bool) -> torch.Tensor:
         """dC/dz_t of states t = 1..T (B, T, D) at keypoints z (B, T+1, D), kept differentiable w.r.t. the
@@ -140,7 +156,9 @@ class GaussNewton:
 
     ``line_search``: per trajectory the step is halved (up to ``max_halvings`` times) until the objective
     does not increase; the chosen factor is a constant for the outer gradient. It keeps a multi-step loop
-    stable on costs that are not quadratic. ``max_doublings`` (ours, 0 by default; needs ``line_search``):
+    stable on costs that are not quadratic. While training (``create_graph``) the accepted trial's
+    linearisation stands in for the next step's rollout (``Problem.attach``): the same keypoints, and one FK
+    per step instead of two. ``max_doublings`` (ours, 0 by default; needs ``line_search``):
     a trajectory whose full step was accepted tries 2x, 4x, ... that step while the objective keeps falling,
     so a cost whose gradient flattens far from the goal still gets there in a few steps.
     """
@@ -169,11 +187,16 @@ class GaussNewton:
         # search, the accepted trial's
         known = None if problem.start is None else problem.start[0]
         value = None  # the objective at ``known``, when the line search has it
+        # training: the accepted trial's linearisation, for ``problem.attach`` (doublings roll out again)
+        carry = create_graph and self.line_search and not self.max_doublings and problem.attach is not None
+        known_lin = None
         for _ in range(self.steps):
             # the step needs dC/dz only: when u does not depend on the cost (the first step from fixed
             # actions) the rollout is a constant and needs no graph
             if known is not None:
                 z, known = known, None
+            elif known_lin is not None:
+                z, known_lin = problem.attach(u, known_lin), None
             else:
                 with torch.set_grad_enabled(u.requires_grad):
                     z, _ = problem.rollout(u)
@@ -184,46 +207,52 @@ class GaussNewton:
                 if value is None:
                     with torch.no_grad():
                         value = problem.cost(z)
-                factors, known, value = self._factors(problem, u.detach(), step.detach(), value)
+                factors, known, value, known_lin = self._factors(problem, u.detach(), step.detach(), value, carry)
                 if self.max_doublings:
                     factors, known, value = self._longer(problem, u.detach(), step.detach(), factors, known, value)
                 if factors is not None:  # None: the full step, taken by every trajectory
                     step = step * factors
                 if create_graph:
-                    known = value = None
+                    known = None
+                    value = None if known_lin is None else value  # the attached keypoints are the trial's
             u = u - step
             if not create_graph:
                 u = u.detach()
+        if known_lin is not None and problem.returned is not None:
+            problem.returned(u.detach(), known_lin)
         return u
 
-    def _factors(self, problem, u, step, value):
+    def _factors(self, problem, u, step, value, linearised=False):
         """Per-trajectory step factors 2^-k (B, 1, 1): the largest tried that does not raise the objective;
-        then the keypoints of the accepted trials and their objective (both None if a trajectory used up
-        its halvings untried). The factors are None when every trajectory takes the full step (the usual
-        case, tried first without the bookkeeping of the halvings)."""
+        then the keypoints of the accepted trials, their objective and (``linearised``) their linearisation
+        (all None if a trajectory used up its halvings untried; the last also where a trial had none). The
+        factors are None when every trajectory takes the full step (the usual case, tried first without the
+        bookkeeping of the halvings)."""
         with torch.no_grad():
-            z = problem.rollout(u - step)[0]
+            z, lin = problem.trial(u - step, linearised=linearised)
             trial = problem.cost(z)
             ok = trial <= value
             if bool(ok.all()):
-                return None, z, trial
+                return None, z, trial, lin
             factor = torch.where(ok, 1.0, 0.5).to(u.dtype)
             todo = ~ok
-            accepted, accepted_value = z, trial
+            accepted, accepted_value, accepted_lin = z, trial, lin
             for _ in range(self.max_halvings - 1):
-                z = problem.rollout(u - factor[:, None, None] * step)[0]
+                z, lin = problem.trial(u - factor[:, None, None] * step, linearised=linearised)
                 trial = problem.cost(z)
                 ok = trial <= value
                 take = todo & ok
                 accepted = torch.where(take[:, None, None], z, accepted)
                 accepted_value = torch.where(take, trial, accepted_value)
+                accepted_lin = None if lin is None or accepted_lin is None else (
+                    accepted, torch.where(take[:, None, None, None], lin[1], accepted_lin[1]))
                 todo = todo & ~ok
                 if not todo.any():
                     break
                 factor = torch.where(todo, factor * 0.5, factor)
         if bool(todo.any()):
-            return factor[:, None, None], None, None
-        return factor[:, None, None], accepted, accepted_value
+            return factor[:, None, None], None, None, None
+        return factor[:, None, None], accepted, accepted_value, accepted_lin
 
     def _longer(self, problem, u, step, factors, known, value):
         """For the trajectories that took the full step: double it while the objective keeps falling (up to

@@ -59,6 +59,7 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
     step_scale = cost.step_scale(horizons).to(goals.dtype)  # lambda for lambda-costs, else 1
 
     linearise = getattr(model, "linearise", None)
+    attach = getattr(model, "attach", None) if linearise is not None else None
     last = {}  # planning: the latest rollout, which is often the plan's own (a line search's accepted trial)
 
     def rollout(u):
@@ -72,7 +73,8 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
                       linearise=None if linearise is None else (lambda u: linearise(q0, u)),
                       cost_grad=lambda z, create_graph: cost.total_grad(phase, z[:, 1:], goals, mask,
                                                                         create_graph=create_graph),
-                      start=start)
+                      start=start, attach=None if attach is None else (lambda u, lin: attach(q0, u, lin)),
+                      returned=lambda u, lin: last.update(returned=(u, lin)))
     u0 = torch.zeros(B, T, robot.N_JOINTS, dtype=goals.dtype)
     u = solver.solve(problem, u0, step_scale, create_graph=create_graph)
     if not create_graph:  # planning only: the final rollout needs no graph
@@ -84,6 +86,9 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
             with torch.no_grad():
                 z, q = model.rollout(q0, u)
         return z, q, u
+    u_lin = last.get("returned")
+    if u_lin is not None and u_lin[0].shape == u.shape and torch.equal(u_lin[0], u.detach()):
+        return attach(q0, u, u_lin[1]), model.joints(q0, u), u  # the solver's last trial is this rollout
     z, q = model.rollout(q0, u)
     return z, q, u
 
