@@ -52,39 +52,37 @@ def _serial_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[st
             "offsets_h": t(np.concatenate([offsets.T, np.ones((1, len(offsets)))]))}
 
 
-# Transforms are kept as their top 3 rows (the bottom row of a rigid transform is 0 0 0 1) in
-# structure-of-arrays layout, (3, 4, ..., N) with the N configurations last: a product of two is then one
-# broadcast multiply and one sum over N-long rows. Batched 4x4 matmuls (N, 4, 4) cost 2-4x more here, since
-# each tiny matrix pays the kernel's per-matrix overhead. The sums run in the matmul's order: keypoints and
-# Jacobians are bitwise those of the (N, 4, 4) products (tests check the simulators' FK and autograd).
+# Homogeneous transforms are kept in structure-of-arrays layout, (4, 4, ..., N) with the N configurations
+# last: a product of two is then one broadcast multiply and one sum over N-long rows. Batched 4x4 matmuls
+# (N, 4, 4) cost up to 2x more from a few hundred configurations on, since each tiny matrix pays the kernel's
+# per-matrix overhead, and the same for a single plan's ~30. The sums run in the matmul's order: keypoints,
+# Jacobians and IK are bitwise those of the (N, 4, 4) products (tests check the simulators' FK and autograd).
 
 
 @lru_cache(maxsize=8)
 def _soa_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[str, torch.Tensor]:
-    """``_serial_parameters`` in the layout of ``_compose``: F, P1, P2 (3, 4, 8, 1), joint axes (3, 7, 1) and
+    """``_serial_parameters`` in the layout of ``_compose``: F, P1, P2 (4, 4, 8, 1), joint axes (3, 7, 1) and
     the homogeneous keypoint offsets (1, 4, K, 1)."""
     p = _serial_parameters(dtype, backend)
-    top = lambda m: m[:, :3, :].permute(1, 2, 0)[..., None].contiguous()
-    return {"F": top(p["F"]), "P1": top(p["P1"]), "P2": top(p["P2"]),
+    soa = lambda m: m.permute(1, 2, 0)[..., None].contiguous()
+    return {"F": soa(p["F"]), "P1": soa(p["P1"]), "P2": soa(p["P2"]),
             "axes": p["axes"].T[:, :, None].contiguous(), "offsets_h": p["offsets_h"][None, :, :, None].contiguous()}
 
 
 def _compose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Products of rigid transforms a b, each (3, 4, ...) (top rows, configurations last)."""
-    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=b.dtype).reshape(1, 4, *[1] * (b.ndim - 2))
-    b = torch.cat([b, bottom.expand(1, 4, *b.shape[2:])])  # b's implicit bottom row carries a's translation
-    return (a[:, :, None] * b[None]).sum(1)  # (a faster backward than adding a's translation in place)
+    """Products a b of homogeneous transforms, each (4, 4, ...) (configurations last)."""
+    return (a[:, :, None] * b[None]).sum(1)
 
 
 def _factors(q: torch.Tensor, backend: str) -> torch.Tensor:
-    """The 8 factors A_j(q_j), (3, 4, 8, N), for joints q (..., 7)."""
+    """The 8 factors A_j(q_j), (4, 4, 8, N), for joints q (..., 7)."""
     prm = _soa_parameters(q.dtype, backend)
     angles = torch.nn.functional.pad(q.reshape(-1, robot.N_JOINTS), (0, 1)).T  # (8, N); tail: θ = 0
     return prm["F"] + torch.sin(angles) * prm["P1"] + (1 - torch.cos(angles)) * prm["P2"]
 
 
 def _flange_transform(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
-    """Flange transforms (3, 4, N) for joints q (..., 7): the product A_0 ... A_7, taken as a balanced tree
+    """Flange transforms (4, 4, N) for joints q (..., 7): the product A_0 ... A_7, taken as a balanced tree
     (3 products instead of 7 sequential ones)."""
     a = _factors(q, backend)
     while a.shape[2] > 1:
@@ -93,7 +91,7 @@ def _flange_transform(q: torch.Tensor, backend: str = "pybullet") -> torch.Tenso
 
 
 def _prefix_transforms(q: torch.Tensor, backend: str) -> torch.Tensor:
-    """All prefix products A_0 ... A_i, i = 0..7, (3, 4, 8, N): a log-depth scan (3 products) that forms the
+    """All prefix products A_0 ... A_i, i = 0..7, (4, 4, 8, N): a log-depth scan (3 products) that forms the
     last one, the flange, in the same order as ``_flange_transform``."""
     x = _factors(q, backend)
     for shift in (1, 2, 4):
@@ -102,8 +100,8 @@ def _prefix_transforms(q: torch.Tensor, backend: str) -> torch.Tensor:
 
 
 def _keypoints_of(flange: torch.Tensor, q: torch.Tensor, backend: str) -> torch.Tensor:
-    """Keypoints (3, K, N) of flange transforms (3, 4, N)."""
-    return (flange[:, :, None] * _soa_parameters(q.dtype, backend)["offsets_h"]).sum(1)
+    """Keypoints (3, K, N) of flange transforms (4, 4, N)."""
+    return (flange[:3, :, None] * _soa_parameters(q.dtype, backend)["offsets_h"]).sum(1)
 
 
 def _batch_first(kp: torch.Tensor, lead) -> torch.Tensor:
@@ -119,7 +117,7 @@ def ee_pose(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, t
     Tests check it against the simulators' own forward kinematics.
     """
     m = _flange_transform(q, backend)
-    return m[:, 3].T.reshape(*q.shape[:-1], 3), m[:, :3].permute(2, 0, 1).reshape(*q.shape[:-1], 3, 3)
+    return m[:3, 3].T.reshape(*q.shape[:-1], 3), m[:3, :3].permute(2, 0, 1).reshape(*q.shape[:-1], 3, 3)
 
 
 def keypoints(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
@@ -131,8 +129,8 @@ def _joint_axes(x: torch.Tensor, backend: str) -> tuple[torch.Tensor, torch.Tens
     """World axes (3, 7, N) and origins (3, 7, N) of the revolute joints from the prefix transforms.
     A_j = F_j R_j with R_j a rotation about the joint axis through joint j's origin, so the prefix up to
     A_j has joint j's origin as its translation and maps its axis a_j to the world axis."""
-    axes = (x[:, :3, :robot.N_JOINTS] * _soa_parameters(x.dtype, backend)["axes"][None]).sum(1)
-    return axes, x[:, 3, :robot.N_JOINTS]
+    axes = (x[:3, :3, :robot.N_JOINTS] * _soa_parameters(x.dtype, backend)["axes"][None]).sum(1)
+    return axes, x[:3, 3, :robot.N_JOINTS]
 
 
 def keypoints_and_jacobian(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
@@ -152,7 +150,7 @@ def ee_jacobian(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
     """Geometric Jacobian of the flange (N, 6, 7) for joints q (N, 7): linear rows, then angular, base frame."""
     x = _prefix_transforms(q, backend)
     axes, origins = _joint_axes(x, backend)
-    linear = torch.linalg.cross(axes, x[:, 3, -1, None] - origins, dim=0)
+    linear = torch.linalg.cross(axes, x[:3, 3, -1, None] - origins, dim=0)
     return torch.cat([linear, axes], dim=0).permute(2, 0, 1)
 
 
