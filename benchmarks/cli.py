@@ -387,6 +387,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--end-at-horizon", action=argparse.BooleanOptionalAction, default=None,
                    help="training episodes end as terminated at the horizon, so the learner does not bootstrap "
                         "past it (tirl_envs.wrappers.EndAtHorizon; None: the preset's)")
+    r.add_argument("--end-on-grasp-loss", action=argparse.BooleanOptionalAction, default=None,
+                   help="training episodes end as terminated when the grasp is lost (tirl_envs.wrappers."
+                        "EndOnGraspLoss; env agents on the staged reward only; None: the preset's, off)")
     r.add_argument("--workers", type=positive_int, default=2, help="agents trained in parallel processes")
     r.add_argument("--out", default=None, help="results directory (None: results/rl-<preset>)")
     r.set_defaults(func=cmd_rl)

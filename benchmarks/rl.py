@@ -57,7 +57,7 @@ import numpy as np
 from tirl_envs import check_env_id, protocol
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.envs.base import REWARD_TYPES
-from tirl_envs.wrappers import EndAtHorizon, ObserveDuration, RandomTaskReset
+from tirl_envs.wrappers import EndAtHorizon, EndOnGraspLoss, ObserveDuration, RandomTaskReset
 
 from benchmarks.pool import process_pool
 from benchmarks.rl_demos import add_demos_to_replay, clone_demos, keep_demo_bc, layer_norm_critics, \
@@ -104,6 +104,10 @@ class RLPreset:
     #: the agent sees the phase, so the learner should not bootstrap past the end (False: the env's truncation,
     #: as before 2026-12-17; the presets turn it on)
     end_at_horizon: bool = False
+    #: training episodes end as terminated when the grasp is lost (``tirl_envs.wrappers.EndOnGraspLoss``; ours,
+    #: off by default): a lost grasp is final, so its value should not be bootstrapped. Only with env rewards
+    #: that are >= 0 (``staged``): under a negative per-step reward ending early pays
+    end_on_grasp_loss: bool = False
 
     def validate(self) -> "RLPreset":
         from tirl_irl.names import COST_NAMES
@@ -140,6 +144,13 @@ class RLPreset:
             raise ValueError(f"residual_init_std must be a positive number or None, got {self.residual_init_std!r}")
         if self.critic_burn_in < 0:
             raise ValueError(f"critic_burn_in must be >= 0 env steps, got {self.critic_burn_in}")
+        if self.end_on_grasp_loss:
+            types = {parse_agent(r)[2] or self.env_reward_type for r in self.rewards if parse_agent(r)[0] == "env"}
+            negative = sorted(t for t in types if t != "staged")
+            if negative or any(parse_agent(r)[0] != "env" for r in self.rewards):
+                raise ValueError("end_on_grasp_loss is for env agents on the 'staged' reward (>= 0 at every step); "
+                                 f"under {negative or 'a learned reward'} ending an episode early can pay, which "
+                                 "rewards dropping the object")
         if self.best_window < 1:
             raise ValueError(f"best_window must be >= 1 episode, got {self.best_window}")
         if self.timesteps < 1 or self.eval_goals < 1 or self.eval_every < 1 or not self.seeds:
@@ -226,6 +237,8 @@ def make_env(preset: RLPreset, reward: str, learned, seed: int, plan_cost=None, 
         env = LearnedCostReward(env, learned, mode=mode, potential_scale=potential_scale)
     if plan_cost is not None:
         env = PlanResidual(env, plan_cost, scale=preset.residual_scale)
+    if preset.end_on_grasp_loss:
+        env = EndOnGraspLoss(env)
     if preset.end_at_horizon:
         env = EndAtHorizon(env)
     env = Monitor(ObserveDuration(env), info_keywords=("is_success", "distance"))
@@ -569,6 +582,7 @@ def main(args) -> int:
                                  "seeds": args.seeds if args.seed is None else (args.seed,), "mode": args.mode,
                                  "env_reward_type": args.env_reward,
                                  "end_at_horizon": getattr(args, "end_at_horizon", None),
+                                 "end_on_grasp_loss": getattr(args, "end_on_grasp_loss", None),
                                  "agents": None if args.agents is None else tuple(args.agents)}.items()
                if v is not None}
     p = replace(p, **changes).validate()

@@ -285,6 +285,73 @@ def test_the_rl_preset_ends_training_episodes_at_the_horizon_when_asked():
         env.close()
 
 
+class _GraspScript(gym.Env):
+    """A stand-in env whose info reports the grasp lost from step ``lose_at`` on (the TIRL envs' grasp is
+    only lost by contact, which a test cannot script cheaply)."""
+    observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self, lose_at: int, horizon: int = 6):
+        self.lose_at, self.horizon, self.t = lose_at, horizon, 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        info = {"grasp_intact": self.t < self.lose_at, "phase": self.t / self.horizon}
+        return np.zeros(1, np.float32), float(self.t), False, self.t >= self.horizon, info
+
+
+def test_end_on_grasp_loss_terminates_at_the_first_lost_step_and_changes_nothing_else():
+    from tirl_envs.wrappers import EndOnGraspLoss
+    env = EndOnGraspLoss(_GraspScript(lose_at=3))
+    env.reset(seed=0)
+    steps = [env.step(np.zeros(1, np.float32)) for _ in range(3)]
+    assert [(s[2], s[3]) for s in steps] == [(False, False), (False, False), (True, False)]
+    assert [s[1] for s in steps] == [1.0, 2.0, 3.0]  # the rewards are the env's
+    assert steps[2][4]["ended_on_grasp_loss"] and "ended_on_grasp_loss" not in steps[1][4]
+    held = EndOnGraspLoss(_GraspScript(lose_at=99))  # never lost: the env's own truncation stands
+    held.reset(seed=0)
+    ends = [held.step(np.zeros(1, np.float32))[2:4] for _ in range(6)]
+    assert ends[-1] == (False, True) and not any(t for t, _ in ends)
+    other = EndOnGraspLoss(gym.make("Pendulum-v1"))
+    other.reset(seed=0)
+    with pytest.raises(KeyError, match="grasp_intact"):
+        other.step(np.zeros(1, np.float32))
+
+
+def test_end_on_grasp_loss_passes_the_env_checker_on_a_tirl_env_and_the_expert_runs_through():
+    from gymnasium.utils.env_checker import check_env
+    from tirl_envs import demos
+    from tirl_envs.wrappers import EndOnGraspLoss
+    check_env(EndOnGraspLoss(gym.make("TIRL-PegHole-v0", duration=2.0)), skip_render_check=True)
+    demo = demos.expert_demo("TIRL-PegHole-v0", 2.0, (0.0, 0.0))
+    env = EndOnGraspLoss(gym.make("TIRL-PegHole-v0", duration=2.0))
+    env.reset(seed=0)
+    ends = [env.step(a)[2:4] for a in demo.actions]  # the expert keeps its grasp to the end
+    assert ends[-1] == (False, True) and not any(t for t, _ in ends[:-1])
+    env.close()
+
+
+def test_the_rl_preset_ends_on_grasp_loss_only_for_staged_env_agents():
+    from benchmarks.rl import RLPreset, make_env
+    from tirl_envs.wrappers import EndOnGraspLoss
+    ok = RLPreset(name="t", agents=("env/staged+rlpd",), end_on_grasp_loss=True).validate()
+    env = make_env(ok, "env/staged+rlpd", None, seed=0)
+    wrappers, e = [], env
+    while hasattr(e, "env"):
+        wrappers.append(type(e))
+        e = e.env
+    assert EndOnGraspLoss in wrappers
+    env.close()
+    for agents in (("env",), ("env/staged", "env/dense"), ("env/staged", "lambda-rbf/potential")):
+        with pytest.raises(ValueError, match="end_on_grasp_loss"):
+            RLPreset(name="t", agents=agents, end_on_grasp_loss=True).validate()
+
+
 def test_tracking_mode_rewards_the_distance_to_the_costs_own_plan():
     from tirl_envs import demos
     from tirl_irl.fit import fit

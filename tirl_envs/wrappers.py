@@ -76,3 +76,28 @@ class EndAtHorizon(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if truncated and info.get("phase", 0.0) >= 1.0:
             terminated, truncated = True, False
         return obs, reward, terminated, truncated, info
+
+
+class EndOnGraspLoss(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Ends an episode as ``terminated`` at the first step whose ``info["grasp_intact"]`` is False.
+
+    In the TIRL envs a lost grasp is final: the object is then a free body and is never grasped again, and
+    success with the grasp held is out of reach. Terminating there tells an off-policy learner that nothing
+    follows, instead of leaving its critic to bootstrap a value for states that cannot succeed. Meant for
+    rewards that are >= 0 (``reward_type="staged"``): under a reward that is negative at every step
+    (``dense``, ``dense-grasp``, ``sparse``) ending early is worth more than going on, which rewards dropping
+    the object. Rewards, observations and ``info`` are unchanged; ``info["ended_on_grasp_loss"]`` marks the
+    step it ends."""
+
+    def __init__(self, env: gym.Env):
+        gym.utils.RecordConstructorArgs.__init__(self)
+        super().__init__(env)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if "grasp_intact" not in info:
+            raise KeyError("EndOnGraspLoss needs info['grasp_intact'] from the env's step (the TIRL envs give it)")
+        if not info["grasp_intact"] and not terminated:
+            terminated, truncated = True, False
+            info = {**info, "ended_on_grasp_loss": True}
+        return obs, reward, terminated, truncated, info
