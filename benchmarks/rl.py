@@ -41,7 +41,8 @@ training success collapse; that choice was made on training episodes' success to
 Every agent is scored the same way, on the env's *true* success, final distance and speed error (executed
 keypoints against the expert's at that duration) at 2, 4 and 6 s, and evaluated during training for the
 learning curves (on other goals). Writes results.md / results.json (``{"rewards": {NAME: {"2.0": {...}}}}``),
-learning_curves.png and TensorBoard logs. Agents run in parallel processes, one torch thread each.
+learning_curves.png, TensorBoard logs and each scored policy under agents/ (``benchmarks.rl_agents``: weights
+and JSON, loaded without unpickling). Agents run in parallel processes, one torch thread each.
 """
 from __future__ import annotations
 
@@ -60,6 +61,7 @@ from tirl_envs.envs.base import REWARD_TYPES
 from tirl_envs.wrappers import EndAtHorizon, EndOnGraspLoss, ObserveDuration, RandomTaskReset
 
 from benchmarks.pool import process_pool
+from benchmarks.rl_agents import agent_dirname, save_agent
 from benchmarks.rl_demos import add_demos_to_replay, clone_demos, keep_demo_bc, layer_norm_critics, \
     mix_demos_into_batches
 
@@ -454,7 +456,10 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
         curve.best.restore(model.policy)
     result = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed, plan_cost,
                             preset.residual_scale)
-    return {"reward": reward, "seed": seed, "eval": result, "plan_alone": plan_alone, "potential_scale": scale,
+    agent_dir = save_agent(out / "agents" / agent_dirname(reward, seed), model=model, algo=preset.algo,
+                           env_id=preset.env, reward=reward, seed=seed, plan_cost=plan_cost,
+                           residual_scale=preset.residual_scale)  # the scored policy, to act again
+    return {"reward": reward, "seed": seed, "eval": result, "agent_dir": str(agent_dir), "plan_alone": plan_alone, "potential_scale": scale,
             "clone_loss": clone_loss, "cloned_alone": cloned_alone,
             "last_policy": last, "best_training_success": None if last is None else curve.best.best,
             "best_at_step": None if last is None else curve.best.best_step,

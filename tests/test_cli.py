@@ -114,6 +114,14 @@ def test_rl_benchmark_smoke(tmp_path):
     for name in ("results.md", "results.json", "learning_curves.png"):
         assert (tmp_path / name).stat().st_size > 0
     assert any((tmp_path / "tensorboard").rglob("events.out.tfevents*"))
+    from benchmarks.rl import evaluate_agent
+    from benchmarks.rl_agents import load_agent
+    for name, a in by_name.items():  # every scored policy is saved, and acts as it was scored
+        agent = load_agent(a["agent_dir"])
+        assert agent.meta["reward"] == name and (agent.plan_cost is not None) == ("+plan" in name)
+    agent = load_agent(by_name["env+plan:lambda-rbf"]["agent_dir"])
+    again = evaluate_agent(agent.env_id, agent.policy, (2.0,), 1, 0, agent.plan_cost, agent.meta["residual_scale"])
+    assert again == by_name["env+plan:lambda-rbf"]["eval"]
 
 
 @pytest.mark.parametrize("argv, match", [

@@ -1,0 +1,67 @@
+"""Trained RL agents saved by tirl rl act again after loading, and bad files are refused."""
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+ENV = "TIRL-Place-v0"
+
+
+def _sac_model():
+    from benchmarks.rl import RLPreset, make_agent
+    from benchmarks.rl_demos import layer_norm_critics
+    from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+    env = ObserveDuration(RandomTaskReset(gym.make(ENV, reward_type="dense-grasp")))  # as tirl rl trains
+    model = make_agent(RLPreset(name="t", timesteps=200), env, None, 0)
+    layer_norm_critics(model)  # an rlpd agent's critics differ from SB3's; only the actor is saved
+    model.learn(150)  # learning starts at 100: the actor has moved from its initialisation
+    return model, env
+
+
+def _observations(env, n=5):
+    out = []
+    for seed in range(n):
+        obs, _ = env.reset(seed=seed)
+        out.append(obs)
+    return out
+
+
+def test_a_saved_sac_agent_acts_as_the_trained_one(tmp_path):
+    from benchmarks.rl_agents import load_agent, save_agent
+    model, env = _sac_model()
+    d = save_agent(tmp_path / "a", model=model, algo="sac", env_id=ENV, reward="env+rlpd", seed=0)
+    agent = load_agent(d)
+    acting = agent.make_env()
+    for obs in _observations(acting):
+        want = model.predict(obs, deterministic=True)[0]
+        assert np.array_equal(agent.predict(obs), want)
+    assert agent.plan_cost is None and agent.env_id == ENV
+    acting.close(), env.close()
+
+
+def test_damaged_foreign_or_incomplete_agent_files_are_refused(tmp_path):
+    from benchmarks.rl_agents import META, WEIGHTS, load_agent, save_agent
+    model, env = _sac_model()
+    env.close()
+    d = save_agent(tmp_path / "a", model=model, algo="sac", env_id=ENV, reward="env", seed=0)
+    meta = json.loads((d / META).read_text())
+    with pytest.raises(ValueError, match="no agent.json"):
+        load_agent(tmp_path)
+    weights = (d / WEIGHTS).read_bytes()
+    (d / WEIGHTS).write_bytes(weights[:-1] + bytes([weights[-1] ^ 1]))
+    with pytest.raises(ValueError, match="SHA-256 differs"):
+        load_agent(d)
+    (d / WEIGHTS).write_bytes(weights)
+    for change, match in (({"algo": "td3"}, "'algo' must be one of"), ({"env_id": "CartPole-v1"}, "unknown env id"),
+                          ({"format": 7}, "not an agent file"), ({"residual_scale": 0}, "residual_scale"),
+                          ({"algo": "ppo"}, "does not fit a ppo policy")):
+        (d / META).write_text(json.dumps({**meta, **change}))
+        with pytest.raises(ValueError, match=match):
+            load_agent(d)
+    (d / META).write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        load_agent(d)
+    with pytest.raises(ValueError, match="algo must be one of"):
+        save_agent(tmp_path / "b", model=model, algo="dqn", env_id=ENV, reward="env", seed=0)
+    assert not (tmp_path / "b" / META).exists()
