@@ -65,3 +65,19 @@ def test_damaged_foreign_or_incomplete_agent_files_are_refused(tmp_path):
     with pytest.raises(ValueError, match="algo must be one of"):
         save_agent(tmp_path / "b", model=model, algo="dqn", env_id=ENV, reward="env", seed=0)
     assert not (tmp_path / "b" / META).exists()
+
+
+def test_the_grasp_loss_report_replays_the_episodes_the_agent_was_scored_on(tmp_path):
+    from benchmarks.rl import evaluate_agent
+    from benchmarks.rl_agents import load_agent, save_agent
+    from benchmarks.rl_grasp_loss import episodes, report
+    model, env = _sac_model()
+    env.close()
+    agent = load_agent(save_agent(tmp_path / "a", model=model, algo="sac", env_id=ENV, reward="env", seed=0))
+    rows = episodes(agent, 2.0, goals=2)
+    scored = evaluate_agent(ENV, agent.policy, (2.0,), 2, 0)["2.0"]
+    assert scored["success_rate"] == np.mean([r["success"] for r in rows])
+    assert scored["success_with_grasp_rate"] == np.mean([r["success"] and r["held"] for r in rows])
+    assert all(r["horizon"] == 10 and (r["lost"] is None) == r["held"] for r in rows)
+    text = report([tmp_path / "a"], [2.0], goals=2)
+    assert text.count("| 2.0 s |") == 2
