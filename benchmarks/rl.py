@@ -459,8 +459,8 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     agent_dir = save_agent(out / "agents" / agent_dirname(reward, seed), model=model, algo=preset.algo,
                            env_id=preset.env, reward=reward, seed=seed, plan_cost=plan_cost,
                            residual_scale=preset.residual_scale)  # the scored policy, to act again
-    return {"reward": reward, "seed": seed, "eval": result, "agent_dir": str(agent_dir), "plan_alone": plan_alone, "potential_scale": scale,
-            "clone_loss": clone_loss, "cloned_alone": cloned_alone,
+    return {"reward": reward, "seed": seed, "eval": result, "agent_dir": str(agent_dir), "plan_alone": plan_alone,
+            "potential_scale": scale, "clone_loss": clone_loss, "cloned_alone": cloned_alone,
             "last_policy": last, "best_training_success": None if last is None else curve.best.best,
             "best_at_step": None if last is None else curve.best.best_step,
             "learning_curve": curve.points, "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}

@@ -86,7 +86,7 @@ class EndOnGraspLoss(gym.Wrapper, gym.utils.RecordConstructorArgs):
     follows, instead of leaving its critic to bootstrap a value for states that cannot succeed. Meant for
     rewards that are >= 0 (``reward_type="staged"``): under a reward that is negative at every step
     (``dense``, ``dense-grasp``, ``sparse``) ending early is worth more than going on, which rewards dropping
-    the object. Rewards, observations and ``info`` are unchanged; ``info["ended_on_grasp_loss"]`` marks the
+    the object. Rewards and observations are unchanged; ``info`` gains ``"ended_on_grasp_loss": True`` at the
     step it ends."""
 
     def __init__(self, env: gym.Env):
