@@ -42,10 +42,13 @@ Every agent is scored the same way, on the env's *true* success, final distance 
 keypoints against the expert's at that duration) at 2, 4 and 6 s, and evaluated during training for the
 learning curves (on other goals). Writes results.md / results.json (``{"rewards": {NAME: {"2.0": {...}}}}``),
 learning_curves.png, TensorBoard logs and each scored policy under agents/ (``benchmarks.rl_agents``: weights
-and JSON, loaded without unpickling). Agents run in parallel processes, one torch thread each.
+and JSON, loaded without unpickling), with its result beside it: rerunning into the same directory reuses the
+agents already finished with the same config, so a killed run resumes. Agents run in parallel processes, one
+torch thread each.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass, replace
@@ -478,17 +481,65 @@ def update_discriminator(discriminator, model, steps: int, batch: int = 256) -> 
     return discriminator.update(obs, actions, horizons, durations, steps=steps)
 
 
+#: preset fields that only choose which agents run (and so their names), not what any one agent learns
+_AGENT_LISTING = ("name", "costs", "mode", "seeds", "gail", "extra", "agents", "residual")
+RESULT = "result.json"
+
+
+def agent_config(preset: RLPreset, reward: str, seed: int) -> dict:
+    """Everything that sets one agent's result: the preset's settings, the agent, the code and the scene."""
+    from tirl_envs.tasks import scene_fingerprint
+    from tirl_irl import __version__
+    settings = {k: v for k, v in asdict(preset).items() if k not in _AGENT_LISTING}
+    return {**settings, "reward": reward, "seed": seed, "tirl_version": __version__,
+            "scene": scene_fingerprint(preset.env)}
+
+
+def config_hash(cfg: dict) -> str:
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def finished_agent(out: Path, preset: RLPreset, reward: str, seed: int) -> dict | None:
+    """The result of an agent a run already finished with the same config, else None (a damaged or foreign
+    file is retrained, not trusted)."""
+    path = out / "agents" / agent_dirname(reward, seed) / RESULT
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(rec, dict) or rec.get("config_hash") != config_hash(agent_config(preset, reward, seed)):
+        return None
+    return rec.get("result") if isinstance(rec.get("result"), dict) else None
+
+
+def train_and_record(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
+    """``train_agent``, then its result written beside the saved policy (atomically, last), so a killed run
+    resumes from the agents it finished."""
+    result = train_agent(preset, reward, seed, out)
+    cfg = agent_config(preset, reward, seed)
+    atomic_write_bytes(Path(result["agent_dir"]) / RESULT, json.dumps(
+        {"config_hash": config_hash(cfg), "config": cfg, "result": result}, indent=1).encode())
+    return result
+
+
 def run(preset: RLPreset, out: Path, *, workers: int = 2) -> dict:
+    """Train and score every agent of the preset; agents a run in ``out`` already finished with the same
+    config are reused (``finished_agent``), so rerunning a killed run trains only what is missing."""
     preset = preset.validate()
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(r, s) for s in preset.seeds for r in preset.rewards]
+    done = {job: finished_agent(out, preset, *job) for job in jobs}
+    todo = [job for job in jobs if done[job] is None]
     t0 = time.perf_counter()
-    if workers <= 1:
-        agents = [train_agent(preset, r, s, out) for r, s in jobs]
+    if workers <= 1 or len(todo) <= 1:
+        trained = [train_and_record(preset, r, s, out) for r, s in todo]
     else:
-        with process_pool(workers) as pool:
-            agents = list(pool.map(train_agent, *zip(*[(preset, r, s, out) for r, s in jobs])))
-    results = {"preset": asdict(preset), "wall_s": time.perf_counter() - t0, "rewards": mean_over_seeds(agents),
+        with process_pool(min(workers, len(todo))) as pool:
+            trained = list(pool.map(train_and_record, *zip(*[(preset, r, s, out) for r, s in todo])))
+    done.update(zip(todo, trained))
+    agents = [done[job] for job in jobs]
+    results = {"preset": asdict(preset), "wall_s": time.perf_counter() - t0, "reused": len(jobs) - len(todo),
+               "rewards": mean_over_seeds(agents),
                "agents": agents}
     atomic_write_bytes(out / "results.json", json.dumps(results, indent=1).encode())
     atomic_write_bytes(out / "results.md", to_markdown(results).encode())
@@ -529,7 +580,9 @@ def to_markdown(results: dict) -> str:
          "", f"Trained on random durations 2-6 s with the commanded duration observed; learned rewards in the "
          f"`{p['mode']}` mode; env reward `{p['env_reward_type']}`. Scored on the env's true success, final "
          f"distance and speed error ({p['eval_goals']} goals in the 1 cm bin per duration, mean over seeds). "
-         f"Wall: {results['wall_s'] / 60:.1f} min.", "",
+         f"Wall: {results['wall_s'] / 60:.1f} min" + (f" ({results['reused']} agents reused from an earlier run "
+                                                       f"in this directory)" if results.get("reused") else "")
+         + ".", "",
          "| reward | " + " | ".join(f"{d} s success | {d} s dist cm | {d} s speed err cm²" for d in durs) + " |",
          "|---|" + "---|---|---|" * len(durs)]
     for reward, by_d in results["rewards"].items():

@@ -81,3 +81,24 @@ def test_the_grasp_loss_report_replays_the_episodes_the_agent_was_scored_on(tmp_
     assert all(r["horizon"] == 10 and (r["lost"] is None) == r["held"] for r in rows)
     text = report([tmp_path / "a"], [2.0], goals=2)
     assert text.count("| 2.0 s |") == 2
+
+
+def test_a_rerun_reuses_the_agents_it_finished_and_retrains_what_is_missing_or_changed(tmp_path, monkeypatch):
+    import benchmarks.rl as rl
+    preset = rl.RLPreset(name="t", algo="ppo", timesteps=64, eval_durations=(2.0,), eval_goals=1, costs=(),
+                         eval_every=256, curve_goals=1, gail=False, extra=("env/staged",))
+    first = rl.run(preset, tmp_path, workers=1)
+    assert first["reused"] == 0
+    trained = []
+    real = rl.train_agent
+    monkeypatch.setattr(rl, "train_agent", lambda p, r, s, out: trained.append(r) or real(p, r, s, out))
+    again = rl.run(preset, tmp_path, workers=1)
+    assert trained == [] and again["reused"] == 2 and again["agents"] == first["agents"]
+    assert "2 agents reused" in (tmp_path / "results.md").read_text()
+    (tmp_path / "agents" / "env-staged-s0" / "result.json").write_text("{damaged")
+    resumed = rl.run(preset, tmp_path, workers=1)
+    assert trained == ["env/staged"] and resumed["reused"] == 1
+    assert resumed["agents"][1]["eval"] == first["agents"][1]["eval"]  # the same seed trains the same agent
+    trained.clear()
+    rl.run(rl.RLPreset(**{**preset.__dict__, "timesteps": 65}), tmp_path, workers=1)  # another config
+    assert trained == ["env", "env/staged"]
