@@ -390,6 +390,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--end-on-grasp-loss", action=argparse.BooleanOptionalAction, default=None,
                    help="training episodes end as terminated when the grasp is lost (tirl_envs.wrappers."
                         "EndOnGraspLoss; env agents on the staged reward only; None: the preset's, off)")
+    r.add_argument("--features", default=None, choices=("goal-error",),
+                   help="ours: the policy also reads the keypoints' error to the goal in cm (benchmarks.rl_agents; "
+                        "None: SB3's inputs)")
     r.add_argument("--workers", type=positive_int, default=2, help="agents trained in parallel processes")
     r.add_argument("--out", default=None, help="results directory (None: results/rl-<preset>)")
     r.set_defaults(func=cmd_rl)

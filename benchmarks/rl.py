@@ -64,7 +64,7 @@ from tirl_envs.envs.base import REWARD_TYPES
 from tirl_envs.wrappers import EndAtHorizon, EndOnGraspLoss, ObserveDuration, RandomTaskReset
 
 from benchmarks.pool import process_pool
-from benchmarks.rl_agents import agent_dirname, save_agent
+from benchmarks.rl_agents import agent_dirname, policy_kwargs, save_agent
 from benchmarks.rl_demos import add_demos_to_replay, clone_demos, keep_demo_bc, layer_norm_critics, \
     mix_demos_into_batches
 
@@ -113,6 +113,9 @@ class RLPreset:
     #: off by default): a lost grasp is final, so its value should not be bootstrapped. Only with env rewards
     #: that are >= 0 (``staged``): under a negative per-step reward ending early pays
     end_on_grasp_loss: bool = False
+    #: the policy's inputs (``benchmarks.rl_agents.FEATURES``): None, SB3's; "goal-error" (ours, off by default)
+    #: adds the keypoints' error to the goal in cm, computed inside the policy from the observation
+    features: str | None = None
 
     def validate(self) -> "RLPreset":
         from tirl_irl.names import COST_NAMES
@@ -156,6 +159,7 @@ class RLPreset:
                 raise ValueError("end_on_grasp_loss is for env agents on the 'staged' reward (>= 0 at every step); "
                                  f"under {negative or 'a learned reward'} ending an episode early can pay, which "
                                  "rewards dropping the object")
+        policy_kwargs(self.features)
         if self.best_window < 1:
             raise ValueError(f"best_window must be >= 1 episode, got {self.best_window}")
         if self.timesteps < 1 or self.eval_goals < 1 or self.eval_every < 1 or not self.seeds:
@@ -259,7 +263,8 @@ def make_agent(preset: RLPreset, env, logdir: Path, seed: int, residual: bool = 
     ``residual_init_std`` and ``critic_burn_in``."""
     import torch
     from stable_baselines3 import PPO
-    common = {"seed": seed, "device": "cpu", "verbose": 0, "tensorboard_log": None if logdir is None else str(logdir)}
+    common = {"seed": seed, "device": "cpu", "verbose": 0, "tensorboard_log": None if logdir is None else str(logdir),
+              "policy_kwargs": policy_kwargs(preset.features)}
     if preset.algo == "sac":
         starts = min(1000, preset.timesteps // 2)
         warm = residual or cloned
@@ -461,7 +466,7 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
                             preset.residual_scale)
     agent_dir = save_agent(out / "agents" / agent_dirname(reward, seed), model=model, algo=preset.algo,
                            env_id=preset.env, reward=reward, seed=seed, plan_cost=plan_cost,
-                           residual_scale=preset.residual_scale)  # the scored policy, to act again
+                           residual_scale=preset.residual_scale, features=preset.features)  # to act again
     return {"reward": reward, "seed": seed, "eval": result, "agent_dir": str(agent_dir), "plan_alone": plan_alone,
             "potential_scale": scale, "clone_loss": clone_loss, "cloned_alone": cloned_alone,
             "last_policy": last, "best_training_success": None if last is None else curve.best.best,
@@ -641,6 +646,7 @@ def main(args) -> int:
                                  "env_reward_type": args.env_reward,
                                  "end_at_horizon": getattr(args, "end_at_horizon", None),
                                  "end_on_grasp_loss": getattr(args, "end_on_grasp_loss", None),
+                                 "features": getattr(args, "features", None),
                                  "agents": None if args.agents is None else tuple(args.agents)}.items()
                if v is not None}
     p = replace(p, **changes).validate()

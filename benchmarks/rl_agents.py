@@ -35,6 +35,38 @@ PLAN_COST = "plan_cost"
 ALGOS = ("sac", "ppo")
 
 
+#: policy inputs beyond SB3's defaults: ``None`` (SB3's ``CombinedExtractor`` of the observation dict) or
+#: ``"goal-error"`` (ours): the same plus 100 (achieved_goal - desired_goal), the keypoints' error in cm
+FEATURES = (None, "goal-error")
+
+
+def policy_kwargs(features: str | None) -> dict:
+    """SB3 ``policy_kwargs`` for ``features`` (one of ``FEATURES``)."""
+    if features not in FEATURES:
+        raise ValueError(f"features must be one of {list(FEATURES)}, got {features!r}")
+    return {} if features is None else {"features_extractor_class": _goal_error_extractor()}
+
+
+def _goal_error_extractor():
+    """SB3's ``CombinedExtractor`` with the goal error appended (cm). The policy reads the keypoints and the goal
+    in metres among ~60 inputs, and PegHole needs them within 3 mm of each other; the difference at cm scale
+    is what it has to act on. It is computed from the observation at every call, so HER's relabelled goals
+    get their own error."""
+    import torch
+    from stable_baselines3.common.torch_layers import CombinedExtractor
+
+    class GoalErrorExtractor(CombinedExtractor):
+        def __init__(self, observation_space):
+            super().__init__(observation_space)
+            self._features_dim += int(np.prod(observation_space["achieved_goal"].shape))
+
+        def forward(self, observations):
+            error = 100.0 * (observations["achieved_goal"] - observations["desired_goal"])
+            return torch.cat([super().forward(observations), error.flatten(1)], dim=1)
+
+    return GoalErrorExtractor
+
+
 def agent_dirname(reward: str, seed: int) -> str:
     """The agent's directory name: its name with '/' and ':' made path-safe, and its seed."""
     return f"{reward.replace('/', '-').replace(':', '-')}-s{seed}"
@@ -45,7 +77,7 @@ def _policy_module(policy, algo: str):
 
 
 def save_agent(directory: str | os.PathLike, *, model, algo: str, env_id: str, reward: str, seed: int,
-               plan_cost=None, residual_scale: float = 0.25) -> Path:
+               plan_cost=None, residual_scale: float = 0.25, features: str | None = None) -> Path:
     """Write the policy of SB3 ``model`` (as it stands: call after restoring the kept policy) and what it
     needs to act. ``plan_cost``: the cost a residual agent follows (``tirl_irl.residual.PlanResidual``)."""
     from safetensors.torch import save as st_save
@@ -53,6 +85,7 @@ def save_agent(directory: str | os.PathLike, *, model, algo: str, env_id: str, r
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
     check_env_id(env_id)
+    policy_kwargs(features)
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in _policy_module(model.policy, algo).state_dict().items()}
@@ -61,7 +94,7 @@ def save_agent(directory: str | os.PathLike, *, model, algo: str, env_id: str, r
         save_cost(plan_cost, d / PLAN_COST)
     atomic_write_bytes(d / WEIGHTS, weights)
     meta = {"format": FORMAT, "algo": algo, "env_id": env_id, "reward": reward, "seed": int(seed),
-            "residual": plan_cost is not None, "residual_scale": float(residual_scale),
+            "residual": plan_cost is not None, "residual_scale": float(residual_scale), "features": features,
             "weights_sha256": hashlib.sha256(weights).hexdigest()}
     atomic_write_bytes(d / META, json.dumps(meta, indent=2).encode())
     return d
@@ -150,14 +183,16 @@ def _check_meta(meta, where: Path) -> None:
     s = meta.get("residual_scale")
     if not isinstance(s, (int, float)) or isinstance(s, bool) or not 0 < s <= 1:
         raise ValueError(f"{where}: 'residual_scale' must be a number in (0, 1], got {s!r}")
+    if meta.get("features") not in FEATURES:
+        raise ValueError(f"{where}: 'features' must be one of {list(FEATURES)}, got {meta.get('features')!r}")
     h = meta.get("weights_sha256")
     if not (isinstance(h, str) and len(h) == 64):
         raise ValueError(f"{where}: 'weights_sha256' must be a SHA-256 hex digest, got {h!r}")
 
 
 def _empty_policy(meta: dict, plan_cost):
-    """An SB3 policy of the agent's algorithm with SB3's default architecture (what ``make_agent`` builds),
-    for the spaces of the env it acts in."""
+    """An SB3 policy of the agent's algorithm with the architecture ``make_agent`` builds (SB3's default, with
+    the agent's ``features``), for the spaces of the env it acts in."""
     env = _acting_env(meta["env_id"], plan_cost, meta["residual_scale"])
     try:
         spaces = env.observation_space, env.action_space
@@ -167,4 +202,4 @@ def _empty_policy(meta: dict, plan_cost):
         from stable_baselines3.sac.policies import MultiInputPolicy
     else:
         from stable_baselines3.common.policies import MultiInputActorCriticPolicy as MultiInputPolicy
-    return MultiInputPolicy(*spaces, lr_schedule=lambda _: 0.0)
+    return MultiInputPolicy(*spaces, lr_schedule=lambda _: 0.0, **policy_kwargs(meta["features"]))

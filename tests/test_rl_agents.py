@@ -8,12 +8,12 @@ import pytest
 ENV = "TIRL-Place-v0"
 
 
-def _sac_model():
+def _sac_model(features=None):
     from benchmarks.rl import RLPreset, make_agent
     from benchmarks.rl_demos import layer_norm_critics
     from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
     env = ObserveDuration(RandomTaskReset(gym.make(ENV, reward_type="dense-grasp")))  # as tirl rl trains
-    model = make_agent(RLPreset(name="t", timesteps=200), env, None, 0)
+    model = make_agent(RLPreset(name="t", timesteps=200, features=features), env, None, 0)
     layer_norm_critics(model)  # an rlpd agent's critics differ from SB3's; only the actor is saved
     model.learn(150)  # learning starts at 100: the actor has moved from its initialisation
     return model, env
@@ -27,10 +27,12 @@ def _observations(env, n=5):
     return out
 
 
-def test_a_saved_sac_agent_acts_as_the_trained_one(tmp_path):
+@pytest.mark.parametrize("features", [None, "goal-error"])
+def test_a_saved_sac_agent_acts_as_the_trained_one(tmp_path, features):
     from benchmarks.rl_agents import load_agent, save_agent
-    model, env = _sac_model()
-    d = save_agent(tmp_path / "a", model=model, algo="sac", env_id=ENV, reward="env+rlpd", seed=0)
+    model, env = _sac_model(features)
+    d = save_agent(tmp_path / "a", model=model, algo="sac", env_id=ENV, reward="env+rlpd", seed=0,
+                   features=features)
     agent = load_agent(d)
     acting = agent.make_env()
     for obs in _observations(acting):
@@ -102,3 +104,22 @@ def test_a_rerun_reuses_the_agents_it_finished_and_retrains_what_is_missing_or_c
     trained.clear()
     rl.run(rl.RLPreset(**{**preset.__dict__, "timesteps": 65}), tmp_path, workers=1)  # another config
     assert trained == ["env", "env/staged"]
+
+
+def test_the_goal_error_features_append_the_keypoint_error_in_cm_to_sb3s_inputs():
+    import torch
+    from stable_baselines3.common.torch_layers import CombinedExtractor
+    from benchmarks.rl import RLPreset
+    from benchmarks.rl_agents import policy_kwargs
+    from tirl_envs.wrappers import ObserveDuration
+    space = ObserveDuration(gym.make(ENV)).observation_space
+    extractor = policy_kwargs("goal-error")["features_extractor_class"](space)
+    plain = CombinedExtractor(space)
+    assert extractor.features_dim == plain.features_dim + 6
+    obs = {k: torch.as_tensor(np.stack([space[k].sample() for _ in range(3)])) for k in space.spaces}
+    out = extractor(obs)
+    assert torch.equal(out[:, :plain.features_dim], plain(obs))
+    assert torch.equal(out[:, plain.features_dim:], 100.0 * (obs["achieved_goal"] - obs["desired_goal"]))
+    assert policy_kwargs(None) == {}
+    with pytest.raises(ValueError, match="features must be one of"):
+        RLPreset(name="t", features="goal").validate()
