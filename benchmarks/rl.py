@@ -307,6 +307,12 @@ def _burn_in_sac():
     return BurnInSAC
 
 
+def scored_tasks(env_id: str, duration: float, goals: int, seed: int):
+    """The tasks an agent of ``seed`` is scored on at ``duration``: ``goals`` goals of the protocol's 1 cm bin,
+    drawn apart from the training seeds' (seed + 100)."""
+    return protocol.test_tasks(env_id, seed=seed + 100, durations=[duration], bins_cm=[1.0], goals_per_bin=goals)
+
+
 def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_cost=None,
                    residual_scale: float = 0.25) -> dict:
     """True success (and success with the grasp held), final distance (cm) and speed error (cm²) of the
@@ -318,7 +324,7 @@ def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_co
     out = {}
     try:
         for d in durations:
-            tasks = protocol.test_tasks(env_id, seed=seed + 100, durations=[d], bins_cm=[1.0], goals_per_bin=goals)
+            tasks = scored_tasks(env_id, d, goals, seed)
             seen = np.array([d], dtype=np.float32)
             res = [protocol.execute(env_id, t, env=env, policy=lambda o: model.predict(
                 {**o, "duration": seen}, deterministic=True)[0]) for t in tasks]

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.rl import scored_tasks
 from benchmarks.rl_agents import load_agent
-from tirl_envs import protocol
 from tirl_envs.demos import atomic_write_bytes
 
 
@@ -26,10 +26,8 @@ def _tip_offset(obs: dict, target_tip: np.ndarray) -> tuple[float, float]:
 
 
 def episodes(agent, duration: float, goals: int) -> list[dict]:
-    """The agent's scored episodes at ``duration`` (``benchmarks.rl.evaluate_agent``'s tasks), step by step."""
-    seed = agent.meta["seed"]
-    tasks = protocol.test_tasks(agent.env_id, seed=seed + 100, durations=[duration], bins_cm=[1.0],
-                                goals_per_bin=goals)
+    """The agent's scored episodes at ``duration`` (``benchmarks.rl.scored_tasks``), step by step."""
+    tasks = scored_tasks(agent.env_id, duration, goals, agent.meta["seed"])
     env = agent.make_env()
     rows = []
     try:
