@@ -1,4 +1,5 @@
-"""Vectorised-env throughput: 2 envs in SB3's SubprocVecEnv and gymnasium's AsyncVectorEnv against 1 env.
+"""Vectorised-env throughput: 2 envs in SB3's SubprocVecEnv, gymnasium's AsyncVectorEnv and our
+HybridVecEnv (env 0 in this process, tirl_envs.vector) against 1 env.
 
     python -m benchmarks.perf_vec [--rounds 5] [--steps 300]
 
@@ -26,6 +27,9 @@ def _make(n: int, kind: str):
         from stable_baselines3.common.vec_env import SubprocVecEnv
         return make_vec_env(ENV, n_envs=n, vec_env_cls=SubprocVecEnv, env_kwargs={"duration": 10.0},
                             vec_env_kwargs={"start_method": "forkserver"})
+    if kind == "hybrid":
+        from tirl_envs.vector import HybridVecEnv
+        return HybridVecEnv([lambda: gym.make(ENV, duration=10.0)] * n)
     if kind == "gym-async":
         return gym.vector.AsyncVectorEnv([lambda: gym.make(ENV, duration=10.0)] * n, context="forkserver")
     raise ValueError(kind)
@@ -36,7 +40,7 @@ def _time(kind: str, n: int, steps: int) -> float:
     env = _make(n, kind)
     rng = np.random.default_rng(0)
     try:
-        if kind == "sb3-subproc":
+        if kind in ("sb3-subproc", "hybrid"):
             env.reset()
             acts = rng.uniform(-0.05, 0.05, (steps, n, 7)).astype(np.float32)
             t0 = time.perf_counter()
@@ -66,7 +70,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--steps", type=int, default=300, help="vector steps per timing")
     args = ap.parse_args(argv)
-    configs = [("single", 1), ("sb3-subproc", 2), ("gym-async", 2)]
+    configs = [("single", 1), ("sb3-subproc", 2), ("gym-async", 2), ("hybrid", 2)]
     rates = {c: [] for c in configs}
     for _ in range(args.rounds):
         for kind, n in configs:
