@@ -58,13 +58,15 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from tirl_envs import check_env_id, protocol
+from tirl_envs import check_env_id
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.envs.base import REWARD_TYPES
 from tirl_envs.wrappers import EndAtHorizon, EndOnGraspLoss, ObserveDuration, RandomTaskReset
 
 from benchmarks.pool import process_pool
 from benchmarks.rl_agents import agent_dirname, policy_kwargs, save_agent
+from benchmarks.rl_report import mean_over_seeds, plot_curves, to_markdown
+from benchmarks.rl_score import BestPolicy, ZeroResidual, evaluate_agent
 from benchmarks.rl_demos import add_demos_to_replay, clone_demos, keep_demo_bc, layer_norm_critics, \
     mix_demos_into_batches
 
@@ -307,92 +309,6 @@ def _burn_in_sac():
     return BurnInSAC
 
 
-def scored_tasks(env_id: str, duration: float, goals: int, seed: int):
-    """The tasks an agent of ``seed`` is scored on at ``duration``: ``goals`` goals of the protocol's 1 cm bin,
-    drawn apart from the training seeds' (seed + 100)."""
-    return protocol.test_tasks(env_id, seed=seed + 100, durations=[duration], bins_cm=[1.0], goals_per_bin=goals)
-
-
-def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_cost=None,
-                   residual_scale: float = 0.25) -> dict:
-    """True success (and success with the grasp held), final distance (cm) and speed error (cm²) of the
-    deterministic policy per duration (on top of ``plan_cost``'s plan for residual agents)."""
-    from tirl_irl.residual import PlanResidual
-    env = gym.make(env_id)
-    if plan_cost is not None:
-        env = PlanResidual(env, plan_cost, scale=residual_scale)
-    out = {}
-    try:
-        for d in durations:
-            tasks = scored_tasks(env_id, d, goals, seed)
-            seen = np.array([d], dtype=np.float32)
-            res = [protocol.execute(env_id, t, env=env, policy=lambda o: model.predict(
-                {**o, "duration": seen}, deterministic=True)[0]) for t in tasks]
-            out[f"{d:.1f}"] = {"success_rate": float(np.mean([r.success for r in res])),
-                               "success_with_grasp_rate": float(np.mean([r.success and r.final_info["grasp_intact"]
-                                                                         for r in res])),
-                               "final_distance_cm": 100 * float(np.mean([r.final_distance for r in res])),
-                               "speed_error_cm2": 1e4 * float(np.mean([r.speed_error for r in res]))}
-    finally:
-        env.close()
-    return out
-
-
-class BestPolicy:
-    """Keeps a copy of the policy whenever its score on recent *training* episodes (the exploring policy)
-    reaches a new best (ties go to the later policy). Model selection on training episodes only, like early
-    stopping: SAC's success can collapse late (seed 1 of the full preset fell from 100% to 0% after 25k steps).
-
-    An episode counts as a success when ``info["is_success"]`` holds *and* the grasp is intact (PegHole's
-    ``is_success`` does not ask for the grasp, and a PegHole agent that drops the peg in the hole learned
-    nothing we score). Episodes are grouped by commanded duration, each in the group of its nearest
-    ``durations`` entry (episode duration = ``info["horizon"] / control_hz``); the score is the *lowest*
-    group's success rate over that group's last ``window`` episodes, so a policy that fails fast episodes is
-    not kept for its slow ones. ``durations=None``: one group."""
-
-    def __init__(self, window: int, *, durations=None, control_hz: float | None = None):
-        if window < 1:
-            raise ValueError(f"window must be >= 1 episode, got {window}")
-        if durations is not None and control_hz is None:
-            raise ValueError("grouping by duration needs the env's control_hz")
-        self.window, self.control_hz = window, control_hz
-        self.durations = None if durations is None else np.asarray(sorted(durations), dtype=float)
-        self.recent = {i: [] for i in range(1 if durations is None else len(self.durations))}
-        self.best, self.best_step, self.state = -1.0, None, None
-
-    def _group(self, info: dict) -> int:
-        if self.durations is None:
-            return 0
-        return int(np.argmin(np.abs(self.durations - info["horizon"] / self.control_hz)))
-
-    def update(self, policy, infos, dones, step: int) -> None:
-        for info, done in zip(infos, dones):
-            if not done:
-                continue
-            ok = bool(info.get("is_success", False)) and bool(info.get("grasp_intact", True))
-            group = self._group(info)
-            self.recent[group] = (self.recent[group] + [float(ok)])[-self.window:]
-            if all(len(r) == self.window for r in self.recent.values()):
-                score = min(float(np.mean(r)) for r in self.recent.values())
-                if score >= self.best:
-                    self.best, self.best_step = score, step
-                    self.state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
-
-    def restore(self, policy) -> bool:
-        if self.state is None:
-            return False
-        policy.load_state_dict(self.state)
-        return True
-
-
-class ZeroResidual:
-    """The policy a = 0 of a residual agent: its cost's plan, executed as is."""
-
-    def predict(self, obs, deterministic=True):
-        from tirl_envs import robot
-        return np.zeros(robot.N_JOINTS, dtype=np.float32), None
-
-
 def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     """One agent: train (with periodic true-success evaluations), then score. Runs in its own process."""
     import torch
@@ -558,16 +474,6 @@ def run(preset: RLPreset, out: Path, *, workers: int = 2) -> dict:
     return results
 
 
-def mean_over_seeds(agents: list[dict]) -> dict:
-    """Per agent name (in first-seen order) and duration, each metric of ``eval`` averaged over its seeds."""
-    out = {}
-    for name in dict.fromkeys(a["reward"] for a in agents):
-        mine = [a for a in agents if a["reward"] == name]
-        out[name] = {d: {k: float(np.mean([a["eval"][d][k] for a in mine])) for k in mine[0]["eval"][d]}
-                     for d in mine[0]["eval"]}
-    return out
-
-
 def clones_demos(agent: str) -> bool:
     """A ``+bc`` or ``+bcq`` agent: its actor is fitted to the demos before SAC (``rl_demos.clone_demos``)."""
     return agent.endswith(("+bc", "+bcq"))
@@ -576,71 +482,6 @@ def clones_demos(agent: str) -> bool:
 def replays_demos(agent: str) -> bool:
     """A ``+bc``, ``+bcq`` or ``+rlpd`` agent: the training demos are replayed into SAC's buffer."""
     return clones_demos(agent) or agent.endswith("+rlpd")
-
-
-def held(scores: dict) -> str:
-    """The "(n% held)" suffix where success with the grasp held differs from success (PegHole allows a drop)."""
-    with_grasp = scores.get("success_with_grasp_rate", scores["success_rate"])
-    return "" if with_grasp == scores["success_rate"] else f" ({100 * with_grasp:.0f}% held)"
-
-
-def to_markdown(results: dict) -> str:
-    p = results["preset"]
-    durs = [f"{d:.1f}" for d in p["eval_durations"]]
-    L = [f"# RL on learned rewards: {p['algo'].upper()} on {p['env']}, {p['timesteps']} steps, seeds {p['seeds']}",
-         "", f"Trained on random durations 2-6 s with the commanded duration observed; learned rewards in the "
-         f"`{p['mode']}` mode; env reward `{p['env_reward_type']}`. Scored on the env's true success, final "
-         f"distance and speed error ({p['eval_goals']} goals in the 1 cm bin per duration, mean over seeds). "
-         f"Wall: {results['wall_s'] / 60:.1f} min" + (f" ({results['reused']} agents reused from an earlier run "
-                                                       f"in this directory)" if results.get("reused") else "")
-         + ".", "",
-         "| reward | " + " | ".join(f"{d} s success | {d} s dist cm | {d} s speed err cm²" for d in durs) + " |",
-         "|---|" + "---|---|---|" * len(durs)]
-    for reward, by_d in results["rewards"].items():
-        cells = [f"{100 * by_d[d]['success_rate']:.0f}%{held(by_d[d])} | {by_d[d]['final_distance_cm']:.2f} | "
-                 f"{by_d[d]['speed_error_cm2']:.2f}" for d in durs]
-        L.append(f"| {reward} | " + " | ".join(cells) + " |")
-    kept = [a for a in results.get("agents", []) if a.get("last_policy")]
-    if kept:
-        L += ["", f"Scored: the policy of the best training window (`keep_best`: the last {p.get('best_window')} episodes "
-              "of each duration group, scored by the lowest group's success with the grasp held). "
-              "The last policy, for comparison (success per duration):", "",
-              "| agent | seed | best training window | at step | " + " | ".join(f"last policy {d} s" for d in durs) + " |",
-              "|---|---|---|---|" + "---|" * len(durs)]
-        for a in kept:
-            L.append(f"| {a['reward']} | {a['seed']} | {100 * a['best_training_success']:.0f}% | {a['best_at_step']} | "
-                     + " | ".join(f"{100 * a['last_policy'][d]['success_rate']:.0f}%" for d in durs) + " |")
-    starts = [(a, k) for a in results.get("agents", []) for k in ("plan_alone", "cloned_alone") if a.get(k)]
-    if starts:
-        L += ["", "Where SAC started (no RL): a residual's plan (a = 0), or a `+bc` agent's cloned actor:", "",
-              "| agent | seed | start | " + " | ".join(f"{d} s success | {d} s cm" for d in durs) + " |",
-              "|---|---|---|" + "---|---|" * len(durs)]
-        for a, k in starts:
-            L.append(f"| {a['reward']} | {a['seed']} | {'plan' if k == 'plan_alone' else 'cloned actor'} | " +
-                     " | ".join(f"{100 * a[k][d]['success_rate']:.0f}%{held(a[k][d])} | "
-                                f"{a[k][d]['final_distance_cm']:.2f}" for d in durs) + " |")
-    return "\n".join(L) + "\n"
-
-
-def plot_curves(results: dict, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    durs = [f"{d:.1f}" for d in results["preset"]["eval_durations"]]
-    fig, axes = plt.subplots(1, len(durs), figsize=(4.2 * len(durs), 3.3), sharey=True, squeeze=False)
-    for ax, d in zip(axes[0], durs):
-        for reward in results["rewards"]:
-            curves = [a["learning_curve"] for a in results["agents"] if a["reward"] == reward and a["learning_curve"]]
-            if curves:
-                n = min(len(c) for c in curves)
-                steps = [c["steps"] for c in curves[0][:n]]
-                ax.plot(steps, [100 * np.mean([c[i][d] for c in curves]) for i in range(n)], marker=".", label=reward)
-        ax.set_title(f"{d} s")
-        ax.set_xlabel("environment steps")
-    axes[0][0].set_ylabel("true success % (deterministic policy)")
-    axes[0][0].legend(fontsize=7)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
 
 
 def main(args) -> int:

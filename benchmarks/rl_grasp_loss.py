@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.rl import scored_tasks
+from benchmarks.rl_score import scored_tasks
 from benchmarks.rl_agents import load_agent
 from tirl_envs.demos import atomic_write_bytes
 
@@ -26,7 +26,7 @@ def _tip_offset(obs: dict, target_tip: np.ndarray) -> tuple[float, float]:
 
 
 def episodes(agent, duration: float, goals: int) -> list[dict]:
-    """The agent's scored episodes at ``duration`` (``benchmarks.rl.scored_tasks``), step by step."""
+    """The agent's scored episodes at ``duration`` (``benchmarks.rl_score.scored_tasks``), step by step."""
     tasks = scored_tasks(agent.env_id, duration, goals, agent.meta["seed"])
     env = agent.make_env()
     rows = []

@@ -114,7 +114,7 @@ def test_rl_benchmark_smoke(tmp_path):
     for name in ("results.md", "results.json", "learning_curves.png"):
         assert (tmp_path / name).stat().st_size > 0
     assert any((tmp_path / "tensorboard").rglob("events.out.tfevents*"))
-    from benchmarks.rl import evaluate_agent
+    from benchmarks.rl_score import evaluate_agent
     from benchmarks.rl_agents import load_agent
     for name, a in by_name.items():  # every scored policy is saved, and acts as it was scored
         agent = load_agent(a["agent_dir"])
@@ -224,7 +224,7 @@ def test_rl_preset_refuses_demos_in_replay_without_a_replay_buffer():
 def test_best_policy_keeps_the_policy_of_the_best_training_window():
     import torch
 
-    from benchmarks.rl import BestPolicy
+    from benchmarks.rl_score import BestPolicy
     policy = torch.nn.Linear(1, 1)
     best = BestPolicy(window=2)
     outcomes = [(0, 0.0), (1, 1.0), (1, 2.0), (0, 3.0), (1, 4.0), (1, 5.0), (0, 6.0)]  # (success, weight)
@@ -241,7 +241,7 @@ def test_best_policy_keeps_the_policy_of_the_best_training_window():
 def test_best_policy_scores_the_worst_duration_group_and_asks_for_the_grasp():
     import torch
 
-    from benchmarks.rl import BestPolicy
+    from benchmarks.rl_score import BestPolicy
     policy = torch.nn.Linear(1, 1)
     best = BestPolicy(window=1, durations=(2.0, 6.0), control_hz=10.0)
 

@@ -70,7 +70,7 @@ def test_damaged_foreign_or_incomplete_agent_files_are_refused(tmp_path):
 
 
 def test_the_grasp_loss_report_replays_the_episodes_the_agent_was_scored_on(tmp_path):
-    from benchmarks.rl import evaluate_agent
+    from benchmarks.rl_score import evaluate_agent
     from benchmarks.rl_agents import load_agent, save_agent
     from benchmarks.rl_grasp_loss import episodes, report
     model, env = _sac_model()
