@@ -70,6 +70,12 @@ def test_hybrid_vec_env_attributes_follow_the_indices():
             venv.get_attr("tag", indices=[3])
         with pytest.raises(ValueError, match="actions for 3 envs"):
             venv.step(np.zeros((2, 7), np.float32))
+        nan = np.zeros((3, 7), np.float32)
+        nan[2, 1] = np.nan
+        with pytest.raises(ValueError, match=r"finite.*envs \[2\]"):
+            venv.step(nan)
+        venv.reset()
+        venv.step(np.zeros((3, 7), np.float32))  # the workers survived the refused steps
     finally:
         venv.close()
     venv.close()  # twice is harmless

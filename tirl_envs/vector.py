@@ -60,8 +60,13 @@ class HybridVecEnv(VecEnv):
 
     def step_async(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions)
-        if len(actions) != self.num_envs:
-            raise ValueError(f"expected actions for {self.num_envs} envs, got an array of shape {actions.shape}")
+        shape = (self.num_envs, *(self.action_space.shape or ()))
+        if actions.shape != shape:
+            raise ValueError(f"expected actions for {self.num_envs} envs of shape {shape}, got shape {actions.shape}")
+        if np.issubdtype(actions.dtype, np.number) and not np.all(np.isfinite(actions)):
+            # refused here, before a worker dies of it with only a broken pipe to show
+            bad = sorted({int(i) for i in np.nonzero(~np.isfinite(actions))[0]})
+            raise ValueError(f"actions must be finite (no NaN or inf); envs {bad} got {actions[bad].tolist()}")
         if self.remote is not None:
             self.remote.step_async(actions[1:])  # the workers start now ...
         self._actions = actions[:1]
