@@ -156,6 +156,41 @@ def test_planning_from_the_cached_start_pose_equals_planning_from_the_same_pose_
     np.testing.assert_array_equal(a.keypoints, b.keypoints)
 
 
+def test_gn_plans_without_autograd_and_the_same_as_with_it(monkeypatch):
+    import tirl_irl.plan as plan_mod
+    batch = kinematic_batch(dtype=torch.float32)
+    cost, _ = fit("lambda-mlp", batch, epochs=3)
+    goals = task_for(ENV).desired_keypoints((0.02, -0.01))[None].repeat(2, 0)
+    solver = rules.solver_for(cost.training_info)
+    assert isinstance(plan_mod._grad_mode(cost, solver), torch.inference_mode)
+    a = plan(cost, goal=goals, duration=2.0)
+    monkeypatch.setattr(plan_mod, "_grad_mode", lambda cost, solver: torch.enable_grad())
+    b = plan(cost, goal=goals, duration=2.0)
+    for k in ("joint_positions", "keypoints", "actions"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+    # the paper's step may need autograd (a joint limit), and so does a cost without a closed-form gradient
+    paper = rules.solver_for({**cost.training_info, "inner_rule": "paper"})
+    assert not isinstance(plan_mod._grad_mode(cost, paper), torch.inference_mode)
+    class AutogradOnly(type(cost)):
+        total_grad = plan_mod.Cost.total_grad
+    assert not isinstance(plan_mod._grad_mode(AutogradOnly.__new__(AutogradOnly), solver), torch.inference_mode)
+
+
+def test_caches_filled_while_planning_without_autograd_still_train():
+    from tirl_envs import kinematics
+    import tirl_irl.plan as plan_mod
+    batch = kinematic_batch(dtype=torch.float32)
+    cost, _ = fit("lambda-rbf", batch, epochs=2)
+    goals = task_for(ENV).desired_keypoints((0.0, 0.0))[None]
+    for cache in (kinematics._serial_parameters, kinematics._soa_parameters, plan_mod._start_pose_linearisation,
+                  rules._damped_pinv):
+        cache.cache_clear()
+    with torch.inference_mode():  # even inside a caller's own inference mode
+        plan(cost, goal=goals, duration=2.0)
+    fit("lambda-rbf", batch, epochs=2)  # autograd through the FK with the caches the plan filled
+    plan(cost, goal=goals, duration=2.0, inner="paper", force_inner=True)
+
+
 def test_a_start_made_for_other_demos_is_refused():
     from tirl_irl.plan import held_start
     from tirl_irl.train import outer_loss

@@ -42,6 +42,11 @@ def _serial_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[st
     joints (F_j the fixed transform before joint j, P1 = F K, P2 = F K² for the joint axis' skew matrix K,
     Rodrigues' formula) and a fixed tail (P1 = P2 = 0). Products are formed in float64, then cast."""
     c = serial_chain(backend)
+    with torch.inference_mode(False):  # cached: never inference tensors, which autograd could not save later
+        return _serial_tensors(c, dtype)
+
+
+def _serial_tensors(c: description.Chain, dtype: torch.dtype) -> dict[str, torch.Tensor]:
     F = np.concatenate([c.fixed, c.tail[None]])
     K = np.stack([_skew(a) for a in c.axes] + [np.zeros((4, 4))])
     offsets = np.asarray(robot.KEYPOINT_OFFSETS, dtype=np.float64)
@@ -65,8 +70,10 @@ def _soa_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[str, 
     the homogeneous keypoint offsets (1, 4, K, 1)."""
     p = _serial_parameters(dtype, backend)
     soa = lambda m: m.permute(1, 2, 0)[..., None].contiguous()
-    return {"F": soa(p["F"]), "P1": soa(p["P1"]), "P2": soa(p["P2"]),
-            "axes": p["axes"].T[:, :, None].contiguous(), "offsets_h": p["offsets_h"][None, :, :, None].contiguous()}
+    with torch.inference_mode(False):  # as _serial_parameters
+        return {"F": soa(p["F"]), "P1": soa(p["P1"]), "P2": soa(p["P2"]),
+                "axes": p["axes"].T[:, :, None].contiguous(),
+                "offsets_h": p["offsets_h"][None, :, :, None].contiguous()}
 
 
 def _compose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

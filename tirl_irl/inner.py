@@ -168,6 +168,9 @@ class GaussNewton:
     line_search: bool = False
     max_halvings: int = 6
     max_doublings: int = 0
+    #: planning (no ``create_graph``) with a closed-form ``cost_grad`` never differentiates: the step needs
+    #: dC/dz only, and M is fixed, so the planner may run it without autograd (``torch.inference_mode``)
+    plans_without_autograd = True
 
     def __post_init__(self):
         _check(self.steps, self.lr)

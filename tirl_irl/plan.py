@@ -40,7 +40,8 @@ def _held(lin, rows: int, n_steps: int):
 def _start_pose_linearisation(backend: str, dtype: torch.dtype):
     """``held_start`` of the arm's start configuration, one row and one state (read only: it is shared)."""
     model = KinematicModel(dtype=dtype, backend=backend)
-    return held_start(model, model.start(1), 0)
+    with torch.inference_mode(False):  # cached: never inference tensors, which autograd could not save later
+        return held_start(model, model.start(1), 0)
 
 
 def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: torch.Tensor,
@@ -91,6 +92,15 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
         return attach(q0, u, u_lin[1]), model.joints(q0, u), u  # the solver's last trial is this rollout
     z, q = model.rollout(q0, u)
     return z, q, u
+
+
+def _grad_mode(cost: Cost, solver):
+    """Autograd off (``torch.inference_mode``, ~0.87x the time of a plan) where the solver plans without it
+    and the cost's dC/dz is closed-form; else on, for the paper's step at a joint limit or a cost whose
+    gradient autograd takes. The plan is the same either way (tested)."""
+    closed_form = type(cost).total_grad is not Cost.total_grad
+    return torch.inference_mode() if closed_form and getattr(solver, "plans_without_autograd", False) \
+        else torch.enable_grad()
 
 
 @dataclass
@@ -158,7 +168,7 @@ def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, dur
     horizons = torch.full((B,), T)
     # from the start pose, every plan begins with the same linearisation: computed once per arm
     held = _held(_start_pose_linearisation(backend, dtype), B, T) if q0 is None and own_model else None
-    with torch.enable_grad(), torch_threads(threads):
+    with _grad_mode(cost, solver), torch_threads(threads):
         z, qs, u = optimise(cost, model, solver, torch.as_tensor(q.copy(), dtype=dtype),
                             torch.as_tensor(g * UNITS_PER_METRE, dtype=dtype), horizons,
                             torch.ones(B, T, dtype=dtype), create_graph=False, start=held)
