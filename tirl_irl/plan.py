@@ -95,7 +95,7 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
 
 
 def _grad_mode(cost: Cost, solver):
-    """Autograd off (``torch.inference_mode``, ~0.87x the time of a plan) where the solver plans without it
+    """Autograd off (``torch.inference_mode``, ~0.86x the time of a plan) where the solver plans without it
     and the cost's dC/dz is closed-form; else on, for the paper's step at a joint limit or a cost whose
     gradient autograd takes. The plan is the same either way (tested)."""
     closed_form = type(cost).total_grad is not Cost.total_grad
