@@ -9,7 +9,7 @@ This is the *kinematic model* of the robot. The expert plans with ``solve_ik``; 
 """
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import lru_cache, wraps
 
 import numpy as np
 import torch
@@ -36,17 +36,25 @@ def _skew(a: np.ndarray) -> np.ndarray:
     return k
 
 
-@lru_cache(maxsize=8)
+def tensor_cache(maxsize: int):
+    """``functools.lru_cache`` for functions that return tensors, which it builds outside inference mode: a
+    cache filled during an inference-mode plan must not hold inference tensors, which autograd cannot save
+    when training later uses them."""
+    def decorate(fn):
+        @wraps(fn)
+        def build(*args, **kwargs):
+            with torch.inference_mode(False):
+                return fn(*args, **kwargs)
+        return lru_cache(maxsize=maxsize)(build)
+    return decorate
+
+
+@tensor_cache(maxsize=8)
 def _serial_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[str, torch.Tensor]:
     """The chain as 8 homogeneous factors A_j(θ_j) = F_j + sin θ_j P1_j + (1 - cos θ_j) P2_j: the 7 revolute
     joints (F_j the fixed transform before joint j, P1 = F K, P2 = F K² for the joint axis' skew matrix K,
     Rodrigues' formula) and a fixed tail (P1 = P2 = 0). Products are formed in float64, then cast."""
     c = serial_chain(backend)
-    with torch.inference_mode(False):  # cached: never inference tensors, which autograd could not save later
-        return _serial_tensors(c, dtype)
-
-
-def _serial_tensors(c: description.Chain, dtype: torch.dtype) -> dict[str, torch.Tensor]:
     F = np.concatenate([c.fixed, c.tail[None]])
     K = np.stack([_skew(a) for a in c.axes] + [np.zeros((4, 4))])
     offsets = np.asarray(robot.KEYPOINT_OFFSETS, dtype=np.float64)
@@ -64,16 +72,14 @@ def _serial_tensors(c: description.Chain, dtype: torch.dtype) -> dict[str, torch
 # Jacobians and IK are bitwise those of the (N, 4, 4) products (tests check the simulators' FK and autograd).
 
 
-@lru_cache(maxsize=8)
+@tensor_cache(maxsize=8)
 def _soa_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[str, torch.Tensor]:
     """``_serial_parameters`` in the layout of ``_compose``: F, P1, P2 (4, 4, 8, 1), joint axes (3, 7, 1) and
     the homogeneous keypoint offsets (1, 4, K, 1)."""
     p = _serial_parameters(dtype, backend)
     soa = lambda m: m.permute(1, 2, 0)[..., None].contiguous()
-    with torch.inference_mode(False):  # as _serial_parameters
-        return {"F": soa(p["F"]), "P1": soa(p["P1"]), "P2": soa(p["P2"]),
-                "axes": p["axes"].T[:, :, None].contiguous(),
-                "offsets_h": p["offsets_h"][None, :, :, None].contiguous()}
+    return {"F": soa(p["F"]), "P1": soa(p["P1"]), "P2": soa(p["P2"]),
+            "axes": p["axes"].T[:, :, None].contiguous(), "offsets_h": p["offsets_h"][None, :, :, None].contiguous()}
 
 
 def _compose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

@@ -2,13 +2,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 import torch
 
 from tirl_envs import robot
 from tirl_envs.envs.base import check_control_hz, check_duration, horizon_for
+from tirl_envs.kinematics import tensor_cache
 from tirl_irl import rules
 from tirl_irl.costs import Cost
 from tirl_irl.dynamics import UNITS_PER_METRE, DynamicsModel, KinematicModel
@@ -36,12 +36,11 @@ def _held(lin, rows: int, n_steps: int):
     return z.expand(rows, n_steps + 1, -1), jac.expand(rows, n_steps + 1, -1, -1)
 
 
-@lru_cache(maxsize=16)
+@tensor_cache(maxsize=16)
 def _start_pose_linearisation(backend: str, dtype: torch.dtype):
     """``held_start`` of the arm's start configuration, one row and one state (read only: it is shared)."""
     model = KinematicModel(dtype=dtype, backend=backend)
-    with torch.inference_mode(False):  # cached: never inference tensors, which autograd could not save later
-        return held_start(model, model.start(1), 0)
+    return held_start(model, model.start(1), 0)
 
 
 def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: torch.Tensor,

@@ -17,8 +17,6 @@ rebuilds exactly the solver that the cost was trained with.
 """
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 import torch
 
@@ -130,15 +128,13 @@ def damped_pinv(q_ref, damping: float, backend: str = "pybullet") -> torch.Tenso
     return _damped_pinv(q, float(damping), robot.check_backend(backend)).clone()
 
 
-@lru_cache(maxsize=64)
+@kinematics.tensor_cache(maxsize=64)
 def _damped_pinv(q_ref: tuple, damping: float, backend: str) -> torch.Tensor:
-    # cached: a planner rebuilds its solver for every call, and the same checkpoint plans many tasks (and
-    # never as inference tensors, which autograd could not save later)
-    with torch.inference_mode(False):
-        J = keypoint_jacobian(torch.tensor(q_ref, dtype=torch.float64), backend)
-        jtj = J.T @ J
-        mu = damping * torch.linalg.eigvalsh(jtj).max()
-        return torch.linalg.solve(jtj + mu * torch.eye(jtj.shape[0], dtype=torch.float64), J.T)
+    # cached: a planner rebuilds its solver for every call, and the same checkpoint plans many tasks
+    J = keypoint_jacobian(torch.tensor(q_ref, dtype=torch.float64), backend)
+    jtj = J.T @ J
+    mu = damping * torch.linalg.eigvalsh(jtj).max()
+    return torch.linalg.solve(jtj + mu * torch.eye(jtj.shape[0], dtype=torch.float64), J.T)
 
 
 def check_settings(settings: dict, *, where: str = "training settings") -> None:
