@@ -13,7 +13,7 @@ import os
 import sys
 from pathlib import Path
 
-from tirl_irl.names import BASELINE_NAMES, COST_NAMES, EPOCH_SELECTIONS, INNER_RULES, SETTINGS_PROFILES
+from tirl_irl.names import BASELINE_NAMES, COST_NAMES, EPOCH_SELECTIONS, INNER_RULES, MLP_INITS, SETTINGS_PROFILES
 from tirl_envs.robot import BACKENDS
 
 ENV_IDS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
@@ -184,7 +184,7 @@ def cmd_train(args) -> int:
                      inner_steps=args.inner_steps, inner_lr=args.inner_lr, outer_lr=args.outer_lr,
                      lr_decay=args.lr_decay, inner_optimizer=args.inner_optimizer, damping=args.damping,
                      line_search=args.line_search, dtw_reference=args.dtw_reference,
-                     step_doublings=args.step_doublings,
+                     step_doublings=args.step_doublings, mlp_init=args.mlp_init,
                      augment=args.augment, select_epoch=args.select_epoch, heldout=held, seed=args.seed,
                      progress=True, threads=args.threads)
     cost.training_info.update({"context": args.context, "demos": args.demos, "dataset": args.dataset})
@@ -300,6 +300,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--step-doublings", type=nonnegative_int, default=None,
                    help="ours, gn with line search only: a full inner step that was accepted is doubled up to this "
                         "many times while the cost keeps falling (None: 0)")
+    t.add_argument("--mlp-init", default=None, choices=MLP_INITS,
+                   help="MLP costs only: how the network starts; attractor (ours) makes every squared error's slope "
+                        ">= 0 (None: the settings' choice)")
     t.add_argument("--heldout", action="store_true", help="also track IRL loss on held-out demos (seed + 1000)")
     t.add_argument("--threads", type=positive_int, default=1, help=threads_help)
     t.add_argument("--out", required=True, help="checkpoint directory (weights, cost.json, metrics.json)")
@@ -353,6 +356,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--step-doublings", type=nonnegative_int, default=None,
                    help="ours: longer inner steps for the costs with line search (the MLP costs under gn); see "
                         "tirl train --step-doublings (None: each variant's settings, 0)")
+    b.add_argument("--mlp-init", default=None, choices=MLP_INITS,
+                   help="how the MLP costs start; see tirl train --mlp-init (None: each variant's settings)")
     b.add_argument("--durations", type=durations, default=None, help="test durations (s) (None: the preset's)")
     b.add_argument("--bins", type=bins, default=None, help="goal bins (cm) (None: the preset's)")
     b.add_argument("--goals-per-bin", type=positive_int, default=None, help="goals per bin (None: the preset's)")

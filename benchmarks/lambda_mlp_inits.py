@@ -1,6 +1,7 @@
 """How much of λ-MLP's Place error is its initialisation, and can the training demos tell good inits apart?
 
     python -m benchmarks.lambda_mlp_inits [--env TIRL-Place-v0] [--seeds 0,1,2] [--inits 4] [--out docs]
+                                          [--cost-init torch|attractor] [--workers 1]
 
 For each demo seed (context c) and each of ``--inits`` initialisations (fit seed ``seed + 1000 k``), λ-MLP is
 trained with its default settings (gn/tuned). Three numbers per run:
@@ -11,13 +12,15 @@ trained with its default settings (gn/tuned). Three numbers per run:
 * the plan's own final distance on the protocol's 150 test tasks, in the kinematic model (no physics), by
   goal bin: what the criteria above would have to predict.
 
-The test tasks are only reported here, never used to choose anything. Writes ``lambda_mlp_inits.md`` and
-``.json`` into ``--out``.
+``--cost-init`` is the MLP's initialisation scheme (``costs.MLP_INITS``); runs with ``attractor`` are written
+to ``lambda_mlp_inits_attractor.md`` / ``.json``. The test tasks are only reported here, never used to choose
+anything. Writes ``lambda_mlp_inits.md`` and ``.json`` into ``--out``.
 """
 from __future__ import annotations
 
 import argparse
 import json
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +32,7 @@ from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.envs.base import MAX_GOAL_OFFSET
 from tirl_envs.tasks import keypoint_distance, task_for
 from tirl_irl import rules
+from tirl_irl.names import MLP_INITS
 from tirl_irl.augment import rotated_copies
 from tirl_irl.data import from_demos
 from tirl_irl.dynamics import KinematicModel
@@ -50,18 +54,20 @@ def planned_distances(cost, env_id: str, tasks) -> list[float]:
     return [out[i] for i in range(len(tasks))]
 
 
-def one_run(env_id: str, seed: int, init: int) -> dict:
+def one_run(env_id: str, seed: int, init: int, cost_init: str = "torch", monotone: bool = False) -> dict:
+    torch.set_num_threads(1)
     demos = demos_mod.collect(env_id, "c", seed)
     batch = from_demos(demos)
     rotated, _ = rotated_copies(batch, MAX_GOAL_OFFSET)
-    cost, hist = fit("lambda-mlp", demos, seed=seed + 1000 * init)
+    cost, hist = fit("lambda-mlp", demos, seed=seed + 1000 * init, mlp_init=cost_init,
+                     cost_kwargs={"monotone": monotone})
     val = evaluate_loss(cost, KinematicModel(dtype=batch.keypoints.dtype), rules.solver_for(cost.training_info),
                         rotated)
     tasks = protocol.test_tasks(env_id, 0)
     dist = planned_distances(cost, env_id, tasks)
     by_bin = {f"{b:g}": 100 * float(np.mean([d for d, t in zip(dist, tasks) if t.bin_cm == b]))
               for b in sorted({t.bin_cm for t in tasks})}
-    return {"seed": seed, "init": init, "train_loss": hist.train_loss[-1], "rotated_loss": val,
+    return {"seed": seed, "init": init, "cost_init": cost_init, "monotone": monotone, "train_loss": hist.train_loss[-1], "rotated_loss": val,
             "planned_cm": 100 * float(np.mean(dist)), "planned_cm_by_bin": by_bin}
 
 
@@ -70,9 +76,9 @@ def spearman(a, b) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-def report(runs: list[dict], env_id: str) -> str:
+def report(runs: list[dict], env_id: str, cost_init: str = "torch") -> str:
     L = [f"# λ-MLP on {env_id}: initialisations against what the training demos can see", "",
-         "Context c, gn/tuned settings, fit seed = seed + 1000·init. Planned distance: the plan's own final "
+         f"Context c, gn/tuned settings, MLP init scheme `{cost_init}`, fit seed = seed + 1000·init. Planned distance: the plan's own final "
          "distance on the 150 protocol test tasks in the kinematic model (no physics). "
          "Written by `python -m benchmarks.lambda_mlp_inits`.", "",
          "| seed | init | training loss cm² | rotated-copies loss cm² | planned cm | 1 cm bin | 3 cm bin | 5 cm bin |",
@@ -97,21 +103,30 @@ def main(argv=None) -> None:
     ap.add_argument("--seeds", default="0,1,2", help="comma-separated demo seeds (default %(default)s)")
     ap.add_argument("--inits", type=int, default=4, help="initialisations per seed (default %(default)s)")
     ap.add_argument("--out", default="docs", help="directory for lambda_mlp_inits.md/.json (default %(default)s)")
+    ap.add_argument("--cost-init", default="torch", choices=MLP_INITS,
+                    help="the MLP's initialisation scheme (default %(default)s)")
+    ap.add_argument("--monotone", action="store_true", help="keep the MLP's slope on every squared error >= 0")
+    ap.add_argument("--workers", type=int, default=1, help="processes, 1 torch thread each (default %(default)s)")
     args = ap.parse_args(argv)
     if args.inits < 1:
         ap.error(f"--inits must be >= 1, got {args.inits}")
+    if args.workers < 1:
+        ap.error(f"--workers must be >= 1, got {args.workers}")
     seeds = [int(s) for s in args.seeds.split(",")]
-    torch.set_num_threads(1)
-    runs = []
-    for seed in seeds:
-        for init in range(args.inits):
-            runs.append(one_run(args.env, seed, init))
-            print(json.dumps(runs[-1]), flush=True)
+    jobs = [(args.env, seed, init, args.cost_init, args.monotone) for seed in seeds for init in range(args.inits)]
+    with ProcessPoolExecutor(args.workers) as pool:
+        runs = []
+        for run in pool.map(one_run, *zip(*jobs)):
+            runs.append(run)
+            print(json.dumps(run), flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out / "lambda_mlp_inits.json", json.dumps({"env": args.env, "runs": runs}, indent=1).encode())
-    text = report(runs, args.env)
-    atomic_write_bytes(out / "lambda_mlp_inits.md", text.encode())
+    name = "lambda_mlp_inits" + ("" if args.cost_init == "torch" else f"_{args.cost_init}") + \
+        ("_monotone" if args.monotone else "")
+    atomic_write_bytes(out / f"{name}.json", json.dumps({"env": args.env, "cost_init": args.cost_init, "monotone": args.monotone, "runs": runs},
+                                                         indent=1).encode())
+    text = report(runs, args.env, args.cost_init + (", monotone" if args.monotone else ""))
+    atomic_write_bytes(out / f"{name}.md", text.encode())
     print(text)
 
 

@@ -375,3 +375,15 @@ def test_step_doublings_reach_only_the_cells_with_a_line_search():
     assert "step_doublings" not in bench.cell_config(cells["lambda-mlp", "gn/tuned"], plain)["settings"]
     with pytest.raises(ValueError, match="step_doublings"):
         presets.override(preset, step_doublings=-1)
+
+
+def test_mlp_init_override_reaches_only_the_mlp_cells():
+    preset = presets.override(presets.get("paper"), costs=("lambda-mlp", "lambda-rbf"), contexts=("c",), seeds=(0,))
+    cells = {(c.cost, c.variant.label): c for c in bench.cells_of(preset) if not (c.naive or c.baseline)}
+    mlp, rbf = cells["lambda-mlp", "gn/tuned"], cells["lambda-rbf", "gn/tuned"]
+    torch_init = presets.override(preset, mlp_init="torch")
+    assert bench.cell_config(mlp, torch_init)["settings"]["mlp_init"] == "torch"
+    assert bench.cell_config(rbf, torch_init) == bench.cell_config(rbf, preset)  # a structured cell keeps its hash
+    assert bench.mlp_init_for(rbf, torch_init) is None and bench.mlp_init_for(mlp, preset) is None
+    with pytest.raises(ValueError, match="unknown mlp_init 'zeros'; known: torch, attractor"):
+        presets.override(preset, mlp_init="zeros")

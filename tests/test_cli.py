@@ -32,6 +32,18 @@ def test_demos_train_eval_roundtrip(tmp_path, capsys):
     assert "duration" in capsys.readouterr().out
 
 
+def test_train_mlp_init_flag(tmp_path):
+    demos = tmp_path / "d.npz"
+    assert main(["demos", "--env", "TIRL-Place-v0", "--context", "b", "--out", str(demos)]) == 0
+    for choice in ("torch", "attractor"):
+        assert main(["train", "--env", "TIRL-Place-v0", "--cost", "mlp", "--demos", str(demos), "--epochs", "2",
+                     "--mlp-init", choice, "--out", str(tmp_path / choice)]) == 0
+        metrics = json.loads((tmp_path / choice / "metrics.json").read_text())
+        assert metrics["training"]["mlp_init"] == choice
+    with pytest.raises(SystemExit, match="2"):
+        main(["train", "--env", "TIRL-Place-v0", "--cost", "mlp", "--mlp-init", "zeros", "--out", str(tmp_path / "x")])
+
+
 def test_train_select_epoch_flag(tmp_path, capsys):
     demos = tmp_path / "d.npz"
     assert main(["demos", "--env", "TIRL-Place-v0", "--context", "b", "--out", str(demos)]) == 0

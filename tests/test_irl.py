@@ -365,6 +365,54 @@ def test_unknown_cost_name_lists_known():
         costs.make("gp", keypoint_dim=6, base_horizon=10.0)
 
 
+@pytest.mark.parametrize("name", ["mlp", "lambda-mlp"])
+def test_attractor_init_makes_the_untrained_mlp_rise_with_every_error(name, tmp_path):
+    batch = kinematic_batch()
+    phase = make_cost(name, batch).phase(batch.horizons, batch.n_steps).double()
+    z = batch.keypoints[:, 1:] + torch.randn_like(batch.keypoints[:, 1:]) * 5.0
+    err = z - batch.goals[:, None]
+
+    def slopes(cost):  # d cost / d (z - g)^2 at every real step and coordinate
+        w = cost._step_weights_of_mean(batch.mask)
+        return (cost.total_grad(phase, z, batch.goals, batch.mask) / (2 * err * w))[batch.mask.bool()]
+
+    assert (slopes(make_cost(name, batch)) < 0).any()  # PyTorch's init: random signs
+    attractor = make_cost(name, batch, init="attractor")
+    assert (slopes(attractor) > 0).all()
+    save_cost(attractor, tmp_path / "c")
+    assert load_cost(tmp_path / "c").hyperparameters()["init"] == "attractor"
+    with pytest.raises(ValueError, match="unknown MLP init 'zeros'; known: torch, attractor"):
+        make_cost(name, batch, init="zeros")
+
+
+def test_fit_records_the_mlp_init_and_refuses_it_where_it_does_not_apply():
+    batch = kinematic_batch(dtype=torch.float32)
+    default, _ = fit("mlp", batch, epochs=2)
+    assert default.training_info["mlp_init"] == default.init == "torch"
+    chosen, _ = fit("mlp", batch, epochs=2, mlp_init="attractor")
+    assert chosen.training_info["mlp_init"] == chosen.init == "attractor"
+    assert (chosen.net[2].weight >= 0).all()
+    with pytest.raises(ValueError, match="do not apply"):
+        fit("lambda-rbf", batch, epochs=2, mlp_init="attractor")
+    with pytest.raises(ValueError, match="unknown mlp_init 'zeros'"):
+        fit("mlp", batch, epochs=2, mlp_init="zeros")
+    with pytest.raises(ValueError, match="fit\\(mlp_init=...\\)"):
+        fit("mlp", batch, epochs=2, cost_kwargs={"init": "attractor"})
+
+
+def test_monotone_mlp_keeps_its_slopes_non_negative_through_training():
+    batch = kinematic_batch()
+    free, _ = fit("lambda-mlp", batch, epochs=30, outer_lr=1.0, mlp_init="attractor")
+    mono, _ = fit("lambda-mlp", batch, epochs=30, outer_lr=1.0, cost_kwargs={"monotone": True})
+    d = batch.keypoint_dim
+    assert (free.net[0].weight[:, :d] < 0).any() or (free.net[2].weight < 0).any()  # training leaves the set
+    assert (mono.net[0].weight[:, :d] >= 0).all() and (mono.net[2].weight >= 0).all()
+    assert (mono.net[0].weight[:, d] < 0).any()  # the phase input's weights stay free
+    assert mono.hyperparameters()["monotone"] is True
+    with pytest.raises(ValueError, match="monotone must be a bool"):
+        make_cost("mlp", batch, monotone="yes")
+
+
 def test_cost_from_another_env_is_refused():
     batch = kinematic_batch(dtype=torch.float32)
     cost, _ = fit("rbf", batch, epochs=2)

@@ -18,7 +18,7 @@ import math
 import torch
 from torch import nn
 
-from tirl_irl.names import COST_NAMES  # noqa: E402  (re-exported)
+from tirl_irl.names import COST_NAMES, MLP_INITS  # noqa: E402  (re-exported)
 
 
 def step_index(horizons: torch.Tensor, n_steps: int) -> torch.Tensor:
@@ -64,6 +64,9 @@ class Cost(nn.Module):
         if not self.uses_lambda:
             return torch.ones(len(horizons))
         return self.base_horizon / horizons.to(torch.get_default_dtype())
+
+    def project_(self) -> None:
+        """Called after every outer step: puts the parameters back in their allowed set (none here)."""
 
     def check_inputs(self, phase, z, goal, mask) -> None:
         B, T = phase.shape
@@ -166,19 +169,41 @@ class MLPCost(Cost):
 
     The squared errors enter as cm^2 / 1000, a choice of ours (the paper is silent) made on training loss
     so the paper's inner lr 0.3 is stable and the sigmoid is not saturated by errors of tens of cm.
+
+    ``init``: ``"torch"`` is PyTorch's default initialisation, so the untrained cost's slope on each squared
+    error has a random sign. ``"attractor"`` (ours) takes the absolute value of the weights on the squared
+    errors and of the output weights, so the untrained cost rises with every error, as the RBF costs' 0.01
+    start does. Errors that the demos barely vary (a lateral goal range of ~1 cm) get almost no gradient,
+    so their slope keeps the sign it started with. ``monotone`` (ours) starts so and keeps those weights
+    >= 0 after every outer step (``project_``): the cost then never falls as an error grows.
     """
 
     name = "mlp"
     feature_scale = 0.001
 
-    def __init__(self, *, keypoint_dim: int, base_horizon: float, hidden: int = 16) -> None:
+    def __init__(self, *, keypoint_dim: int, base_horizon: float, hidden: int = 16, init: str = "torch",
+                 monotone: bool = False) -> None:
         super().__init__(keypoint_dim=keypoint_dim, base_horizon=base_horizon)
-        self.hidden = int(hidden)
+        if init not in MLP_INITS:
+            raise ValueError(f"unknown MLP init {init!r}; known: {', '.join(MLP_INITS)}")
+        if not isinstance(monotone, bool):
+            raise ValueError(f"monotone must be a bool, got {monotone!r}")
+        self.hidden, self.init, self.monotone = int(hidden), init, monotone
         self.net = nn.Sequential(nn.Linear(keypoint_dim + int(self.uses_lambda), hidden), nn.Sigmoid(),
                                  nn.Linear(hidden, 1))
+        if init == "attractor" or monotone:
+            with torch.no_grad():
+                self.net[0].weight[:, :keypoint_dim].abs_()
+                self.net[2].weight.abs_()
 
     def hyperparameters(self) -> dict:
-        return {"hidden": self.hidden}
+        return {"hidden": self.hidden, "init": self.init, "monotone": self.monotone}
+
+    @torch.no_grad()
+    def project_(self) -> None:
+        if self.monotone:  # keep the slope on every squared error >= 0 (sigmoid' > 0)
+            self.net[0].weight[:, : self.keypoint_dim].clamp_(min=0.0)
+            self.net[2].weight.clamp_(min=0.0)
 
     def features(self, phase, z, goal) -> torch.Tensor:
         return self.feature_scale * (z - goal[:, None]) ** 2

@@ -11,3 +11,5 @@ BASELINE_NAMES = ("bc",)
 #: How ``fit`` picks the parameters it returns: those of the last epoch, or (ours) those with the lowest IRL
 #: loss on rotated copies of the training demos (``tirl_irl.augment``), scored along training.
 EPOCH_SELECTIONS = ("last", "rotated")
+#: How the MLP costs start (``costs.MLPCost``): PyTorch's default, or (ours) every squared error's slope >= 0.
+MLP_INITS = ("torch", "attractor")

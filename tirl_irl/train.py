@@ -107,6 +107,7 @@ def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs:
             raise FloatingPointError(f"IRL loss became {loss.item()} at epoch {epoch}; lower the inner lr")
         loss.backward()
         opt.step()
+        cost.project_()
         if gamma != 1.0:
             for group in opt.param_groups:
                 group["lr"] *= gamma
