@@ -12,9 +12,10 @@ trained with its default settings (gn/tuned). Three numbers per run:
 * the plan's own final distance on the protocol's 150 test tasks, in the kinematic model (no physics), by
   goal bin: what the criteria above would have to predict.
 
-``--cost-init`` is the MLP's initialisation scheme (``costs.MLP_INITS``); runs with ``attractor`` are written
-to ``lambda_mlp_inits_attractor.md`` / ``.json``. The test tasks are only reported here, never used to choose
-anything. Writes ``lambda_mlp_inits.md`` and ``.json`` into ``--out``.
+``--cost-init`` is the MLP's initialisation scheme (``names.MLP_INITS``; default ``torch``, the scheme compared
+against: the library's gn/tuned λ-MLP starts as ``attractor``, chosen by the rule in ``tirl_irl.rules``).
+Writes ``lambda_mlp_inits[_attractor][_monotone][_peghole].md`` and ``.json`` into ``--out``. The test tasks
+are only reported here, never used to choose anything.
 """
 from __future__ import annotations
 
@@ -99,7 +100,7 @@ def report(runs: list[dict], env_id: str, cost_init: str = "torch") -> str:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--env", default="TIRL-Place-v0")
+    ap.add_argument("--env", default="TIRL-Place-v0", choices=("TIRL-Place-v0", "TIRL-PegHole-v0"))
     ap.add_argument("--seeds", default="0,1,2", help="comma-separated demo seeds (default %(default)s)")
     ap.add_argument("--inits", type=int, default=4, help="initialisations per seed (default %(default)s)")
     ap.add_argument("--out", default="docs", help="directory for lambda_mlp_inits.md/.json (default %(default)s)")
@@ -122,7 +123,7 @@ def main(argv=None) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     name = "lambda_mlp_inits" + ("" if args.cost_init == "torch" else f"_{args.cost_init}") + \
-        ("_monotone" if args.monotone else "")
+        ("_monotone" if args.monotone else "") + ("" if args.env == "TIRL-Place-v0" else "_peghole")
     atomic_write_bytes(out / f"{name}.json", json.dumps({"env": args.env, "cost_init": args.cost_init, "monotone": args.monotone, "runs": runs},
                                                          indent=1).encode())
     text = report(runs, args.env, args.cost_init + (", monotone" if args.monotone else ""))
