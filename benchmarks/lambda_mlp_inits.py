@@ -13,7 +13,7 @@ trained with its default settings (gn/tuned). Three numbers per run:
   goal bin: what the criteria above would have to predict.
 
 ``--cost-init`` is the MLP's initialisation scheme (``names.MLP_INITS``; default ``torch``, the scheme compared
-against: the library's gn/tuned λ-MLP starts as ``attractor``, chosen by the rule in ``tirl_irl.rules``).
+against, and the library's default; see ``tirl_irl.rules`` for why ``attractor`` stays opt-in).
 Writes ``lambda_mlp_inits[_attractor][_monotone][_peghole].md`` and ``.json`` into ``--out``. The test tasks
 are only reported here, never used to choose anything.
 """

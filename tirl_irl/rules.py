@@ -86,9 +86,10 @@ def _tuned(rule: str, base: dict, **changes) -> dict:
 
 #: (rule, profile, cost) -> settings. "tuned" rows are the choices printed by ``benchmarks.train_curves``
 #: (context c, seed 0, training loss only; docs/train_curves.md); "paper" rows are the paper's.
-#: λ-MLP's init under gn/tuned (``mlp_init``) was chosen by a rule fixed before its runs: the scheme with the lower
-#: median IRL loss on the rotated copies over 3 seeds x 4 inits on both envs, its training loss no more than 2x
-#: higher (``benchmarks.lambda_mlp_inits``; docs/lambda_mlp_inits*.md). The other MLP rows keep PyTorch's init.
+#: The MLP costs keep PyTorch's init (``mlp_init="torch"``). A rule fixed before its runs picked the attractor init
+#: for λ-MLP (lower median IRL loss on rotated copies, docs/lambda_mlp_init_rule.txt), but with it λ-MLP fails
+#: its own PegHole training tasks on one seed in three (Table II 83.3% against the required >= 90; torch 100%),
+#: so it stays opt-in (docs/leaderboard_lmlp_init.md).
 _SETTINGS = {
     ("paper", "paper", "structured"): _PAPER_STRUCTURED,
     ("paper", "paper", "mlp"): _PAPER_MLP,
@@ -105,8 +106,7 @@ _SETTINGS = {
     ("gn", "tuned", "mlp"): _tuned("gn", _PAPER_MLP, inner_lr=3.0, outer_lr=3e-2,
                                    **{**_GN, "line_search": True}, select_epoch="rotated"),
     ("gn", "tuned", "lambda-mlp"): _tuned("gn", _PAPER_MLP, inner_lr=8.0, outer_lr=1e-2,
-                                          **{**_GN, "line_search": True}, select_epoch="rotated",
-                                          mlp_init="attractor"),
+                                          **{**_GN, "line_search": True}, select_epoch="rotated"),
 }
 
 
