@@ -33,11 +33,11 @@ from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.envs.base import MAX_GOAL_OFFSET
 from tirl_envs.tasks import keypoint_distance, task_for
 from tirl_irl import rules
-from tirl_irl.names import MLP_INITS
 from tirl_irl.augment import rotated_copies
 from tirl_irl.data import from_demos
 from tirl_irl.dynamics import KinematicModel
 from tirl_irl.fit import fit
+from tirl_irl.names import MLP_INITS
 from tirl_irl.plan import plan
 from tirl_irl.train import evaluate_loss
 
@@ -68,8 +68,9 @@ def one_run(env_id: str, seed: int, init: int, cost_init: str = "torch", monoton
     dist = planned_distances(cost, env_id, tasks)
     by_bin = {f"{b:g}": 100 * float(np.mean([d for d, t in zip(dist, tasks) if t.bin_cm == b]))
               for b in sorted({t.bin_cm for t in tasks})}
-    return {"seed": seed, "init": init, "cost_init": cost_init, "monotone": monotone, "train_loss": hist.train_loss[-1], "rotated_loss": val,
-            "planned_cm": 100 * float(np.mean(dist)), "planned_cm_by_bin": by_bin}
+    return {"seed": seed, "init": init, "cost_init": cost_init, "monotone": monotone,
+            "train_loss": hist.train_loss[-1], "rotated_loss": val, "planned_cm": 100 * float(np.mean(dist)),
+            "planned_cm_by_bin": by_bin}
 
 
 def spearman(a, b) -> float:
@@ -79,8 +80,9 @@ def spearman(a, b) -> float:
 
 def report(runs: list[dict], env_id: str, cost_init: str = "torch") -> str:
     L = [f"# λ-MLP on {env_id}: initialisations against what the training demos can see", "",
-         f"Context c, gn/tuned settings, MLP init scheme `{cost_init}`, fit seed = seed + 1000·init. Planned distance: the plan's own final "
-         "distance on the 150 protocol test tasks in the kinematic model (no physics). "
+         f"Context c, gn/tuned settings, MLP init scheme `{cost_init}`, fit seed = seed + 1000·init. "
+         "Planned distance: the plan's own final distance on the 150 protocol test tasks in the kinematic model "
+         "(no physics). "
          "Written by `python -m benchmarks.lambda_mlp_inits`.", "",
          "| seed | init | training loss cm² | rotated-copies loss cm² | planned cm | 1 cm bin | 3 cm bin | 5 cm bin |",
          "|---|---|---|---|---|---|---|---|"]
@@ -124,8 +126,8 @@ def main(argv=None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     name = "lambda_mlp_inits" + ("" if args.cost_init == "torch" else f"_{args.cost_init}") + \
         ("_monotone" if args.monotone else "") + ("" if args.env == "TIRL-Place-v0" else "_peghole")
-    atomic_write_bytes(out / f"{name}.json", json.dumps({"env": args.env, "cost_init": args.cost_init, "monotone": args.monotone, "runs": runs},
-                                                         indent=1).encode())
+    record = {"env": args.env, "cost_init": args.cost_init, "monotone": args.monotone, "runs": runs}
+    atomic_write_bytes(out / f"{name}.json", json.dumps(record, indent=1).encode())
     text = report(runs, args.env, args.cost_init + (", monotone" if args.monotone else ""))
     atomic_write_bytes(out / f"{name}.md", text.encode())
     print(text)

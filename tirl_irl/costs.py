@@ -173,9 +173,10 @@ class MLPCost(Cost):
     ``init``: ``"torch"`` is PyTorch's default initialisation, so the untrained cost's slope on each squared
     error has a random sign. ``"attractor"`` (ours) takes the absolute value of the weights on the squared
     errors and of the output weights, so the untrained cost rises with every error, as the RBF costs' 0.01
-    start does. Errors that the demos barely vary (a lateral goal range of ~1 cm) get almost no gradient,
-    so their slope keeps the sign it started with. ``monotone`` (ours) starts so and keeps those weights
-    >= 0 after every outer step (``project_``): the cost then never falls as an error grows.
+    start does: errors that the demos barely vary (a lateral goal range of ~1 cm) get little gradient to
+    correct a wrong sign. Training still turns ~40% of those weights negative (docs/leaderboard_lmlp_init.md),
+    and it stays opt-in. ``monotone`` (ours) starts so and keeps those weights >= 0 after every outer step
+    (``project_``): the cost then never falls as an error grows, and fits the demos' path badly.
     """
 
     name = "mlp"
