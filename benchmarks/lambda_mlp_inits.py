@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -117,9 +118,9 @@ def main(argv=None) -> None:
         ap.error(f"--workers must be >= 1, got {args.workers}")
     seeds = [int(s) for s in args.seeds.split(",")]
     jobs = [(args.env, seed, init, args.cost_init, args.monotone) for seed in seeds for init in range(args.inits)]
-    with ProcessPoolExecutor(args.workers) as pool:
-        runs = []
-        for run in pool.map(one_run, *zip(*jobs)):
+    runs = []
+    with ProcessPoolExecutor(args.workers) if args.workers > 1 else nullcontext() as pool:
+        for run in (pool.map if pool else map)(one_run, *zip(*jobs)):  # 1 worker: in this process
             runs.append(run)
             print(json.dumps(run), flush=True)
     out = Path(args.out)
