@@ -134,6 +134,26 @@ def test_closed_form_step_steps_aside_at_a_joint_limit():
     assert problem.action_gradient(u, create_graph=False) is None
 
 
+def test_attach_at_a_joint_limit_equals_the_clamped_rollout():
+    """``linearise(at_limits=True)`` linearises at the clamped joints, and ``attach`` then gives the rollout's
+    keypoints and its first derivatives, the clamp's zeroed gradient included."""
+    model = KinematicModel(dtype=torch.float64)
+    q0 = torch.as_tensor(robot.START_Q)[None].clone()
+    q0[0, 0] = float(model.upper[0]) - 1e-3
+    u = torch.randn(1, 4, 7, dtype=torch.float64) * 0.01
+    u[0, :, 0] = 0.01  # joint 1 reaches its upper limit at the first step and stays there
+    assert model.linearise(q0, u) is None
+    lin = model.linearise(q0, u, at_limits=True)
+    z_roll = model.rollout(q0, u)[0]
+    assert torch.equal(lin[0], z_roll)
+    u = u.requires_grad_(True)
+    w = torch.randn_like(z_roll)
+    (g_attach,) = torch.autograd.grad((model.attach(q0, u, lin) * w).sum(), u)
+    (g_roll,) = torch.autograd.grad((model.rollout(q0, u)[0] * w).sum(), u)
+    torch.testing.assert_close(g_attach, g_roll, rtol=1e-10, atol=1e-12)
+    assert torch.all(g_attach[0, :, 0] == 0)  # joint 1 is clamped at every state after the first action
+
+
 def test_higher_sgd_path_equals_fast_path():
     batch = kinematic_batch()
     model = KinematicModel(dtype=torch.float64)

@@ -84,7 +84,7 @@ class _Counting:
 
 
 # λ-MLP at lr 0.5: every full step accepted; the uniform λ-RBF at lr 20: both trajectories halve their later
-# steps, and the first step's full trial reaches a joint limit (no linearisation there: rolled out again)
+# steps, and the first step's full trial reaches a joint limit (linearised at the clamped joints, attached too)
 @pytest.mark.parametrize("name, lr", [("lambda-mlp", 0.5), ("uniform-lambda-rbf", 20.0)])
 def test_line_search_training_attaches_to_accepted_trials_and_equals_rolling_out_again(name, lr):
     from tirl_irl.train import outer_loss
@@ -102,7 +102,7 @@ def test_line_search_training_attaches_to_accepted_trials_and_equals_rolling_out
         if a is not None or b is not None:
             torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
     assert out[False][2] == 3  # steps 2 and 3 and the final rollout
-    assert out[True][2] < out[False][2]
+    assert out[True][2] == 0  # every step and the final rollout attached to an accepted trial
     assert_hypergradient_matches_fd(cost, KinematicModel(dtype=torch.float64), solver, batch)
 
 

@@ -90,7 +90,8 @@ def _compose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 def _factors(q: torch.Tensor, backend: str) -> torch.Tensor:
     """The 8 factors A_j(q_j), (4, 4, 8, N), for joints q (..., 7)."""
     prm = _soa_parameters(q.dtype, backend)
-    angles = torch.nn.functional.pad(q.reshape(-1, robot.N_JOINTS), (0, 1)).T  # (8, N); tail: θ = 0
+    # (8, N), contiguous: a transposed view would leave every factor and product strided (~1.6x the FK's time)
+    angles = torch.nn.functional.pad(q.reshape(-1, robot.N_JOINTS), (0, 1)).T.contiguous()  # tail: θ = 0
     return prm["F"] + torch.sin(angles) * prm["P1"] + (1 - torch.cos(angles)) * prm["P2"]
 
 

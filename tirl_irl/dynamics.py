@@ -48,9 +48,18 @@ class KinematicModel:
 
     def joints(self, q0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Joint trajectory (B, T+1, 7). Clamping zeroes the gradient at a limit, as torch.where would."""
-        free = torch.cat([q0[:, None], q0[:, None] + torch.cumsum(actions, dim=1)], dim=1)
-        if bool(((free > self.lower) & (free < self.upper)).all()):
-            return free  # no limit reached: identical values and gradients to the clamped recursion, faster
+        free = self._free_joints(q0, actions)
+        return free if self._within_limits(free) else self._clamped_joints(q0, actions)
+
+    @staticmethod
+    def _free_joints(q0, actions):
+        return torch.cat([q0[:, None], q0[:, None] + torch.cumsum(actions, dim=1)], dim=1)
+
+    def _within_limits(self, q) -> bool:
+        # no limit reached: the free sum has identical values and gradients to the clamped recursion, faster
+        return bool(((q > self.lower) & (q < self.upper)).all())
+
+    def _clamped_joints(self, q0, actions):
         qs = [q0]
         for t in range(actions.shape[1]):
             qs.append(torch.clamp(qs[-1] + actions[:, t], self.lower, self.upper))
@@ -61,22 +70,28 @@ class KinematicModel:
         kp = kinematics.keypoints(q, self.backend)
         return UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1)
 
-    def linearise(self, q0: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+    def linearise(self, q0: torch.Tensor, actions: torch.Tensor, *,
+                  at_limits: bool = False) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Keypoints (B, T+1, D) in cm and their Jacobians dz_t/dq_t (B, T+1, D, 7) in cm/rad along the
-        rollout, analytic; None if a joint limit is reached (the clamp then changes the gradient)."""
+        rollout, analytic. None if a joint limit is reached, where dq/du is no longer the running sum that
+        the closed-form action gradient assumes; with ``at_limits``, the linearisation at the clamped
+        rollout's joints instead, never None: what ``attach`` needs (it takes dq/du from the clamp itself)."""
         self._check(actions)
-        q = torch.cat([q0[:, None], q0[:, None] + torch.cumsum(actions, dim=1)], dim=1)
-        if not bool(((q > self.lower) & (q < self.upper)).all()):
-            return None
+        q = self._free_joints(q0, actions)
+        if not self._within_limits(q):
+            if not at_limits:
+                return None
+            q = self._clamped_joints(q0, actions)
         kp, jac = kinematics.keypoints_and_jacobian(q, self.backend)
         return (UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1),
                 UNITS_PER_METRE * jac.reshape(*jac.shape[:-3], -1, jac.shape[-1]))
 
     def attach(self, q0: torch.Tensor, actions: torch.Tensor, lin: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
-        """Keypoints (B, T+1, D) equal to ``lin[0]``, the keypoints of ``linearise(q0, actions)`` (no limit
-        reached), with the actions' graph through its Jacobians: for a backward pass, the rollout without
-        its FK. Forward values are exactly ``lin[0]`` (plus zeros); the first derivatives are J dq/du, the
-        rollout's own; higher ones treat J as a constant, so only for callers that differentiate once."""
+        """Keypoints (B, T+1, D) equal to ``lin[0]``, the keypoints of ``linearise(q0, actions,
+        at_limits=True)``, with the actions' graph through its Jacobians: for a backward pass, the rollout
+        without its FK. Forward values are exactly ``lin[0]`` (plus zeros); the first derivatives are J dq/du,
+        the rollout's own (dq/du through the clamp where a limit is reached); higher ones treat J as a
+        constant, so only for callers that differentiate once."""
         z, jac = lin
         q = self.joints(q0, actions)
         dq = q - q.detach()  # zeros that carry the graph

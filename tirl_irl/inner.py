@@ -28,6 +28,9 @@ class Problem:
     epoch) computes it once. Solvers use it for their first step.
     ``attach(u, lin) -> z`` (optional) gives keypoints equal to ``lin[0]``, the linearisation at u's values,
     that carry u's graph through ``lin[1]``: the rollout of u for one backward pass, without its FK again.
+    ``tangent(u) -> (z, J)`` (optional, with ``attach``): ``linearise`` that never returns None; at a joint
+    limit it linearises at the clamped rollout's joints, which ``attach`` can use (it takes dq/du from the
+    clamp), so a line search that reaches a limit needs no second rollout with a graph.
     """
     rollout: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
     cost: Callable[[torch.Tensor], torch.Tensor]
@@ -37,6 +40,7 @@ class Problem:
     cost_grad: Callable[..., torch.Tensor] | None = None
     start: tuple[torch.Tensor, torch.Tensor] | None = None
     attach: Callable[[torch.Tensor, tuple[torch.Tensor, torch.Tensor]], torch.Tensor] | None = None
+    tangent: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]] | None = None
     #: ``returned(u, lin)`` (optional): a solver that knows the linearisation of the actions it returns hands
     #: it over, so the caller's final rollout can ``attach`` to it
     returned: Callable[[torch.Tensor, tuple[torch.Tensor, torch.Tensor]], None] | None = None
@@ -45,8 +49,9 @@ class Problem:
         """Keypoints (B, T+1, D) at constant actions u, no graph, and (when ``linearised`` and available)
         their linearisation ``(z, J)`` for ``attach``; else None."""
         with torch.no_grad():
-            if linearised and self.linearise is not None and self.attach is not None:
-                lin = self.linearise(u)
+            if linearised and self.attach is not None:
+                lin = self.tangent(u) if self.tangent is not None else \
+                    None if self.linearise is None else self.linearise(u)
                 if lin is not None:
                     return lin[0], lin
             return self.rollout(u)[0], None

@@ -74,6 +74,7 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
                       cost_grad=lambda z, create_graph: cost.total_grad(phase, z[:, 1:], goals, mask,
                                                                         create_graph=create_graph),
                       start=start, attach=None if attach is None else (lambda u, lin: attach(q0, u, lin)),
+                      tangent=None if attach is None else (lambda u: linearise(q0, u, at_limits=True)),
                       returned=lambda u, lin: last.update(returned=(u, lin)))
     u0 = torch.zeros(B, T, robot.N_JOINTS, dtype=goals.dtype)
     u = solver.solve(problem, u0, step_scale, create_graph=create_graph)
