@@ -43,8 +43,9 @@ def _assert_same(a, b):
         assert a == b
 
 
-def test_hybrid_vec_env_steps_as_dummy_vec_env_with_resets_and_seeds():
-    hybrid = HybridVecEnv(_fns(2))
+@pytest.mark.parametrize("spin_s", [0.0, 0.002])
+def test_hybrid_vec_env_steps_as_dummy_vec_env_with_resets_and_seeds(spin_s):
+    hybrid = HybridVecEnv(_fns(2), spin_s=spin_s)
     try:
         got = _run(hybrid)
         assert any(d.any() for _, _, d, _, _ in got[1])  # the run crossed an auto-reset
@@ -86,10 +87,14 @@ def test_hybrid_vec_env_refuses_bad_env_fns():
         HybridVecEnv([])
     with pytest.raises(ValueError, match="non-empty list of callables"):
         HybridVecEnv([gym.make(ENV)])
+    for bad in (-0.001, float("nan"), 2.0, "1ms", True):
+        with pytest.raises(ValueError, match=r"spin_s must be a number of seconds in \[0, 1\]"):
+            HybridVecEnv(_fns(2), spin_s=bad)
 
 
-def test_hybrid_vec_env_frees_its_workers_when_not_closed():
-    venv = HybridVecEnv(_fns(2))
+@pytest.mark.parametrize("spin_s", [0.0, 0.002])
+def test_hybrid_vec_env_frees_its_workers_when_not_closed(spin_s):
+    venv = HybridVecEnv(_fns(2), spin_s=spin_s)
     workers = list(venv.remote.processes)
     assert all(p.is_alive() for p in workers)
     del venv
