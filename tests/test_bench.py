@@ -387,3 +387,45 @@ def test_mlp_init_override_reaches_only_the_mlp_cells():
     assert bench.mlp_init_for(rbf, torch_init) is None and bench.mlp_init_for(mlp, preset) is None
     with pytest.raises(ValueError, match="unknown mlp_init 'zeros'; known: torch, attractor"):
         presets.override(preset, mlp_init="zeros")
+
+
+def test_mean_cost_is_the_members_mean_and_its_gradient_is_autograds():
+    import torch
+    from benchmarks.lambda_mlp_ensemble import MeanCost
+    from tirl_irl.costs import make
+    torch.manual_seed(0)
+    members = [make("lambda-mlp", keypoint_dim=6, base_horizon=20.0).double() for _ in range(3)]
+    for m in members:
+        m.training_info = {"inner_rule": "gn", "inner_lr": 1.0}
+    mean = MeanCost(members)
+    B, T = 2, 5
+    phase, goal = torch.rand(B, T, dtype=torch.float64) * 20, torch.randn(B, 6, dtype=torch.float64)
+    z, mask = torch.randn(B, T, 6, dtype=torch.float64), torch.ones(B, T, dtype=torch.float64)
+    want = sum(m.total(phase, z, goal, mask) for m in members) / 3
+    torch.testing.assert_close(mean.total(phase, z, goal, mask), want)
+    zg = z.clone().requires_grad_(True)
+    (auto,) = torch.autograd.grad(mean.total(phase, zg, goal, mask).sum(), zg)
+    torch.testing.assert_close(mean.total_grad(phase, z, goal, mask), auto)
+    assert mean.training_info == members[0].training_info and len(list(mean.parameters())) > 0
+    with pytest.raises(ValueError, match="one kind"):
+        MeanCost([members[0], make("lambda-rbf", keypoint_dim=6, base_horizon=20.0).double()])
+
+
+def test_lambda_mlp_ensemble_scores_members_and_their_mean(tmp_path, monkeypatch):
+    from benchmarks import lambda_mlp_ensemble as ens
+    real_fit, real_tasks = ens.fit, ens.test_tasks
+    monkeypatch.setattr(ens, "fit", lambda *a, **k: real_fit(*a, epochs=3, **k))
+    monkeypatch.setattr(ens, "test_tasks", lambda env, seed: real_tasks(env, seed)[::50])  # 3 tasks
+    args = ["--envs", "TIRL-Place-v0", "--seeds", "0", "--members", "2", "--workers", "1",
+            "--work", str(tmp_path / "work"), "--out", str(tmp_path)]
+    assert ens.main(args) == 0
+    rows = json.loads((tmp_path / "lambda_mlp_ensemble.json").read_text())["rows"]
+    assert [r["which"] for r in rows] == [0, 1, "mean"]
+    assert rows[0]["train_loss"] != rows[1]["train_loss"]  # the members' inits differ
+    for r in rows:
+        assert np.isfinite([r["train_loss"], r["rotated_loss"], r["final_cm"], r["planned_cm"]]).all()
+    assert (tmp_path / "lambda_mlp_ensemble.md").read_text().count("**mean**") == 2
+    with pytest.raises(SystemExit):
+        ens.main(["--members", "1", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        ens.main(["--envs", "TIRL-Nope-v0", "--out", str(tmp_path)])
