@@ -21,14 +21,13 @@ from __future__ import annotations
 
 import argparse
 import json
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
+from benchmarks.pool import job_map
 from tirl_envs import demos as demos_mod
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.envs.base import MAX_GOAL_OFFSET
@@ -78,20 +77,24 @@ def train_member(env_id: str, seed: int, k: int, work: str) -> str:
     return str(d)
 
 
-def score(env_id: str, seed: int, which, members: int, work: str) -> dict:
-    """``which``: a member's index, or "mean" for the mean of all ``members``."""
+def score_seed(env_id: str, seed: int, members: int, work: str) -> list[dict]:
+    """One row for each member of ``seed``, then one for their mean (``which`` = "mean")."""
     torch.set_num_threads(1)
     costs = [checkpoint.load_cost(member_dir(Path(work), env_id, seed, k)) for k in range(members)]
-    cost = MeanCost(costs) if which == "mean" else costs[which]
     batch = from_demos(demos_mod.collect(env_id, "c", seed))
-    model, solver = KinematicModel(dtype=batch.keypoints.dtype), rules.solver_for(cost.training_info)
-    results = evaluate(cost, env_id, test_tasks(env_id, 0))
-    return {"env": env_id, "seed": seed, "which": which,
-            "train_loss": evaluate_loss(cost, model, solver, batch),
-            "rotated_loss": evaluate_loss(cost, model, solver, rotated_copies(batch, MAX_GOAL_OFFSET)[0]),
-            "final_cm": 100 * float(np.mean([r.final_distance for r in results])),
-            "success_pct": 100 * float(np.mean([r.success for r in results])),
-            "planned_cm": 100 * float(np.mean([r.planned_distance for r in results]))}
+    rotated = rotated_copies(batch, MAX_GOAL_OFFSET)[0]
+    model, tasks = KinematicModel(dtype=batch.keypoints.dtype), test_tasks(env_id, 0)
+    rows = []
+    for which, cost in [*enumerate(costs), ("mean", MeanCost(costs))]:
+        solver = rules.solver_for(cost.training_info)
+        results = evaluate(cost, env_id, tasks)
+        rows.append({"env": env_id, "seed": seed, "which": which,
+                     "train_loss": evaluate_loss(cost, model, solver, batch),
+                     "rotated_loss": evaluate_loss(cost, model, solver, rotated),
+                     "final_cm": 100 * float(np.mean([r.final_distance for r in results])),
+                     "success_pct": 100 * float(np.mean([r.success for r in results])),
+                     "planned_cm": 100 * float(np.mean([r.planned_distance for r in results]))})
+    return rows
 
 
 def report(rows: list[dict], members: int) -> str:
@@ -136,11 +139,10 @@ def main(argv=None) -> int:
         ap.error(f"--workers must be >= 1, got {args.workers}")
     seeds = [int(s) for s in args.seeds.split(",")]
     trains = [(e, s, k, args.work) for e in envs for s in seeds for k in range(args.members)]
-    scores = [(e, s, w, args.members, args.work) for e in envs for s in seeds for w in [*range(args.members), "mean"]]
-    with ProcessPoolExecutor(args.workers) if args.workers > 1 else nullcontext() as pool:
-        mapper = pool.map if pool else map  # 1 worker: in this process
+    scores = [(e, s, args.members, args.work) for e in envs for s in seeds]
+    with job_map(args.workers) as mapper:
         list(mapper(train_member, *zip(*trains)))
-        rows = list(mapper(score, *zip(*scores)))
+        rows = [row for seed_rows in mapper(score_seed, *zip(*scores)) for row in seed_rows]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "lambda_mlp_ensemble.json",

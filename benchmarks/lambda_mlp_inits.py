@@ -21,13 +21,12 @@ from __future__ import annotations
 
 import argparse
 import json
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from benchmarks.pool import job_map
 from tirl_envs import demos as demos_mod
 from tirl_envs import protocol
 from tirl_envs.demos import atomic_write_bytes
@@ -119,8 +118,8 @@ def main(argv=None) -> None:
     seeds = [int(s) for s in args.seeds.split(",")]
     jobs = [(args.env, seed, init, args.cost_init, args.monotone) for seed in seeds for init in range(args.inits)]
     runs = []
-    with ProcessPoolExecutor(args.workers) if args.workers > 1 else nullcontext() as pool:
-        for run in (pool.map if pool else map)(one_run, *zip(*jobs)):  # 1 worker: in this process
+    with job_map(args.workers) as mapper:
+        for run in mapper(one_run, *zip(*jobs)):
             runs.append(run)
             print(json.dumps(run), flush=True)
     out = Path(args.out)

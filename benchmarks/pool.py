@@ -47,3 +47,14 @@ def process_pool(workers: int):
             proc.terminate()
         raise
     pool.shutdown(wait=True)
+
+
+@contextmanager
+def job_map(workers: int):
+    """``map`` over a ``process_pool(workers)``, or the built-in ``map`` in this process for 1 worker (so a
+    test's monkeypatches reach the jobs, and nothing is spawned)."""
+    if workers == 1:
+        yield map
+        return
+    with process_pool(workers) as pool:
+        yield pool.map
