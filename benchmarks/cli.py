@@ -185,7 +185,7 @@ def cmd_train(args) -> int:
                      lr_decay=args.lr_decay, inner_optimizer=args.inner_optimizer, damping=args.damping,
                      line_search=args.line_search, dtw_reference=args.dtw_reference,
                      step_doublings=args.step_doublings, mlp_init=args.mlp_init,
-                     augment=args.augment, select_epoch=args.select_epoch, heldout=held, seed=args.seed,
+                     feature_scale=args.feature_scale, augment=args.augment, select_epoch=args.select_epoch, heldout=held, seed=args.seed,
                      progress=True, threads=args.threads)
     cost.training_info.update({"context": args.context, "demos": args.demos, "dataset": args.dataset})
     save_cost(cost, out)
@@ -303,6 +303,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--mlp-init", default=None, choices=MLP_INITS,
                    help="MLP costs only: how the network starts; attractor (ours) makes every squared error's slope "
                         ">= 0 (None: the settings' choice)")
+    t.add_argument("--feature-scale", type=positive_float, default=None,
+                   help="MLP costs only: the scale on the squared errors (cm^2) at the network's input (None: the "
+                        "settings' choice, 3e-4 for lambda-mlp under gn/tuned, else 1e-3)")
     t.add_argument("--heldout", action="store_true", help="also track IRL loss on held-out demos (seed + 1000)")
     t.add_argument("--threads", type=positive_int, default=1, help=threads_help)
     t.add_argument("--out", required=True, help="checkpoint directory (weights, cost.json, metrics.json)")
@@ -358,6 +361,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "tirl train --step-doublings (None: each variant's settings, 0)")
     b.add_argument("--mlp-init", default=None, choices=MLP_INITS,
                    help="how the MLP costs start; see tirl train --mlp-init (None: each variant's settings)")
+    b.add_argument("--mlp-feature-scale", type=positive_float, default=None,
+                   help="the MLP costs' scale on squared errors; see tirl train --feature-scale (None: each "
+                        "variant's settings)")
     b.add_argument("--durations", type=durations, default=None, help="test durations (s) (None: the preset's)")
     b.add_argument("--bins", type=bins, default=None, help="goal bins (cm) (None: the preset's)")
     b.add_argument("--goals-per-bin", type=positive_int, default=None, help="goals per bin (None: the preset's)")

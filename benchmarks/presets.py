@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from tirl_envs import ENVS
 from tirl_envs.robot import BACKENDS
 from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_control_hz, check_duration
-from tirl_irl.costs import COST_NAMES
+from tirl_irl.costs import COST_NAMES, check_feature_scale
 from tirl_irl.names import BASELINE_NAMES, EPOCH_SELECTIONS, MLP_INITS
 from tirl_irl.rules import INNER_RULES, SETTINGS_PROFILES, default_profile
 
@@ -88,6 +88,8 @@ class Preset:
     step_doublings: int | None = None
     #: How the MLP costs start (``fit(mlp_init=...)``); None: each variant's settings.
     mlp_init: str | None = None
+    #: The MLP costs' scale on squared errors (``fit(feature_scale=...)``); None: each variant's settings.
+    mlp_feature_scale: float | None = None
     durations: tuple[float, ...] = (2.0, 3.0, 4.0, 5.0, 6.0)
     bins_cm: tuple[float, ...] = (1.0, 3.0, 5.0)
     goals_per_bin: int = 10
@@ -137,6 +139,8 @@ class Preset:
             raise ValueError(f"unknown select_epoch {self.select_epoch!r}; known: {', '.join(EPOCH_SELECTIONS)}")
         if self.mlp_init is not None and self.mlp_init not in MLP_INITS:
             raise ValueError(f"unknown mlp_init {self.mlp_init!r}; known: {', '.join(MLP_INITS)}")
+        if self.mlp_feature_scale is not None:
+            check_feature_scale(self.mlp_feature_scale)
         if self.step_doublings is not None and (not isinstance(self.step_doublings, int) or self.step_doublings < 0):
             raise ValueError(f"step_doublings must be an integer >= 0, got {self.step_doublings!r}")
         for v in (self.epochs_structured, self.epochs_mlp, self.bc_epochs):

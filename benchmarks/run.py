@@ -111,8 +111,7 @@ def cell_config(cell: Cell, preset: Preset) -> dict:
             settings = {**settings, "select_epoch": preset.select_epoch}
         if doublings_for(cell, preset) is not None:
             settings = {**settings, "step_doublings": preset.step_doublings}
-        if mlp_init_for(cell, preset) is not None:
-            settings = {**settings, "mlp_init": preset.mlp_init}
+        settings = {**settings, **mlp_overrides(cell, preset)}
         if cell.variant.augment and settings.get("select_epoch") == "rotated":
             # augmented cells once kept their last epoch under the same settings; this keeps their hashes apart
             settings = {**settings, "selection_kind": "rotated-between"}
@@ -123,12 +122,13 @@ def cell_config(cell: Cell, preset: Preset) -> dict:
             **({"transfer": cell.targets(preset)} if preset.transfer and not (cell.naive or cell.baseline) else {})}
 
 
-def mlp_init_for(cell: Cell, preset: Preset) -> str | None:
-    """The preset's mlp_init for the MLP costs' cells, else None."""
+def mlp_overrides(cell: Cell, preset: Preset) -> dict:
+    """The preset's MLP settings that are set (``mlp_init``, ``feature_scale``) for the MLP costs' cells, else {}."""
     from tirl_irl.costs import is_structured
-    if preset.mlp_init is None or cell.naive or cell.baseline or is_structured(cell.cost):
-        return None
-    return preset.mlp_init
+    if cell.naive or cell.baseline or is_structured(cell.cost):
+        return {}
+    chosen = {"mlp_init": preset.mlp_init, "feature_scale": preset.mlp_feature_scale}
+    return {k: v for k, v in chosen.items() if v is not None}
 
 
 def doublings_for(cell: Cell, preset: Preset) -> int | None:
@@ -236,7 +236,7 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
             cost, hist = fit(cell.cost, train, inner=cell.variant.inner, settings=cell.variant.settings,
                              epochs=preset.epochs_for(cell.cost), seed=cell.seed, augment=cell.variant.augment,
                              select_epoch=preset.select_epoch, step_doublings=doublings_for(cell, preset),
-                             mlp_init=mlp_init_for(cell, preset))
+                             **mlp_overrides(cell, preset))
             t_train = time.perf_counter() - t0 - t_demos
             cost.training_info.update({"context": cell.context})
             save_cost(cost, results / "cells" / cell.key / "cost")
@@ -387,7 +387,7 @@ def main(args) -> int:
                          seeds=args.seeds,
                          variants=variants, epochs_structured=args.epochs_structured, epochs_mlp=args.epochs_mlp,
                          select_epoch=args.select_epoch, step_doublings=args.step_doublings,
-                         mlp_init=args.mlp_init, durations=args.durations, bins_cm=args.bins,
+                         mlp_init=args.mlp_init, mlp_feature_scale=args.mlp_feature_scale, durations=args.durations, bins_cm=args.bins,
                          goals_per_bin=args.goals_per_bin)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     out = Path(args.out or f"results/{p.name}")

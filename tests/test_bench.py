@@ -384,9 +384,24 @@ def test_mlp_init_override_reaches_only_the_mlp_cells():
     torch_init = presets.override(preset, mlp_init="torch")
     assert bench.cell_config(mlp, torch_init)["settings"]["mlp_init"] == "torch"
     assert bench.cell_config(rbf, torch_init) == bench.cell_config(rbf, preset)  # a structured cell keeps its hash
-    assert bench.mlp_init_for(rbf, torch_init) is None and bench.mlp_init_for(mlp, preset) is None
+    assert bench.mlp_overrides(rbf, torch_init) == {} and bench.mlp_overrides(mlp, preset) == {}
     with pytest.raises(ValueError, match="unknown mlp_init 'zeros'; known: torch, attractor"):
         presets.override(preset, mlp_init="zeros")
+
+
+def test_mlp_feature_scale_override_reaches_only_the_mlp_cells_and_changes_their_hash():
+    preset = presets.override(presets.get("paper"), costs=("lambda-mlp", "lambda-rbf"), contexts=("c",), seeds=(0,))
+    cells = {(c.cost, c.variant.label): c for c in bench.cells_of(preset) if not (c.naive or c.baseline)}
+    mlp, rbf = cells["lambda-mlp", "gn/tuned"], cells["lambda-rbf", "gn/tuned"]
+    assert bench.cell_config(mlp, preset)["settings"]["feature_scale"] == 3e-4  # the tuned profile's
+    old = presets.override(preset, mlp_feature_scale=1e-3)
+    assert bench.cell_config(mlp, old)["settings"]["feature_scale"] == 1e-3
+    assert bench.config_hash(bench.cell_config(mlp, old)) != bench.config_hash(bench.cell_config(mlp, preset))
+    assert bench.cell_config(rbf, old) == bench.cell_config(rbf, preset)
+    assert bench.mlp_overrides(mlp, old) == {"feature_scale": 1e-3}
+    for bad in (0.0, -1e-3, float("nan"), True):
+        with pytest.raises(ValueError, match="feature_scale must be a positive finite number"):
+            presets.override(preset, mlp_feature_scale=bad)
 
 
 def test_mean_cost_is_the_members_mean_and_its_gradient_is_autograds():
@@ -429,3 +444,37 @@ def test_lambda_mlp_ensemble_scores_members_and_their_mean(tmp_path, monkeypatch
         ens.main(["--members", "1", "--out", str(tmp_path)])
     with pytest.raises(SystemExit):
         ens.main(["--envs", "TIRL-Nope-v0", "--out", str(tmp_path)])
+
+
+def _scale_run(env, scale, train, rotated):
+    return {"env": env, "feature_scale": scale, "train_loss": train, "rotated_loss": rotated}
+
+
+def test_feature_scale_rule_needs_a_lower_rotated_loss_on_both_envs_and_a_bounded_training_loss():
+    from benchmarks.feature_scale import rule_outcome
+    place, peg = "TIRL-Place-v0", "TIRL-PegHole-v0"
+    runs = [_scale_run(place, 1e-3, 0.3, 0.6), _scale_run(peg, 1e-3, 0.4, 3.0),
+            _scale_run(place, 3e-4, 0.35, 0.4), _scale_run(peg, 3e-4, 0.5, 1.5),   # passes: ratios 2/3 and 1/2
+            _scale_run(place, 1e-4, 0.35, 0.3), _scale_run(peg, 1e-4, 0.9, 1.0),   # rotated lower, training > 2x
+            _scale_run(place, 5e-4, 0.3, 0.7), _scale_run(peg, 5e-4, 0.4, 1.0)]    # Place's rotated higher
+    out = rule_outcome(runs, 1e-3, (3e-4, 1e-4, 5e-4))
+    assert out["chosen"] == 3e-4 and list(out["passed"]) == ["0.0003"]
+    assert out["passed"]["0.0003"] == pytest.approx((2 / 3 * 1 / 2) ** 0.5)
+    assert rule_outcome(runs, 1e-3, (5e-4,))["chosen"] == 1e-3  # nothing passes: the control stays
+    with pytest.raises(ValueError, match="no runs at TIRL-Place-v0 / feature scale 2e-05"):
+        rule_outcome(runs, 1e-3, (2e-5,))
+
+
+def test_feature_scale_script_trains_each_scale_and_writes_its_table(tmp_path, monkeypatch):
+    from benchmarks import feature_scale, lambda_mlp_inits
+    real_fit = lambda_mlp_inits.fit
+    monkeypatch.setattr(lambda_mlp_inits, "fit", lambda *a, **k: real_fit(*a, epochs=3, **k))
+    feature_scale.main(["--envs", "TIRL-Place-v0", "--seeds", "0", "--scales", "1e-3,3e-4", "--out", str(tmp_path)])
+    record = json.loads((tmp_path / "feature_scale.json").read_text())
+    assert [r["feature_scale"] for r in record["runs"]] == [1e-3, 3e-4]
+    assert record["runs"][0]["train_loss"] != record["runs"][1]["train_loss"]  # the scale reached the cost
+    assert record["outcome"]["chosen"] in (1e-3, 3e-4)
+    assert "Chosen:" in (tmp_path / "feature_scale.md").read_text()
+    for bad in ("1e-3", "1e-3,1e-3", "1e-3,-1"):
+        with pytest.raises(SystemExit):
+            feature_scale.main(["--scales", bad, "--out", str(tmp_path)])

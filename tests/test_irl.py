@@ -420,6 +420,50 @@ def test_fit_records_the_mlp_init_and_refuses_it_where_it_does_not_apply():
         fit("mlp", batch, epochs=2, cost_kwargs={"init": "attractor"})
 
 
+def test_feature_scale_is_a_recorded_hyperparameter_and_only_for_the_mlp_costs(tmp_path):
+    batch = kinematic_batch(dtype=torch.float32)
+    tuned, _ = fit("lambda-mlp", batch, epochs=2, select_epoch="last")
+    assert tuned.training_info["feature_scale"] == tuned.feature_scale == 3e-4  # gn/tuned's choice
+    paper, _ = fit("lambda-mlp", batch, inner="paper", epochs=2)
+    assert paper.training_info["feature_scale"] == paper.feature_scale == 1e-3  # the paper profile keeps 1e-3
+    chosen, _ = fit("mlp", batch, epochs=2, feature_scale=5e-4, select_epoch="last")
+    assert chosen.training_info["feature_scale"] == chosen.feature_scale == 5e-4
+    save_cost(chosen, tmp_path / "c")
+    assert load_cost(tmp_path / "c").feature_scale == 5e-4
+    with pytest.raises(ValueError, match="MLP costs only"):
+        fit("lambda-rbf", batch, epochs=2, feature_scale=1e-3)
+    with pytest.raises(ValueError, match="fit\\(feature_scale=...\\)"):
+        fit("mlp", batch, epochs=2, cost_kwargs={"feature_scale": 1e-3})
+    for bad in (0, -1e-4, float("inf"), "1e-3", False):
+        with pytest.raises(ValueError, match="feature_scale must be a positive finite number"):
+            fit("mlp", batch, epochs=2, feature_scale=bad)
+
+
+def test_a_checkpoint_without_a_feature_scale_loads_with_the_old_one(tmp_path):
+    cost = make_cost("lambda-mlp", kinematic_batch(dtype=torch.float32), dtype=torch.float32)
+    save_cost(cost, tmp_path / "c")
+    meta_path = tmp_path / "c" / "cost.json"
+    meta = json.loads(meta_path.read_text())
+    del meta["hyperparameters"]["feature_scale"]  # as written before the scale was a hyperparameter
+    meta_path.write_text(json.dumps(meta))
+    assert load_cost(tmp_path / "c").feature_scale == costs.DEFAULT_FEATURE_SCALE == 1e-3
+
+
+@pytest.mark.parametrize("name", ["mlp", "lambda-mlp"])
+def test_feature_scale_scales_the_squared_errors_and_keeps_the_closed_form_gradient(name):
+    batch = kinematic_batch()
+    small, big = (make_cost(name, batch, feature_scale=s) for s in (2e-4, 1e-3))
+    small.load_state_dict(big.state_dict())
+    phase = small.phase(batch.horizons, batch.n_steps).double()
+    z = batch.keypoints[:, 1:] + torch.randn_like(batch.keypoints[:, 1:]) * 0.5
+    goal = batch.goals
+    d = batch.keypoint_dim
+    torch.testing.assert_close(small.features(phase, z, goal)[..., :d], 0.2 * big.features(phase, z, goal)[..., :d])
+    args = (phase, z, goal, batch.mask)
+    torch.testing.assert_close(small.total_grad(*args), costs.Cost.total_grad(small, *args), rtol=1e-10, atol=1e-14)
+    assert not torch.allclose(small.total(*args), big.total(*args))
+
+
 def test_monotone_mlp_keeps_its_slopes_non_negative_through_training():
     batch = kinematic_batch()
     free, _ = fit("lambda-mlp", batch, epochs=30, outer_lr=1.0, mlp_init="attractor")

@@ -21,6 +21,19 @@ from torch import nn
 from tirl_irl.names import COST_NAMES, MLP_INITS  # noqa: E402  (re-exported)
 
 
+#: the MLP costs' scale on the squared errors (cm^2) when nothing else is said; checkpoints written before the
+#: scale was a hyperparameter load with it
+DEFAULT_FEATURE_SCALE = 1e-3
+
+
+def check_feature_scale(value) -> float:
+    """A positive, finite number, else a ValueError that says so."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+        raise ValueError(f"feature_scale must be a positive finite number (the MLP's scale on squared errors in "
+                         f"cm^2, e.g. 3e-4), got {value!r}")
+    return float(value)
+
+
 def step_index(horizons: torch.Tensor, n_steps: int) -> torch.Tensor:
     """x = 1..n_steps for every row, (B, n_steps)."""
     return torch.arange(1, n_steps + 1, dtype=torch.get_default_dtype()).expand(len(horizons), n_steps)
@@ -167,8 +180,12 @@ class DTWRBFCost(RBFCost):
 class MLPCost(Cost):
     """sigma_phi((z - g)^2): one hidden layer of 16 with a sigmoid, a scalar per step (the paper's MLP).
 
-    The squared errors enter as cm^2 / 1000, a choice of ours (the paper is silent) made on training loss
-    so the paper's inner lr 0.3 is stable and the sigmoid is not saturated by errors of tens of cm.
+    The squared errors enter as ``feature_scale`` x cm^2, a choice of ours (the paper is silent). 1e-3 (the
+    default, and the paper profile's) was chosen on training loss so the paper's inner lr 0.3 is stable and the
+    sigmoid is not saturated by errors of tens of cm. A smaller scale keeps a goal's squared errors, which grow
+    ~25x from a 1 cm to a 5 cm goal, from moving the hidden units across their sigmoids, so the cost's slope on
+    each error extrapolates as the RBF costs' does; λ-MLP's gn/tuned profile takes 3e-4 by a rule on the
+    training demos (``tirl_irl.rules``).
 
     ``init``: ``"torch"`` is PyTorch's default initialisation, so the untrained cost's slope on each squared
     error has a random sign. ``"attractor"`` (ours) takes the absolute value of the weights on the squared
@@ -180,16 +197,16 @@ class MLPCost(Cost):
     """
 
     name = "mlp"
-    feature_scale = 0.001
 
     def __init__(self, *, keypoint_dim: int, base_horizon: float, hidden: int = 16, init: str = "torch",
-                 monotone: bool = False) -> None:
+                 monotone: bool = False, feature_scale: float = DEFAULT_FEATURE_SCALE) -> None:
         super().__init__(keypoint_dim=keypoint_dim, base_horizon=base_horizon)
         if init not in MLP_INITS:
             raise ValueError(f"unknown MLP init {init!r}; known: {', '.join(MLP_INITS)}")
         if not isinstance(monotone, bool):
             raise ValueError(f"monotone must be a bool, got {monotone!r}")
         self.hidden, self.init, self.monotone = int(hidden), init, monotone
+        self.feature_scale = check_feature_scale(feature_scale)
         self.net = nn.Sequential(nn.Linear(keypoint_dim + int(self.uses_lambda), hidden), nn.Sigmoid(),
                                  nn.Linear(hidden, 1))
         if init == "attractor" or monotone:
@@ -198,7 +215,8 @@ class MLPCost(Cost):
                 self.net[2].weight.abs_()
 
     def hyperparameters(self) -> dict:
-        return {"hidden": self.hidden, "init": self.init, "monotone": self.monotone}
+        return {"hidden": self.hidden, "init": self.init, "monotone": self.monotone,
+                "feature_scale": self.feature_scale}
 
     @torch.no_grad()
     def project_(self) -> None:

@@ -27,6 +27,7 @@ def settings_for(cost_name: str, batch: DemoBatch, *, inner: str = rules.DEFAULT
     cfg = {"inner_rule": rules.check_rule(inner), **rules.defaults_for(cost_name, inner, settings)}
     if not costs_mod.is_structured(cost_name):
         cfg.setdefault("mlp_init", "torch")
+        cfg.setdefault("feature_scale", costs_mod.DEFAULT_FEATURE_SCALE)
     known = (set(cfg) - {"settings", "inner_rule"}) | ({"inner_optimizer"} if inner == "paper" else {"step_doublings"})
     bad = {k for k, v in overrides.items() if v is not None} - known
     if bad:
@@ -44,7 +45,7 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
         inner_steps: int | None = None, inner_lr: float | None = None, outer_lr: float | None = None,
         lr_decay: float | None = None, inner_optimizer: str | None = None, damping: float | None = None,
         line_search: bool | None = None, step_doublings: int | None = None, mlp_init: str | None = None,
-        dtw_reference: str = "slowest", augment: bool = False,
+        feature_scale: float | None = None, dtw_reference: str = "slowest", augment: bool = False,
         select_epoch: str | None = None, heldout: Sequence | None = None, seed: int = 0, progress: bool = False,
         cost_kwargs: dict | None = None, threads: int = DEFAULT_THREADS) -> tuple[Cost, History]:
     """Train a cost named ``cost_name`` on ``demos`` (``tirl_envs.demos.Demo`` records of one env).
@@ -57,6 +58,8 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
     ``step_doublings`` (gn with line search only; ours, 0 unless set): see ``inner.GaussNewton.max_doublings``.
     ``mlp_init`` (MLP costs only): ``"torch"`` or ``"attractor"`` (ours), see ``costs.MLPCost``; None: the
     settings' choice.
+    ``feature_scale`` (MLP costs only): the scale on the squared errors (cm²) at the MLP's input, see
+    ``costs.MLPCost``; None: the settings' choice (3e-4 for λ-MLP under gn/tuned, else 1e-3).
     ``augment`` (ours, off by default): train on the demos and 4 copies turned about the arm's first joint to
     span the env's goal range (``tirl_irl.augment``); the angles are recorded in the settings.
     ``select_epoch`` (None: the settings' choice, ``"rotated"`` for the MLP costs' tuned profile under gn,
@@ -72,18 +75,25 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
         raise ValueError("set the MLP costs' init with fit(mlp_init=...), not cost_kwargs, so the settings record it")
     if mlp_init is not None and mlp_init not in MLP_INITS:
         raise ValueError(f"unknown mlp_init {mlp_init!r}; known: {', '.join(MLP_INITS)}")
+    if "feature_scale" in (cost_kwargs or {}):
+        raise ValueError("set the MLP costs' feature scale with fit(feature_scale=...), not cost_kwargs, "
+                         "so the settings record it")
+    if feature_scale is not None:
+        if costs_mod.is_structured(cost_name):
+            raise ValueError(f"feature_scale applies to the MLP costs only, not {cost_name!r}")
+        costs_mod.check_feature_scale(feature_scale)
     if select_epoch is not None and select_epoch not in EPOCH_SELECTIONS:
         raise ValueError(f"unknown select_epoch {select_epoch!r}; known: {', '.join(EPOCH_SELECTIONS)}")
     with torch_threads(threads):
         return _fit(cost_name, demos, inner=inner, settings=settings, epochs=epochs, inner_steps=inner_steps,
                     inner_lr=inner_lr, outer_lr=outer_lr, lr_decay=lr_decay, inner_optimizer=inner_optimizer,
                     damping=damping, line_search=line_search, step_doublings=step_doublings, mlp_init=mlp_init,
-                    dtw_reference=dtw_reference, heldout=heldout,
+                    feature_scale=feature_scale, dtw_reference=dtw_reference, heldout=heldout,
                     seed=seed, progress=progress, cost_kwargs=cost_kwargs, augment=augment, select_epoch=select_epoch)
 
 
 def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, outer_lr, lr_decay, inner_optimizer,
-         damping, line_search, step_doublings, mlp_init, dtw_reference, heldout, seed, progress, cost_kwargs, augment,
+         damping, line_search, step_doublings, mlp_init, feature_scale, dtw_reference, heldout, seed, progress, cost_kwargs, augment,
          select_epoch):
     batch = demos if isinstance(demos, DemoBatch) else from_demos(demos)
     held = None if heldout is None else (heldout if isinstance(heldout, DemoBatch) else from_demos(heldout))
@@ -92,7 +102,8 @@ def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, ou
                          f"{batch.env_id!r} on {batch.backend!r}")
     overrides = {"epochs": epochs, "inner_steps": inner_steps, "inner_lr": inner_lr, "outer_lr": outer_lr,
                  "lr_decay": lr_decay, "inner_optimizer": inner_optimizer, "damping": damping,
-                 "line_search": line_search, "step_doublings": step_doublings, "mlp_init": mlp_init}
+                 "line_search": line_search, "step_doublings": step_doublings, "mlp_init": mlp_init,
+                 "feature_scale": feature_scale}
     torch.manual_seed(seed)
     model = KinematicModel(dtype=batch.keypoints.dtype, backend=batch.backend)
     kwargs = dict(cost_kwargs or {})
@@ -127,7 +138,7 @@ def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, ou
         cfg["backend"] = batch.backend
     solver = rules.solver_for(cfg)
     if "mlp_init" in cfg:
-        kwargs["init"] = cfg["mlp_init"]
+        kwargs["init"], kwargs["feature_scale"] = cfg["mlp_init"], cfg["feature_scale"]
     torch.manual_seed(seed)
     cost = costs_mod.make(cost_name, keypoint_dim=batch.keypoint_dim, base_horizon=base_horizon(batch),
                           **kwargs).to(batch.keypoints.dtype)

@@ -90,6 +90,9 @@ def _tuned(rule: str, base: dict, **changes) -> dict:
 #: for λ-MLP (lower median IRL loss on rotated copies, docs/lambda_mlp_init_rule.txt), but with it λ-MLP fails
 #: its own PegHole training tasks on one seed in three (Table II 83.3% against the required >= 90; torch 100%),
 #: so it stays opt-in (docs/leaderboard_lmlp_init.md).
+#: λ-MLP under gn/tuned scales its squared errors by 3e-4 instead of 1e-3 (``costs.MLPCost``): of 3e-4 and 1e-4,
+#: fixed before the runs with the rule in docs/feature_scale_rule.txt, 3e-4 gave a lower median rotated-copy loss
+#: on both envs (Place 0.394 against 0.641 cm², PegHole 1.468 against 3.128) at a training loss within 2x.
 _SETTINGS = {
     ("paper", "paper", "structured"): _PAPER_STRUCTURED,
     ("paper", "paper", "mlp"): _PAPER_MLP,
@@ -106,7 +109,8 @@ _SETTINGS = {
     ("gn", "tuned", "mlp"): _tuned("gn", _PAPER_MLP, inner_lr=3.0, outer_lr=3e-2,
                                    **{**_GN, "line_search": True}, select_epoch="rotated"),
     ("gn", "tuned", "lambda-mlp"): _tuned("gn", _PAPER_MLP, inner_lr=8.0, outer_lr=1e-2,
-                                          **{**_GN, "line_search": True}, select_epoch="rotated"),
+                                          **{**_GN, "line_search": True}, select_epoch="rotated",
+                                          feature_scale=3e-4),
 }
 
 
