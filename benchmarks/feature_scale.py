@@ -1,14 +1,15 @@
 """The MLP costs' scale on squared errors, chosen by a rule on the training demos (docs/feature_scale_rule.txt).
 
-    python -m benchmarks.feature_scale [--cost lambda-mlp|mlp] [--scales 1e-3,3e-4,1e-4] [--seeds 0,1,2]
-                                       [--workers 2] [--out docs]
+    python -m benchmarks.feature_scale [--cost lambda-mlp|mlp] [--inner gn|paper] [--scales 1e-3,3e-4,1e-4]
+                                       [--seeds 0,1,2] [--workers 2] [--out docs]
 
 The first scale is the control. Each (env, scale, seed) trains the cost once (init 0, context c, gn/tuned
-otherwise) with ``benchmarks.lambda_mlp_inits.one_run``. A candidate passes if, on both envs, its median
+otherwise, or the paper rule with the paper settings for ``--inner paper``) with
+``benchmarks.lambda_mlp_inits.one_run``. A candidate passes if, on both envs, its median
 IRL loss on the rotated copies of the training demos is lower than the control's and its median training
 loss at most 2x the control's; of those that pass, the lowest geometric mean over the envs of
 (candidate / control rotated median) is chosen. The plans' test distances (kinematic model) are reported,
-never used. Writes ``feature_scale[_mlp].md`` and ``.json`` into ``--out``.
+never used. Writes ``feature_scale[_mlp][_paper].md`` and ``.json`` into ``--out``.
 """
 from __future__ import annotations
 
@@ -51,9 +52,10 @@ def rule_outcome(runs: list[dict], control: float, candidates, envs=ENV_IDS) -> 
     return {"control": control, "passed": {f"{k:g}": v for k, v in passed.items()}, "chosen": chosen}
 
 
-def report(runs: list[dict], outcome: dict, cost: str) -> str:
+def report(runs: list[dict], outcome: dict, cost: str, inner: str = "gn") -> str:
+    setting = "gn/tuned" if inner == "gn" else "the paper rule and the paper settings"
     L = [f"# {cost}: the scale on squared errors against what the training demos can see", "",
-         "Context c, init 0, gn/tuned otherwise. Rotated: the IRL loss on 4 copies of the training demos "
+         f"Context c, init 0, {setting} otherwise. Rotated: the IRL loss on 4 copies of the training demos "
          "turned about joint 1 (the validation the tuned profile chooses its epoch on). Planned: the plan's own "
          "final distance on the 150 test tasks in the kinematic model, reported and not used. Written by "
          "`python -m benchmarks.feature_scale`.", "",
@@ -78,6 +80,8 @@ def report(runs: list[dict], outcome: dict, cost: str) -> str:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cost", default="lambda-mlp", choices=("lambda-mlp", "mlp"))
+    ap.add_argument("--inner", default="gn", choices=("gn", "paper"),
+                    help="the inner rule, with its default settings profile (default %(default)s)")
     ap.add_argument("--scales", default="1e-3,3e-4,1e-4", help="control first, then candidates (default %(default)s)")
     ap.add_argument("--seeds", default="0,1,2", help="comma-separated demo seeds (default %(default)s)")
     ap.add_argument("--envs", default=",".join(ENV_IDS), help="comma-separated env ids (default: both)")
@@ -96,7 +100,8 @@ def main(argv=None) -> None:
     if args.workers < 1:
         ap.error(f"--workers must be >= 1, got {args.workers}")
     seeds = [int(s) for s in args.seeds.split(",")]
-    jobs = [(env, seed, 0, "torch", False, s, args.cost) for env in envs for s in scales for seed in seeds]
+    jobs = [(env, seed, 0, "torch", False, s, args.cost, args.inner)
+            for env in envs for s in scales for seed in seeds]
     runs = []
     with job_map(args.workers) as mapper:
         for run in mapper(one_run, *zip(*jobs)):
@@ -105,10 +110,11 @@ def main(argv=None) -> None:
     outcome = rule_outcome(runs, scales[0], scales[1:], envs)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    name = "feature_scale" + ("" if args.cost == "lambda-mlp" else f"_{args.cost}")
-    atomic_write_bytes(out / f"{name}.json", json.dumps({"cost": args.cost, "outcome": outcome, "runs": runs},
-                                                        indent=1).encode())
-    text = report(runs, outcome, args.cost)
+    name = ("feature_scale" + ("" if args.cost == "lambda-mlp" else f"_{args.cost}")
+            + ("" if args.inner == "gn" else f"_{args.inner}"))
+    record = {"cost": args.cost, "inner": args.inner, "outcome": outcome, "runs": runs}
+    atomic_write_bytes(out / f"{name}.json", json.dumps(record, indent=1).encode())
+    text = report(runs, outcome, args.cost, args.inner)
     atomic_write_bytes(out / f"{name}.md", text.encode())
     print(text)
 

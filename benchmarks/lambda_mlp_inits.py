@@ -56,13 +56,15 @@ def planned_distances(cost, env_id: str, tasks) -> list[float]:
 
 
 def one_run(env_id: str, seed: int, init: int, cost_init: str = "torch", monotone: bool = False,
-            feature_scale: float | None = None, cost_name: str = "lambda-mlp") -> dict:
-    """One training of ``cost_name`` (an MLP cost, gn/tuned; ``feature_scale`` None: the settings') and its scores."""
+            feature_scale: float | None = None, cost_name: str = "lambda-mlp", inner: str = "gn") -> dict:
+    """One training of ``cost_name`` (an MLP cost, under ``inner`` with that rule's default settings;
+    ``feature_scale`` None: the settings') and its scores."""
     torch.set_num_threads(1)
     demos = demos_mod.collect(env_id, "c", seed)
     batch = from_demos(demos)
     rotated, _ = rotated_copies(batch, MAX_GOAL_OFFSET)
-    cost, hist = fit(cost_name, demos, seed=seed + 1000 * init, mlp_init=cost_init, feature_scale=feature_scale,
+    cost, hist = fit(cost_name, demos, inner=inner, seed=seed + 1000 * init, mlp_init=cost_init,
+                     feature_scale=feature_scale,
                      cost_kwargs={"monotone": monotone})
     val = evaluate_loss(cost, KinematicModel(dtype=batch.keypoints.dtype), rules.solver_for(cost.training_info),
                         rotated)
@@ -70,7 +72,7 @@ def one_run(env_id: str, seed: int, init: int, cost_init: str = "torch", monoton
     dist = planned_distances(cost, env_id, tasks)
     by_bin = {f"{b:g}": 100 * float(np.mean([d for d, t in zip(dist, tasks) if t.bin_cm == b]))
               for b in sorted({t.bin_cm for t in tasks})}
-    return {"env": env_id, "cost": cost_name, "feature_scale": cost.feature_scale,
+    return {"env": env_id, "cost": cost_name, "inner": inner, "feature_scale": cost.feature_scale,
             "seed": seed, "init": init, "cost_init": cost_init, "monotone": monotone,
             "train_loss": hist.train_loss[-1], "rotated_loss": val, "planned_cm": 100 * float(np.mean(dist)),
             "planned_cm_by_bin": by_bin}
