@@ -161,6 +161,10 @@ PRESETS: dict[str, Preset] = {
     "quick": Preset(name="quick", contexts=("c",), seeds=(0,), durations=(2.0, 4.0, 6.0), goals_per_bin=3),
     # The paper's protocol: 3 seeds, contexts a/b/c, 150 test tasks; ours (gn) beside the paper's setting.
     "paper": Preset(name="paper"),
+    # The paper's rule with our tuned settings (chosen per rule from training-loss curves): every cost, context c,
+    # 3 seeds, the paper preset's test tasks; the paper rule at its best beside the baselines under it.
+    "paper-tuned": Preset(name="paper-tuned", contexts=("c",), variants=(Variant("paper", "tuned", True),),
+                          baselines=(), naive=False),
     # The ablation: seed 0, context c, both envs, the lambda costs under every variant of ABLATION_VARIANTS.
     "ablation": Preset(name="ablation", costs=("lambda-rbf", "lambda-mlp"), contexts=("c",), seeds=(0,),
                        variants=ABLATION_VARIANTS, baselines=()),
