@@ -337,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=fmt)
     b.add_argument("--backend", type=names(BACKENDS), default=None,
                    help="comma-separated simulators to train and execute in (None: the preset's)")
-    b.add_argument("--preset", default="quick", choices=("quick", "paper", "ablation", "transfer", "augment", "micro"),
+    b.add_argument("--preset", default="quick", choices=("quick", "paper", "paper-tuned", "ablation", "transfer", "augment", "micro"),
                    help="quick: make bench's smoke run; paper: the paper's protocol; ablation: seed 0, context c; "
                         "augment: ours, the demos with rotated copies (context c, 3 seeds)")
     b.add_argument("--inner", type=names(INNER_RULES), default=None,
