@@ -337,8 +337,10 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=fmt)
     b.add_argument("--backend", type=names(BACKENDS), default=None,
                    help="comma-separated simulators to train and execute in (None: the preset's)")
-    b.add_argument("--preset", default="quick", choices=("quick", "paper", "paper-tuned", "ablation", "transfer", "augment", "micro"),
-                   help="quick: make bench's smoke run; paper: the paper's protocol; ablation: seed 0, context c; "
+    b.add_argument("--preset", default="quick",
+                   choices=("quick", "paper", "paper-tuned", "ablation", "transfer", "augment", "micro"),
+                   help="quick: make bench's smoke run; paper: the paper's protocol; paper-tuned: the paper's rule "
+                        "with tuned settings (context c, 3 seeds); ablation: seed 0, context c; "
                         "augment: ours, the demos with rotated copies (context c, 3 seeds)")
     b.add_argument("--inner", type=names(INNER_RULES), default=None,
                    help="comma-separated inner rules, each a variant with its default settings (gn: ours, tuned; "
