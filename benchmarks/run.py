@@ -387,7 +387,8 @@ def main(args) -> int:
                          seeds=args.seeds,
                          variants=variants, epochs_structured=args.epochs_structured, epochs_mlp=args.epochs_mlp,
                          select_epoch=args.select_epoch, step_doublings=args.step_doublings,
-                         mlp_init=args.mlp_init, mlp_feature_scale=args.mlp_feature_scale, durations=args.durations, bins_cm=args.bins,
+                         mlp_init=args.mlp_init, mlp_feature_scale=args.mlp_feature_scale,
+                         durations=args.durations, bins_cm=args.bins,
                          goals_per_bin=args.goals_per_bin)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     out = Path(args.out or f"results/{p.name}")

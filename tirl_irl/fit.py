@@ -93,8 +93,8 @@ def fit(cost_name: str, demos: Sequence, *, inner: str = rules.DEFAULT_RULE, set
 
 
 def _fit(cost_name, demos, *, inner, settings, epochs, inner_steps, inner_lr, outer_lr, lr_decay, inner_optimizer,
-         damping, line_search, step_doublings, mlp_init, feature_scale, dtw_reference, heldout, seed, progress, cost_kwargs, augment,
-         select_epoch):
+         damping, line_search, step_doublings, mlp_init, feature_scale, dtw_reference, heldout, seed, progress,
+         cost_kwargs, augment, select_epoch):
     batch = demos if isinstance(demos, DemoBatch) else from_demos(demos)
     held = None if heldout is None else (heldout if isinstance(heldout, DemoBatch) else from_demos(heldout))
     if held is not None and (held.env_id, held.backend) != (batch.env_id, batch.backend):
