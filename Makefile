@@ -2,27 +2,44 @@
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
+BENCH_STAMP := $(VENV)/.installed-bench
+TEST_STAMP := $(VENV)/.installed-all
 
-.PHONY: bench test install clean
+.PHONY: bench test lint format install clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
 
-# torch first, from its exact pin (a local CPU wheel here), then everything else under the same constraints.
-$(STAMP): $(BIN)/python pyproject.toml constraints.txt
+# torch first, from its exact pin, then the project under the same constraints.
+$(BENCH_STAMP): $(BIN)/python pyproject.toml constraints.txt
 	$(BIN)/pip install -c constraints.txt torch==2.13.0
-	$(BIN)/pip install -c constraints.txt -e ".[test,rl,bench,datasets,bc,distributed,mujoco]"
-	touch $(STAMP)
+	$(BIN)/pip install -c constraints.txt -e ".[bench,bc]"
+	touch $(BENCH_STAMP)
 
-install: $(STAMP)
+# everything: every extra (RL, Minari, Ray, MuJoCo, torchrl) and the test tools, so CI tests them all
+$(TEST_STAMP): $(BENCH_STAMP)
+	$(BIN)/pip install -c constraints.txt -e ".[all,test]"
+	touch $(TEST_STAMP)
 
-bench: $(STAMP)
+install: $(TEST_STAMP)
+
+# the quick preset: Table I for the five costs, BC and the naive floor on both envs (about 2 min on 2 cores)
+bench: $(BENCH_STAMP)
 	$(BIN)/tirl bench --preset quick
 
-test: $(STAMP)
+test: $(TEST_STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -q
+
+lint: $(TEST_STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: $(TEST_STAMP)
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
 
 clean:
 	rm -rf $(VENV)

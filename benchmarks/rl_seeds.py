@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from benchmarks.rl_report import held, mean_over_seeds
+from tirl_bench.rl_report import held, mean_over_seeds
 from tirl_envs.demos import atomic_write_bytes
 
 #: preset fields that may differ between the merged runs: which agents and seeds each one trained

@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from benchmarks.pool import process_pool
+from tirl_bench.pool import process_pool
 from tirl_envs import demos as demos_mod
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.tasks import scene_fingerprint

@@ -1,12 +1,13 @@
-"""tirl_envs: PyBullet Kuka iiwa tasks for time-invariant IRL, expert demos and the paper's test protocol.
+"""tirl_envs: Kuka iiwa tasks (PyBullet and MuJoCo) for time-invariant IRL, expert demos and the paper's test protocol.
 
-Importing this package registers the envs with Gymnasium.
+Importing this package registers the envs with Gymnasium. Gymnasium 1.x loads no env plugins, so a script
+that does not import tirl_envs names the module in the id: ``gym.make("tirl_envs:TIRL-PegHole-v0")``.
 """
 from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
-__version__ = "0.2.0"
+from tirl_envs.version import __version__  # noqa: F401  (the one definition)
 
 #: id -> entry point. The envs truncate themselves at their horizon; no registry max_episode_steps.
 ENVS: dict[str, str] = {
@@ -14,9 +15,16 @@ ENVS: dict[str, str] = {
     "TIRL-PegHole-v0": "tirl_envs.envs.peg_hole:PegHoleEnv",
 }
 
-for _env_id, _entry_point in ENVS.items():
-    if _env_id not in registry:
-        register(id=_env_id, entry_point=_entry_point)
+
+
+def register_envs() -> None:
+    """Register every id of ``ENVS`` with Gymnasium (idempotent); runs on import."""
+    for env_id, entry_point in ENVS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point=entry_point)
+
+
+register_envs()
 
 
 class MissingExtraError(ImportError):

@@ -31,7 +31,9 @@ import gymnasium as gym
 import numpy as np
 
 from tirl_envs import ENVS, MissingExtraError, __version__, robot
-from tirl_envs.demos import Demo, observations as demo_observations, validate
+from tirl_envs.demos import Demo, validate
+from tirl_envs.demos import observations as demo_observations
+from tirl_envs.version import git_commit
 
 #: What users install to get this module.
 EXTRA = 'pip install "tirl[datasets]"  (minari[hdf5] 0.5.x)'
@@ -124,13 +126,7 @@ def check_new_dataset_id(dataset_id: str) -> Path:
 
 def _permalink() -> str:
     """tirl's version, and its git commit when it runs from a checkout."""
-    import subprocess
-    here = Path(__file__).resolve().parent
-    try:
-        sha = subprocess.run(["git", "-C", os.fspath(here), "rev-parse", "HEAD"], capture_output=True, text=True,
-                             timeout=5, check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        sha = ""
+    sha = git_commit()
     return f"tirl=={__version__}" + (f" (git {sha})" if sha else "") + ": tirl_envs/datasets.py"
 
 

@@ -21,7 +21,8 @@ from tirl_envs.tasks import goal_in_disc
 
 FORMAT = "tirl-demos"
 FORMAT_VERSION = 1
-CONTEXTS = ("a", "b", "c")
+from tirl_envs.spec import CONTEXTS  # noqa: E402,F401
+
 _ARRAYS = ("joint_positions", "joint_velocities", "keypoints", "actions", "goal")
 #: The metadata keys of one demo in a demos file: exactly these.
 _META_FIELDS = ("env_id", "env_kwargs", "seed", "duration", "control_hz", "success", "warp", "final_distance")

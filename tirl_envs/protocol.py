@@ -12,11 +12,8 @@ from tirl_envs import check_env_id, kinematics, robot
 from tirl_envs.envs.base import check_duration, check_goal_offset, horizon_for, with_backend
 from tirl_envs.expert import expert_plan
 from tirl_envs.rollout import PlanFollower, run_episode
+from tirl_envs.spec import PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN  # noqa: E402,F401
 from tirl_envs.tasks import keypoint_distance, task_for
-
-PAPER_DURATIONS = (2.0, 3.0, 4.0, 5.0, 6.0)  # s
-PAPER_BINS_CM = (1.0, 3.0, 5.0)
-PAPER_GOALS_PER_BIN = 10
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """tirl_irl: learning time-invariant costs by bi-level model-based IRL, planning, and learned rewards."""
 from __future__ import annotations
 
-__version__ = "0.2.0"
+from tirl_envs.version import __version__  # noqa: F401  (the one definition)
 
 
 def save_cost(cost, directory):

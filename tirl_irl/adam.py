@@ -51,3 +51,20 @@ class Adam:
             step_size = lr / (1 - beta1 ** step)
             denom = (v.sqrt() / (1 - beta2 ** step) ** 0.5).add_(eps)
             p.addcdiv_(m, denom, value=-step_size)
+
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
+        """The moments as tensors, and the step counts and lr as plain values (for a snapshot)."""
+        tensors = {f"m.{i}": m for i, m in enumerate(self._m)} | {f"v.{i}": v for i, v in enumerate(self._v)}
+        return tensors, {"steps": list(self._steps), "lr": self.param_groups[0]["lr"]}
+
+    def load_state_dict(self, tensors: dict[str, torch.Tensor], values: dict) -> None:
+        n = len(self.params)
+        if len(values.get("steps", ())) != n or any(f"m.{i}" not in tensors or f"v.{i}" not in tensors
+                                                    for i in range(n)):
+            raise ValueError(f"the optimiser state does not match {n} parameters")
+        with torch.no_grad():
+            for i in range(n):
+                self._m[i].copy_(tensors[f"m.{i}"])
+                self._v[i].copy_(tensors[f"v.{i}"])
+        self._steps = [int(s) for s in values["steps"]]
+        self.param_groups[0]["lr"] = float(values["lr"])

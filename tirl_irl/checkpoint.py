@@ -16,7 +16,7 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from tirl_envs.demos import atomic_write_bytes
-from tirl_irl import __version__
+from tirl_envs.version import provenance
 from tirl_irl import costs as costs_mod
 from tirl_irl.costs import Cost
 from tirl_irl.rules import check_settings
@@ -32,7 +32,7 @@ def save(cost: Cost, directory: str | os.PathLike) -> Path:
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     blob = st_save({k: v.detach().contiguous().cpu() for k, v in cost.state_dict().items()})
-    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "tirl_version": __version__,
+    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, **provenance(),
             "cost": cost.name, "hyperparameters": cost.hyperparameters(), "base_horizon": cost.base_horizon,
             "keypoint_dim": cost.keypoint_dim, "env_id": cost.env_id, "training": cost.training_info,
             "weights_sha256": hashlib.sha256(blob).hexdigest()}

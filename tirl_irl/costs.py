@@ -18,8 +18,7 @@ import math
 import torch
 from torch import nn
 
-from tirl_irl.names import COST_NAMES, MLP_INITS  # noqa: E402  (re-exported)
-
+from tirl_irl.names import COST_NAMES  # noqa: F401  (re-exported)
 
 #: the MLP costs' scale on the squared errors (cm^2) when nothing else is said; checkpoints written before the
 #: scale was a hyperparameter load with it
@@ -187,42 +186,21 @@ class MLPCost(Cost):
     each error extrapolates as the RBF costs' does; λ-MLP's gn/tuned profile takes 3e-4 by a rule on the
     training demos (``tirl_irl.rules``).
 
-    ``init``: ``"torch"`` is PyTorch's default initialisation, so the untrained cost's slope on each squared
-    error has a random sign. ``"attractor"`` (ours) takes the absolute value of the weights on the squared
-    errors and of the output weights, so the untrained cost rises with every error, as the RBF costs' 0.01
-    start does: errors that the demos barely vary (a lateral goal range of ~1 cm) get little gradient to
-    correct a wrong sign. Training still turns ~40% of those weights negative (docs/leaderboard_lmlp_init.md),
-    and it stays opt-in. ``monotone`` (ours) starts so and keeps those weights >= 0 after every outer step
-    (``project_``): the cost then never falls as an error grows, and fits the demos' path badly.
+    The network starts from PyTorch's default initialisation.
     """
 
     name = "mlp"
 
-    def __init__(self, *, keypoint_dim: int, base_horizon: float, hidden: int = 16, init: str = "torch",
-                 monotone: bool = False, feature_scale: float = DEFAULT_FEATURE_SCALE) -> None:
+    def __init__(self, *, keypoint_dim: int, base_horizon: float, hidden: int = 16,
+                 feature_scale: float = DEFAULT_FEATURE_SCALE) -> None:
         super().__init__(keypoint_dim=keypoint_dim, base_horizon=base_horizon)
-        if init not in MLP_INITS:
-            raise ValueError(f"unknown MLP init {init!r}; known: {', '.join(MLP_INITS)}")
-        if not isinstance(monotone, bool):
-            raise ValueError(f"monotone must be a bool, got {monotone!r}")
-        self.hidden, self.init, self.monotone = int(hidden), init, monotone
+        self.hidden = int(hidden)
         self.feature_scale = check_feature_scale(feature_scale)
         self.net = nn.Sequential(nn.Linear(keypoint_dim + int(self.uses_lambda), hidden), nn.Sigmoid(),
                                  nn.Linear(hidden, 1))
-        if init == "attractor" or monotone:
-            with torch.no_grad():
-                self.net[0].weight[:, :keypoint_dim].abs_()
-                self.net[2].weight.abs_()
 
     def hyperparameters(self) -> dict:
-        return {"hidden": self.hidden, "init": self.init, "monotone": self.monotone,
-                "feature_scale": self.feature_scale}
-
-    @torch.no_grad()
-    def project_(self) -> None:
-        if self.monotone:  # keep the slope on every squared error >= 0 (sigmoid' > 0)
-            self.net[0].weight[:, : self.keypoint_dim].clamp_(min=0.0)
-            self.net[2].weight.clamp_(min=0.0)
+        return {"hidden": self.hidden, "feature_scale": self.feature_scale}
 
     def features(self, phase, z, goal) -> torch.Tensor:
         return self.feature_scale * (z - goal[:, None]) ** 2

@@ -4,7 +4,7 @@ A discriminator D(s, a) in (0, 1) tells the demos' (observation, action) pairs f
 with torchrl's ``GAILLoss`` (binary cross-entropy; ``pip install "tirl[bc]"``). The reward of a step is
 r = −log(1 − D(s_t, a_t)), large where the agent acts like the expert. ``GAILReward`` wraps a TIRL env with
 it (the env's reward stays in ``info["original_env_rew"]``); ``Discriminator.update`` takes gradient steps
-on a batch of the agent's transitions, e.g. from an SB3 replay buffer (``benchmarks.rl`` does it from a
+on a batch of the agent's transitions, e.g. from an SB3 replay buffer (``tirl_bench.rl`` does it from a
 callback). Rewards are computed at step time, so older replay entries keep the discriminator of their time
 (the simple off-policy variant; no reward relabelling).
 

@@ -16,7 +16,6 @@ import higher
 import torch
 
 
-
 @dataclass(frozen=True)
 class Problem:
     """An inner problem: ``rollout(u) -> (z (B, T+1, D), q)`` through the model, ``cost(z) -> (B,)``.
@@ -163,16 +162,13 @@ class GaussNewton:
     does not increase; the chosen factor is a constant for the outer gradient. It keeps a multi-step loop
     stable on costs that are not quadratic. While training (``create_graph``) the accepted trial's
     linearisation stands in for the next step's rollout (``Problem.attach``): the same keypoints, and one FK
-    per step instead of two. ``max_doublings`` (ours, 0 by default; needs ``line_search``):
-    a trajectory whose full step was accepted tries 2x, 4x, ... that step while the objective keeps falling,
-    so a cost whose gradient flattens far from the goal still gets there in a few steps.
+    per step instead of two.
     """
     pinv: torch.Tensor = field(compare=False)
     steps: int = 1
     lr: float = 8.0
     line_search: bool = False
     max_halvings: int = 6
-    max_doublings: int = 0
     #: planning (no ``create_graph``) with a closed-form ``cost_grad`` never differentiates: the step needs
     #: dC/dz only, and M is fixed, so the planner may run it without autograd (``torch.inference_mode``)
     plans_without_autograd = True
@@ -181,10 +177,6 @@ class GaussNewton:
         _check(self.steps, self.lr)
         if self.pinv.ndim != 2 or self.pinv.shape[0] != 7:
             raise ValueError(f"pinv must be (7, D), got {tuple(self.pinv.shape)}")
-        if int(self.max_doublings) != self.max_doublings or self.max_doublings < 0:
-            raise ValueError(f"max_doublings must be an integer >= 0, got {self.max_doublings!r}")
-        if self.max_doublings and not self.line_search:
-            raise ValueError("max_doublings needs line_search=True: a longer step is tried only after the full one")
 
     def solve(self, problem: "Problem", u0: torch.Tensor, step_scale: torch.Tensor, *,
               create_graph: bool) -> torch.Tensor:
@@ -195,8 +187,8 @@ class GaussNewton:
         # search, the accepted trial's
         known = None if problem.start is None else problem.start[0]
         value = None  # the objective at ``known``, when the line search has it
-        # training: the accepted trial's linearisation, for ``problem.attach`` (doublings roll out again)
-        carry = create_graph and self.line_search and not self.max_doublings and problem.attach is not None
+        # training: the accepted trial's linearisation, for ``problem.attach``
+        carry = create_graph and self.line_search and problem.attach is not None
         known_lin = None
         for _ in range(self.steps):
             # the step needs dC/dz only: when u does not depend on the cost (the first step from fixed
@@ -216,8 +208,6 @@ class GaussNewton:
                     with torch.no_grad():
                         value = problem.cost(z)
                 factors, known, value, known_lin = self._factors(problem, u.detach(), step.detach(), value, carry)
-                if self.max_doublings:
-                    factors, known, value = self._longer(problem, u.detach(), step.detach(), factors, known, value)
                 if factors is not None:  # None: the full step, taken by every trajectory
                     step = step * factors
                 if create_graph:
@@ -261,28 +251,6 @@ class GaussNewton:
         if bool(todo.any()):
             return factor[:, None, None], None, None, None
         return factor[:, None, None], accepted, accepted_value, accepted_lin
-
-    def _longer(self, problem, u, step, factors, known, value):
-        """For the trajectories that took the full step: double it while the objective keeps falling (up to
-        ``max_doublings`` times). Returns factors (B, 1, 1), the accepted keypoints and their objective."""
-        with torch.no_grad():
-            f = torch.ones(len(u), dtype=u.dtype) if factors is None else factors.reshape(-1).clone()
-            if known is None:  # some trajectory used up its halvings untried: roll the accepted steps out
-                known = problem.rollout(u - f[:, None, None] * step)[0]
-                value = problem.cost(known)
-            grow = f == 1
-            for _ in range(self.max_doublings):
-                if not bool(grow.any()):
-                    break
-                trial_f = torch.where(grow, 2 * f, f)
-                z = problem.rollout(u - trial_f[:, None, None] * step)[0]
-                trial = problem.cost(z)
-                grow = grow & (trial < value)
-                f = torch.where(grow, trial_f, f)
-                known = torch.where(grow[:, None, None], z, known)
-                value = torch.where(grow, trial, value)
-        return f[:, None, None], known, value
-
 
 def _check(steps: int, lr: float) -> None:
     if int(steps) != steps or steps < 1:

@@ -125,7 +125,7 @@ def planning_settings(cost: Cost, *, inner: str | None = None, force_inner: bool
         if not force_inner:
             raise ValueError(f"this cost was trained with the {trained!r} inner rule; planning it with {inner!r} "
                              f"is refused unless you say so (force_inner=True, or --force-inner on the CLI)")
-        d = rules.defaults_for(cost.name, inner)
+        d = rules.settings_for(cost.name, inner).to_dict()
         info = {**info, "inner_rule": inner, **{k: d[k] for k in ("inner_steps", "inner_lr")},
                 **({"damping": d["damping"], "line_search": d["line_search"]} if inner == "gn" else {})}
     info.update({k: v for k, v in (("inner_steps", steps), ("inner_lr", lr)) if v is not None})

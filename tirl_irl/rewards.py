@@ -24,7 +24,6 @@ from tirl_envs.envs.base import info_column
 from tirl_irl.costs import Cost
 from tirl_irl.dynamics import UNITS_PER_METRE
 
-
 #: ``raw``: r = −C_φ(λx_{t+1}, z_{t+1}, g), the cost itself; unbounded, and an agent can exploit it (44% of
 #: RBF weights are negative). ``potential``: r = r_task + γ Φ(s_{t+1}) − Φ(s_t) with Φ = −scale·C_φ(λx, z, g)
 #: and Φ = 0 after the episode's last step, potential-based shaping (Ng et al., 1999) on top of the env's own

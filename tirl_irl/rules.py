@@ -12,8 +12,8 @@ rest (the held object's tilt, and part of the forward response): a 1 cm forward 
 forward and ~1.8 cm of vertical tip motion. The Gauss-Newton step moves the keypoints along -dC/dz itself,
 so one step from zero actions answers a goal change with a matching change of the planned keypoints.
 
-A rule's settings are a plain dict (``cost.training_info`` stores it in the checkpoint), so the planner
-rebuilds exactly the solver that the cost was trained with.
+A cost's settings (``tirl_irl.settings.TrainSettings``) go into ``cost.training_info`` and its checkpoint,
+so the planner rebuilds exactly the solver that the cost was trained with.
 """
 from __future__ import annotations
 
@@ -22,11 +22,11 @@ import torch
 
 from tirl_envs import kinematics, robot
 from tirl_irl import inner
-from tirl_irl.costs import is_structured
+from tirl_irl.costs import DEFAULT_FEATURE_SCALE, is_structured
 from tirl_irl.data import DemoBatch
 from tirl_irl.dynamics import UNITS_PER_METRE
-
-from tirl_irl.names import DEFAULT_RULE, INNER_RULES, SETTINGS_PROFILES  # noqa: E402  (re-exported)
+from tirl_irl.names import COST_NAMES, DEFAULT_RULE, INNER_RULES, SETTINGS_PROFILES
+from tirl_irl.settings import TrainSettings
 
 
 def check_rule(rule: str) -> str:
@@ -42,23 +42,33 @@ def default_profile(rule: str) -> str:
     return "tuned" if check_rule(rule) == "gn" else "paper"
 
 
-def defaults_for(cost_name: str, rule: str = DEFAULT_RULE, profile: str | None = None) -> dict:
-    """Training settings for a cost under an inner rule and a settings profile.
+def settings_for(cost_name: str, inner: str = DEFAULT_RULE, profile: str | None = None,
+                 **changes) -> TrainSettings:
+    """The training settings of a cost under an inner rule and a settings profile, with ``changes``
+    (non-None values) applied and checked.
 
     ``paper``: the paper's settings: 1000 epochs at outer lr 1e-3 (one batched outer step per epoch);
     RBF costs 1 inner step, MLP costs 5 (lr 0.3 under the paper rule). The RBF inner lr 1e-3 is the earlier
     code's (the paper is silent). Under ``gn`` the same epochs and outer lr with the Gauss-Newton step
     (size 8 for RBF costs, 3 with line search for MLP costs).
     ``tuned`` (ours): chosen per cost and rule from training-loss curves on training demos only (context c,
-    seed 0, both envs); ``python -m benchmarks.train_curves`` makes the curves (docs/train_curves.md).
+    seed 0, both envs); ``python -m benchmarks.train_curves`` makes the curves.
     """
-    check_rule(rule)
-    profile = default_profile(rule) if profile is None else profile
+    check_rule(inner)
+    profile = default_profile(inner) if profile is None else profile
     if profile not in SETTINGS_PROFILES:
         raise ValueError(f"unknown settings profile {profile!r}; known: {', '.join(SETTINGS_PROFILES)}")
+    if cost_name not in COST_NAMES:
+        raise ValueError(f"unknown cost {cost_name!r}; known costs: {', '.join(COST_NAMES)}")
     kind = "structured" if is_structured(cost_name) else "mlp"
-    key = (rule, profile, kind) if profile == "paper" else (rule, profile, cost_name)
-    return {"settings": profile, **_SETTINGS[key]}
+    row = dict(_SETTINGS[(inner, profile, kind) if profile == "paper" else (inner, profile, cost_name)])
+    if inner == "paper":
+        row.setdefault("inner_optimizer", "sgd")
+    if kind == "mlp":
+        row.setdefault("feature_scale", DEFAULT_FEATURE_SCALE)
+    if cost_name == "dtw-rbf":
+        row.setdefault("dtw_reference", "slowest")
+    return TrainSettings(inner_rule=inner, profile=profile, **row).replace(**changes).check(cost_name)
 
 
 _GN = {"damping": 1e-3, "line_search": False}
@@ -68,13 +78,12 @@ _PAPER_MLP = {"epochs": 1000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-
 
 #: the tuned profile's epoch budgets, per (rule, kind of cost). The choice rule (``benchmarks.train_curves``)
 #: takes the full budget when the loss still falls by > 10% over its last two thirds. At a 3000-epoch budget
-#: every chosen curve but the paper rule's MLP still fell, so the budget was raised to 9000: the structured
-#: costs' curves still fall there (docs/train_curves_structured.md), and so does λ-MLP's under gn, which keeps
-#: its setting (docs/train_curves_lambda_mlp.md). MLP under gn gets the same budget, its setting not rerun at
-#: 9000 (its 3000-epoch PegHole curve still fell by 32%). The paper rule's λ-MLP (ablation only) keeps 3000.
-#: Over 9000 epochs λ-MLP fits its 1 cm training range ever better and wider goals worse, which a loss on
-#: rotated copies of the training demos sees (docs/lambda_mlp_epochs.md); so the MLP costs under gn return
-#: the parameters of their lowest rotated-copy loss (``select_epoch="rotated"``, see ``fit``).
+#: every chosen curve but the paper rule's MLP still fell, so the budget was raised to 9000; the structured
+#: costs' curves and λ-MLP's under gn still fall there. MLP under gn gets the same budget. The paper rule's
+#: λ-MLP (ablation only) keeps 3000. Over 9000 epochs λ-MLP fits its 1 cm training range ever better and wider
+#: goals worse, which a loss on rotated copies of the training demos sees
+#: (benchmarks/studies/lambda_mlp_epochs); so the MLP costs under gn return the parameters of their lowest
+#: rotated-copy loss (``select_epoch="rotated"``).
 TUNED_EPOCHS = {("paper", "structured"): 9000, ("gn", "structured"): 9000, ("paper", "mlp"): 3000,
                 ("gn", "mlp"): 9000}
 
@@ -85,14 +94,10 @@ def _tuned(rule: str, base: dict, **changes) -> dict:
 
 
 #: (rule, profile, cost) -> settings. "tuned" rows are the choices printed by ``benchmarks.train_curves``
-#: (context c, seed 0, training loss only; docs/train_curves.md); "paper" rows are the paper's.
-#: The MLP costs keep PyTorch's init (``mlp_init="torch"``). A rule fixed before its runs picked the attractor init
-#: for λ-MLP (lower median IRL loss on rotated copies, docs/lambda_mlp_init_rule.txt), but with it λ-MLP fails
-#: its own PegHole training tasks on one seed in three (Table II 83.3% against the required >= 90; torch 100%),
-#: so it stays opt-in (docs/leaderboard_lmlp_init.md).
+#: (context c, seed 0, training loss only); "paper" rows are the paper's.
 #: λ-MLP under gn/tuned scales its squared errors by 3e-4 instead of 1e-3 (``costs.MLPCost``): of 3e-4 and 1e-4,
-#: fixed before the runs with the rule in docs/feature_scale_rule.txt, 3e-4 gave a lower median rotated-copy loss
-#: on both envs (Place 0.394 against 0.641 cm², PegHole 1.468 against 3.128) at a training loss within 2x.
+#: fixed before the runs (benchmarks/studies/feature_scale), 3e-4 gave a lower median rotated-copy loss on both
+#: envs (Place 0.394 against 0.641 cm², PegHole 1.468 against 3.128) at a training loss within 2x.
 _SETTINGS = {
     ("paper", "paper", "structured"): _PAPER_STRUCTURED,
     ("paper", "paper", "mlp"): _PAPER_MLP,
@@ -162,10 +167,6 @@ def check_settings(settings: dict, *, where: str = "training settings") -> None:
             raise ValueError(f"{where}: 'reference_q' must be 7 joint angles (rad), got {q!r}")
         if not isinstance(settings.get("damping"), (int, float)) or not settings["damping"] > 0:
             raise ValueError(f"{where}: 'damping' must be a positive number, got {settings.get('damping')!r}")
-        d = settings.get("step_doublings", 0)
-        if not isinstance(d, int) or isinstance(d, bool) or d < 0 or (d and not settings.get("line_search")):
-            raise ValueError(f"{where}: 'step_doublings' must be an integer >= 0, and > 0 only with line_search; "
-                             f"got {d!r}")
 
 
 def carry_pose(q, source: str, target: str) -> np.ndarray:
@@ -192,5 +193,4 @@ def solver_for(settings: dict, *, backend: str | None = None):
     backend = robot.check_backend(backend or trained_on)
     q_ref = carry_pose(settings["reference_q"], trained_on, backend)
     return inner.GaussNewton(damped_pinv(q_ref, float(settings["damping"]), backend), steps=steps,
-                             lr=lr, line_search=bool(settings.get("line_search", False)),
-                             max_doublings=int(settings.get("step_doublings", 0)))
+                             lr=lr, line_search=bool(settings.get("line_search", False)))

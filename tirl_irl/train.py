@@ -8,7 +8,7 @@ over that demo's own horizon.
 One epoch is one outer step on the mean IRL loss over all training demos, computed in one padded batch
 (the paper steps once per demo; batching is what makes the loop fast, see ``benchmarks/perf_train.py``).
 
-The settings per cost and inner rule live in ``tirl_irl.rules.defaults_for``. ``lr_decay`` is an
+The settings per cost and inner rule live in ``tirl_irl.rules.settings_for``. ``lr_decay`` is an
 exponential schedule: the outer lr falls smoothly to ``lr_decay`` times its start over the epochs.
 
 ``validation`` (ours): a second batch scored every ``eval_every`` epochs; with ``select_best`` the cost
@@ -17,12 +17,18 @@ so the result does not depend on a patience setting).
 """
 from __future__ import annotations
 
+import json
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
 from tqdm.auto import tqdm
 
+from tirl_envs.demos import atomic_write_bytes
 from tirl_irl.adam import Adam
 from tirl_irl.costs import Cost
 from tirl_irl.data import DemoBatch
@@ -66,6 +72,46 @@ class History:
                 "validation_epochs": self.validation_epochs, "selected_epochs": self.selected_epochs}
 
 
+@dataclass(frozen=True)
+class Snapshots:
+    """Save the training state to ``path`` every ``every`` epochs (atomically: safetensors tensors and JSON
+    values, no pickles); ``train`` resumes from ``path`` when it exists and was made by the same run
+    (``run_id``: anything that tells runs apart, e.g. a digest of the settings, demos and seed)."""
+    path: Path
+    every: int
+    run_id: str
+
+    def __post_init__(self):
+        if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 1:
+            raise ValueError(f"snapshots need every >= 1 epochs, got {self.every!r}")
+
+    def save(self, epoch: int, cost: Cost, opt: Adam, hist: "History", best) -> None:
+        adam_tensors, adam_values = opt.state_dict()
+        tensors = {f"cost.{k}": v.detach().contiguous() for k, v in cost.state_dict().items()}
+        tensors |= {f"adam.{k}": v.contiguous() for k, v in adam_tensors.items()}
+        if best[1] is not None:
+            tensors |= {f"best.{k}": v.contiguous() for k, v in best[1].items()}
+        values = {"run_id": self.run_id, "epoch": epoch, "adam": adam_values, "history": hist.to_dict(),
+                  "best_loss": best[0] if best[1] is not None else None}
+        atomic_write_bytes(self.path, st_save(tensors, metadata={"tirl": json.dumps(values)}))
+
+    def load(self):
+        """(epoch, tensors, values) of the saved state, or None when there is none."""
+        if not os.path.exists(self.path):
+            return None
+        blob = Path(self.path).read_bytes()
+        try:
+            tensors = st_load(blob)
+            header_len = int.from_bytes(blob[:8], "little")
+            values = json.loads(json.loads(blob[8:8 + header_len])["__metadata__"]["tirl"])
+        except Exception as e:  # a damaged snapshot is refused, not silently restarted
+            raise ValueError(f"{self.path}: not a readable training snapshot ({type(e).__name__}: {e})") from None
+        if values.get("run_id") != self.run_id:
+            raise ValueError(f"{self.path}: the snapshot belongs to another run (other settings, demos or seed); "
+                             "delete it or train into another directory")
+        return int(values["epoch"]), tensors, values
+
+
 def check_batch(cost: Cost, batch: DemoBatch, what: str = "demos") -> None:
     if batch.keypoint_dim != cost.keypoint_dim:
         raise ValueError(f"{what} have keypoint size {batch.keypoint_dim}, the cost expects {cost.keypoint_dim}")
@@ -75,11 +121,13 @@ def check_batch(cost: Cost, batch: DemoBatch, what: str = "demos") -> None:
 
 def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs: int, outer_lr: float = 1e-3,
           lr_decay: float = 1.0, heldout: DemoBatch | None = None, validation: DemoBatch | None = None,
-          select_best: bool = False, eval_every: int = 10, seed: int = 0, progress: bool = False) -> History:
+          select_best: bool = False, eval_every: int = 10, seed: int = 0, progress: bool = False,
+          snapshots: Snapshots | None = None) -> History:
     """Train ``cost`` in place on ``demos`` (already aligned for dtw-rbf; see ``fit``). Deterministic per seed.
 
     ``heldout`` and ``validation`` are both scored every ``eval_every`` epochs (and after the last);
-    ``select_best`` restores the parameters of the lowest validation loss at the end."""
+    ``select_best`` restores the parameters of the lowest validation loss at the end. ``snapshots``: save
+    the state every few epochs, and resume from a saved one; the result is bitwise that of one run."""
     if epochs < 0:
         raise ValueError(f"epochs must be >= 0, got {epochs}")
     if not 0 < lr_decay <= 1:
@@ -99,7 +147,19 @@ def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs:
     hist = History()
     best = (float("inf"), None)
     start = held_start(model, demos.q0, demos.n_steps)  # the same every epoch
-    bar = tqdm(range(epochs), desc=f"train {cost.name}", disable=not progress, leave=False, mininterval=0.5)
+    first = 0
+    saved = snapshots.load() if snapshots is not None else None
+    if saved is not None:
+        first, tensors, values = saved
+        pick = lambda prefix: {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+        with torch.no_grad():
+            cost.load_state_dict(pick("cost."), strict=True)
+        opt.load_state_dict(pick("adam."), values["adam"])
+        hist = History(**values["history"])
+        if values["best_loss"] is not None:
+            best = (float(values["best_loss"]), pick("best."))
+    bar = tqdm(range(first, epochs), desc=f"train {cost.name}", disable=not progress, leave=False,
+               mininterval=0.5, initial=first, total=epochs, unit="epoch")
     for epoch in bar:
         opt.zero_grad(set_to_none=True)
         loss = outer_loss(cost, model, solver, demos, start=start)
@@ -122,7 +182,10 @@ def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs:
             if select_best and val < best[0]:  # a NaN never wins, so a diverged epoch is never kept
                 best = (val, {k: v.detach().clone() for k, v in cost.state_dict().items()})
                 hist.selected_epochs = epoch + 1
-        bar.set_postfix(loss=f"{hist.train_loss[-1]:.3f}")
+        bar.set_postfix(loss=f"{hist.train_loss[-1]:.3f}", refresh=False)
+        if snapshots is not None and (epoch + 1) % snapshots.every == 0 and epoch + 1 < epochs:
+            snapshots.save(epoch + 1, cost, opt, hist, best)
+    bar.close()
     if select_best:
         if best[1] is None:
             raise FloatingPointError("the validation loss was never finite; nothing to select")

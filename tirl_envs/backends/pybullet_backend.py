@@ -1,9 +1,8 @@
 """PyBullet backend: DIRECT mode (headless), 240 Hz physics, one physics client per instance."""
 from __future__ import annotations
 
-from typing import Sequence
-
 import weakref
+from typing import Sequence
 
 import numpy as np
 import pybullet as p

@@ -1,4 +1,4 @@
-"""TIRL-PegHole-v0: insert a held square peg into a hole with 3 mm clearance per side."""
+"""TIRL-PegHole-v0: insert a held round peg into a hole with 3 mm clearance per side."""
 from __future__ import annotations
 
 from tirl_envs import robot
@@ -73,21 +73,27 @@ class PegHoleEnv(TIRLEnv):
     ``duration`` and ``goal_offset``.
 
     ## Version History
-    * v0 (tirl 0.2.x): the compliant grasp yields at 0.2 N m on the peg's rotation (was 5 N m, the number of
+    * v0 (tirl 1.0.0, the first release): the env as described above. From 1.0 on, any change that can move
+      a result (geometry, grasp, expert, reward, tasks) bumps the id to ``-v1`` (Gymnasium's rule), and the
+      old id stays registered with its old behaviour where that is cheap.
+
+    During development (tirl 0.1-0.2) the id stayed ``-v0`` through these changes, each of which moved
+    results; results made before 1.0 are therefore not comparable with 1.0's (see CHANGELOG.md):
+    * 0.2.x: the compliant grasp yields at 0.2 N m on the peg's rotation (was 5 N m, the number of
       PyBullet's one bound for every row): learned plans that reached the depth tilted 0.19 rad kept that tilt
       and failed the 0.15 rad rule. The grasp lets go once an end of the peg has moved 3 cm (it was its
       centre). The expert and the naive movers score as before on the 150 protocol tasks in both backends.
-    * v0 (tirl 0.2.x): the peg is round (it was square), since its keypoints lie on its axis and a plan cannot
+    * 0.2.x: the peg is round (it was square), since its keypoints lie on its axis and a plan cannot
       see its turn about it: learned plans turned it ~30 degrees and it jammed in the square hole. The compliant
       grasp holds 15 N along the peg's axis (was 5 N, as across it): a peg that met two chamfer faces at once
       (any diagonal miss of 4 mm or more) slipped up the grasp and was let go before it could slide in.
-    * v0 (tirl 0.2.x): ``backend`` (default ``"pybullet"``, unchanged) and ``backend="mujoco"``.
-    * v0 (tirl 0.2.x): ``reward_type="staged"``.
-    * v0 (tirl 0.2.x): ``reward_type`` (default ``"dense"``, the reward of earlier versions).
-    * v0 (tirl 0.2): the chamfer meets the block top 1.5 mm inside the hole (a peg 3-4 mm off axis used to
+    * 0.2.x: ``backend`` (default ``"pybullet"``, unchanged) and ``backend="mujoco"``.
+    * 0.2.x: ``reward_type="staged"``.
+    * 0.2.x: ``reward_type`` (default ``"dense"``, the reward of earlier versions).
+    * 0.2: the chamfer meets the block top 1.5 mm inside the hole (a peg 3-4 mm off axis used to
       come to rest on a 0.1 mm ledge and tip over when let go); compliant 5 N grasp by default; step reward
       equals ``compute_reward`` exactly.
-    * v0 (tirl 0.1): initial version.
+    * 0.1: initial version.
     """
 
     def __init__(self, *, duration: float = 4.0, goal_offset=(0.0, 0.0), control_hz: float = robot.CONTROL_HZ,

@@ -86,21 +86,27 @@ class PlaceEnv(TIRLEnv):
     garbage-collected.
 
     ## Version History
-    * v0 (tirl 0.2.x): the compliant grasp yields at 0.2 N m on the box's rotation (was 5 N m), and lets go
+    * v0 (tirl 1.0.0, the first release): the env as described above. From 1.0 on, any change that can move
+      a result (geometry, grasp, expert, reward, tasks) bumps the id to ``-v1`` (Gymnasium's rule), and the
+      old id stays registered with its old behaviour where that is cheap.
+
+    During development (tirl 0.1-0.2) the id stayed ``-v0`` through these changes, each of which moved
+    results; results made before 1.0 are therefore not comparable with 1.0's (see CHANGELOG.md):
+    * 0.2.x: the compliant grasp yields at 0.2 N m on the box's rotation (was 5 N m), and lets go
       once an end of the box has moved 3 cm (it was its centre). The joint-space line succeeds on 2/150
       protocol tasks in MuJoCo (was 4); the expert and the other movers score as before.
-    * v0 (tirl 0.2.x): the compliant grasp holds 15 N along the box's axis (was 5 N, as across it). The joint-space
+    * 0.2.x: the compliant grasp holds 15 N along the box's axis (was 5 N, as across it). The joint-space
       line now fails on all 150 protocol tasks in PyBullet (was 145) and on 146 in MuJoCo (was 137).
-    * v0 (tirl 0.2.x): the near wall stands 1 cm further back (inner face 6 cm behind the target, was 5 cm).
+    * 0.2.x: the near wall stands 1 cm further back (inner face 6 cm behind the target, was 5 cm).
       Before, the arm's wrist came to rest on the wall's top edge (about 700 N) at the end of every expert
       demo, so every demo ended 0.53 cm from its target and every learned cost learned that offset.
-    * v0 (tirl 0.2.x): ``backend`` (default ``"pybullet"``, unchanged) and ``backend="mujoco"``.
-    * v0 (tirl 0.2.x): ``reward_type="staged"``.
-    * v0 (tirl 0.2.x): ``reward_type`` (default ``"dense"``, the reward of earlier versions).
-    * v0 (tirl 0.2): the near wall is 4 cm higher (top at 0.22 m), so the joint-space straight line fails
+    * 0.2.x: ``backend`` (default ``"pybullet"``, unchanged) and ``backend="mujoco"``.
+    * 0.2.x: ``reward_type="staged"``.
+    * 0.2.x: ``reward_type`` (default ``"dense"``, the reward of earlier versions).
+    * 0.2: the near wall is 4 cm higher (top at 0.22 m), so the joint-space straight line fails
       too (it cleared the 0.18 m wall on 90% of tasks); compliant 5 N grasp by default; the step reward is
       computed from the float32 observation, so it equals ``compute_reward`` exactly.
-    * v0 (tirl 0.1): initial version.
+    * 0.1: initial version.
     """
 
     def __init__(self, *, duration: float = 4.0, goal_offset=(0.0, 0.0), control_hz: float = robot.CONTROL_HZ,

@@ -1,0 +1,147 @@
+"""The reproduction, speed, tuning and study scripts of benchmarks/, at tiny sizes."""
+import json
+
+import numpy as np
+import pytest
+
+from tirl_bench import presets
+
+def test_perf_train_runs_and_prints_both_rules(capsys):
+    from benchmarks import perf_train
+    perf_train.main(["--repeats", "1"])
+    out = capsys.readouterr().out
+    assert "1 threads" in out
+    for rule in ("gn", "paper"):
+        assert f"| {rule:>5} |" in out and f"plan ({rule})" in out
+
+
+def _cell_records(directory):
+    """Cell files without their wall times (the only field that depends on the machine's load)."""
+    out = {}
+    for p in sorted((directory / "cells").glob("*.json")):
+        rec = json.loads(p.read_text())
+        rec.pop("wall_time_s")
+        out[p.name] = rec
+    return out
+
+
+def test_train_curves_choose_and_keep_only_curves_of_the_current_scene(tmp_path):
+    from benchmarks import train_curves as tc
+    from tirl_envs.tasks import scene_fingerprint
+
+    def curve(env, label, final, wall, scene=None):
+        return {"env": env, "cost": "rbf", "rule": "gn", "settings": {"inner_lr": label}, "label": str(label),
+                "loss": [10.0] * 2 + [final], "wall_s": wall, "scene": scene or scene_fingerprint(env)}
+
+    place, peg = "TIRL-Place-v0", "TIRL-PegHole-v0"
+    curves = [curve(place, 1, 1.0, 10), curve(peg, 1, 2.0, 10), curve(place, 2, 1.1, 4), curve(peg, 2, 2.2, 4)]
+    chosen = tc.choose(curves)["rbf|gn"]
+    assert chosen["settings"] == {"inner_lr": 2} and chosen["epochs"] == 3  # within 20% and 2x faster
+    (tmp_path / "curves.json").write_text(json.dumps({"curves": curves + [curve(peg, 3, 0.1, 1, scene="old")]}))
+    kept = tc.kept_curves(tmp_path, {place})
+    assert [c["label"] for c in kept] == ["1", "2"] and all(c["env"] == peg for c in kept)
+
+
+def test_lambda_mlp_epochs_tracks_a_validation_loss_on_rotated_copies(tmp_path):
+    import json
+    from benchmarks.studies.lambda_mlp_epochs.run import main
+    assert main(["--seeds", "0", "--epochs", "12", "--workers", "1", "--out", str(tmp_path)]) == 0
+    run = json.loads((tmp_path / "lambda_mlp_epochs.json").read_text())["runs"][0]
+    assert run["rotated_epochs"] == [0, 10, 11] and len(run["train_loss"]) == 12
+    assert len(run["angles_rad"]) == 4 and 0.0 not in run["angles_rad"]  # the copies only, never the demos
+    assert all(v > 0 for v in run["rotated_loss"])
+    assert "| TIRL-Place-v0 | 0 |" in (tmp_path / "lambda_mlp_epochs.md").read_text()
+
+
+def test_plan_reach_tables_every_direction_and_step_count(tmp_path, capsys):
+    import torch
+    from benchmarks import plan_reach
+    from tirl_irl import save_cost
+    from tirl_irl.fit import fit
+    from tests.irl.test_irl import kinematic_batch
+    cost, _ = fit("lambda-rbf", kinematic_batch(dtype=torch.float32), epochs=2)
+    save_cost(cost, tmp_path / "cost")
+    plan_reach.main([str(tmp_path / "cost"), "--steps", "1,2", "--out", str(tmp_path / "reach.md")])
+    text = (tmp_path / "reach.md").read_text()
+    assert "| goal | 1 steps (trained) | 2 steps |" in text and text.count("\n| forward ") == 3
+    table = plan_reach.reach_table(cost, [1, 2])
+    assert len(table) == 12 and all(v > 0 and np.isfinite(v) for row in table.values() for v in row.values())
+    assert table["forward", 5.0][1] != table["forward", 5.0][2]  # the cut-off matters
+    with pytest.raises(SystemExit, match="--steps"):
+        plan_reach.main([str(tmp_path / "cost"), "--steps", "0"])
+
+
+def test_mean_cost_is_the_members_mean_and_its_gradient_is_autograds():
+    import torch
+    from benchmarks.studies.lambda_mlp_ensemble.run import MeanCost
+    from tirl_irl.costs import make
+    torch.manual_seed(0)
+    members = [make("lambda-mlp", keypoint_dim=6, base_horizon=20.0).double() for _ in range(3)]
+    for m in members:
+        m.training_info = {"inner_rule": "gn", "inner_lr": 1.0}
+    mean = MeanCost(members)
+    B, T = 2, 5
+    phase, goal = torch.rand(B, T, dtype=torch.float64) * 20, torch.randn(B, 6, dtype=torch.float64)
+    z, mask = torch.randn(B, T, 6, dtype=torch.float64), torch.ones(B, T, dtype=torch.float64)
+    want = sum(m.total(phase, z, goal, mask) for m in members) / 3
+    torch.testing.assert_close(mean.total(phase, z, goal, mask), want)
+    zg = z.clone().requires_grad_(True)
+    (auto,) = torch.autograd.grad(mean.total(phase, zg, goal, mask).sum(), zg)
+    torch.testing.assert_close(mean.total_grad(phase, z, goal, mask), auto)
+    assert mean.training_info == members[0].training_info and len(list(mean.parameters())) > 0
+    with pytest.raises(ValueError, match="one kind"):
+        MeanCost([members[0], make("lambda-rbf", keypoint_dim=6, base_horizon=20.0).double()])
+
+
+def test_lambda_mlp_ensemble_scores_members_and_their_mean(tmp_path, monkeypatch):
+    from benchmarks import lambda_mlp_ensemble as ens
+    real_fit, real_tasks = ens.fit, ens.test_tasks
+    monkeypatch.setattr(ens, "fit", lambda *a, **k: real_fit(*a, epochs=3, **k))
+    monkeypatch.setattr(ens, "test_tasks", lambda env, seed: real_tasks(env, seed)[::50])  # 3 tasks
+    args = ["--envs", "TIRL-Place-v0", "--seeds", "0", "--members", "2", "--workers", "1",
+            "--work", str(tmp_path / "work"), "--out", str(tmp_path)]
+    assert ens.main(args) == 0
+    rows = json.loads((tmp_path / "lambda_mlp_ensemble.json").read_text())["rows"]
+    assert [r["which"] for r in rows] == [0, 1, "mean"]
+    assert rows[0]["train_loss"] != rows[1]["train_loss"]  # the members' inits differ
+    for r in rows:
+        assert np.isfinite([r["train_loss"], r["rotated_loss"], r["final_cm"], r["planned_cm"]]).all()
+    assert (tmp_path / "lambda_mlp_ensemble.md").read_text().count("**mean**") == 2
+    with pytest.raises(SystemExit):
+        ens.main(["--members", "1", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        ens.main(["--envs", "TIRL-Nope-v0", "--out", str(tmp_path)])
+
+
+def _scale_run(env, scale, train, rotated):
+    return {"env": env, "feature_scale": scale, "train_loss": train, "rotated_loss": rotated}
+
+
+def test_feature_scale_rule_needs_a_lower_rotated_loss_on_both_envs_and_a_bounded_training_loss():
+    from benchmarks.studies.feature_scale.run import rule_outcome
+    place, peg = "TIRL-Place-v0", "TIRL-PegHole-v0"
+    runs = [_scale_run(place, 1e-3, 0.3, 0.6), _scale_run(peg, 1e-3, 0.4, 3.0),
+            _scale_run(place, 3e-4, 0.35, 0.4), _scale_run(peg, 3e-4, 0.5, 1.5),   # passes: ratios 2/3 and 1/2
+            _scale_run(place, 1e-4, 0.35, 0.3), _scale_run(peg, 1e-4, 0.9, 1.0),   # rotated lower, training > 2x
+            _scale_run(place, 5e-4, 0.3, 0.7), _scale_run(peg, 5e-4, 0.4, 1.0)]    # Place's rotated higher
+    out = rule_outcome(runs, 1e-3, (3e-4, 1e-4, 5e-4))
+    assert out["chosen"] == 3e-4 and list(out["passed"]) == ["0.0003"]
+    assert out["passed"]["0.0003"] == pytest.approx((2 / 3 * 1 / 2) ** 0.5)
+    assert rule_outcome(runs, 1e-3, (5e-4,))["chosen"] == 1e-3  # nothing passes: the control stays
+    with pytest.raises(ValueError, match="no runs at TIRL-Place-v0 / feature scale 2e-05"):
+        rule_outcome(runs, 1e-3, (2e-5,))
+
+
+def test_feature_scale_script_trains_each_scale_and_writes_its_table(tmp_path, monkeypatch):
+    from benchmarks import feature_scale, lambda_mlp_inits
+    real_fit = lambda_mlp_inits.fit
+    monkeypatch.setattr(lambda_mlp_inits, "fit", lambda *a, **k: real_fit(*a, epochs=3, **k))
+    feature_scale.main(["--envs", "TIRL-Place-v0", "--seeds", "0", "--scales", "1e-3,3e-4", "--out", str(tmp_path)])
+    record = json.loads((tmp_path / "feature_scale.json").read_text())
+    assert [r["feature_scale"] for r in record["runs"]] == [1e-3, 3e-4]
+    assert record["runs"][0]["train_loss"] != record["runs"][1]["train_loss"]  # the scale reached the cost
+    assert record["outcome"]["chosen"] in (1e-3, 3e-4)
+    assert "Chosen:" in (tmp_path / "feature_scale.md").read_text()
+    for bad in ("1e-3", "1e-3,1e-3", "1e-3,-1"):
+        with pytest.raises(SystemExit):
+            feature_scale.main(["--scales", bad, "--out", str(tmp_path)])

@@ -1,0 +1,169 @@
+"""Minari export and import of demos (tirl_envs.datasets)."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+minari = pytest.importorskip("minari")
+
+from tirl_envs import datasets, demos  # noqa: E402
+
+ENV = "TIRL-Place-v0"
+
+
+@pytest.fixture(scope="module")
+def context_c():
+    return demos.collect(ENV, "c", 0)
+
+
+@pytest.fixture
+def root(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    return tmp_path / "minari"
+
+
+def _assert_same(a: demos.Demo, b: demos.Demo):
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes(), f.name
+        else:
+            assert type(x) is type(y) and x == y, (f.name, x, y)
+
+
+def test_round_trip_is_bitwise(context_c, root):
+    datasets.to_minari(context_c, "tirl/Place/c-s0-v0", context="c", seed=0)
+    back = datasets.from_minari("tirl/Place/c-s0-v0")
+    assert len(back) == len(context_c) == 12
+    for a, b in zip(context_c, back):
+        _assert_same(a, b)
+
+
+def test_minari_reads_it_with_the_right_shapes_and_metadata(context_c, root):
+    datasets.to_minari(context_c, "tirl/Place/c-s0-v0", context="c", seed=0)
+    ds = minari.load_dataset("tirl/Place/c-s0-v0")
+    assert ds.total_episodes == 12 and ds.total_steps == sum(d.horizon for d in context_c)
+    metas = list(ds.storage.get_episode_metadata(range(12)))
+    for ep, d, m in zip(ds.iterate_episodes(), context_c, metas):
+        T = d.horizon
+        assert ep.observations["observation"].shape == (T + 1, 21)
+        assert ep.observations["achieved_goal"].shape == ep.observations["desired_goal"].shape == (T + 1, 6)
+        assert ep.actions.shape == (T, 7) and len(ep.rewards) == T
+        assert list(ep.truncations) == [False] * (T - 1) + [True] and not any(ep.terminations)
+        assert set(ep.infos) == set(datasets.INFO_KEYS) and ep.infos["keypoints"].shape == (T + 1, 2, 3)
+        assert m["seed"] == d.seed and m["options"]["duration"] == d.duration
+        assert np.array_equal(m["options"]["goal_offset"], d.env_kwargs["goal_offset"])
+        assert m["tirl"]["horizon"] == T
+    meta = ds.storage.metadata
+    assert meta["author"] and meta["code_permalink"].startswith("tirl==") and meta["requirements"]
+    assert "context 'c'" in meta["description"] and "12 episodes" in meta["description"]
+    env = ds.recover_environment()  # the env spec reproduces the env
+    try:
+        assert env.spec.id == ENV
+    finally:
+        env.close()
+
+
+def test_observations_and_rewards_are_what_the_env_emits(context_c, root):
+    """Replaying a demo's actions in the env gives bitwise the dataset's observations and rewards."""
+    datasets.to_minari(context_c[:1], "tirl/Place/one-v0")
+    ep = minari.load_dataset("tirl/Place/one-v0")[0]
+    d = context_c[0]
+    env = gym.make(ENV)
+    try:
+        obs, _ = env.reset(seed=d.seed, options={"duration": d.duration, "goal_offset": d.env_kwargs["goal_offset"]})
+        seen, rewards = [obs], []
+        for a in ep.actions:
+            obs, r, *_ = env.step(a)
+            seen.append(obs)
+            rewards.append(r)
+    finally:
+        env.close()
+    for key in ("observation", "achieved_goal", "desired_goal"):
+        assert np.stack([o[key] for o in seen]).tobytes() == ep.observations[key].tobytes(), key
+    assert np.array_equal(np.asarray(rewards), ep.rewards)
+
+
+def test_refuses_existing_malformed_missing_and_mixed(context_c, root):
+    datasets.to_minari(context_c[:2], "tirl/Place/x-v0")
+    with pytest.raises(ValueError, match="already exists"):
+        datasets.to_minari(context_c[:2], "tirl/Place/x-v0")
+    for bad in ("", "../up-v0", "/abs-v0"):
+        with pytest.raises(ValueError, match="Minari id"):
+            datasets.to_minari(context_c[:2], bad)
+    with pytest.raises(ValueError, match="no local Minari dataset"):
+        datasets.from_minari("tirl/Place/missing-v0")
+    stiff = dataclasses.replace(context_c[1], env_kwargs={**context_c[1].env_kwargs, "compliant": False})
+    with pytest.raises(ValueError, match="one env with one set of env kwargs"):
+        datasets.to_minari([context_c[0], stiff], "tirl/Place/mixed-v0")
+    with pytest.raises(ValueError, match="non-empty list"):
+        datasets.to_minari([], "tirl/Place/empty-v0")
+
+
+def test_a_failed_export_leaves_nothing_behind(context_c, root, monkeypatch):
+    import minari.utils
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+    monkeypatch.setattr(minari.utils, "create_dataset_from_buffers", boom)
+    with pytest.raises(RuntimeError, match="disk full"):
+        datasets.to_minari(context_c[:1], "tirl/Place/failed-v0")
+    assert sorted(os.listdir(root)) == []
+
+
+def test_corrupt_and_foreign_datasets_get_clear_errors(context_c, root):
+    datasets.to_minari(context_c[:1], "tirl/Place/corrupt-v0")
+    data = root / "tirl" / "Place" / "corrupt-v0" / "data"
+    (data / "main_data.hdf5").write_bytes(b"not hdf5")
+    with pytest.raises(ValueError, match="corrupt"):
+        datasets.from_minari("tirl/Place/corrupt-v0")
+    datasets.to_minari(context_c[:1], "tirl/Place/badmeta-v0")
+    (root / "tirl" / "Place" / "badmeta-v0" / "data" / "metadata.json").write_text("{not json")
+    with pytest.raises(ValueError, match="corrupt metadata"):
+        datasets.from_minari("tirl/Place/badmeta-v0")
+    # a dataset Minari wrote for another env
+    from minari.data_collector import EpisodeBuffer
+    obs = np.zeros((3, 4), dtype=np.float32)
+    buf = EpisodeBuffer(observations=obs, actions=np.zeros(2, dtype=np.int64), rewards=[1.0, 1.0],
+                        terminations=[False, True], truncations=[False, False])
+    minari.create_dataset_from_buffers("other/cartpole-v0", [buf], env="CartPole-v1", author="x",
+                                       author_email="x", code_permalink="x", algorithm_name="x", description="x")
+    with pytest.raises(ValueError, match="not written by tirl"):
+        datasets.from_minari("other/cartpole-v0")
+    meta_path = root / "tirl" / "Place" / "ours-v0" / "data" / "metadata.json"
+    datasets.to_minari(context_c[:1], "tirl/Place/ours-v0")
+    meta = json.loads(meta_path.read_text())
+    meta["env_spec"] = meta["env_spec"].replace("TIRL-Place-v0", "Evil-v0")
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="is for env 'Evil-v0'"):
+        datasets.from_minari("tirl/Place/ours-v0")
+
+
+def test_cli_writes_and_trains_from_a_dataset(root, tmp_path, capsys):
+    from tirl_bench.cli import main
+    assert main(["demos", "--context", "b", "--minari", "tirl/Place/cli-b-v0"]) == 0
+    assert "wrote Minari dataset tirl/Place/cli-b-v0 (4 episodes" in capsys.readouterr().out
+    assert main(["demos", "--context", "b", "--minari", "tirl/Place/cli-b-v0"]) == 2  # refused before physics
+    assert "already exists" in capsys.readouterr().err
+    out = tmp_path / "ck"
+    assert main(["train", "--dataset", "tirl/Place/cli-b-v0", "--cost", "rbf", "--epochs", "2", "--out", str(out)]) == 0
+    info = json.loads((out / "metrics.json").read_text())["training"]
+    assert info["dataset"] == "tirl/Place/cli-b-v0"
+    assert main(["train", "--dataset", "tirl/Place/cli-b-v0", "--env", "TIRL-PegHole-v0", "--out",
+                 str(tmp_path / "ck2")]) == 2
+    assert "come from 'TIRL-Place-v0'" in capsys.readouterr().err
+
+
+def test_minari_show_prints_the_dataset_card(context_c, root):
+    from typer.testing import CliRunner
+    from minari.cli import app
+    datasets.to_minari(context_c, "tirl/Place/card-v0", context="c", seed=0)
+    out = CliRunner().invoke(app, ["show", "tirl/Place/card-v0"], terminal_width=200)
+    assert out.exit_code == 0, out.output
+    text = " ".join(out.output.split())
+    assert "TIRL-Place-v0" in text and "context 'c'" in text and "12 episodes" in text and "durations (s)" in text

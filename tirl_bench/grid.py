@@ -1,0 +1,375 @@
+"""The experiment grid: env x cost x context x seed, each cell trained and evaluated, resumable.
+
+Results directory layout (every file written atomically):
+
+    manifest.json          format, provenance (tirl version, results version, git commit), preset
+    demos/<env>__<ctx>__s<seed>.npz   cached training demos
+    cells/<cell>.json      one finished cell: config hash, metrics, history, wall times, episode rows
+    cells/<cell>/cost/     the trained cost's checkpoint
+    episodes.jsonl         every evaluated episode, with its cell keys and task fields
+    cells.json             per-cell training metrics and wall times
+    leaderboard.md/.json, *.png
+
+A rerun on the same directory skips cells whose file exists with the same config hash, so a killed run
+loses at most the cells in flight. The hash includes ``RESULTS_VERSION`` (``tirl_envs.version``), so cells
+made by code that computes differently are recomputed. Each cell is deterministic and single-threaded, so
+results do not depend on the worker count. A cell runs a *method* (``tirl_bench.methods``): train on the
+demos, then act on the tasks.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from concurrent.futures import as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tirl_bench.pool import process_pool
+from tirl_bench.presets import Preset, Variant
+from tirl_bench.progress import Progress, kind_of
+from tirl_envs import demos as demos_mod
+from tirl_envs import protocol
+from tirl_envs.demos import atomic_write_bytes
+from tirl_envs.naive import NAIVE_MOVERS
+from tirl_envs.tasks import scene_fingerprint
+from tirl_envs.version import RESULTS_VERSION, provenance
+from tirl_irl.evaluate import summarise
+from tirl_irl.names import BASELINE_NAMES
+
+RESULTS_FORMAT = "tirl-bench"
+RESULTS_FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Cell:
+    env: str
+    cost: str  # a cost name, a naive mover (``tirl_envs.naive.NAIVE_MOVERS``) or a baseline (``bc``)
+    context: str
+    seed: int
+    variant: Variant = Variant()
+    backend: str = "pybullet"  # the simulator of the training demos and of the home evaluation
+
+    @property
+    def key(self) -> str:
+        home = "" if self.backend == "pybullet" else f"__{self.backend}"
+        return f"{self.env}__{self.cost}__{self.context}__s{self.seed}__{self.variant.slug}{home}"
+
+    @property
+    def method(self) -> str:
+        """The row name in the leaderboard: the cost, how it was trained, and on which simulator if not PyBullet."""
+        return f"{self.cost} [{self.variant.label}]" + ("" if self.backend == "pybullet" else f" ({self.backend})")
+
+    @property
+    def label(self) -> str:
+        """A short name for progress lines."""
+        return f"{self.env.removeprefix('TIRL-')} {self.method} {self.context}/s{self.seed}"
+
+    def to_dict(self) -> dict:
+        return {"env": self.env, "cost": self.cost, "context": self.context, "seed": self.seed,
+                "variant": self.variant.to_dict(), "backend": self.backend}
+
+    def targets(self, preset: Preset) -> list[tuple[str, float]]:
+        """The (backend, control_hz) of each transfer evaluation of this cell."""
+        from tirl_envs.robot import BACKENDS
+        other = next(b for b in BACKENDS if b != self.backend)
+        return [(self.backend if where == "home" else other, float(hz)) for where, hz in preset.transfer]
+
+
+def cells_of(preset: Preset) -> list[Cell]:
+    """Every cost under every variant; then the baselines (bc) per env, context, seed and compliance; then,
+    when ``preset.naive``, the naive movers once per context and compliance (they use no demos and no seed,
+    so the first seed stands for all)."""
+    cells = []
+    for be in preset.backends:
+        cells += [Cell(e, c, x, s, v, be) for v in preset.variants for e in preset.envs for x in preset.contexts
+                  for s in preset.seeds for c in preset.costs]
+        compliances = list(dict.fromkeys(v.compliant for v in preset.variants))
+        cells += [Cell(e, b, x, s, Variant("none", "baseline", compliant), be) for compliant in compliances
+                  for e in preset.envs for x in preset.contexts for s in preset.seeds for b in preset.baselines]
+        if preset.naive:
+            for compliant in compliances:
+                cells += [Cell(e, m, x, preset.seeds[0], Variant("none", "none", compliant), be) for e in preset.envs
+                          for x in preset.contexts for m in NAIVE_MOVERS]
+    return cells
+
+
+def method_for(cell: Cell, preset: Preset):
+    """The method a cell runs (``tirl_bench.methods``), with the preset's settings applied."""
+    from tirl_bench import methods
+    if cell.cost in NAIVE_MOVERS:
+        return methods.NaiveMover(cell.cost)
+    if cell.cost in BASELINE_NAMES:
+        from tirl_irl.bc import DEFAULT_SETTINGS
+        return methods.BehaviourCloning({**DEFAULT_SETTINGS, **({} if preset.bc_epochs is None
+                                                                 else {"epochs": preset.bc_epochs})})
+    return methods.LearnedCost(cell.cost, preset.train_settings(cell.cost, cell.variant.inner,
+                                                                cell.variant.settings))
+
+
+def cell_config(cell: Cell, preset: Preset, method=None) -> dict:
+    """Everything that determines a cell's result: the method's settings, the tasks, the scene and the
+    results version (bumped with any change to the code that can move a result)."""
+    method = method or method_for(cell, preset)
+    return {"cell": cell.to_dict(), "method": method.config(), "durations": list(preset.durations),
+            "bins_cm": list(preset.bins_cm), "goals_per_bin": preset.goals_per_bin, "task_seed": preset.task_seed,
+            "eval_train": preset.eval_train, "results_version": RESULTS_VERSION, "scene": scene_fingerprint(cell.env),
+            **({"transfer": cell.targets(preset)} if preset.transfer and method.transfers else {})}
+
+
+def config_hash(cfg: dict) -> str:
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def write_json(path: Path, obj) -> None:
+    atomic_write_bytes(path, json.dumps(obj, indent=1).encode())
+
+
+def training_demos(results: Path, env: str, context: str, seed: int, compliant: bool = True,
+                   backend: str = "pybullet") -> list:
+    """Demos for (env, context, seed, compliance, backend), cached in the results directory."""
+    home = "" if backend == "pybullet" else f"__{backend}"
+    # the scene's fingerprint in the name: demos collected in another geometry are never reused
+    path = (results / "demos" /
+            f"{env}__{context}__s{seed}{'' if compliant else '__stiff'}{home}__{scene_fingerprint(env)}.npz")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # one collector per demo set: a worker that finds another collecting waits for its file (advisory lock;
+    # where the storage has no flock, e.g. some network file systems, both collect the same demos, harmlessly)
+    with open(path.with_name(path.name + ".lock"), "a") as lock:
+        _lock(lock)
+        if path.exists():
+            try:
+                return demos_mod.load(path)
+            except ValueError:
+                pass  # a damaged cache is rebuilt
+        ds = demos_mod.collect(env, context, seed, env_kwargs={"compliant": compliant}, backend=backend)
+        demos_mod.save(ds, path)
+        return ds
+
+
+def _lock(f) -> None:
+    try:
+        import fcntl
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)  # released when the file is closed
+    except (ImportError, OSError):
+        pass
+
+
+def train_tasks(context: str, seed: int) -> list[protocol.Task]:
+    """The training demos' own tasks (Table II), from the context's specs: no physics needed."""
+    return [protocol.Task(s["duration"], tuple(float(v) for v in s["goal_offset"]),
+                          round(100 * float(np.linalg.norm(s["goal_offset"])), 2))
+            for s in demos_mod.context_specs(context, seed)]
+
+
+def _rows(cell: Cell, split: str, results, backend: str | None = None, control_hz: float = 5.0) -> list[dict]:
+    """Episode rows; ``backend`` and ``control_hz`` say where they were executed (default: the cell's home)."""
+    from tirl_irl.evaluate import episode_row
+    return [{"env": cell.env, "cost": cell.cost, "method": cell.method, "variant": cell.variant.label,
+             "context": cell.context, "seed": cell.seed, "split": split, "trained_on": cell.backend,
+             "backend": backend or cell.backend, "control_hz": control_hz, **episode_row(r)} for r in results]
+
+
+def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
+    """Train and evaluate one cell; write its file; return its record. Single-threaded and deterministic."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        t0 = time.perf_counter()
+        method = method_for(cell, preset)
+        env_kwargs = {"compliant": cell.variant.compliant,
+                      **({} if cell.backend == "pybullet" else {"backend": cell.backend})}
+        tasks = protocol.test_tasks(cell.env, preset.task_seed, durations=preset.durations,
+                                    bins_cm=preset.bins_cm, goals_per_bin=preset.goals_per_bin)
+        splits = [("test", tasks)] + ([("train", train_tasks(cell.context, cell.seed))] if preset.eval_train else [])
+        demos = training_demos(results, cell.env, cell.context, cell.seed, cell.variant.compliant, cell.backend) \
+            if method.needs_demos else None
+        t_demos = time.perf_counter() - t0
+        training = method.train(demos, cell.seed)
+        t_train = time.perf_counter() - t0 - t_demos
+        if hasattr(method, "save"):
+            training["context"] = cell.context
+            method.save(results / "cells" / cell.key / "cost")
+        rows = [row for split, ts in splits for row in _rows(cell, split, method.act(cell.env, ts, env_kwargs))]
+        if method.transfers:
+            for backend, hz in cell.targets(preset):  # the same test tasks in another simulator or at another rate
+                kwargs = {"compliant": cell.variant.compliant, "backend": backend, "control_hz": hz}
+                rows += _rows(cell, "transfer", method.act(cell.env, tasks, kwargs), backend, hz)
+        t_eval = time.perf_counter() - t0 - t_demos - t_train
+        cfg = cell_config(cell, preset, method)
+        record = {"key": cell.key, **cell.to_dict(), "method": cell.method, "variant_label": cell.variant.label,
+                  "config_hash": config_hash(cfg), "config": cfg, **provenance(), "training": training,
+                  "base_horizon": getattr(getattr(method, "cost", None), "base_horizon", None),
+                  "train_loss": list(getattr(method, "train_loss", [])),
+                  "test": summarise([r for r in rows if r["split"] == "test"]),
+                  "train": summarise([r for r in rows if r["split"] == "train"]),
+                  "wall_time_s": {"demos": t_demos, "train": t_train, "eval": t_eval,
+                                  "total": time.perf_counter() - t0},
+                  "rows": rows}
+        write_json(results / "cells" / f"{cell.key}.json", record)
+        return record
+    finally:
+        torch.set_num_threads(threads)
+
+
+def load_finished(results: Path, cell: Cell, config: dict) -> dict | None:
+    """The cell's record if its file holds one made with ``config`` (same hash), else None."""
+    path = results / "cells" / f"{cell.key}.json"
+    if not path.exists():
+        return None
+    try:
+        rec = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return None  # a damaged cell file is recomputed
+    if not isinstance(rec, dict) or not isinstance(rec.get("rows"), list):
+        return None  # so is one that parses but is not a cell record (e.g. "[]")
+    return rec if rec.get("config_hash") == config_hash(config) else None
+
+
+def check_manifest(results: Path, preset: Preset) -> None:
+    path = results / "manifest.json"
+    if path.exists():
+        try:
+            m = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise ValueError(f"{path}: corrupt manifest; use another results directory") from None
+        if m.get("format") != RESULTS_FORMAT or m.get("format_version") != RESULTS_FORMAT_VERSION:
+            raise ValueError(f"{results} was written by an incompatible version (format {m.get('format')!r} "
+                             f"v{m.get('format_version')!r}, tirl {m.get('tirl_version')!r}); this tirl writes "
+                             f"{RESULTS_FORMAT!r} v{RESULTS_FORMAT_VERSION}. Use another --out directory.")
+    write_json(path, {"format": RESULTS_FORMAT, "format_version": RESULTS_FORMAT_VERSION, **provenance(),
+                      "preset": preset.to_dict()})
+
+
+EXECUTORS = ("process", "ray")
+
+
+def run(preset: Preset, results: str | os.PathLike, *, workers: int = 1, progress: bool = True,
+        max_cells: int | None = None, executor: str = "process", address: str | None = None) -> list[dict]:
+    """Run (or resume) every cell of the preset; returns the cell records in grid order.
+
+    ``executor="process"`` (the default) runs cells in a local process pool of ``workers``; ``"ray"`` runs
+    each cell as one Ray task, on a local Ray instance with ``workers`` CPUs, or on the cluster at
+    ``address``. Either way each cell writes its own atomic file under ``results``, so a killed run resumes
+    the same way. ``max_cells`` stops after computing that many new cells (used to test resuming)."""
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}; known: {', '.join(EXECUTORS)}")
+    if address is not None and executor != "ray":
+        raise ValueError("address joins a Ray cluster; it needs executor='ray'")
+    results = Path(results)
+    results.mkdir(parents=True, exist_ok=True)
+    check_manifest(results, preset)
+    cells = cells_of(preset)
+    configs = {c.key: cell_config(c, preset) for c in cells}
+    records = {c.key: load_finished(results, c, configs[c.key]) for c in cells}
+    todo = [c for c in cells if records[c.key] is None]
+    if max_cells is not None:
+        todo = todo[:max_cells]
+    reused = sum(rec is not None for rec in records.values())
+    shown = Progress(reused + len(todo), reused, workers, enabled=progress)
+    for rec in records.values():
+        if rec is not None:
+            shown.measured(kind_of(rec["config"]), rec["wall_time_s"]["total"])
+    for c in todo:
+        shown.queued(c.key, kind_of(configs[c.key]))
+    by_key = {c.key: c for c in todo}
+    order = [c.key for c in todo]
+
+    def finished(key, rec):
+        records[key] = rec
+        order.remove(key)
+        for k in order[:workers]:  # pools take cells in submission order
+            shown.started(k, by_key[k].label)
+        shown.finished(key, by_key[key].label, rec["wall_time_s"]["total"])
+
+    for k in order[:workers]:
+        shown.started(k, by_key[k].label)
+    if executor == "ray" and todo:
+        for key, rec in _run_on_ray(todo, preset, results, workers=workers, address=address):
+            finished(key, rec)
+    elif workers == 1 or len(todo) <= 1:
+        for c in todo:
+            finished(c.key, run_cell(c, preset, results))
+    else:
+        with process_pool(workers) as pool:
+            futures = {pool.submit(run_cell, c, preset, results): c for c in todo}
+            for f in as_completed(futures):
+                finished(futures[f].key, f.result())
+    done = [records[c.key] for c in cells if records[c.key] is not None]
+    write_outputs(results, done)
+    return done
+
+
+def _run_on_ray(todo: list[Cell], preset: Preset, results: Path, *, workers: int, address: str | None):
+    """Yield (cell key, record) as Ray tasks finish. Starts a local Ray instance (``workers`` CPUs) unless
+    Ray is already initialised or ``address`` names a cluster; shuts down only what it started."""
+    try:
+        import ray
+    except ImportError:
+        from tirl_envs import MissingExtraError
+        raise MissingExtraError('the Ray executor needs ray; install it with pip install "tirl[distributed]"') from None
+    started = not ray.is_initialized()
+    if started:
+        kwargs = {"address": address} if address else {"num_cpus": workers}
+        ray.init(include_dashboard=False, logging_level="ERROR", **kwargs)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(run_cell)
+        pending = {task.remote(c, preset, results): c for c in todo}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            cell = pending.pop(done[0])
+            yield cell.key, ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def write_outputs(results: Path, records: list[dict], *, plots: bool = True) -> None:
+    """episodes.jsonl, cells.json, the leaderboard and the plots, from finished cell records."""
+    from tirl_bench import leaderboard
+    rows = [row for rec in records for row in rec["rows"]]
+    atomic_write_bytes(results / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in rows).encode())
+    write_json(results / "cells.json", [{k: v for k, v in rec.items() if k != "rows"} for rec in records])
+    if not records:
+        return
+    lb = leaderboard.write(results, rows, records)
+    if plots:
+        from tirl_bench import plots as plots_mod
+        plots_mod.write_all(results, rows, records, lb["headline_context"])
+
+
+def main(args) -> int:
+    """``tirl bench``: the preset, overridden by flags, run into ``--out``; prints a short summary."""
+    import dataclasses as dc
+
+    from tirl_bench import leaderboard, presets
+    from tirl_irl.settings import TrainSettings
+    p = presets.get(args.preset)
+    variants = None if args.inner is None else tuple(presets.variant_for(r) for r in args.inner)
+    baselines = None if args.baselines is None else tuple(b for b in args.baselines if b != "none")
+    flagged = tuple((f.name, getattr(args, f.name)) for f in dc.fields(TrainSettings)
+                    if getattr(args, f.name, None) is not None)
+    # a flag replaces the preset's change of that field, for every kind of cost
+    flagged_names = {name for name, _ in flagged}
+    changes = None if not flagged else tuple(
+        (k, v) for k, v in p.train_changes if k.split(".")[-1] not in flagged_names) + flagged
+    p = presets.override(p, envs=args.envs, costs=args.costs, baselines=baselines, contexts=args.contexts,
+                         backends=args.backend, seeds=args.seeds, variants=variants, train_changes=changes,
+                         durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin)
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    out = Path(args.out or f"results/{p.name}")
+    t0 = time.perf_counter()
+    records = run(p, out, workers=workers, progress=not args.no_progress, executor=args.executor,
+                  address=args.address)
+    wall = time.perf_counter() - t0
+    cell_min = sum(r["wall_time_s"]["total"] for r in records) / 60
+    print(leaderboard.summary((out / "leaderboard.json")))
+    print(f"\n{len(records)} cells ({cell_min:.1f} cell-minutes) in {wall / 60:.1f} min wall with {workers} "
+          f"workers; full leaderboard: {out / 'leaderboard.md'}")
+    return 0

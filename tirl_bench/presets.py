@@ -1,0 +1,196 @@
+"""Benchmark presets: dataclasses at the edge. ``tirl bench`` flags override their fields."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from tirl_envs import ENVS
+from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_control_hz, check_duration
+from tirl_envs.robot import BACKENDS
+from tirl_envs.spec import CONTEXTS, PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN
+from tirl_irl.names import BASELINE_NAMES, COST_NAMES, INNER_RULES, SETTINGS_PROFILES
+from tirl_irl.rules import default_profile, settings_for
+from tirl_irl.settings import TrainSettings
+
+
+@dataclass(frozen=True)
+class Variant:
+    """How a cell is trained and run: the inner rule, the settings profile and the env's compliance.
+
+    ``inner="none"`` marks the rows without a cost: the naive movers (``settings="none"``, label ``naive``)
+    and the baselines trained on the demos (``settings="baseline"``, label ``baseline``)."""
+    inner: str = "gn"
+    settings: str = "tuned"
+    compliant: bool = True
+
+    @property
+    def label(self) -> str:
+        if self.inner == "none":
+            base = "naive" if self.settings == "none" else self.settings
+        else:
+            base = f"{self.inner}/{self.settings}"
+        return base + ("" if self.compliant else "/stiff")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @property
+    def slug(self) -> str:
+        return self.label.replace("/", "-")
+
+    def validate(self) -> "Variant":
+        if self.inner == "none":
+            if self.settings not in ("none", "baseline"):
+                raise ValueError(f"a variant without an inner rule is 'none' (naive) or 'baseline', got "
+                                 f"{self.settings!r}")
+        else:
+            if self.inner not in INNER_RULES:
+                raise ValueError(f"unknown inner rule {self.inner!r}; known: {', '.join(INNER_RULES)}")
+            if self.settings not in SETTINGS_PROFILES:
+                raise ValueError(f"unknown settings {self.settings!r}; known: {', '.join(SETTINGS_PROFILES)}")
+        return self
+
+
+def variant_for(rule: str) -> Variant:
+    """A rule with its default settings profile, in the compliant env: ``gn`` -> gn/tuned, ``paper`` -> paper/paper."""
+    return Variant(rule, default_profile(rule), True).validate()
+
+
+#: Ours and the paper's setting, side by side.
+MAIN_VARIANTS = (Variant("gn", "tuned", True), Variant("paper", "paper", True))
+#: Inner rule x training settings x compliance, every combination (ours first, the first build last).
+ABLATION_VARIANTS = tuple(Variant(i, s, c) for c in (True, False) for i in ("gn", "paper") for s in ("tuned", "paper"))
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    envs: tuple[str, ...] = tuple(ENVS)
+    costs: tuple[str, ...] = COST_NAMES
+    contexts: tuple[str, ...] = CONTEXTS
+    seeds: tuple[int, ...] = (0, 1, 2)
+    variants: tuple[Variant, ...] = MAIN_VARIANTS
+    naive: bool = True  # add the naive movers' floor rows
+    baselines: tuple[str, ...] = BASELINE_NAMES  # rows trained on the same demos without IRL (bc)
+    bc_epochs: int | None = None  # None: tirl_irl.bc.DEFAULT_SETTINGS
+    #: Changes to the costs' training settings, as (field of ``TrainSettings``, value) pairs, applied where the
+    #: field applies (e.g. ``feature_scale`` to the MLP costs only); a field named ``mlp.F`` or ``structured.F``
+    #: changes F for that kind of cost only, after the unscoped changes. () keeps each variant's settings.
+    train_changes: tuple[tuple[str, object], ...] = ()
+    durations: tuple[float, ...] = PAPER_DURATIONS
+    bins_cm: tuple[float, ...] = PAPER_BINS_CM
+    goals_per_bin: int = PAPER_GOALS_PER_BIN
+    task_seed: int = 0  # the test tasks are the same for every cell
+    eval_train: bool = True
+    #: The simulators whose demos train a cell and which execute its home evaluation (5 Hz).
+    backends: tuple[str, ...] = ("pybullet",)
+    #: Extra evaluations of every cost cell on the same test tasks: (where, control_hz), where "home" is the
+    #: training simulator and "other" the other backend, planned with that backend's arm (the transfer tables).
+    transfer: tuple[tuple[str, float], ...] = ()
+    #: One line for ``tirl bench --help``: what the preset is, its size and its run time.
+    about: str = ""
+
+    def validate(self) -> "Preset":
+        for e in self.envs:
+            if e not in ENVS:
+                raise ValueError(f"unknown env {e!r}; known: {sorted(ENVS)}")
+        for c in self.costs:
+            if c not in COST_NAMES:
+                raise ValueError(f"unknown cost {c!r}; known: {', '.join(COST_NAMES)}")
+        for b in self.baselines:
+            if b not in BASELINE_NAMES:
+                raise ValueError(f"unknown baseline {b!r}; known: {', '.join(BASELINE_NAMES)}")
+        if not self.variants:
+            raise ValueError("a preset needs at least one variant")
+        for v in self.variants:
+            v.validate()
+        for c in self.contexts:
+            if c not in CONTEXTS:
+                raise ValueError(f"unknown context {c!r}; known: {', '.join(CONTEXTS)}")
+        if not (self.envs and self.costs and self.contexts and self.seeds):
+            raise ValueError("a preset needs at least one env, cost, context and seed")
+        if self.goals_per_bin < 1:
+            raise ValueError(f"goals_per_bin must be >= 1, got {self.goals_per_bin}")
+        if not self.durations or not self.bins_cm:
+            raise ValueError("a preset needs at least one test duration and one goal bin")
+        for d in self.durations:
+            check_duration(d)
+        for b in self.bins_cm:
+            if not 0 < b <= 100 * MAX_GOAL_OFFSET:
+                raise ValueError(f"goal bins must be in (0, {100 * MAX_GOAL_OFFSET:g}] cm, got {b!r}")
+        if not self.backends or any(b not in BACKENDS for b in self.backends):
+            raise ValueError(f"backends must be a non-empty subset of {list(BACKENDS)}, got {self.backends!r}")
+        for where, hz in self.transfer:
+            if where not in ("home", "other"):
+                raise ValueError(f"a transfer target is ('home' or 'other', control_hz), got {(where, hz)!r}")
+            check_control_hz(hz)
+        fields = {f.name for f in dataclasses.fields(TrainSettings)}
+        for name, _ in self.train_changes:
+            if name.split(".", 1)[-1] not in fields or name.count(".") > 1 or \
+                    ("." in name and name.split(".")[0] not in ("mlp", "structured")):
+                raise ValueError(f"unknown training setting {name!r}; known: {', '.join(sorted(fields))}")
+        for cost in self.costs:  # every change checked against every cost's settings, before any work
+            for v in self.variants:
+                if v.inner != "none":
+                    self.train_settings(cost, v.inner, v.settings)
+        for v in (self.bc_epochs,):
+            if v is not None and v < 1:
+                raise ValueError(f"epochs must be >= 1, got {v}")
+        return self
+
+    def train_settings(self, cost: str, inner: str, profile: str) -> TrainSettings:
+        """The variant's settings for ``cost`` with the preset's changes where they apply."""
+        base = settings_for(cost, inner, profile)
+        kind = "mlp" if "mlp" in cost else "structured"
+        changes = {k: v for k, v in self.train_changes if "." not in k}
+        changes |= {k.split(".")[1]: v for k, v in self.train_changes if k.startswith(kind + ".")}
+        return base.replace(**{k: v for k, v in changes.items() if getattr(base, k) is not None}).check(cost)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+#: The quick preset's shorter training (ours, for time only: the paper preset trains each cost to its
+#: settings' budget). Chosen so that make bench runs in about 2 minutes on 2 cores.
+QUICK_CHANGES = (("epochs", 1000), ("mlp.epochs", 300))
+
+GN_TUNED = (Variant("gn", "tuned", True),)
+
+PRESETS: dict[str, Preset] = {p.name: p for p in (
+    Preset(name="quick", variants=GN_TUNED, contexts=("c",), seeds=(0,), durations=(2.0, 4.0, 6.0),
+           goals_per_bin=2, train_changes=QUICK_CHANGES, eval_train=False,
+           about="make bench: the five costs (gn/tuned, training shortened to 1000 epochs, MLP costs 300), BC and "
+                 "the naive floor on both envs, context c, seed 0, 18 test tasks; 16 cells, ~2 min on 2 cores"),
+    Preset(name="paper", about="the paper's protocol: 5 costs x 2 inner rules (gn/tuned, paper/paper), BC and the "
+                               "naive floor, contexts a/b/c, 3 seeds, 150 test tasks; 210 cells, ~50 min on 2 cores"),
+    Preset(name="paper-tuned", contexts=("c",), variants=(Variant("paper", "tuned", True),), baselines=(),
+           naive=False, about="the paper's rule with tuned settings, every cost, context c, 3 seeds; 30 cells, "
+                              "~12 min on 2 cores"),
+    Preset(name="ablation", costs=("lambda-rbf", "lambda-mlp"), contexts=("c",), seeds=(0,),
+           variants=ABLATION_VARIANTS, baselines=(),
+           about="the lambda costs under inner rule x settings x compliance, context c, seed 0; 40 cells, "
+                 "~10 min on 2 cores"),
+    Preset(name="transfer", contexts=("c",), seeds=(0,), variants=GN_TUNED, baselines=(),
+           backends=("pybullet", "mujoco"), transfer=(("other", 5.0), ("home", 10.0), ("home", 20.0)),
+           about="every cost trained in each simulator, executed in the other and at 10 and 20 Hz (needs the "
+                 "mujoco extra); 24 cells, ~25 min on 2 cores"),
+    Preset(name="micro", envs=("TIRL-Place-v0",), costs=("rbf", "lambda-rbf"), contexts=("b",), seeds=(0,),
+           train_changes=(("epochs", 5),), bc_epochs=20, durations=(2.0, 4.0), bins_cm=(1.0, 5.0),
+           goals_per_bin=1, about="for tests: the whole pipeline on 7 cells in well under a minute"),
+)}
+PRESET_NAMES = tuple(PRESETS)
+
+
+def get(name: str) -> Preset:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+def override(preset: Preset, **changes) -> Preset:
+    """A copy with the given (non-None) fields replaced, validated."""
+    fields = {f.name for f in dataclasses.fields(Preset)}
+    bad = set(changes) - fields
+    if bad:
+        raise ValueError(f"unknown preset fields {sorted(bad)}")
+    return dataclasses.replace(preset, **{k: v for k, v in changes.items() if v is not None}).validate()
