@@ -6,7 +6,7 @@
    with each rule's default settings): the batched trainer (one padded batch, one outer step) against a
    per-demo Python loop in the style of the earlier code (inner loop and outer step for one demo at a time).
    Both do the same inner steps per demo.
-2. The reference's work (the earlier public code, ``../shared/reference.md``): RBF, T = 10 (2 s at 5 Hz), 3 demos,
+2. The reference's work (the earlier public model-based IRL code of Das et al., 2020, which the paper builds on): RBF, T = 10 (2 s at 5 Hz), 3 demos,
    1 inner step; time per (outer step x demo), against the reference's 320 ms measured on this machine.
 3. Latency of one plan with T = 30 (6 s at 5 Hz) and 5 inner steps, for one task and for 30 tasks at once,
    under each rule, with a lambda-MLP trained for ``--plan-epochs`` epochs first (an untrained cost drives
@@ -29,7 +29,7 @@ from tirl_envs.tasks import task_for
 from tirl_irl import costs, rules
 from tirl_irl.data import base_horizon, from_demos
 from tirl_irl.dynamics import KinematicModel
-from tirl_irl.fit import fit, settings_for
+from tirl_irl.fit import fit, solver_settings
 from tirl_irl.adam import Adam
 from tirl_irl.plan import held_start, plan
 from tirl_irl.train import outer_loss
@@ -53,7 +53,7 @@ def epoch_times(batch, name: str, rule: str, repeats: int, **overrides) -> tuple
     model = KinematicModel()
     torch.manual_seed(0)
     cost = costs.make(name, keypoint_dim=batch.keypoint_dim, base_horizon=base_horizon(batch))
-    d = settings_for(name, batch, inner=rule, **overrides)
+    d = solver_settings(rules.settings_for(name, rule, **overrides), batch)
     solver = rules.solver_for(d)
     opt = Adam(cost.parameters(), lr=d["outer_lr"])  # the trainer's
     singles = [batch.select([i]) for i in range(len(batch))]
@@ -100,7 +100,7 @@ def main(argv=None) -> None:
             if name == "dtw-rbf":
                 continue  # the same computation as rbf once the demos are aligned
             b, l_ = epoch_times(batch, name, rule, args.repeats)
-            steps = rules.defaults_for(name, rule)["inner_steps"]
+            steps = rules.settings_for(name, rule).inner_steps
             print(f"{name:>11} | {rule:>5} | {steps:11d} | {1e3 * b:10.1f} | {1e3 * l_:16.1f} | {l_ / b:7.1f}x")
 
     print("\nthe reference's work: rbf, T = 10, 3 demos, 1 inner step (batched)")
@@ -113,7 +113,7 @@ def main(argv=None) -> None:
     goal1 = task.desired_keypoints((0.01, 0.005))[None]
     goals30 = np.repeat(goal1, 30, axis=0)
     for rule in rules.INNER_RULES:
-        cost, _ = fit("lambda-mlp", batch, inner=rule, epochs=args.plan_epochs, inner_steps=5, threads=args.threads)
+        cost, _ = fit("lambda-mlp", batch, rules.settings_for("lambda-mlp", rule, epochs=args.plan_epochs, inner_steps=5))
         one = _median_time(lambda: plan(cost, goal=goal1, duration=6.0, threads=args.threads), args.repeats * 4)
         many = _median_time(lambda: plan(cost, goal=goals30, duration=6.0, threads=args.threads), args.repeats)
         print(f"plan ({rule}), T = 30 steps, 5 inner steps (lambda-mlp, {args.plan_epochs} epochs): {1e3 * one:.1f} ms "

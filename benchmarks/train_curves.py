@@ -60,11 +60,12 @@ def _run(job) -> dict:
     import torch
     torch.set_num_threads(1)
     from tirl_irl.fit import fit
+    from tirl_irl.rules import settings_for
     env, cost, cand, epochs, demo_path = job
     train = demos_mod.load(demo_path)
     t0 = time.perf_counter()
-    _, hist = fit(cost, train, inner=cand.rule, settings="tuned", epochs=epochs, lr_decay=1.0, seed=0,
-                  **cand.settings)
+    _, hist = fit(cost, train, settings_for(cost, cand.rule, "tuned", epochs=epochs, lr_decay=1.0, **cand.settings),
+                  seed=0)
     return {"env": env, "cost": cost, "rule": cand.rule, "settings": cand.settings, "label": cand.label,
             "loss": hist.train_loss, "wall_s": time.perf_counter() - t0, "scene": scene_fingerprint(env)}
 

@@ -94,7 +94,7 @@ def prepare(cost_name: str, demos: Sequence, settings: TrainSettings | None = No
             if settings.dtw_reference == "cv":
                 factory = lambda base: costs_mod.make(cost_name, keypoint_dim=batch.keypoint_dim, base_horizon=base,
                                                       **kwargs).to(batch.keypoints.dtype)
-                ref = choose_dtw_reference(factory, model, lambda b: rules.solver_for(_solver_settings(settings, b)),
+                ref = choose_dtw_reference(factory, model, lambda b: rules.solver_for(solver_settings(settings, b)),
                                            batch, epochs=max(1, settings.epochs // 4), outer_lr=settings.outer_lr,
                                            seed=seed)
             else:
@@ -106,7 +106,7 @@ def prepare(cost_name: str, demos: Sequence, settings: TrainSettings | None = No
             validation, angles = rotated_copies(batch, MAX_GOAL_OFFSET)
             record["selection"] = {"kind": "rotated", "angles_rad": [float(a) for a in angles],
                                    "eval_every": EVAL_EVERY}
-        record = {**_solver_settings(settings, batch), "seed": int(seed), "n_demos": len(batch), **record}
+        record = {**solver_settings(settings, batch), "seed": int(seed), "n_demos": len(batch), **record}
         solver = rules.solver_for(record)
         if settings.feature_scale is not None:
             kwargs["feature_scale"] = settings.feature_scale
@@ -117,7 +117,7 @@ def prepare(cost_name: str, demos: Sequence, settings: TrainSettings | None = No
     return TrainingRun(cost, model, solver, batch, held, validation, settings, record, seed)
 
 
-def _solver_settings(settings: TrainSettings, batch: DemoBatch) -> dict:
+def solver_settings(settings: TrainSettings, batch: DemoBatch) -> dict:
     """The settings and what the rule derives from the demos: the Gauss-Newton reference pose, and the arm."""
     d = settings.to_dict()
     if settings.inner_rule == "gn":

@@ -143,6 +143,16 @@ def test_damaged_demo_cache_and_cell_files_are_rebuilt(micro_run, tmp_path):
     assert (work / "episodes.jsonl").read_text() == (full_dir / "episodes.jsonl").read_text()
 
 
+def _cell_records(directory):
+    """Cell files without their wall times (the only field that depends on the machine's load)."""
+    out = {}
+    for p in sorted((directory / "cells").glob("*.json")):
+        rec = json.loads(p.read_text())
+        rec.pop("wall_time_s")
+        out[p.name] = rec
+    return out
+
+
 def test_ray_executor_matches_the_process_pool_and_resumes(micro_run, tmp_path):
     pytest.importorskip("ray")
     full_dir, _ = micro_run

@@ -4,7 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from tirl_bench import presets
+from tirl_bench import presets  # noqa: F401
+
 
 def test_perf_train_runs_and_prints_both_rules(capsys):
     from benchmarks import perf_train
@@ -13,16 +14,6 @@ def test_perf_train_runs_and_prints_both_rules(capsys):
     assert "1 threads" in out
     for rule in ("gn", "paper"):
         assert f"| {rule:>5} |" in out and f"plan ({rule})" in out
-
-
-def _cell_records(directory):
-    """Cell files without their wall times (the only field that depends on the machine's load)."""
-    out = {}
-    for p in sorted((directory / "cells").glob("*.json")):
-        rec = json.loads(p.read_text())
-        rec.pop("wall_time_s")
-        out[p.name] = rec
-    return out
 
 
 def test_train_curves_choose_and_keep_only_curves_of_the_current_scene(tmp_path):
@@ -55,11 +46,12 @@ def test_lambda_mlp_epochs_tracks_a_validation_loss_on_rotated_copies(tmp_path):
 
 def test_plan_reach_tables_every_direction_and_step_count(tmp_path, capsys):
     import torch
-    from benchmarks import plan_reach
+    from benchmarks.studies.plan_reach import run as plan_reach
     from tirl_irl import save_cost
     from tirl_irl.fit import fit
+    from tirl_irl.rules import settings_for
     from tests.irl.test_irl import kinematic_batch
-    cost, _ = fit("lambda-rbf", kinematic_batch(dtype=torch.float32), epochs=2)
+    cost, _ = fit("lambda-rbf", kinematic_batch(dtype=torch.float32), settings_for("lambda-rbf", epochs=2))
     save_cost(cost, tmp_path / "cost")
     plan_reach.main([str(tmp_path / "cost"), "--steps", "1,2", "--out", str(tmp_path / "reach.md")])
     text = (tmp_path / "reach.md").read_text()
@@ -94,9 +86,10 @@ def test_mean_cost_is_the_members_mean_and_its_gradient_is_autograds():
 
 
 def test_lambda_mlp_ensemble_scores_members_and_their_mean(tmp_path, monkeypatch):
-    from benchmarks import lambda_mlp_ensemble as ens
+    from benchmarks.studies.lambda_mlp_ensemble import run as ens
+    from tirl_irl.rules import settings_for
     real_fit, real_tasks = ens.fit, ens.test_tasks
-    monkeypatch.setattr(ens, "fit", lambda *a, **k: real_fit(*a, epochs=3, **k))
+    monkeypatch.setattr(ens, "fit", lambda name, demos, *a, **k: real_fit(name, demos, settings_for(name, epochs=3), **k))
     monkeypatch.setattr(ens, "test_tasks", lambda env, seed: real_tasks(env, seed)[::50])  # 3 tasks
     args = ["--envs", "TIRL-Place-v0", "--seeds", "0", "--members", "2", "--workers", "1",
             "--work", str(tmp_path / "work"), "--out", str(tmp_path)]
@@ -133,9 +126,9 @@ def test_feature_scale_rule_needs_a_lower_rotated_loss_on_both_envs_and_a_bounde
 
 
 def test_feature_scale_script_trains_each_scale_and_writes_its_table(tmp_path, monkeypatch):
-    from benchmarks import feature_scale, lambda_mlp_inits
-    real_fit = lambda_mlp_inits.fit
-    monkeypatch.setattr(lambda_mlp_inits, "fit", lambda *a, **k: real_fit(*a, epochs=3, **k))
+    from benchmarks.studies.feature_scale import run as feature_scale
+    real_fit = feature_scale.fit
+    monkeypatch.setattr(feature_scale, "fit", lambda name, demos, s, **k: real_fit(name, demos, s.replace(epochs=3), **k))
     feature_scale.main(["--envs", "TIRL-Place-v0", "--seeds", "0", "--scales", "1e-3,3e-4", "--out", str(tmp_path)])
     record = json.loads((tmp_path / "feature_scale.json").read_text())
     assert [r["feature_scale"] for r in record["runs"]] == [1e-3, 3e-4]

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 import tirl_envs  # noqa: F401
-from tirl_bench import presets, run as bench
+from tirl_bench import grid as bench
+from tirl_bench import presets
 from tirl_envs import demos, kinematics, protocol, robot
 from tirl_envs.expert import expert_plan
 from tirl_envs.naive import NAIVE_MOVERS, naive_plan
@@ -18,6 +19,7 @@ from tirl_irl import rules
 from tirl_irl.data import from_demos
 from tirl_irl.evaluate import evaluate
 from tirl_irl.fit import fit
+from tirl_irl.rules import settings_for
 from tirl_irl.plan import plan
 
 ENV_IDS = sorted(tirl_envs.ENVS)
@@ -75,7 +77,7 @@ def test_mujoco_demos_record_their_backend_and_are_deterministic(mujoco_demos):
 
 
 def test_a_cost_trained_in_mujoco_plans_for_either_arm(mujoco_demos):
-    cost, _ = fit("lambda-rbf", mujoco_demos, epochs=3)
+    cost, _ = fit("lambda-rbf", mujoco_demos, settings_for("lambda-rbf", epochs=3))
     assert cost.training_info["backend"] == "mujoco"
     goal = mujoco_demos[0].goal[None]
     home = plan(cost, goal=goal, duration=3.0)
@@ -171,7 +173,7 @@ def test_plan_wrappers_plan_for_the_env_arm(mujoco_demos):
     on a MuJoCo env plans with the MuJoCo arm)."""
     from tirl_irl.residual import PlanResidual
     from tirl_irl.rewards import LearnedCostReward
-    cost, _ = fit("lambda-rbf", demos.collect("TIRL-Place-v0", "b", 0), epochs=2)
+    cost, _ = fit("lambda-rbf", demos.collect("TIRL-Place-v0", "b", 0), settings_for("lambda-rbf", epochs=2))
     env = PlanResidual(gym.make("TIRL-Place-v0", backend="mujoco"), cost=cost)
     env.reset(seed=0)
     np.testing.assert_allclose(env.episode_plan[0], robot.arm("mujoco").start_q)

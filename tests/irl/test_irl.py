@@ -14,6 +14,7 @@ from tirl_irl.align import align_to
 from tirl_irl.data import base_horizon, from_demos, from_trajectories
 from tirl_irl.dynamics import KinematicModel
 from tirl_irl.fit import fit
+from tirl_irl.rules import settings_for
 from tirl_irl.plan import plan
 from tirl_irl.train import outer_loss, train
 
@@ -216,7 +217,7 @@ def test_lambda_rbf_is_time_invariant_and_rbf_is_not():
 def test_training_lowers_train_and_heldout_loss():
     train_demos = demos_mod.collect(ENV, "b", seed=0)
     held = demos_mod.collect(ENV, "b", seed=1)
-    cost, hist = fit("lambda-rbf", train_demos, heldout=held, epochs=60)
+    cost, hist = fit("lambda-rbf", train_demos, settings_for("lambda-rbf", epochs=60), heldout=held)
     assert hist.train_loss[-1] < 0.5 * hist.train_loss[0]
     assert hist.heldout_loss[-1] < 0.5 * hist.heldout_loss[0]
     assert cost.training_info["epochs"] == 60 and cost.env_id == ENV
@@ -224,9 +225,9 @@ def test_training_lowers_train_and_heldout_loss():
 
 def test_training_is_deterministic():
     batch = kinematic_batch(dtype=torch.float32)
-    a, _ = fit("lambda-mlp", batch, epochs=15, seed=3)
-    b, _ = fit("lambda-mlp", batch, epochs=15, seed=3)
-    c, _ = fit("lambda-mlp", batch, epochs=15, seed=4)
+    a, _ = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=15), seed=3)
+    b, _ = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=15), seed=3)
+    c, _ = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=15), seed=4)
     for (k, x), (_, y), (_, z) in zip(a.state_dict().items(), b.state_dict().items(), c.state_dict().items()):
         assert torch.equal(x, y), k
     assert any(not torch.equal(x, z) for x, z in zip(a.state_dict().values(), c.state_dict().values()))
@@ -235,10 +236,10 @@ def test_training_is_deterministic():
 def test_rotated_selection_returns_the_parameters_of_the_lowest_validation_loss():
     from tirl_envs.envs.base import MAX_GOAL_OFFSET
     from tirl_irl import rules
-    from tirl_irl.augment import rotation_angles, with_base_rotations
+    from tirl_irl.rotations import rotation_angles, with_base_rotations
     from tirl_irl.train import evaluate_loss
     batch = kinematic_batch(dtype=torch.float32)
-    cost, hist = fit("lambda-mlp", batch, epochs=40, select_epoch="rotated", seed=1)
+    cost, hist = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=40, select_epoch="rotated"), seed=1)
     sel = cost.training_info["selection"]
     assert cost.training_info["select_epoch"] == "rotated" and hist.validation_epochs == [10, 20, 30, 40]
     best = int(np.argmin(hist.validation_loss))
@@ -249,24 +250,9 @@ def test_rotated_selection_returns_the_parameters_of_the_lowest_validation_loss(
     solver = rules.solver_for(cost.training_info)
     assert evaluate_loss(cost, KinematicModel(dtype=torch.float32), solver, val) == pytest.approx(sel["rotated_loss"])
     # ...and equals training for just that many epochs
-    short, _ = fit("lambda-mlp", batch, epochs=sel["epochs_trained"], select_epoch="last", seed=1)
+    short, _ = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=sel["epochs_trained"], select_epoch="last"), seed=1)
     for x, y in zip(cost.state_dict().values(), short.state_dict().values()):
         assert torch.equal(x, y)
-
-
-def test_rotated_selection_with_augment_validates_between_the_trained_angles():
-    from tirl_envs.envs.base import MAX_GOAL_OFFSET
-    from tirl_irl.augment import between_angles, rotation_angles
-    batch = kinematic_batch(dtype=torch.float32)
-    cost, hist = fit("lambda-mlp", batch, epochs=20, augment=True, seed=1)
-    info = cost.training_info
-    trained, val = info["augment"]["angles_rad"], info["selection"]["angles_rad"]
-    assert info["select_epoch"] == "rotated" and info["selection"]["kind"] == "rotated-between"
-    assert trained == pytest.approx(rotation_angles(batch, MAX_GOAL_OFFSET)) and len(val) == 4
-    assert val == pytest.approx(between_angles(trained))
-    assert all(min(abs(v - t) for t in trained) > 1e-3 for v in val)  # never one of the trained angles
-    assert all(abs(v) < max(trained) for v in val) and info["selection"]["rotated_loss"] == min(hist.validation_loss)
-    assert between_angles([0.2, -0.2, 0.0]) == pytest.approx([-0.1, 0.1])
 
 
 def test_select_best_keeps_an_early_epoch_when_the_validation_loss_rises():
@@ -288,12 +274,11 @@ def test_select_best_keeps_an_early_epoch_when_the_validation_loss_rises():
 
 def test_epoch_selection_defaults_and_bad_input():
     batch = kinematic_batch(dtype=torch.float32)
-    assert fit("lambda-mlp", batch, epochs=2)[0].training_info["select_epoch"] == "rotated"  # gn/tuned MLP
-    assert fit("lambda-mlp", batch, epochs=2, inner="paper")[0].training_info["select_epoch"] == "last"
-    assert fit("lambda-rbf", batch, epochs=2)[0].training_info["select_epoch"] == "last"
-    assert fit("lambda-rbf", batch, epochs=2, augment=True)[0].training_info["select_epoch"] == "last"
+    assert fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=2))[0].training_info["select_epoch"] == "rotated"  # gn/tuned MLP
+    assert fit("lambda-mlp", batch, settings_for("lambda-mlp", "paper", epochs=2))[0].training_info["select_epoch"] == "last"
+    assert fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=2))[0].training_info["select_epoch"] == "last"
     with pytest.raises(ValueError, match="known: last, rotated"):
-        fit("lambda-mlp", batch, epochs=2, select_epoch="best")
+        fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=2, select_epoch="best"))
     cost = make_cost("lambda-rbf", kinematic_batch())
     with pytest.raises(ValueError, match="validation batch"):
         train(cost, KinematicModel(), inner.GradientDescent(steps=1, lr=1e-3), kinematic_batch(), epochs=3,
@@ -317,16 +302,16 @@ def test_dtw_alignment_maps_every_demo_to_the_reference_length():
     torch.testing.assert_close(al.goals, batch.goals)  # endpoints kept
     # aligned demos are closer to the reference than unaligned resampling by index would be
     assert torch.allclose(al.keypoints[ref], batch.keypoints[ref, :11])
-    cost, _ = fit("dtw-rbf", batch, epochs=5)
+    cost, _ = fit("dtw-rbf", batch, settings_for("dtw-rbf", epochs=5))
     assert cost.base_horizon == 10.0 and cost.training_info["dtw_reference_index"] == 1
-    cv, _ = fit("dtw-rbf", batch, epochs=8, dtw_reference="cv")
+    cv, _ = fit("dtw-rbf", batch, settings_for("dtw-rbf", epochs=8, dtw_reference="cv"))
     assert 0 <= cv.training_info["dtw_reference_index"] < 3 and cv.reference == "cv"
 
 
 def test_checkpoint_roundtrip_and_corruption(tmp_path):
     batch = kinematic_batch(dtype=torch.float32)
     for name in costs.COST_NAMES:
-        cost, _ = fit(name, batch, epochs=3)
+        cost, _ = fit(name, batch, settings_for(name, epochs=3))
         d = tmp_path / name
         save_cost(cost, d)
         back = load_cost(d)
@@ -355,7 +340,7 @@ def test_checkpoint_roundtrip_and_corruption(tmp_path):
 
 def test_planner_is_batched_and_matches_single_task_plans():
     batch = kinematic_batch(dtype=torch.float32)
-    cost, _ = fit("lambda-rbf", batch, epochs=5)
+    cost, _ = fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=5))
     task = task_for(ENV)
     goals = np.stack([task.desired_keypoints((0, 0)), task.desired_keypoints((0.02, 0.01))])
     both = plan(cost, goal=goals, duration=3.0)
@@ -385,58 +370,21 @@ def test_unknown_cost_name_lists_known():
         costs.make("gp", keypoint_dim=6, base_horizon=10.0)
 
 
-@pytest.mark.parametrize("name", ["mlp", "lambda-mlp"])
-def test_attractor_init_makes_the_untrained_mlp_rise_with_every_error(name, tmp_path):
-    batch = kinematic_batch()
-    phase = make_cost(name, batch).phase(batch.horizons, batch.n_steps).double()
-    z = batch.keypoints[:, 1:] + torch.randn_like(batch.keypoints[:, 1:]) * 5.0
-    err = z - batch.goals[:, None]
-
-    def slopes(cost):  # d cost / d (z - g)^2 at every real step and coordinate
-        w = cost._step_weights_of_mean(batch.mask)
-        return (cost.total_grad(phase, z, batch.goals, batch.mask) / (2 * err * w))[batch.mask.bool()]
-
-    assert (slopes(make_cost(name, batch)) < 0).any()  # PyTorch's init: random signs
-    attractor = make_cost(name, batch, init="attractor")
-    assert (slopes(attractor) > 0).all()
-    save_cost(attractor, tmp_path / "c")
-    assert load_cost(tmp_path / "c").hyperparameters()["init"] == "attractor"
-    with pytest.raises(ValueError, match="unknown MLP init 'zeros'; known: torch, attractor"):
-        make_cost(name, batch, init="zeros")
-
-
-def test_fit_records_the_mlp_init_and_refuses_it_where_it_does_not_apply():
-    batch = kinematic_batch(dtype=torch.float32)
-    default, _ = fit("mlp", batch, epochs=2)
-    assert default.training_info["mlp_init"] == default.init == "torch"
-    chosen, _ = fit("mlp", batch, epochs=2, mlp_init="attractor")
-    assert chosen.training_info["mlp_init"] == chosen.init == "attractor"
-    assert (chosen.net[2].weight >= 0).all()
-    with pytest.raises(ValueError, match="do not apply"):
-        fit("lambda-rbf", batch, epochs=2, mlp_init="attractor")
-    with pytest.raises(ValueError, match="unknown mlp_init 'zeros'"):
-        fit("mlp", batch, epochs=2, mlp_init="zeros")
-    with pytest.raises(ValueError, match="fit\\(mlp_init=...\\)"):
-        fit("mlp", batch, epochs=2, cost_kwargs={"init": "attractor"})
-
-
 def test_feature_scale_is_a_recorded_hyperparameter_and_only_for_the_mlp_costs(tmp_path):
     batch = kinematic_batch(dtype=torch.float32)
-    tuned, _ = fit("lambda-mlp", batch, epochs=2, select_epoch="last")
+    tuned, _ = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=2, select_epoch="last"))
     assert tuned.training_info["feature_scale"] == tuned.feature_scale == 3e-4  # gn/tuned's choice
-    paper, _ = fit("lambda-mlp", batch, inner="paper", epochs=2)
+    paper, _ = fit("lambda-mlp", batch, settings_for("lambda-mlp", "paper", epochs=2))
     assert paper.training_info["feature_scale"] == paper.feature_scale == 1e-3  # the paper profile keeps 1e-3
-    chosen, _ = fit("mlp", batch, epochs=2, feature_scale=5e-4, select_epoch="last")
+    chosen, _ = fit("mlp", batch, settings_for("mlp", epochs=2, feature_scale=5e-4, select_epoch="last"))
     assert chosen.training_info["feature_scale"] == chosen.feature_scale == 5e-4
     save_cost(chosen, tmp_path / "c")
     assert load_cost(tmp_path / "c").feature_scale == 5e-4
     with pytest.raises(ValueError, match="MLP costs only"):
-        fit("lambda-rbf", batch, epochs=2, feature_scale=1e-3)
-    with pytest.raises(ValueError, match="fit\\(feature_scale=...\\)"):
-        fit("mlp", batch, epochs=2, cost_kwargs={"feature_scale": 1e-3})
+        fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=2, feature_scale=1e-3))
     for bad in (0, -1e-4, float("inf"), "1e-3", False):
         with pytest.raises(ValueError, match="feature_scale must be a positive finite number"):
-            fit("mlp", batch, epochs=2, feature_scale=bad)
+            fit("mlp", batch, settings_for("mlp", epochs=2, feature_scale=bad))
 
 
 def test_a_checkpoint_without_a_feature_scale_loads_with_the_old_one(tmp_path):
@@ -464,22 +412,9 @@ def test_feature_scale_scales_the_squared_errors_and_keeps_the_closed_form_gradi
     assert not torch.allclose(small.total(*args), big.total(*args))
 
 
-def test_monotone_mlp_keeps_its_slopes_non_negative_through_training():
-    batch = kinematic_batch()
-    free, _ = fit("lambda-mlp", batch, epochs=30, outer_lr=1.0, mlp_init="attractor")
-    mono, _ = fit("lambda-mlp", batch, epochs=30, outer_lr=1.0, cost_kwargs={"monotone": True})
-    d = batch.keypoint_dim
-    assert (free.net[0].weight[:, :d] < 0).any() or (free.net[2].weight < 0).any()  # training leaves the set
-    assert (mono.net[0].weight[:, :d] >= 0).all() and (mono.net[2].weight >= 0).all()
-    assert (mono.net[0].weight[:, d] < 0).any()  # the phase input's weights stay free
-    assert mono.hyperparameters()["monotone"] is True
-    with pytest.raises(ValueError, match="monotone must be a bool"):
-        make_cost("mlp", batch, monotone="yes")
-
-
 def test_cost_from_another_env_is_refused():
     batch = kinematic_batch(dtype=torch.float32)
-    cost, _ = fit("rbf", batch, epochs=2)
+    cost, _ = fit("rbf", batch, settings_for("rbf", epochs=2))
     from tirl_irl.evaluate import evaluate
     with pytest.raises(ValueError, match="trained on 'TIRL-Place-v0'"):
         evaluate(cost, "TIRL-PegHole-v0", protocol.test_tasks("TIRL-PegHole-v0", goals_per_bin=1))
@@ -510,7 +445,7 @@ def test_checkpoint_loader_refuses_foreign_weights_bad_training_and_nan(tmp_path
     import hashlib
     from safetensors.torch import save as st_save
     batch = kinematic_batch(dtype=torch.float32)
-    cost, _ = fit("lambda-rbf", batch, epochs=2)
+    cost, _ = fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=2))
     d = tmp_path / "c"
 
     def tamper(blob=None, **meta_changes):
@@ -566,7 +501,7 @@ def test_outer_adam_is_bitwise_torch_adam(dtype):
 
 def test_base_rotations_are_exact_for_the_kinematic_model_and_span_the_goal_range():
     from tirl_envs.envs.base import MAX_GOAL_OFFSET
-    from tirl_irl.augment import rotate_about_base, rotation_angles, with_base_rotations
+    from tirl_irl.rotations import rotate_about_base, rotation_angles, with_base_rotations
     batch = kinematic_batch()
     model = KinematicModel(dtype=torch.float64)
     angles = rotation_angles(batch, MAX_GOAL_OFFSET)
@@ -582,12 +517,3 @@ def test_base_rotations_are_exact_for_the_kinematic_model_and_span_the_goal_rang
     assert len(both) == 5 * n and torch.equal(both.keypoints[2 * n: 3 * n], batch.keypoints)  # angle 0: the demos
 
 
-def test_fit_with_augment_records_the_angles_and_trains_on_the_copies():
-    batch = kinematic_batch(dtype=torch.float32)
-    cost, hist = fit("lambda-rbf", batch, epochs=3, augment=True)
-    info = cost.training_info
-    assert info["augment"]["kind"] == "base-rotations" and len(info["augment"]["angles_rad"]) == 5
-    assert info["n_demos"] == len(batch)
-    plain, _ = fit("lambda-rbf", batch, epochs=3)
-    assert "augment" not in plain.training_info
-    assert not torch.equal(cost.weights, plain.weights)

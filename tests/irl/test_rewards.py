@@ -355,7 +355,8 @@ def test_the_rl_preset_ends_on_grasp_loss_only_for_staged_env_agents():
 def test_tracking_mode_rewards_the_distance_to_the_costs_own_plan():
     from tirl_envs import demos
     from tirl_irl.fit import fit
-    cost, _ = fit("lambda-rbf", demos.collect(ENV, "b", 0), epochs=5)
+    from tirl_irl.rules import settings_for
+    cost, _ = fit("lambda-rbf", demos.collect(ENV, "b", 0), settings_for("lambda-rbf", epochs=5))
     env = LearnedCostReward(gym.make(ENV, duration=2.0), cost, mode="tracking")
     _, ach, des, infos, rews = _episode_with_infos(env, duration=3.0)
     ref = env.episode_plan_keypoints
@@ -375,9 +376,10 @@ def test_tracking_mode_rewards_the_distance_to_the_costs_own_plan():
 def test_a_zero_residual_executes_the_costs_plan_exactly():
     from tirl_envs import demos, protocol
     from tirl_irl.fit import fit
+    from tirl_irl.rules import settings_for
     from tirl_irl.plan import plan
     from tirl_irl.residual import PlanResidual
-    cost, _ = fit("lambda-rbf", demos.collect(ENV, "b", 0), epochs=5)
+    cost, _ = fit("lambda-rbf", demos.collect(ENV, "b", 0), settings_for("lambda-rbf", epochs=5))
     task = protocol.Task(3.0, (0.005, 0.0), 0.5)
     env = PlanResidual(gym.make(ENV), cost)
     with_residual = protocol.execute(ENV, task, env=env, policy=lambda o: np.zeros(7))
@@ -417,8 +419,9 @@ def test_a_warm_started_residual_agent_acts_as_the_plan():
     from tirl_envs.wrappers import ObserveDuration
     from tirl_envs import demos
     from tirl_irl.fit import fit
+    from tirl_irl.rules import settings_for
     from tirl_irl.residual import PlanResidual
-    env = ObserveDuration(PlanResidual(gym.make(ENV), fit("lambda-rbf", demos.collect(ENV, "b", 0), epochs=2)[0]))
+    env = ObserveDuration(PlanResidual(gym.make(ENV), fit("lambda-rbf", demos.collect(ENV, "b", 0), settings_for("lambda-rbf", epochs=2))[0]))
     obs, _ = env.reset(seed=0)
     for algo in ("sac", "ppo"):
         warm = make_agent(RLPreset(name="t", algo=algo), env, None, 0, residual=True)

@@ -1,4 +1,5 @@
 """Inner update rules: the Gauss-Newton step, its hypergradient, its reference pose, and rule bookkeeping."""
+import dataclasses
 import numpy as np
 import pytest
 import torch
@@ -10,6 +11,7 @@ from tirl_irl import inner, load_cost, rules, save_cost
 from tirl_irl.dynamics import KinematicModel
 from tirl_irl.evaluate import evaluate
 from tirl_irl.fit import fit
+from tirl_irl.rules import settings_for
 from tirl_irl.plan import optimise, plan
 
 
@@ -106,32 +108,6 @@ def test_line_search_training_attaches_to_accepted_trials_and_equals_rolling_out
     assert_hypergradient_matches_fd(cost, KinematicModel(dtype=torch.float64), solver, batch)
 
 
-def test_step_doublings_go_further_downhill_and_keep_an_exact_hypergradient():
-    batch, model, cost = _uniform_lambda_rbf()
-    pinv = _gn(batch).pinv
-    T = batch.n_steps
-    phase = cost.phase(batch.horizons, T).double()
-    value = lambda u: cost.total(phase, model.rollout(batch.q0, u)[0][:, 1:], batch.goals, batch.mask).detach()
-    ends = {}
-    for d in (0, 3):  # lr 0.5: every full step is accepted and falls short of this quadratic's minimum
-        solver = inner.GaussNewton(pinv, steps=2, lr=0.5, line_search=True, max_doublings=d)
-        ends[d] = value(optimise(cost, model, solver, batch.q0, batch.goals, batch.horizons, batch.mask,
-                                 create_graph=False)[2])
-    assert torch.all(ends[3] < 0.8 * ends[0])
-    b = kinematic_batch()
-    assert_hypergradient_matches_fd(fd_cost("lambda-mlp", b), KinematicModel(dtype=torch.float64),
-                                    inner.GaussNewton(pinv, steps=2, lr=0.5, line_search=True, max_doublings=2), b)
-    with pytest.raises(ValueError, match="needs line_search"):
-        inner.GaussNewton(pinv, max_doublings=1)
-    with pytest.raises(ValueError, match="max_doublings"):
-        inner.GaussNewton(pinv, line_search=True, max_doublings=-1)
-    with pytest.raises(ValueError, match="step_doublings"):
-        rules.check_settings({"inner_rule": "gn", "inner_steps": 1, "inner_lr": 1.0, "damping": 1e-3,
-                              "reference_q": [0.0] * 7, "step_doublings": 2})
-    with pytest.raises(ValueError, match="do not apply"):
-        fit("lambda-mlp", batch, epochs=1, inner="paper", step_doublings=2)
-
-
 def test_batched_line_search_equals_each_trajectory_alone():
     # at lr 200 every step overshoots this quadratic cost, and the two trajectories halve theirs a different
     # number of times (1/16 and 1/32 in the second step): the per-row bookkeeping is exercised
@@ -148,7 +124,7 @@ def test_batched_line_search_equals_each_trajectory_alone():
 
 def test_planning_from_the_cached_start_pose_equals_planning_from_the_same_pose_given():
     batch = kinematic_batch(dtype=torch.float32)
-    cost, _ = fit("lambda-mlp", batch, epochs=3)
+    cost, _ = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=3))
     goals = task_for(ENV).desired_keypoints((0.02, -0.01))[None].repeat(2, 0)
     a = plan(cost, goal=goals, duration=2.0)  # the shared linearisation of the start pose
     b = plan(cost, goal=goals, duration=2.0, q0=robot.arm("pybullet").start_q)  # computed for this call
@@ -159,7 +135,7 @@ def test_planning_from_the_cached_start_pose_equals_planning_from_the_same_pose_
 def test_gn_plans_without_autograd_and_the_same_as_with_it(monkeypatch):
     import tirl_irl.plan as plan_mod
     batch = kinematic_batch(dtype=torch.float32)
-    cost, _ = fit("lambda-mlp", batch, epochs=3)
+    cost, _ = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=3))
     goals = task_for(ENV).desired_keypoints((0.02, -0.01))[None].repeat(2, 0)
     solver = rules.solver_for(cost.training_info)
     assert isinstance(plan_mod._grad_mode(cost, solver), torch.inference_mode)
@@ -180,14 +156,14 @@ def test_caches_filled_while_planning_without_autograd_still_train():
     from tirl_envs import kinematics
     import tirl_irl.plan as plan_mod
     batch = kinematic_batch(dtype=torch.float32)
-    cost, _ = fit("lambda-rbf", batch, epochs=2)
+    cost, _ = fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=2))
     goals = task_for(ENV).desired_keypoints((0.0, 0.0))[None]
     for cache in (kinematics._serial_parameters, kinematics._soa_parameters, plan_mod._start_pose_linearisation,
                   rules._damped_pinv):
         cache.cache_clear()
     with torch.inference_mode():  # even inside a caller's own inference mode
         plan(cost, goal=goals, duration=2.0)
-    fit("lambda-rbf", batch, epochs=2)  # autograd through the FK with the caches the plan filled
+    fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=2))  # autograd through the FK with the caches the plan filled
     plan(cost, goal=goals, duration=2.0, inner="paper", force_inner=True)
 
 
@@ -206,7 +182,7 @@ def test_reference_pose_comes_from_the_training_demos_only(tmp_path):
     batch = kinematic_batch(durations=(1.0, 1.6), offsets=((0, 0), (0.01, 0)), dtype=torch.float32)
     mids = [batch.joints[i, int(h) // 2].numpy() for i, h in enumerate(batch.horizons)]
     np.testing.assert_allclose(rules.reference_pose(batch).numpy(), np.mean(mids, axis=0), atol=1e-6)
-    cost, _ = fit("lambda-rbf", batch, epochs=5)
+    cost, _ = fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=5))
     assert cost.training_info["inner_rule"] == "gn"
     np.testing.assert_allclose(cost.training_info["reference_q"], np.mean(mids, axis=0), atol=1e-6)
     save_cost(cost, tmp_path / "a")
@@ -226,12 +202,12 @@ def test_reference_pose_comes_from_the_training_demos_only(tmp_path):
 def test_rule_names_and_mismatched_rules_are_refused():
     batch = kinematic_batch(dtype=torch.float32)
     with pytest.raises(ValueError, match="unknown inner rule 'newton'; known: gn, paper"):
-        fit("lambda-rbf", batch, inner="newton", epochs=1)
-    with pytest.raises(ValueError, match="do not apply to the 'gn' rule"):
-        fit("lambda-rbf", batch, inner="gn", inner_optimizer="adam", epochs=1)
-    gn, _ = fit("lambda-rbf", batch, epochs=2)
-    paper, _ = fit("lambda-rbf", batch, inner="paper", epochs=2)
-    assert paper.training_info["inner_rule"] == "paper" and paper.training_info["settings"] == "paper"
+        fit("lambda-rbf", batch, settings_for("lambda-rbf", "newton", epochs=1))
+    with pytest.raises(ValueError, match="inner_optimizer applies to the paper rule only"):
+        fit("lambda-rbf", batch, settings_for("lambda-rbf", "gn", inner_optimizer="adam", epochs=1))
+    gn, _ = fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=2))
+    paper, _ = fit("lambda-rbf", batch, settings_for("lambda-rbf", "paper", epochs=2))
+    assert paper.training_info["inner_rule"] == "paper" and paper.training_info["profile"] == "paper"
     assert paper.training_info["inner_lr"] == 1e-3 and "reference_q" not in paper.training_info
     goal = task_for(ENV).desired_keypoints((0, 0))[None]
     with pytest.raises(ValueError, match="trained with the 'gn' inner rule; planning it with 'paper' is refused"):
@@ -241,15 +217,15 @@ def test_rule_names_and_mismatched_rules_are_refused():
     with pytest.raises(ValueError, match="reference_q"):  # a paper-trained cost has no reference pose
         plan(paper, goal=goal, inner="gn", force_inner=True)
     with pytest.raises(ValueError, match="unknown settings profile"):
-        rules.defaults_for("rbf", "gn", "fast")
+        rules.settings_for("rbf", "gn", "fast")
 
 
 def test_settings_differ_by_rule_and_profile_and_are_recorded():
     batch = kinematic_batch(dtype=torch.float32)
-    assert rules.defaults_for("lambda-rbf", "gn") != rules.defaults_for("lambda-rbf", "paper")
-    cost, _ = fit("lambda-mlp", batch, epochs=2, settings="paper")
+    assert rules.settings_for("lambda-rbf", "gn") != rules.settings_for("lambda-rbf", "paper")
+    cost, _ = fit("lambda-mlp", batch, settings_for("lambda-mlp", "gn", "paper", epochs=2))
     info = cost.training_info
-    assert info["settings"] == "paper" and info["outer_lr"] == 1e-3 and info["inner_rule"] == "gn"
+    assert info["profile"] == "paper" and info["outer_lr"] == 1e-3 and info["inner_rule"] == "gn"
     assert len(info["reference_q"]) == robot.N_JOINTS
 
 
@@ -275,3 +251,39 @@ def test_lr_decay_schedule_reaches_its_fraction_and_changes_training():
     assert not torch.equal(flat.weights, decayed.weights)
     with pytest.raises(ValueError, match=r"lr_decay must be in \(0, 1\]"):
         train(flat, KinematicModel(), _gn(batch), batch, epochs=1, lr_decay=2.0)
+
+
+def test_train_settings_refuse_fields_that_do_not_apply_and_bad_values_by_name():
+    from tirl_irl.settings import TrainSettings
+    s = rules.settings_for("lambda-mlp")
+    assert isinstance(s, TrainSettings) and s.feature_scale == 3e-4 and s.line_search is True
+    assert TrainSettings.from_dict({**s.to_dict(), "reference_q": [0.0] * 7}) == s  # facts of a run are ignored
+    with pytest.raises(ValueError, match="feature_scale applies to the MLP costs only"):
+        rules.settings_for("lambda-rbf", feature_scale=1e-3)
+    with pytest.raises(ValueError, match="damping applies to the gn rule only"):
+        rules.settings_for("lambda-rbf", "paper", damping=1e-3)
+    with pytest.raises(ValueError, match="dtw_reference applies to dtw-rbf only"):
+        rules.settings_for("rbf", dtw_reference="cv")
+    with pytest.raises(ValueError, match="unknown training settings \\['mlp_init'\\]"):
+        s.replace(mlp_init="attractor")
+    for bad in (0, -3, 2.5, True, "10"):
+        with pytest.raises(ValueError, match="epochs must be a whole number >= 1"):
+            rules.settings_for("rbf", epochs=bad)
+    with pytest.raises(ValueError, match="lr_decay must be in \\(0, 1\\]"):
+        rules.settings_for("rbf", lr_decay=1.5)
+    with pytest.raises(ValueError, match="unknown inner_optimizer 'lbfgs'"):
+        rules.settings_for("rbf", "paper", inner_optimizer="lbfgs")
+    with pytest.raises(ValueError, match="settings must be a tirl_irl.settings.TrainSettings"):
+        fit("rbf", kinematic_batch(), {"epochs": 3})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.epochs = 3
+
+
+def test_the_checkpoint_stores_the_settings_and_they_rebuild_the_same_settings(tmp_path):
+    from tirl_irl.settings import TrainSettings
+    batch = kinematic_batch(dtype=torch.float32)
+    settings = rules.settings_for("lambda-mlp", epochs=2, select_epoch="last")
+    cost, _ = fit("lambda-mlp", batch, settings)
+    save_cost(cost, tmp_path / "c")
+    loaded = load_cost(tmp_path / "c")
+    assert TrainSettings.from_dict(loaded.training_info) == settings

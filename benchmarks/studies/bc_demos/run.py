@@ -53,7 +53,7 @@ def score(env: str, method: str, train: list, tasks: list) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", default="12,24,48", help="comma-separated demo counts (multiples of 12)")
-    ap.add_argument("--out", default="docs", help="directory for bc_demos.md/.json")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"), help="directory for bc_demos.md/.json")
     args = ap.parse_args(argv)
     sizes = [int(v) for v in args.sizes.split(",")]
     for n in sizes:

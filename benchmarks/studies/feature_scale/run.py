@@ -5,7 +5,7 @@
 
 The first scale is the control. Each (env, scale, seed) trains the cost once (init 0, context c, gn/tuned
 otherwise, or the paper rule with the paper settings for ``--inner paper``) with
-``benchmarks.studies.lambda_mlp_inits.run.one_run``. A candidate passes if, on both envs, its median
+``one_run``. A candidate passes if, on both envs, its median
 IRL loss on the rotated copies of the training demos is lower than the control's and its median training
 loss at most 2x the control's; of those that pass, the lowest geometric mean over the envs of
 (candidate / control rotated median) is chosen. The plans' test distances (kinematic model) are reported,
@@ -19,10 +19,56 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.studies.lambda_mlp_inits.run import one_run
+import torch
+
 from tirl_bench.pool import job_map
+from tirl_envs import demos as demos_mod
+from tirl_envs import protocol
 from tirl_envs.demos import atomic_write_bytes
+from tirl_envs.envs.base import MAX_GOAL_OFFSET
+from tirl_envs.tasks import keypoint_distance, task_for
+from tirl_irl import rules
 from tirl_irl.costs import check_feature_scale
+from tirl_irl.data import from_demos
+from tirl_irl.dynamics import KinematicModel
+from tirl_irl.fit import fit
+from tirl_irl.plan import plan
+from tirl_irl.rotations import rotated_copies
+from tirl_irl.train import evaluate_loss
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def planned_distances(cost, env_id: str, tasks) -> list[float]:
+    """The plan's final mean keypoint distance (m) for each task, in the kinematic model."""
+    task = task_for(env_id)
+    out = {}
+    for d in sorted({t.duration for t in tasks}):
+        idx = [i for i, t in enumerate(tasks) if t.duration == d]
+        goals = np.stack([task.desired_keypoints(tasks[i].goal_offset) for i in idx])
+        p = plan(cost, goal=goals, duration=d)
+        for i, kp, g in zip(idx, p.keypoints, goals):
+            out[i] = float(keypoint_distance(kp[-1], g.reshape(-1, 3)))
+    return [out[i] for i in range(len(tasks))]
+
+
+def one_run(env_id: str, seed: int, feature_scale: float, cost_name: str = "lambda-mlp", inner: str = "gn") -> dict:
+    """One training of ``cost_name`` (an MLP cost, under ``inner`` with that rule's default settings and
+    ``feature_scale``) and its scores: training loss, rotated-copies loss, and the plans' own distances."""
+    torch.set_num_threads(1)
+    demos = demos_mod.collect(env_id, "c", seed)
+    batch = from_demos(demos)
+    rotated, _ = rotated_copies(batch, MAX_GOAL_OFFSET)
+    cost, hist = fit(cost_name, demos, rules.settings_for(cost_name, inner, feature_scale=feature_scale), seed=seed)
+    val = evaluate_loss(cost, KinematicModel(dtype=batch.keypoints.dtype), rules.solver_for(cost.training_info),
+                        rotated)
+    tasks = protocol.test_tasks(env_id, 0)
+    dist = planned_distances(cost, env_id, tasks)
+    by_bin = {f"{b:g}": 100 * float(np.mean([d for d, t in zip(dist, tasks) if t.bin_cm == b]))
+              for b in sorted({t.bin_cm for t in tasks})}
+    return {"env": env_id, "cost": cost_name, "inner": inner, "feature_scale": cost.feature_scale, "seed": seed,
+            "train_loss": hist.train_loss[-1], "rotated_loss": val, "planned_cm": 100 * float(np.mean(dist)),
+            "planned_cm_by_bin": by_bin}
 
 ENV_IDS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
 TRAIN_LOSS_FACTOR = 2.0
@@ -86,7 +132,7 @@ def main(argv=None) -> None:
     ap.add_argument("--seeds", default="0,1,2", help="comma-separated demo seeds (default %(default)s)")
     ap.add_argument("--envs", default=",".join(ENV_IDS), help="comma-separated env ids (default: both)")
     ap.add_argument("--workers", type=int, default=1, help="processes, 1 torch thread each (default %(default)s)")
-    ap.add_argument("--out", default="docs", help="directory for feature_scale*.md/.json (default %(default)s)")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"), help="directory for feature_scale*.md/.json (default %(default)s)")
     args = ap.parse_args(argv)
     try:
         scales = [check_feature_scale(float(s)) for s in args.scales.split(",")]
@@ -100,7 +146,7 @@ def main(argv=None) -> None:
     if args.workers < 1:
         ap.error(f"--workers must be >= 1, got {args.workers}")
     seeds = [int(s) for s in args.seeds.split(",")]
-    jobs = [(env, seed, 0, "torch", False, s, args.cost, args.inner)
+    jobs = [(env, seed, s, args.cost, args.inner)
             for env in envs for s in scales for seed in seeds]
     runs = []
     with job_map(args.workers) as mapper:

@@ -9,7 +9,7 @@ Member k of seed s is λ-MLP trained by ``fit`` with its defaults (gn/tuned, con
 member 0 is the paper preset's cell. The mean cost is (1/K) Σ_k C_k: its value and its closed-form dC/dz are
 the members' means, so the planner takes it as any cost. For each member and for the mean, of seed s:
 
-* the IRL loss (cm²) on the training demos and on their rotated copies (``tirl_irl.augment``): what the
+* the IRL loss (cm²) on the training demos and on their rotated copies (``tirl_irl.rotations``): what the
   training demos can tell;
 * the 150 protocol test tasks executed in physics: final cm, success %, planned cm (reported, never used to
   choose anything).
@@ -33,7 +33,7 @@ from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.envs.base import MAX_GOAL_OFFSET
 from tirl_envs.protocol import test_tasks
 from tirl_irl import checkpoint, rules
-from tirl_irl.augment import rotated_copies
+from tirl_irl.rotations import rotated_copies
 from tirl_irl.costs import Cost
 from tirl_irl.data import from_demos
 from tirl_irl.dynamics import KinematicModel
@@ -128,7 +128,7 @@ def main(argv=None) -> int:
     ap.add_argument("--members", type=int, default=3, help="costs averaged per seed (default %(default)s)")
     ap.add_argument("--workers", type=int, default=2, help="processes, 1 torch thread each (default %(default)s)")
     ap.add_argument("--work", default="results/lambda_mlp_ensemble", help="the members' checkpoints")
-    ap.add_argument("--out", default="docs", help="directory for lambda_mlp_ensemble.md/.json")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"), help="directory for lambda_mlp_ensemble.md/.json")
     args = ap.parse_args(argv)
     envs = args.envs.split(",")
     if unknown := [e for e in envs if e not in ENVS]:

@@ -5,7 +5,7 @@
 At the 9000-epoch budget the training-loss rule chose (docs/train_curves_lambda_mlp.md), λ-MLP fits its
 training tasks better and its plans fail at goals beyond the training demos' 1 cm range
 (docs/leaderboard_mlp9000.md). Here λ-MLP (gn/tuned) is trained on the context-c demos of each seed, and
-every 10 epochs the IRL loss is measured on the training demos turned about joint 1 (``tirl_irl.augment``:
+every 10 epochs the IRL loss is measured on the training demos turned about joint 1 (``tirl_irl.rotations``:
 the 4 copies that span the env's goal range, never trained on). No test task is used. Writes
 ``lambda_mlp_epochs.md`` and ``.json`` into ``--out``.
 """
@@ -27,15 +27,16 @@ def _run(job) -> dict:
     torch.set_num_threads(1)
     from tirl_envs import demos as demos_mod
     from tirl_envs.envs.base import MAX_GOAL_OFFSET
-    from tirl_irl.augment import rotated_copies
+    from tirl_irl.rotations import rotated_copies
     from tirl_irl.data import from_demos
     from tirl_irl.fit import fit
     env, seed, epochs = job
     batch = from_demos(demos_mod.collect(env, "c", seed))
     rotated, angles = rotated_copies(batch, MAX_GOAL_OFFSET)
     t0 = time.perf_counter()
-    _, hist = fit("lambda-mlp", batch, inner="gn", settings="tuned", epochs=epochs,
-                  heldout=rotated, seed=seed)
+    from tirl_irl.rules import settings_for
+    _, hist = fit("lambda-mlp", batch, settings_for("lambda-mlp", "gn", "tuned", epochs=epochs), heldout=rotated,
+                  seed=seed)
     return {"env": env, "seed": seed, "epochs": epochs, "angles_rad": angles, "wall_s": time.perf_counter() - t0,
             "train_loss": hist.train_loss, "rotated_loss": hist.heldout_loss, "rotated_epochs": hist.heldout_epochs}
 
@@ -67,7 +68,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="0,1,2", help="comma-separated demo seeds (default %(default)s)")
     ap.add_argument("--epochs", type=int, default=9000, help="epochs per run (default %(default)s)")
     ap.add_argument("--workers", type=int, default=2, help="processes (default %(default)s)")
-    ap.add_argument("--out", default="docs", help="output directory (default %(default)s)")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"), help="output directory (default %(default)s)")
     args = ap.parse_args(argv)
     from tirl_envs import check_env_id
     check_env_id(args.env)
