@@ -1,10 +1,13 @@
-"""The house has three floors, tirl_envs <- tirl_irl <- benchmarks: no import runs up, and no two modules
-import each other (directly or around a circle), lazy imports included."""
+"""The house has three installed floors, tirl_envs <- tirl_irl <- tirl_bench, and benchmarks/ above them,
+not installed: no import runs up, no installed module imports benchmarks, and no two modules import each
+other (directly or around a circle), lazy imports included."""
 import ast
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-FLOORS = {"tirl_envs": 0, "tirl_irl": 1, "benchmarks": 2}
+FLOORS = {"tirl_envs": 0, "tirl_irl": 1, "tirl_bench": 2, "benchmarks": 3}
+INSTALLED = ("tirl_envs", "tirl_irl", "tirl_bench")
 
 
 def _modules() -> dict[str, set[str]]:
@@ -20,17 +23,35 @@ def _modules() -> dict[str, set[str]]:
                     deps.add(node.module)
                     deps |= {f"{node.module}.{a.name}" for a in node.names}
             graph[name] = deps
+    return graph
+
+
+def _internal() -> dict[str, set[str]]:
+    graph = _modules()
     return {m: {d for d in deps if d in graph and d != m} for m, deps in graph.items()}
 
 
 def test_no_import_runs_up_a_floor():
-    up = [(m, d) for m, deps in _modules().items() for d in deps
+    up = [(m, d) for m, deps in _internal().items() for d in deps
           if FLOORS[d.split(".")[0]] > FLOORS[m.split(".")[0]]]
     assert not up, up
 
 
+def test_no_installed_module_imports_benchmarks():
+    bad = [(m, d) for m, deps in _modules().items() if m.split(".")[0] in INSTALLED for d in deps
+           if d.split(".")[0] == "benchmarks"]
+    assert not bad, bad
+
+
+def test_the_installed_packages_are_the_three_floors_and_none_is_named_benchmarks():
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    include = config["tool"]["setuptools"]["packages"]["find"]["include"]
+    assert sorted(p.rstrip("*") for p in include) == sorted(INSTALLED)
+    assert config["project"]["scripts"]["tirl"] == "tirl_bench.cli:main"
+
+
 def test_no_import_cycles():
-    graph = _modules()
+    graph = _internal()
     # a package's __init__ that re-exports its submodules is not a cycle of the submodules themselves
     graph = {m: {d for d in deps if not m.startswith(d + ".")} for m, deps in graph.items()}
     state, cycles = {}, []

@@ -47,7 +47,7 @@ def _fmt(ms, with_std: bool = True) -> str:
     """mean (std); the mean alone where there is one seed, since a std of one number says nothing."""
     if ms is None or np.isnan(ms[0]):
         return "–"
-    return f"{ms[0]:.2f} ({ms[1]:.2f})" if with_std else f"{ms[0]:.2f}"
+    return f"{ms[0]:.2f} ({ms[1]:.2f})" if with_std and not np.isnan(ms[1]) else f"{ms[0]:.2f}"
 
 
 def _num(x: float) -> str:
@@ -278,8 +278,8 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
           + " | " + " | ".join(f"{env.split('-')[1]} Table II" for env in paper_numbers.TRAIN_TIME) + " |",
           "|---|" + "---|" * (len(paper_numbers.TEST_TIME) + len(paper_numbers.TRAIN_TIME))]
     for c in paper_numbers.COSTS:
-        L.append(f"| {c} | " + " | ".join(fmt(v.get(c)) for v in paper_numbers.TEST_TIME.values()) + " | "
-                 + " | ".join(fmt(v.get(c)) for v in paper_numbers.TRAIN_TIME.values()) + " |")
+        L.append(f"| {c} | " + " | ".join(_fmt(v.get(c), False) for v in paper_numbers.TEST_TIME.values()) + " | "
+                 + " | ".join(_fmt(v.get(c), False) for v in paper_numbers.TRAIN_TIME.values()) + " |")
     L += ["", f"Compute: {lb['wall_time_s']['n_cells']} cells, {lb['wall_time_s']['cells_total'] / 60:.1f} "
           "cell-minutes (each cell's wall time, summed over cells).", ""]
     return "\n".join(L)

@@ -7,11 +7,11 @@ from scipy.stats import trim_mean
 
 
 def mean_std(values) -> tuple[float, float]:
-    """Mean and sample standard deviation (ddof=1); the std of a single value is reported as 0."""
+    """Mean and sample standard deviation (ddof=1); a single value has no std (NaN), not a std of 0."""
     v = np.asarray(values, dtype=np.float64)
     if v.size == 0:
         return float("nan"), float("nan")
-    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
+    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else float("nan")
 
 
 def iqm(values) -> float:

@@ -84,7 +84,7 @@ def test_results_do_not_depend_on_worker_count(micro_run, tmp_path):
 def test_statistics_on_hand_made_numbers():
     m, s = mean_std([1.0, 2.0, 3.0, 4.0])
     assert m == 2.5 and s == pytest.approx(np.sqrt(5 / 3))
-    assert mean_std([7.0]) == (7.0, 0.0)
+    assert mean_std([7.0])[0] == 7.0 and np.isnan(mean_std([7.0])[1])  # one value has no std
     assert iqm([1, 2, 3, 4, 5, 6, 7, 100]) == pytest.approx((3 + 4 + 5 + 6) / 4)
     scores = {"a": np.array([[1.0, 2, 3, 4], [5, 6, 7, 8]]), "b": np.zeros((2, 4))}
     est = iqm_with_ci(scores, reps=200)

@@ -153,10 +153,15 @@ def test_cli_writes_and_trains_from_a_dataset(root, tmp_path, capsys):
     out = tmp_path / "ck"
     assert main(["train", "--dataset", "tirl/Place/cli-b-v0", "--cost", "rbf", "--epochs", "2", "--out", str(out)]) == 0
     info = json.loads((out / "metrics.json").read_text())["training"]
-    assert info["dataset"] == "tirl/Place/cli-b-v0"
+    assert info["demos"] == {"dataset": "tirl/Place/cli-b-v0"}
     assert main(["train", "--dataset", "tirl/Place/cli-b-v0", "--env", "TIRL-PegHole-v0", "--out",
                  str(tmp_path / "ck2")]) == 2
     assert "come from 'TIRL-Place-v0'" in capsys.readouterr().err
+    # without --env, the env is the dataset's own, not the flag's default
+    assert main(["demos", "--env", "TIRL-PegHole-v0", "--context", "b", "--minari", "tirl/PegHole/cli-b-v0"]) == 0
+    assert main(["train", "--dataset", "tirl/PegHole/cli-b-v0", "--cost", "rbf", "--epochs", "2",
+                 "--out", str(tmp_path / "peg")]) == 0
+    assert json.loads((tmp_path / "peg" / "metrics.json").read_text())["env_id"] == "TIRL-PegHole-v0"
 
 
 def test_minari_show_prints_the_dataset_card(context_c, root):
