@@ -7,6 +7,7 @@ the minimum of its mean held-out curve. No test task is run. Writes docs/bc_sett
 
     python -m benchmarks.bc_settings [--out docs]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,6 +38,7 @@ class Grid:
 
 def cross_validate(grid: Grid) -> dict:
     from tirl_irl.bc import fit_bc
+
     results = {}
     for env in ENVS:
         ds = demos_mod.collect(env, grid.context, grid.seed)
@@ -45,13 +47,24 @@ def cross_validate(grid: Grid) -> dict:
             for k in range(grid.folds):
                 held = [d for i, d in enumerate(ds) if i % grid.folds == k]
                 train = [d for i, d in enumerate(ds) if i % grid.folds != k]
-                p = fit_bc(train, heldout=held, seed=grid.seed, settings={
-                    "hidden": hidden, "layers": grid.layers, "epochs": grid.max_epochs, "lr": grid.lr,
-                    "weight_decay": wd})
+                p = fit_bc(
+                    train,
+                    heldout=held,
+                    seed=grid.seed,
+                    settings={
+                        "hidden": hidden,
+                        "layers": grid.layers,
+                        "epochs": grid.max_epochs,
+                        "lr": grid.lr,
+                        "weight_decay": wd,
+                    },
+                )
                 curves.append([e for _, e in p.heldout_error])
             epochs = [e for e, _ in p.heldout_error]
-            results.setdefault(f"{hidden}/{wd:g}", {})[env] = {"epochs": epochs,
-                                                              "heldout_mse": np.mean(curves, 0).tolist()}
+            results.setdefault(f"{hidden}/{wd:g}", {})[env] = {
+                "epochs": epochs,
+                "heldout_mse": np.mean(curves, 0).tolist(),
+            }
             print(env, hidden, wd, f"best held-out {min(np.mean(curves, 0)):.4f}", flush=True)
     return results
 
@@ -63,8 +76,16 @@ def choose(results: dict, grid: Grid) -> dict:
     mean_curve = np.mean([np.asarray(results[winner][env]["heldout_mse"]) / best[env] for env in ENVS], 0)
     epochs = results[winner][ENVS[0]]["epochs"][int(np.argmin(mean_curve))]
     hidden, wd = winner.split("/")
-    return {"settings": {"hidden": int(hidden), "layers": grid.layers, "epochs": int(epochs), "lr": grid.lr,
-                         "weight_decay": float(wd)}, "relative_score": score}
+    return {
+        "settings": {
+            "hidden": int(hidden),
+            "layers": grid.layers,
+            "epochs": int(epochs),
+            "lr": grid.lr,
+            "weight_decay": float(wd),
+        },
+        "relative_score": score,
+    }
 
 
 def main(argv=None) -> int:
@@ -72,22 +93,31 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs", help="directory for bc_settings.md/.json")
     args = ap.parse_args(argv)
     import torch
+
     torch.set_num_threads(1)
     grid = Grid()
     results = cross_validate(grid)
     chosen = choose(results, grid)
     out = Path(args.out)
-    atomic_write_bytes(out / "bc_settings.json", json.dumps({"grid": grid.__dict__, "results": results, **chosen},
-                                                            indent=1).encode())
-    lines = ["# BC settings from 4-fold cross-validation over the training demos", "",
-             f"Context {grid.context}, seed {grid.seed}, {grid.folds} folds by demo, Adam lr {grid.lr}, "
-             f"{grid.layers} tanh layers, up to {grid.max_epochs} epochs. Score: held-out MSE of dq/ds relative to "
-             "each env's best candidate, averaged over envs (lower is better). No test task is used.", "",
-             "| hidden / weight decay | " + " | ".join(f"{e} best held-out MSE (epoch)" for e in ENVS)
-             + " | relative score |", "|---|" + "---|" * (len(ENVS) + 1)]
+    atomic_write_bytes(
+        out / "bc_settings.json", json.dumps({"grid": grid.__dict__, "results": results, **chosen}, indent=1).encode()
+    )
+    lines = [
+        "# BC settings from 4-fold cross-validation over the training demos",
+        "",
+        f"Context {grid.context}, seed {grid.seed}, {grid.folds} folds by demo, Adam lr {grid.lr}, "
+        f"{grid.layers} tanh layers, up to {grid.max_epochs} epochs. Score: held-out MSE of dq/ds relative to "
+        "each env's best candidate, averaged over envs (lower is better). No test task is used.",
+        "",
+        "| hidden / weight decay | "
+        + " | ".join(f"{e} best held-out MSE (epoch)" for e in ENVS)
+        + " | relative score |",
+        "|---|" + "---|" * (len(ENVS) + 1),
+    ]
     for k, r in results.items():
-        cells = [f"{min(r[e]['heldout_mse']):.4f} ({r[e]['epochs'][int(np.argmin(r[e]['heldout_mse']))]})"
-                 for e in ENVS]
+        cells = [
+            f"{min(r[e]['heldout_mse']):.4f} ({r[e]['epochs'][int(np.argmin(r[e]['heldout_mse']))]})" for e in ENVS
+        ]
         lines.append(f"| {k} | " + " | ".join(cells) + f" | {chosen['relative_score'][k]:.3f} |")
     lines += ["", f"Chosen: `{chosen['settings']}` (tirl_irl.bc.DEFAULT_SETTINGS).", ""]
     atomic_write_bytes(out / "bc_settings.md", "\n".join(lines).encode())

@@ -10,6 +10,7 @@ success terms, argument checks). robosuite's Lift (IIWA, no cameras, 20 Hz OSC c
 the same rounds; every figure is a median over rounds, and the speeds are compared in simulated seconds per
 wall-clock second, since the control rates differ. Run with one torch thread on an otherwise idle machine.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,12 +28,19 @@ STEPS = 50  # control steps per round (10 s at 5 Hz)
 
 def _raw_pybullet(base, targets) -> float:
     import pybullet as p
+
     b = base._backend
     t0 = time.perf_counter()
     for q in targets:
-        p.setJointMotorControlArray(b.robot_id, list(range(7)), p.POSITION_CONTROL, targetPositions=q,
-                                    forces=[b.compliance.joint_max_force] * 7,
-                                    positionGains=[b.compliance.joint_position_gain] * 7, physicsClientId=b._client)
+        p.setJointMotorControlArray(
+            b.robot_id,
+            list(range(7)),
+            p.POSITION_CONTROL,
+            targetPositions=q,
+            forces=[b.compliance.joint_max_force] * 7,
+            positionGains=[b.compliance.joint_position_gain] * 7,
+            physicsClientId=b._client,
+        )
         for _ in range(base.substeps):
             p.stepSimulation(physicsClientId=b._client)
     return time.perf_counter() - t0
@@ -40,7 +48,9 @@ def _raw_pybullet(base, targets) -> float:
 
 def _raw_mujoco(base, targets) -> float:
     import mujoco
+
     from tirl_envs.backends.mujoco_backend import SUBSTEPS_PER_TICK
+
     b = base._backend
     n = base.substeps * SUBSTEPS_PER_TICK
     t0 = time.perf_counter()
@@ -52,8 +62,16 @@ def _raw_mujoco(base, targets) -> float:
 
 def _robosuite_lift():
     import robosuite as suite
-    env = suite.make("Lift", robots="IIWA", has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False,
-                     control_freq=20, horizon=10_000)
+
+    env = suite.make(
+        "Lift",
+        robots="IIWA",
+        has_renderer=False,
+        has_offscreen_renderer=False,
+        use_camera_obs=False,
+        control_freq=20,
+        horizon=10_000,
+    )
     env.reset()
     return env
 
@@ -70,8 +88,11 @@ def _time_robosuite(env, steps: int) -> float:
 
 
 def measure(rounds: int, lift: bool = True) -> dict:
-    envs = {(env_id, be): gym.make(env_id, duration=STEPS / robot.CONTROL_HZ, backend=be)
-            for env_id in sorted(tirl_envs.ENVS) for be in robot.BACKENDS}
+    envs = {
+        (env_id, be): gym.make(env_id, duration=STEPS / robot.CONTROL_HZ, backend=be)
+        for env_id in sorted(tirl_envs.ENVS)
+        for be in robot.BACKENDS
+    }
     rs = _robosuite_lift() if lift else None
     actions = np.random.default_rng(0).uniform(-0.02, 0.02, (STEPS, 7))
     t_env = {k: [] for k in envs}
@@ -100,7 +121,8 @@ def measure(rounds: int, lift: bool = True) -> dict:
             "control_steps_per_s": STEPS / statistics.median(t_env[k]),
             "sim_s_per_s": sim_s / statistics.median(t_env[k]),
             "raw_sim_s_per_s": sim_s / statistics.median(t_raw[k]),
-            "overhead_pct": 100 * (statistics.median(ratios) - 1)}
+            "overhead_pct": 100 * (statistics.median(ratios) - 1),
+        }
     return out
 
 
@@ -111,12 +133,15 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     r = measure(args.rounds, lift=not args.no_lift)
     lift = r["robosuite_lift_sim_s_per_s"]
-    print(f"{'env backend':26} {'ctrl steps/s':>12} {'sim s / s':>10} {'raw sim s / s':>14} {'overhead':>9} "
-          f"{'x Lift':>7}")
+    print(
+        f"{'env backend':26} {'ctrl steps/s':>12} {'sim s / s':>10} {'raw sim s / s':>14} {'overhead':>9} {'x Lift':>7}"
+    )
     for name, v in r["envs"].items():
         x = f"{v['sim_s_per_s'] / lift:7.1f}" if lift else "      –"
-        print(f"{name:26} {v['control_steps_per_s']:12.1f} {v['sim_s_per_s']:10.1f} {v['raw_sim_s_per_s']:14.1f} "
-              f"{v['overhead_pct']:8.1f}% {x}")
+        print(
+            f"{name:26} {v['control_steps_per_s']:12.1f} {v['sim_s_per_s']:10.1f} {v['raw_sim_s_per_s']:14.1f} "
+            f"{v['overhead_pct']:8.1f}% {x}"
+        )
     if lift:
         print(f"robosuite Lift (IIWA, 20 Hz OSC, no cameras): {lift:.1f} simulated s per wall s")
         print("targets (MuJoCo env): >= 5x Lift, <= 10% overhead over raw mj_step")

@@ -15,6 +15,7 @@
 Times are the median of ``--repeats`` runs after one warm-up, with ``--threads`` torch threads (default 1,
 the library's policy; see ``tirl_irl.threads``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,10 +28,10 @@ import torch
 from tirl_envs import demos as demos_mod
 from tirl_envs.tasks import task_for
 from tirl_irl import costs, rules
+from tirl_irl.adam import Adam
 from tirl_irl.data import base_horizon, from_demos
 from tirl_irl.dynamics import KinematicModel
 from tirl_irl.fit import fit, solver_settings
-from tirl_irl.adam import Adam
 from tirl_irl.plan import held_start, plan
 from tirl_irl.train import outer_loss
 
@@ -87,14 +88,18 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5, help="timed runs per figure (default %(default)s)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default %(default)s)")
-    ap.add_argument("--plan-epochs", type=int, default=300, help="training epochs of the planned cost (default %(default)s)")
+    ap.add_argument(
+        "--plan-epochs", type=int, default=300, help="training epochs of the planned cost (default %(default)s)"
+    )
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     batch = from_demos(demos_mod.collect(ENV, "c", seed=0))
     print(f"\nouter epoch on context c ({len(batch)} demos, horizons {sorted(batch.horizons.tolist())})")
-    print(f"{'cost':>11} | {'rule':>5} | {'inner steps':>11} | {'batched ms':>10} | {'per-demo loop ms':>16} | "
-          f"{'speed-up':>8}")
+    print(
+        f"{'cost':>11} | {'rule':>5} | {'inner steps':>11} | {'batched ms':>10} | {'per-demo loop ms':>16} | "
+        f"{'speed-up':>8}"
+    )
     for rule in rules.INNER_RULES:
         for name in costs.COST_NAMES:
             if name == "dtw-rbf":
@@ -106,19 +111,25 @@ def main(argv=None) -> None:
     print("\nthe reference's work: rbf, T = 10, 3 demos, 1 inner step (batched)")
     for rule in rules.INNER_RULES:
         ms = reference_work_times(rule, args.repeats * 4)
-        print(f"  {rule:>5}: {ms:.3f} ms per (outer step x demo); reference {REFERENCE_MS_PER_DEMO_STEP:.0f} ms: "
-              f"{REFERENCE_MS_PER_DEMO_STEP / ms:.0f}x (target >= 1000x, <= 0.32 ms)")
+        print(
+            f"  {rule:>5}: {ms:.3f} ms per (outer step x demo); reference {REFERENCE_MS_PER_DEMO_STEP:.0f} ms: "
+            f"{REFERENCE_MS_PER_DEMO_STEP / ms:.0f}x (target >= 1000x, <= 0.32 ms)"
+        )
 
     task = task_for(ENV)
     goal1 = task.desired_keypoints((0.01, 0.005))[None]
     goals30 = np.repeat(goal1, 30, axis=0)
     for rule in rules.INNER_RULES:
-        cost, _ = fit("lambda-mlp", batch, rules.settings_for("lambda-mlp", rule, epochs=args.plan_epochs, inner_steps=5))
+        cost, _ = fit(
+            "lambda-mlp", batch, rules.settings_for("lambda-mlp", rule, epochs=args.plan_epochs, inner_steps=5)
+        )
         one = _median_time(lambda: plan(cost, goal=goal1, duration=6.0, threads=args.threads), args.repeats * 4)
         many = _median_time(lambda: plan(cost, goal=goals30, duration=6.0, threads=args.threads), args.repeats)
-        print(f"plan ({rule}), T = 30 steps, 5 inner steps (lambda-mlp, {args.plan_epochs} epochs): {1e3 * one:.1f} ms "
-              f"for 1 task (target <= 2 ms), {1e3 * many:.1f} ms for 30 tasks ({1e3 * many / 30:.2f} ms per task); "
-              f"control period at 5 Hz: 200 ms")
+        print(
+            f"plan ({rule}), T = 30 steps, 5 inner steps (lambda-mlp, {args.plan_epochs} epochs): {1e3 * one:.1f} ms "
+            f"for 1 task (target <= 2 ms), {1e3 * many:.1f} ms for 30 tasks ({1e3 * many / 30:.2f} ms per task); "
+            f"control period at 5 Hz: 200 ms"
+        )
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ Each round times every configuration once, interleaved, on random actions; const
 reset are outside the timed region. Throughput is env steps per second summed over the envs; the speed-up is
 the median over rounds of (2-env throughput / 1-env throughput) within the same round.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,13 +26,21 @@ def _make(n: int, kind: str, spin_s: float):
     if kind == "sb3-subproc":
         from stable_baselines3.common.env_util import make_vec_env
         from stable_baselines3.common.vec_env import SubprocVecEnv
-        return make_vec_env(ENV, n_envs=n, vec_env_cls=SubprocVecEnv, env_kwargs={"duration": 10.0},
-                            vec_env_kwargs={"start_method": "forkserver"})
+
+        return make_vec_env(
+            ENV,
+            n_envs=n,
+            vec_env_cls=SubprocVecEnv,
+            env_kwargs={"duration": 10.0},
+            vec_env_kwargs={"start_method": "forkserver"},
+        )
     if kind == "hybrid":
         from tirl_envs.vector import HybridVecEnv
+
         return HybridVecEnv([lambda: gym.make(ENV, duration=10.0)] * n)
     if kind == "hybrid-spin":
         from tirl_envs.vector import HybridVecEnv
+
         return HybridVecEnv([lambda: gym.make(ENV, duration=10.0)] * n, spin_s=spin_s)
     if kind == "gym-async":
         return gym.vector.AsyncVectorEnv([lambda: gym.make(ENV, duration=10.0)] * n, context="forkserver")

@@ -7,6 +7,7 @@ every preset setting except ``FREE_FIELDS`` (an agent trained under other settin
 field only one run has, added by a later version, is not compared), and no (agent, seed) may appear twice.
 Writes ``<out>.json`` (the agents, and per agent and duration the mean over seeds) and ``<out>.md``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -52,21 +53,33 @@ def merge(runs: list[dict]) -> dict:
                 raise ValueError(f"agent {a['reward']!r} on seed {a['seed']} appears in more than one run")
             seen.add(key)
             agents.append(a)
-    seeds = {name: sorted(a["seed"] for a in agents if a["reward"] == name) for name in
-             dict.fromkeys(a["reward"] for a in agents)}
-    return {"preset": common, "wall_s": [r.get("wall_s") for r in runs], "seeds": seeds,
-            "rewards": mean_over_seeds(agents), "agents": agents}
+    seeds = {
+        name: sorted(a["seed"] for a in agents if a["reward"] == name)
+        for name in dict.fromkeys(a["reward"] for a in agents)
+    }
+    return {
+        "preset": common,
+        "wall_s": [r.get("wall_s") for r in runs],
+        "seeds": seeds,
+        "rewards": mean_over_seeds(agents),
+        "agents": agents,
+    }
 
 
 def to_markdown(merged: dict, title: str) -> str:
     p = merged["preset"]
     durs = [f"{d:.1f}" for d in p["eval_durations"]]
-    L = [f"# {title}", "", f"{p['algo'].upper()} on {p['env']}, {p['timesteps']} steps per agent; "
-         f"{p['eval_goals']} goals in the 1 cm bin per duration and seed. Success (with the grasp held where it "
-         "differs) / final distance cm / speed error cm², of the kept policy (`keep_best`). Written by "
-         "`python -m benchmarks.rl_seeds`.", "",
-         "| agent | seed | " + " | ".join(f"{d} s" for d in durs) + " | last policy, success | plan alone, success |",
-         "|---|---|" + "---|" * len(durs) + "---|---|"]
+    L = [
+        f"# {title}",
+        "",
+        f"{p['algo'].upper()} on {p['env']}, {p['timesteps']} steps per agent; "
+        f"{p['eval_goals']} goals in the 1 cm bin per duration and seed. Success (with the grasp held where it "
+        "differs) / final distance cm / speed error cm², of the kept policy (`keep_best`). Written by "
+        "`python -m benchmarks.rl_seeds`.",
+        "",
+        "| agent | seed | " + " | ".join(f"{d} s" for d in durs) + " | last policy, success | plan alone, success |",
+        "|---|---|" + "---|" * len(durs) + "---|---|",
+    ]
 
     def cell(s: dict) -> str:
         return f"{100 * s['success_rate']:.0f}%{held(s)} / {s['final_distance_cm']:.2f} / {s['speed_error_cm2']:.2f}"
@@ -76,8 +89,11 @@ def to_markdown(merged: dict, title: str) -> str:
 
     for name, by_d in merged["rewards"].items():
         for a in sorted((a for a in merged["agents"] if a["reward"] == name), key=lambda a: a["seed"]):
-            L.append(f"| {name} | {a['seed']} | " + " | ".join(cell(a["eval"][d]) for d in durs) +
-                     f" | {successes(a.get('last_policy'))} | {successes(a.get('plan_alone'))} |")
+            L.append(
+                f"| {name} | {a['seed']} | "
+                + " | ".join(cell(a["eval"][d]) for d in durs)
+                + f" | {successes(a.get('last_policy'))} | {successes(a.get('plan_alone'))} |"
+            )
         L.append(f"| **{name}** | **mean** | " + " | ".join(cell(by_d[d]) for d in durs) + " | | |")
     return "\n".join(L) + "\n"
 

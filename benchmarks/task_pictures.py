@@ -1,8 +1,9 @@
 """The README's task pictures: start, middle and end of an expert demo, rendered by the envs themselves.
 
-    python -m benchmarks.task_pictures --out docs     # place.png, peg_hole.png (PyBullet) and the same
-                                                      # two in MuJoCo: place_mujoco.png, peg_hole_mujoco.png
+python -m benchmarks.task_pictures --out docs     # place.png, peg_hole.png (PyBullet) and the same
+                                                  # two in MuJoCo: place_mujoco.png, peg_hole_mujoco.png
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,8 +25,9 @@ def frames(env_id: str, duration: float = 4.0, backend: str = "pybullet") -> lis
     env = gym.make(env_id, duration=duration, render_mode="rgb_array", backend=backend)
     try:
         obs, _ = env.reset()
-        follow = PlanFollower(expert_plan(env_id, duration, backend=backend)[0], env.unwrapped.max_delta,
-                              backend=backend)
+        follow = PlanFollower(
+            expert_plan(env_id, duration, backend=backend)[0], env.unwrapped.max_delta, backend=backend
+        )
         horizon = env.unwrapped.horizon
         shots = [env.render()]
         for t in range(1, horizon + 1):
@@ -42,8 +44,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs", help="output directory (default %(default)s)")
     args = ap.parse_args(argv)
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     for backend in ("pybullet", "mujoco"):
         for env_id, name in FILES.items():
             name = name if backend == "pybullet" else name.replace(".png", f"_{backend}.png")

@@ -17,6 +17,7 @@ same scene (``tirl_envs.tasks.scene_fingerprint``).
 
 Writes ``curves.json``, ``train_curves.md`` (the table) and ``train_curves.png`` (the curves).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,26 +49,41 @@ class Candidate:
 
 CANDIDATES = [
     *(Candidate("paper", "structured", {"inner_lr": 1e-3, "outer_lr": lr}) for lr in (1e-3, 1e-2)),
-    *(Candidate("gn", "structured", {"inner_lr": ilr, "outer_lr": lr})
-      for ilr, lr in ((8.0, 1e-3), (8.0, 1e-2), (4.0, 1e-3), (16.0, 1e-3))),
+    *(
+        Candidate("gn", "structured", {"inner_lr": ilr, "outer_lr": lr})
+        for ilr, lr in ((8.0, 1e-3), (8.0, 1e-2), (4.0, 1e-3), (16.0, 1e-3))
+    ),
     *(Candidate("paper", "mlp", {"inner_steps": 5, "inner_lr": 0.3, "outer_lr": lr}) for lr in (1e-3, 1e-2, 3e-2)),
-    *(Candidate("gn", "mlp", {"inner_steps": k, "inner_lr": ilr, "outer_lr": lr})
-      for k, ilr, lr in ((5, 3.0, 1e-3), (5, 3.0, 1e-2), (5, 3.0, 3e-2), (5, 8.0, 1e-2), (1, 8.0, 1e-2))),
+    *(
+        Candidate("gn", "mlp", {"inner_steps": k, "inner_lr": ilr, "outer_lr": lr})
+        for k, ilr, lr in ((5, 3.0, 1e-3), (5, 3.0, 1e-2), (5, 3.0, 3e-2), (5, 8.0, 1e-2), (1, 8.0, 1e-2))
+    ),
 ]
 
 
 def _run(job) -> dict:
     import torch
+
     torch.set_num_threads(1)
     from tirl_irl.fit import fit
     from tirl_irl.rules import settings_for
+
     env, cost, cand, epochs, demo_path = job
     train = demos_mod.load(demo_path)
     t0 = time.perf_counter()
-    _, hist = fit(cost, train, settings_for(cost, cand.rule, "tuned", epochs=epochs, lr_decay=1.0, **cand.settings),
-                  seed=0)
-    return {"env": env, "cost": cost, "rule": cand.rule, "settings": cand.settings, "label": cand.label,
-            "loss": hist.train_loss, "wall_s": time.perf_counter() - t0, "scene": scene_fingerprint(env)}
+    _, hist = fit(
+        cost, train, settings_for(cost, cand.rule, "tuned", epochs=epochs, lr_decay=1.0, **cand.settings), seed=0
+    )
+    return {
+        "env": env,
+        "cost": cost,
+        "rule": cand.rule,
+        "settings": cand.settings,
+        "label": cand.label,
+        "loss": hist.train_loss,
+        "wall_s": time.perf_counter() - t0,
+        "scene": scene_fingerprint(env),
+    }
 
 
 def kept_curves(out: Path, rerun: set[str]) -> list[dict]:
@@ -75,8 +91,11 @@ def kept_curves(out: Path, rerun: set[str]) -> list[dict]:
     path = out / "curves.json"
     if not path.exists():
         return []
-    return [c for c in json.loads(path.read_text())["curves"]
-            if c["env"] not in rerun and c.get("scene") == scene_fingerprint(c["env"])]
+    return [
+        c
+        for c in json.loads(path.read_text())["curves"]
+        if c["env"] not in rerun and c.get("scene") == scene_fingerprint(c["env"])
+    ]
 
 
 def choose(curves: list[dict]) -> dict:
@@ -90,8 +109,10 @@ def choose(curves: list[dict]) -> dict:
         groups.setdefault((c["cost"], c["rule"]), {}).setdefault(c["label"], []).append(c)
     out = {}
     for (cost, rule), by_label in groups.items():
-        score = {lab: sum(c["loss"][-1] / best_in_env[c["env"], cost, rule] for c in cs) / len(cs)
-                 for lab, cs in by_label.items()}
+        score = {
+            lab: sum(c["loss"][-1] / best_in_env[c["env"], cost, rule] for c in cs) / len(cs)
+            for lab, cs in by_label.items()
+        }
         wall = {lab: sum(c["wall_s"] for c in cs) / len(cs) for lab, cs in by_label.items()}
         label = min(score, key=score.get)
         cheaper = [lab for lab in score if score[lab] <= 1.2 * score[label] and 2 * wall[lab] <= wall[label]]
@@ -100,16 +121,22 @@ def choose(curves: list[dict]) -> dict:
         chosen = by_label[label]
         n = len(chosen[0]["loss"])
         still_falling = any(c["loss"][-1] < 0.9 * c["loss"][n // 3 - 1] for c in chosen)
-        out[f"{cost}|{rule}"] = {"settings": chosen[0]["settings"], "epochs": n if still_falling else n // 3,
-                                 "relative_score": score[label], "wall_s": wall[label],
-                                 "final_loss": {c["env"]: c["loss"][-1] for c in chosen}}
+        out[f"{cost}|{rule}"] = {
+            "settings": chosen[0]["settings"],
+            "epochs": n if still_falling else n // 3,
+            "relative_score": score[label],
+            "wall_s": wall[label],
+            "final_loss": {c["env"]: c["loss"][-1] for c in chosen},
+        }
     return out
 
 
 def plot(curves: list[dict], path: Path) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     costs = [cost for cost in COSTS if any(c["cost"] == cost for c in curves)]  # a partial run: its own costs
     fig, axes = plt.subplots(len(ENVS), len(costs), figsize=(4 * len(costs), 3.2 * len(ENVS)), squeeze=False)
     for i, env in enumerate(ENVS):
@@ -131,15 +158,22 @@ def plot(curves: list[dict], path: Path) -> None:
 
 
 def to_markdown(curves: list[dict], chosen: dict) -> str:
-    L = ["# Training-loss curves behind the tuned settings", "",
-         "Context c, seed 0, training demos only. Final training IRL loss (cm²) of each candidate; "
-         "the chosen one per (cost, rule) in bold.", "",
-         "| env | cost | rule | candidate | loss at 1/3 | final loss | wall s |", "|---|---|---|---|---|---|---|"]
+    L = [
+        "# Training-loss curves behind the tuned settings",
+        "",
+        "Context c, seed 0, training demos only. Final training IRL loss (cm²) of each candidate; "
+        "the chosen one per (cost, rule) in bold.",
+        "",
+        "| env | cost | rule | candidate | loss at 1/3 | final loss | wall s |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for c in curves:
         mark = "**" if chosen[f"{c['cost']}|{c['rule']}"]["settings"] == c["settings"] else ""
         n = len(c["loss"])
-        L.append(f"| {c['env']} | {c['cost']} | {c['rule']} | {mark}{c['label']}{mark} | {c['loss'][n // 3 - 1]:.3f} | "
-                 f"{c['loss'][-1]:.3f} | {c['wall_s']:.0f} |")
+        L.append(
+            f"| {c['env']} | {c['cost']} | {c['rule']} | {mark}{c['label']}{mark} | {c['loss'][n // 3 - 1]:.3f} | "
+            f"{c['loss'][-1]:.3f} | {c['wall_s']:.0f} |"
+        )
     L += ["", "Chosen epochs: the full budget if the loss still fell by more than 10% over its last two thirds.", ""]
     for key, v in chosen.items():
         losses = ", ".join(f"{e.split('-')[1]} {v_:.3f}" for e, v_ in v["final_loss"].items())
@@ -166,21 +200,28 @@ def main(argv=None) -> int:
     if not rules or not rules <= {"paper", "gn"}:
         raise SystemExit(f"--rules takes a comma-separated subset of paper,gn; got {args.rules!r}")
     from tirl_irl.costs import is_structured
+
     for env in args.envs.split(","):
         path = out / f"demos_{env}_c_s0_{scene_fingerprint(env)}.npz"  # never demos of another scene
         if not path.exists():
             demos_mod.save(demos_mod.collect(env, "c", 0), path)
         for cost in args.costs.split(","):
             kind = "structured" if is_structured(cost) else "mlp"
-            jobs += [(env, cost, cand, args.epochs, str(path)) for cand in CANDIDATES
-                     if cand.kind == kind and cand.rule in rules]
+            jobs += [
+                (env, cost, cand, args.epochs, str(path))
+                for cand in CANDIDATES
+                if cand.kind == kind and cand.rule in rules
+            ]
     with process_pool(args.workers) as pool:
         # a partial rerun (--envs) keeps the other envs' curves, since one setting serves both envs
         curves = kept_curves(out, set(args.envs.split(",")))
         for res in pool.map(_run, jobs):
             curves.append(res)
-            print(f"{res['env']} {res['cost']} {res['rule']} {res['label']}: loss {res['loss'][0]:.2f} -> "
-                  f"{res['loss'][-1]:.3f} ({res['wall_s']:.0f} s)", flush=True)
+            print(
+                f"{res['env']} {res['cost']} {res['rule']} {res['label']}: loss {res['loss'][0]:.2f} -> "
+                f"{res['loss'][-1]:.3f} ({res['wall_s']:.0f} s)",
+                flush=True,
+            )
     return _write(out, curves)
 
 

@@ -1,9 +1,11 @@
 """The house has three installed floors, tirl_envs <- tirl_irl <- tirl_bench, and benchmarks/ above them,
 not installed: no import runs up, no installed module imports benchmarks, and no two modules import each
 other (directly or around a circle), lazy imports included."""
+
 import ast
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 FLOORS = {"tirl_envs": 0, "tirl_irl": 1, "tirl_bench": 2, "benchmarks": 3}
@@ -32,14 +34,18 @@ def _internal() -> dict[str, set[str]]:
 
 
 def test_no_import_runs_up_a_floor():
-    up = [(m, d) for m, deps in _internal().items() for d in deps
-          if FLOORS[d.split(".")[0]] > FLOORS[m.split(".")[0]]]
+    up = [(m, d) for m, deps in _internal().items() for d in deps if FLOORS[d.split(".")[0]] > FLOORS[m.split(".")[0]]]
     assert not up, up
 
 
 def test_no_installed_module_imports_benchmarks():
-    bad = [(m, d) for m, deps in _modules().items() if m.split(".")[0] in INSTALLED for d in deps
-           if d.split(".")[0] == "benchmarks"]
+    bad = [
+        (m, d)
+        for m, deps in _modules().items()
+        if m.split(".")[0] in INSTALLED
+        for d in deps
+        if d.split(".")[0] == "benchmarks"
+    ]
     assert not bad, bad
 
 
@@ -60,7 +66,7 @@ def test_no_import_cycles():
         state[m] = "open"
         for d in graph[m]:
             if state.get(d) == "open":
-                cycles.append(stack[stack.index(d):] + [d])
+                cycles.append(stack[stack.index(d) :] + [d])
             elif d not in state:
                 visit(d, stack + [d])
         state[m] = "done"

@@ -5,6 +5,7 @@ code lazily and the parser imports no torch, so ``tirl --help`` stays fast. Argu
 probed, before any work. The training flags are read from ``tirl_irl.settings.TrainSettings``, the env ids
 from ``tirl_envs.ENVS``, the presets from ``tirl_bench.presets``: each is defined once.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,6 +31,7 @@ MAX_BIN_CM = 100 * MAX_GOAL_OFFSET
 # -- argument types: each refuses bad input with a message that says what is allowed ------------------
 def whole_number(minimum: int):
     """An argparse type for whole numbers >= ``minimum``."""
+
     def parse(text: str) -> int:
         try:
             v = int(text)
@@ -38,6 +40,7 @@ def whole_number(minimum: int):
         if v < minimum:
             raise argparse.ArgumentTypeError(f"expected a whole number >= {minimum}, got {text!r}")
         return v
+
     return parse
 
 
@@ -90,9 +93,11 @@ def names(choices):
         vals = tuple(v.strip() for v in text.split(",") if v.strip())
         bad = [v for v in vals if v not in choices]
         if not vals or bad:
-            raise argparse.ArgumentTypeError(f"expected comma-separated names from {', '.join(map(str, choices))}; "
-                                             f"got {text!r}")
+            raise argparse.ArgumentTypeError(
+                f"expected comma-separated names from {', '.join(map(str, choices))}; got {text!r}"
+            )
         return vals
+
     return parse
 
 
@@ -137,7 +142,6 @@ def check_output_file(path: str | os.PathLike, flag: str) -> Path:
     return p
 
 
-
 def checkpoint_dir(text: str) -> Path:
     """A cost checkpoint given as its folder, its cost.json, or a bench cell folder (``<cell>/cost/``)."""
     p = Path(text)
@@ -150,8 +154,10 @@ def checkpoint_dir(text: str) -> Path:
     for d in (p, p / "cost"):
         if (d / "cost.json").is_file():
             return d
-    raise ValueError(f"--checkpoint {text!r} holds no cost checkpoint: no cost.json in it, nor in {str(p / 'cost')!r} "
-                     "(a bench cell folder); give a folder written by tirl train")
+    raise ValueError(
+        f"--checkpoint {text!r} holds no cost checkpoint: no cost.json in it, nor in {str(p / 'cost')!r} "
+        "(a bench cell folder); give a folder written by tirl train"
+    )
 
 
 # -- commands -----------------------------------------------------------------------------------------
@@ -160,20 +166,27 @@ def cmd_demos(args) -> int:
         check_output_file(args.out, "--out")
     if args.minari:
         from tirl_envs.datasets import check_new_dataset_id
+
         check_new_dataset_id(args.minari)  # before any physics
     from tirl_envs import demos
+
     ds = demos.collect(args.env, args.context, args.seed, backend=args.backend)
     print(f"{'#':>3} {'duration s':>10} {'steps':>5} {'warp':>14} {'success':>7} {'final dist cm':>13}")
     for i, d in enumerate(ds):
-        print(f"{i:3d} {d.duration:10.2f} {d.horizon:5d} {d.warp:>14} {str(d.success):>7} {100 * d.final_distance:13.3f}")
+        print(
+            f"{i:3d} {d.duration:10.2f} {d.horizon:5d} {d.warp:>14} {str(d.success):>7} {100 * d.final_distance:13.3f}"
+        )
     if args.out:
         demos.save(ds, args.out)
         print(f"wrote {len(ds)} demos to {args.out}")
     if args.minari:
         from tirl_envs.datasets import to_minari
+
         m = to_minari(ds, args.minari, context=args.context, seed=args.seed)
-        print(f"wrote Minari dataset {args.minari} ({m.total_episodes} episodes, {m.total_steps} steps) to "
-              f"{m.storage.data_path.parent}; see `minari show {args.minari}`")
+        print(
+            f"wrote Minari dataset {args.minari} ({m.total_episodes} episodes, {m.total_steps} steps) to "
+            f"{m.storage.data_path.parent}; see `minari show {args.minari}`"
+        )
     return 0
 
 
@@ -182,10 +195,12 @@ SNAPSHOT = "snapshot.safetensors"
 
 def _training_demos(args):
     from tirl_envs import demos as demos_mod
+
     if args.demos and args.dataset:
         raise ValueError("give at most one of --demos (a .npz file) and --dataset (a Minari dataset id)")
     if args.dataset:
         from tirl_envs.datasets import from_minari
+
         train = from_minari(args.dataset)
     elif args.demos:
         train = demos_mod.load(args.demos)
@@ -193,11 +208,14 @@ def _training_demos(args):
         return demos_mod.collect(args.env or ENV_IDS[0], args.context, args.seed, backend=args.backend)
     source = "--dataset" if args.dataset else "--demos"
     if args.env not in (None, train[0].env_id):
-        raise ValueError(f"the demos of {source} come from {train[0].env_id!r} but --env is {args.env!r}; "
-                         "leave --env out to use the demos' own")
+        raise ValueError(
+            f"the demos of {source} come from {train[0].env_id!r} but --env is {args.env!r}; "
+            "leave --env out to use the demos' own"
+        )
     if args.backend not in (None, train[0].backend):
-        raise ValueError(f"the demos of {source} come from the {train[0].backend!r} backend but --backend is "
-                         f"{args.backend!r}")
+        raise ValueError(
+            f"the demos of {source} come from the {train[0].backend!r} backend but --backend is {args.backend!r}"
+        )
     return train
 
 
@@ -205,6 +223,7 @@ def _run_id(cost_name: str, settings, train, seed: int) -> str:
     import hashlib
 
     import numpy as np
+
     h = hashlib.sha256(json.dumps([cost_name, settings.to_dict(), seed], sort_keys=True).encode())
     for d in train:
         h.update(np.ascontiguousarray(d.keypoints).tobytes())
@@ -222,13 +241,16 @@ def cmd_train(args) -> int:
     from tirl_irl.fit import prepare
     from tirl_irl.rules import settings_for
     from tirl_irl.train import Snapshots
-    changes = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainSettings)
-               if f.name not in ("inner_rule", "profile")}
+
+    changes = {
+        f.name: getattr(args, f.name)
+        for f in dataclasses.fields(TrainSettings)
+        if f.name not in ("inner_rule", "profile")
+    }
     settings = settings_for(args.cost, args.inner, args.settings, **changes)  # refused before any physics
     train = _training_demos(args)
     env_id = train[0].env_id
-    held = demos_mod.collect(env_id, args.context, args.seed + 1000, backend=train[0].backend) \
-        if args.heldout else None
+    held = demos_mod.collect(env_id, args.context, args.seed + 1000, backend=train[0].backend) if args.heldout else None
     run = prepare(args.cost, train, settings, heldout=held, seed=args.seed)
     snaps = Snapshots(snapshot, args.snapshot_every, _run_id(args.cost, settings, train, args.seed))
     if not args.resume and snapshot.exists():
@@ -236,16 +258,28 @@ def cmd_train(args) -> int:
     cost, hist = run.run(progress=True, snapshots=snaps)
     cost.training_info.update({"demos": _demo_source(args)})
     save_cost(cost, out)
-    metrics = {"cost": cost.name, "env_id": env_id, "base_horizon": cost.base_horizon,
-               "final_train_loss": hist.train_loss[-1], "training": cost.training_info, **hist.to_dict(),
-               "final_heldout_loss": hist.heldout_loss[-1] if hist.heldout_loss else None}
+    metrics = {
+        "cost": cost.name,
+        "env_id": env_id,
+        "base_horizon": cost.base_horizon,
+        "final_train_loss": hist.train_loss[-1],
+        "training": cost.training_info,
+        **hist.to_dict(),
+        "final_heldout_loss": hist.heldout_loss[-1] if hist.heldout_loss else None,
+    }
     atomic_write_bytes(out / "metrics.json", json.dumps(metrics, indent=2).encode())
     snapshot.unlink(missing_ok=True)
-    print(f"trained {cost.name} ({settings.inner_rule}/{settings.profile}) on {len(train)} demos of {env_id}: "
-          f"IRL loss {hist.train_loss[0]:.3f} -> {hist.train_loss[-1]:.3f} cm^2"
-          + (f", held-out {hist.heldout_loss[-1]:.3f}" if hist.heldout_loss else "")
-          + (f"; kept epoch {hist.selected_epochs} (rotated-copy loss {min(hist.validation_loss):.3f})"
-             if hist.selected_epochs else "") + f"; wrote {out}")
+    print(
+        f"trained {cost.name} ({settings.inner_rule}/{settings.profile}) on {len(train)} demos of {env_id}: "
+        f"IRL loss {hist.train_loss[0]:.3f} -> {hist.train_loss[-1]:.3f} cm^2"
+        + (f", held-out {hist.heldout_loss[-1]:.3f}" if hist.heldout_loss else "")
+        + (
+            f"; kept epoch {hist.selected_epochs} (rotated-copy loss {min(hist.validation_loss):.3f})"
+            if hist.selected_epochs
+            else ""
+        )
+        + f"; wrote {out}"
+    )
     return 0
 
 
@@ -266,26 +300,49 @@ def cmd_eval(args) -> int:
     from tirl_envs.demos import atomic_write_bytes
     from tirl_irl import load_cost
     from tirl_irl.evaluate import evaluate, format_table, report
+
     cost = load_cost(ckpt)
     env_id = args.env or cost.env_id
     if env_id is None:
         raise ValueError("the checkpoint names no env; pass --env")
-    tasks = protocol.test_tasks(env_id, args.seed, durations=args.durations, bins_cm=args.bins,
-                                goals_per_bin=args.goals_per_bin)
+    tasks = protocol.test_tasks(
+        env_id, args.seed, durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin
+    )
     kwargs = {k: v for k, v in (("backend", args.backend), ("control_hz", args.control_hz)) if v is not None}
-    rep = report(evaluate(cost, env_id, tasks, steps=args.steps, lr=args.lr, inner=args.inner,
-                          force_inner=args.force_inner, env_kwargs=kwargs))
+    rep = report(
+        evaluate(
+            cost,
+            env_id,
+            tasks,
+            steps=args.steps,
+            lr=args.lr,
+            inner=args.inner,
+            force_inner=args.force_inner,
+            env_kwargs=kwargs,
+        )
+    )
     from tirl_envs.version import provenance
-    rep.update({"checkpoint": str(ckpt), "env_id": env_id, "cost": cost.name, "seed": args.seed,
-                "backend": args.backend or cost.training_info.get("backend", "pybullet"),
-                "control_hz": args.control_hz or 5.0, **provenance()})
+
+    rep.update(
+        {
+            "checkpoint": str(ckpt),
+            "env_id": env_id,
+            "cost": cost.name,
+            "seed": args.seed,
+            "backend": args.backend or cost.training_info.get("backend", "pybullet"),
+            "control_hz": args.control_hz or 5.0,
+            **provenance(),
+        }
+    )
     print(format_table("duration", rep["by_duration"], " s"))
     print()
     print(format_table("goal bin", rep["by_bin"], " cm"))
     s = rep["summary"]
-    print(f"\nall {s['n']} tasks: {s['final_distance_cm_mean']:.2f} cm executed "
-          f"({s['planned_distance_cm_mean']:.2f} cm planned, in the model), {100 * s['success_rate']:.1f}% success "
-          f"({100 * s['success_with_grasp_rate']:.1f}% with the grasp still held)")
+    print(
+        f"\nall {s['n']} tasks: {s['final_distance_cm_mean']:.2f} cm executed "
+        f"({s['planned_distance_cm_mean']:.2f} cm planned, in the model), {100 * s['success_rate']:.1f}% success "
+        f"({100 * s['success_with_grasp_rate']:.1f}% with the grasp still held)"
+    )
     if args.json:
         atomic_write_bytes(args.json, json.dumps(rep, indent=2).encode())
     return 0
@@ -294,12 +351,14 @@ def cmd_eval(args) -> int:
 def cmd_bench(args) -> int:
     check_output_dir(args.out or f"results/{args.preset}", "--out")
     from tirl_bench.grid import main
+
     return main(args)
 
 
 def cmd_rl(args) -> int:
     check_output_dir(args.out or f"results/rl-{args.preset}", "--out")
     from tirl_bench.rl import main
+
     return main(args)
 
 
@@ -309,8 +368,12 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 
     def _get_help_string(self, action):
         text = action.help or ""
-        if action.default not in (None, False, argparse.SUPPRESS) and "default" not in text \
-                and action.option_strings and not isinstance(action, argparse._VersionAction):
+        if (
+            action.default not in (None, False, argparse.SUPPRESS)
+            and "default" not in text
+            and action.option_strings
+            and not isinstance(action, argparse._VersionAction)
+        ):
             text += " (default: %(default)s)"
         return text
 
@@ -340,119 +403,227 @@ def _examples(*lines: str) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     from tirl_bench.presets import PRESETS  # light: dataclasses and names
+
     fmt = HelpFormatter
-    ap = argparse.ArgumentParser(prog="tirl", formatter_class=fmt,
-                                 description="Time-invariant model-based IRL on Kuka iiwa tasks, in PyBullet and "
-                                             "MuJoCo: collect demos, train costs, evaluate, benchmark, RL.",
-                                 epilog=_examples("tirl demos --env TIRL-Place-v0 --context c --out demos.npz",
-                                                  "tirl train --demos demos.npz --cost lambda-rbf --out ckpt",
-                                                  "tirl eval --checkpoint ckpt", "tirl bench --preset quick"))
+    ap = argparse.ArgumentParser(
+        prog="tirl",
+        formatter_class=fmt,
+        description="Time-invariant model-based IRL on Kuka iiwa tasks, in PyBullet and "
+        "MuJoCo: collect demos, train costs, evaluate, benchmark, RL.",
+        epilog=_examples(
+            "tirl demos --env TIRL-Place-v0 --context c --out demos.npz",
+            "tirl train --demos demos.npz --cost lambda-rbf --out ckpt",
+            "tirl eval --checkpoint ckpt",
+            "tirl bench --preset quick",
+        ),
+    )
     ap.add_argument("--version", action="version", version=f"tirl {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
 
-    d = sub.add_parser("demos", help="collect expert demos for a training context", formatter_class=fmt,
-                       epilog=_examples("tirl demos --env TIRL-PegHole-v0 --context c --out peg.npz",
-                                        "tirl demos --context b --minari tirl/Place/b-v0"))
+    d = sub.add_parser(
+        "demos",
+        help="collect expert demos for a training context",
+        formatter_class=fmt,
+        epilog=_examples(
+            "tirl demos --env TIRL-PegHole-v0 --context c --out peg.npz",
+            "tirl demos --context b --minari tirl/Place/b-v0",
+        ),
+    )
     d.add_argument("--env", default=ENV_IDS[0], choices=ENV_IDS, help="env id")
     d.add_argument("--context", default="c", choices=CONTEXTS, help="the paper's training context")
     d.add_argument("--seed", type=seed, default=0, help="seed of the demo specs")
     d.add_argument("--out", default=None, help="write the demos to this .npz file")
     d.add_argument("--backend", default="pybullet", choices=BACKENDS, help="the simulator that executes the demos")
-    d.add_argument("--minari", default=None, metavar="DATASET_ID",
-                   help="also write them as this local Minari dataset (under $MINARI_DATASETS_PATH)")
+    d.add_argument(
+        "--minari",
+        default=None,
+        metavar="DATASET_ID",
+        help="also write them as this local Minari dataset (under $MINARI_DATASETS_PATH)",
+    )
     d.set_defaults(func=cmd_demos)
 
-    t = sub.add_parser("train", help="learn a cost from demos by bi-level IRL", formatter_class=fmt,
-                       epilog=_examples("tirl train --env TIRL-Place-v0 --cost lambda-rbf --out ckpt",
-                                        "tirl train --demos demos.npz --cost lambda-mlp --inner paper --out ckpt",
-                                        "tirl train --dataset tirl/Place/b-v0 --out ckpt",
-                                        "tirl train --cost lambda-mlp --out ckpt --resume   # after Ctrl-C"))
-    t.add_argument("--env", default=None, choices=ENV_IDS,
-                   help=f"env id (unset: the env of --demos or --dataset, else {ENV_IDS[0]})")
+    t = sub.add_parser(
+        "train",
+        help="learn a cost from demos by bi-level IRL",
+        formatter_class=fmt,
+        epilog=_examples(
+            "tirl train --env TIRL-Place-v0 --cost lambda-rbf --out ckpt",
+            "tirl train --demos demos.npz --cost lambda-mlp --inner paper --out ckpt",
+            "tirl train --dataset tirl/Place/b-v0 --out ckpt",
+            "tirl train --cost lambda-mlp --out ckpt --resume   # after Ctrl-C",
+        ),
+    )
+    t.add_argument(
+        "--env",
+        default=None,
+        choices=ENV_IDS,
+        help=f"env id (unset: the env of --demos or --dataset, else {ENV_IDS[0]})",
+    )
     t.add_argument("--cost", default="lambda-rbf", choices=COST_NAMES, help="cost to learn")
     t.add_argument("--context", default="c", choices=CONTEXTS, help="training context (when collecting)")
     t.add_argument("--seed", type=seed, default=0, help="seed of the demos and of training")
     t.add_argument("--demos", type=existing_file, default=None, help="train on this demos .npz instead of collecting")
-    t.add_argument("--backend", default=None, choices=BACKENDS,
-                   help="the simulator of the demos collected (unset: pybullet, or the given demos')")
-    t.add_argument("--dataset", default=None, metavar="DATASET_ID",
-                   help="train on this local Minari dataset (written by tirl demos --minari) instead of collecting")
-    t.add_argument("--inner", "--inner-rule", dest="inner", default="gn", choices=INNER_RULES,
-                   help=TrainSettings.__dataclass_fields__["inner_rule"].metadata["help"])
-    t.add_argument("--settings", "--profile", dest="settings", default=None,
-                   choices=TrainSettings.__dataclass_fields__["profile"].metadata["choices"],
-                   help=TrainSettings.__dataclass_fields__["profile"].metadata["help"]
-                   + " (unset: tuned under gn, paper under the paper rule)")
+    t.add_argument(
+        "--backend",
+        default=None,
+        choices=BACKENDS,
+        help="the simulator of the demos collected (unset: pybullet, or the given demos')",
+    )
+    t.add_argument(
+        "--dataset",
+        default=None,
+        metavar="DATASET_ID",
+        help="train on this local Minari dataset (written by tirl demos --minari) instead of collecting",
+    )
+    t.add_argument(
+        "--inner",
+        "--inner-rule",
+        dest="inner",
+        default="gn",
+        choices=INNER_RULES,
+        help=TrainSettings.__dataclass_fields__["inner_rule"].metadata["help"],
+    )
+    t.add_argument(
+        "--settings",
+        "--profile",
+        dest="settings",
+        default=None,
+        choices=TrainSettings.__dataclass_fields__["profile"].metadata["choices"],
+        help=TrainSettings.__dataclass_fields__["profile"].metadata["help"]
+        + " (unset: tuned under gn, paper under the paper rule)",
+    )
     add_train_settings(t, skip=("inner_rule", "profile"), where="from --inner and --settings")
     t.add_argument("--heldout", action="store_true", help="also track IRL loss on held-out demos (seed + 1000)")
-    t.add_argument("--snapshot-every", type=positive_int, default=500,
-                   help="save the training state to OUT/snapshot.safetensors every this many epochs")
-    t.add_argument("--resume", action="store_true",
-                   help="continue from OUT/snapshot.safetensors, bit for bit as an uninterrupted run")
+    t.add_argument(
+        "--snapshot-every",
+        type=positive_int,
+        default=500,
+        help="save the training state to OUT/snapshot.safetensors every this many epochs",
+    )
+    t.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from OUT/snapshot.safetensors, bit for bit as an uninterrupted run",
+    )
     t.add_argument("--out", required=True, help="checkpoint directory (weights, cost.json, metrics.json)")
     t.set_defaults(func=cmd_train)
 
-    e = sub.add_parser("eval", help="plan with a trained cost on the paper's test tasks and execute in physics",
-                       formatter_class=fmt,
-                       epilog=_examples("tirl eval --checkpoint ckpt --json report.json",
-                                        "tirl eval --checkpoint results/quick/cells/<cell> --backend mujoco"))
-    e.add_argument("--checkpoint", required=True,
-                   help="a folder written by tirl train, its cost.json, or a bench cell folder (with cost/)")
+    e = sub.add_parser(
+        "eval",
+        help="plan with a trained cost on the paper's test tasks and execute in physics",
+        formatter_class=fmt,
+        epilog=_examples(
+            "tirl eval --checkpoint ckpt --json report.json",
+            "tirl eval --checkpoint results/quick/cells/<cell> --backend mujoco",
+        ),
+    )
+    e.add_argument(
+        "--checkpoint",
+        required=True,
+        help="a folder written by tirl train, its cost.json, or a bench cell folder (with cost/)",
+    )
     e.add_argument("--env", default=None, choices=ENV_IDS, help="env id (unset: the checkpoint's)")
     e.add_argument("--durations", type=durations, default=PAPER_DURATIONS, help="test durations (s)")
     e.add_argument("--bins", type=bins, default=PAPER_BINS_CM, help="goal distances from the centre (cm)")
     e.add_argument("--goals-per-bin", type=positive_int, default=PAPER_GOALS_PER_BIN, help="goals per (duration, bin)")
     e.add_argument("--seed", type=seed, default=0, help="seed of the test goals")
-    e.add_argument("--backend", default=None, choices=BACKENDS,
-                   help="the simulator to execute in, planned with its own arm (unset: the one trained on)")
-    e.add_argument("--control-hz", type=positive_float, default=None,
-                   help="control rate to plan and execute at (unset: 5 Hz, the training rate)")
-    e.add_argument("--inner", default=None, choices=INNER_RULES,
-                   help="inner rule to plan with (unset: the one the cost was trained with)")
-    e.add_argument("--force-inner", action="store_true",
-                   help="allow --inner to differ from the rule the cost was trained with")
+    e.add_argument(
+        "--backend",
+        default=None,
+        choices=BACKENDS,
+        help="the simulator to execute in, planned with its own arm (unset: the one trained on)",
+    )
+    e.add_argument(
+        "--control-hz",
+        type=positive_float,
+        default=None,
+        help="control rate to plan and execute at (unset: 5 Hz, the training rate)",
+    )
+    e.add_argument(
+        "--inner",
+        default=None,
+        choices=INNER_RULES,
+        help="inner rule to plan with (unset: the one the cost was trained with)",
+    )
+    e.add_argument(
+        "--force-inner", action="store_true", help="allow --inner to differ from the rule the cost was trained with"
+    )
     e.add_argument("--steps", type=positive_int, default=None, help="inner steps at test time (unset: as trained)")
     e.add_argument("--lr", type=positive_float, default=None, help="inner step size at test time (unset: as trained)")
     e.add_argument("--json", default=None, help="also write the report (summary, tables, episodes) to this file")
     e.set_defaults(func=cmd_eval)
 
-    b = sub.add_parser("bench", help="run an experiment grid and write the leaderboard and plots",
-                       formatter_class=fmt,
-                       description="presets:\n" + "\n".join(f"  {n:12s} {p.about}" for n, p in PRESETS.items()),
-                       epilog=_examples("tirl bench --preset quick", "tirl bench --preset paper --workers 2",
-                                        "tirl bench --preset paper --inner paper --costs lambda-rbf --epochs 300"))
+    b = sub.add_parser(
+        "bench",
+        help="run an experiment grid and write the leaderboard and plots",
+        formatter_class=fmt,
+        description="presets:\n" + "\n".join(f"  {n:12s} {p.about}" for n, p in PRESETS.items()),
+        epilog=_examples(
+            "tirl bench --preset quick",
+            "tirl bench --preset paper --workers 2",
+            "tirl bench --preset paper --inner paper --costs lambda-rbf --epochs 300",
+        ),
+    )
     b.add_argument("--preset", default="quick", choices=tuple(PRESETS), help="the grid to run (see above)")
-    b.add_argument("--backend", type=names(BACKENDS), default=None,
-                   help="comma-separated simulators to train and execute in (unset: the preset's)")
-    b.add_argument("--inner", type=names(INNER_RULES), default=None,
-                   help="comma-separated inner rules, each a variant with its default settings (gn: ours, tuned; "
-                        "paper: the paper's setting); unset: the preset's variants")
+    b.add_argument(
+        "--backend",
+        type=names(BACKENDS),
+        default=None,
+        help="comma-separated simulators to train and execute in (unset: the preset's)",
+    )
+    b.add_argument(
+        "--inner",
+        type=names(INNER_RULES),
+        default=None,
+        help="comma-separated inner rules, each a variant with its default settings (gn: ours, tuned; "
+        "paper: the paper's setting); unset: the preset's variants",
+    )
     b.add_argument("--envs", type=names(ENV_IDS), default=None, help="comma-separated env ids (unset: the preset's)")
     b.add_argument("--costs", type=names(COST_NAMES), default=None, help="comma-separated costs (unset: the preset's)")
-    b.add_argument("--baselines", type=names(BASELINE_NAMES + ("none",)), default=None,
-                   help="comma-separated baselines trained on the same demos, or 'none' (unset: the preset's)")
-    b.add_argument("--contexts", type=names(CONTEXTS), default=None,
-                   help="comma-separated contexts (unset: the preset's)")
+    b.add_argument(
+        "--baselines",
+        type=names(BASELINE_NAMES + ("none",)),
+        default=None,
+        help="comma-separated baselines trained on the same demos, or 'none' (unset: the preset's)",
+    )
+    b.add_argument(
+        "--contexts", type=names(CONTEXTS), default=None, help="comma-separated contexts (unset: the preset's)"
+    )
     b.add_argument("--seeds", type=seeds, default=None, help="comma-separated seeds (unset: the preset's)")
-    add_train_settings(b, skip=("inner_rule", "profile"),
-                       where="each variant's settings; set, it applies to every cost it concerns")
+    add_train_settings(
+        b, skip=("inner_rule", "profile"), where="each variant's settings; set, it applies to every cost it concerns"
+    )
     b.add_argument("--durations", type=durations, default=None, help="test durations (s) (unset: the preset's)")
     b.add_argument("--bins", type=bins, default=None, help="goal bins (cm) (unset: the preset's)")
     b.add_argument("--goals-per-bin", type=positive_int, default=None, help="goals per bin (unset: the preset's)")
-    b.add_argument("--workers", type=positive_int, default=None,
-                   help="processes, or a local Ray instance's CPUs (unset: the number of cores)")
-    b.add_argument("--executor", default="process", choices=("process", "ray"),
-                   help="process: a local process pool; ray: one Ray task per cell (pip install 'tirl[distributed]')")
-    b.add_argument("--address", default=None,
-                   help="with --executor ray: join this Ray cluster (e.g. ray://head:10001 or auto); --out must "
-                        "be on storage every node sees")
+    b.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="processes, or a local Ray instance's CPUs (unset: the number of cores)",
+    )
+    b.add_argument(
+        "--executor",
+        default="process",
+        choices=("process", "ray"),
+        help="process: a local process pool; ray: one Ray task per cell (pip install 'tirl[distributed]')",
+    )
+    b.add_argument(
+        "--address",
+        default=None,
+        help="with --executor ray: join this Ray cluster (e.g. ray://head:10001 or auto); --out must "
+        "be on storage every node sees",
+    )
     b.add_argument("--out", default=None, help="results directory (unset: results/<preset>)")
     b.add_argument("--no-progress", action="store_true", help="no progress lines")
     b.set_defaults(func=cmd_bench)
 
-    r = sub.add_parser("rl", help="train SB3 agents on the env reward and on learned-cost rewards, with the "
-                                  "commanded duration observed", formatter_class=fmt,
-                       epilog=_examples("tirl rl --preset quick", "tirl rl --preset full --seeds 0,1,2"))
+    r = sub.add_parser(
+        "rl",
+        help="train SB3 agents on the env reward and on learned-cost rewards, with the commanded duration observed",
+        formatter_class=fmt,
+        epilog=_examples("tirl rl --preset quick", "tirl rl --preset full --seeds 0,1,2"),
+    )
     r.add_argument("--preset", default="quick", choices=("quick", "full"), help="quick (smoke) or full")
     r.add_argument("--env", default=None, choices=ENV_IDS, help="env id (unset: the preset's, TIRL-Place-v0)")
     r.add_argument("--algo", default=None, choices=["sac", "ppo"], help="unset: the preset's (sac)")
@@ -460,23 +631,46 @@ def build_parser() -> argparse.ArgumentParser:
     which = r.add_mutually_exclusive_group()
     which.add_argument("--seed", type=seed, default=None, help="unset: the preset's (0)")
     which.add_argument("--seeds", type=seeds, default=None, help="comma-separated seeds, e.g. 0,1,2")
-    r.add_argument("--agents", type=lambda t: tuple(x for x in t.split(",") if x), default=None,
-                   help="comma-separated agent names instead of the preset's, e.g. "
-                        "lambda-rbf/potential+plan,env+plan:lambda-rbf (see tirl_bench/rl.py)")
-    r.add_argument("--env-reward", default=None, choices=("dense", "dense-grasp", "sparse", "staged"),
-                   help="the env's reward_type for the env agents and under the potential mode (unset: the "
-                        "preset's, dense-grasp)")
-    r.add_argument("--mode", default=None, choices=("raw", "potential", "tracking"),
-                   help="learned-reward mode (unset: the preset's, potential)")
-    r.add_argument("--end-at-horizon", action=argparse.BooleanOptionalAction, default=None,
-                   help="training episodes end as terminated at the horizon, so the learner does not bootstrap "
-                        "past it (tirl_envs.wrappers.EndAtHorizon; unset: the preset's)")
-    r.add_argument("--end-on-grasp-loss", action=argparse.BooleanOptionalAction, default=None,
-                   help="training episodes end as terminated when the grasp is lost (tirl_envs.wrappers."
-                        "EndOnGraspLoss; env agents on the staged reward only; unset: the preset's, off)")
-    r.add_argument("--features", default=None, choices=("goal-error",),
-                   help="ours: the policy also reads the keypoints' error to the goal in cm (tirl_bench.rl_agents; "
-                        "unset: SB3's inputs)")
+    r.add_argument(
+        "--agents",
+        type=lambda t: tuple(x for x in t.split(",") if x),
+        default=None,
+        help="comma-separated agent names instead of the preset's, e.g. "
+        "lambda-rbf/potential+plan,env+plan:lambda-rbf (see tirl_bench/rl.py)",
+    )
+    r.add_argument(
+        "--env-reward",
+        default=None,
+        choices=("dense", "dense-grasp", "sparse", "staged"),
+        help="the env's reward_type for the env agents and under the potential mode (unset: the preset's, dense-grasp)",
+    )
+    r.add_argument(
+        "--mode",
+        default=None,
+        choices=("raw", "potential", "tracking"),
+        help="learned-reward mode (unset: the preset's, potential)",
+    )
+    r.add_argument(
+        "--end-at-horizon",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="training episodes end as terminated at the horizon, so the learner does not bootstrap "
+        "past it (tirl_envs.wrappers.EndAtHorizon; unset: the preset's)",
+    )
+    r.add_argument(
+        "--end-on-grasp-loss",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="training episodes end as terminated when the grasp is lost (tirl_envs.wrappers."
+        "EndOnGraspLoss; env agents on the staged reward only; unset: the preset's, off)",
+    )
+    r.add_argument(
+        "--features",
+        default=None,
+        choices=("goal-error",),
+        help="ours: the policy also reads the keypoints' error to the goal in cm (tirl_bench.rl_agents; "
+        "unset: SB3's inputs)",
+    )
     r.add_argument("--workers", type=positive_int, default=2, help="agents trained in parallel processes")
     r.add_argument("--out", default=None, help="results directory (unset: results/rl-<preset>)")
     r.set_defaults(func=cmd_rl)
@@ -495,6 +689,7 @@ def main(argv=None) -> int:
         return 2
     except ImportError as e:
         from tirl_envs import MissingExtraError
+
         if not isinstance(e, MissingExtraError):
             raise
         print(f"tirl {args.command}: error: {e}", file=sys.stderr)  # an optional extra is not installed

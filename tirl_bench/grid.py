@@ -16,6 +16,7 @@ made by code that computes differently are recomputed. Each cell is deterministi
 results do not depend on the worker count. A cell runs a *method* (``tirl_bench.methods``): train on the
 demos, then act on the tasks.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -70,12 +71,19 @@ class Cell:
         return f"{self.env.removeprefix('TIRL-')} {self.method} {self.context}/s{self.seed}"
 
     def to_dict(self) -> dict:
-        return {"env": self.env, "cost": self.cost, "context": self.context, "seed": self.seed,
-                "variant": self.variant.to_dict(), "backend": self.backend}
+        return {
+            "env": self.env,
+            "cost": self.cost,
+            "context": self.context,
+            "seed": self.seed,
+            "variant": self.variant.to_dict(),
+            "backend": self.backend,
+        }
 
     def targets(self, preset: Preset) -> list[tuple[str, float]]:
         """The (backend, control_hz) of each transfer evaluation of this cell."""
         from tirl_envs.robot import BACKENDS
+
         other = next(b for b in BACKENDS if b != self.backend)
         return [(self.backend if where == "home" else other, float(hz)) for where, hz in preset.transfer]
 
@@ -86,39 +94,65 @@ def cells_of(preset: Preset) -> list[Cell]:
     so the first seed stands for all)."""
     cells = []
     for be in preset.backends:
-        cells += [Cell(e, c, x, s, v, be) for v in preset.variants for e in preset.envs for x in preset.contexts
-                  for s in preset.seeds for c in preset.costs]
+        cells += [
+            Cell(e, c, x, s, v, be)
+            for v in preset.variants
+            for e in preset.envs
+            for x in preset.contexts
+            for s in preset.seeds
+            for c in preset.costs
+        ]
         compliances = list(dict.fromkeys(v.compliant for v in preset.variants))
-        cells += [Cell(e, b, x, s, Variant("none", "baseline", compliant), be) for compliant in compliances
-                  for e in preset.envs for x in preset.contexts for s in preset.seeds for b in preset.baselines]
+        cells += [
+            Cell(e, b, x, s, Variant("none", "baseline", compliant), be)
+            for compliant in compliances
+            for e in preset.envs
+            for x in preset.contexts
+            for s in preset.seeds
+            for b in preset.baselines
+        ]
         if preset.naive:
             for compliant in compliances:
-                cells += [Cell(e, m, x, preset.seeds[0], Variant("none", "none", compliant), be) for e in preset.envs
-                          for x in preset.contexts for m in NAIVE_MOVERS]
+                cells += [
+                    Cell(e, m, x, preset.seeds[0], Variant("none", "none", compliant), be)
+                    for e in preset.envs
+                    for x in preset.contexts
+                    for m in NAIVE_MOVERS
+                ]
     return cells
 
 
 def method_for(cell: Cell, preset: Preset):
     """The method a cell runs (``tirl_bench.methods``), with the preset's settings applied."""
     from tirl_bench import methods
+
     if cell.cost in NAIVE_MOVERS:
         return methods.NaiveMover(cell.cost)
     if cell.cost in BASELINE_NAMES:
         from tirl_irl.bc import DEFAULT_SETTINGS
-        return methods.BehaviourCloning({**DEFAULT_SETTINGS, **({} if preset.bc_epochs is None
-                                                                 else {"epochs": preset.bc_epochs})})
-    return methods.LearnedCost(cell.cost, preset.train_settings(cell.cost, cell.variant.inner,
-                                                                cell.variant.settings))
+
+        return methods.BehaviourCloning(
+            {**DEFAULT_SETTINGS, **({} if preset.bc_epochs is None else {"epochs": preset.bc_epochs})}
+        )
+    return methods.LearnedCost(cell.cost, preset.train_settings(cell.cost, cell.variant.inner, cell.variant.settings))
 
 
 def cell_config(cell: Cell, preset: Preset, method=None) -> dict:
     """Everything that determines a cell's result: the method's settings, the tasks, the scene and the
     results version (bumped with any change to the code that can move a result)."""
     method = method or method_for(cell, preset)
-    return {"cell": cell.to_dict(), "method": method.config(), "durations": list(preset.durations),
-            "bins_cm": list(preset.bins_cm), "goals_per_bin": preset.goals_per_bin, "task_seed": preset.task_seed,
-            "eval_train": preset.eval_train, "results_version": RESULTS_VERSION, "scene": scene_fingerprint(cell.env),
-            **({"transfer": cell.targets(preset)} if preset.transfer and method.transfers else {})}
+    return {
+        "cell": cell.to_dict(),
+        "method": method.config(),
+        "durations": list(preset.durations),
+        "bins_cm": list(preset.bins_cm),
+        "goals_per_bin": preset.goals_per_bin,
+        "task_seed": preset.task_seed,
+        "eval_train": preset.eval_train,
+        "results_version": RESULTS_VERSION,
+        "scene": scene_fingerprint(cell.env),
+        **({"transfer": cell.targets(preset)} if preset.transfer and method.transfers else {}),
+    }
 
 
 def config_hash(cfg: dict) -> str:
@@ -129,13 +163,17 @@ def write_json(path: Path, obj) -> None:
     atomic_write_bytes(path, json.dumps(obj, indent=1).encode())
 
 
-def training_demos(results: Path, env: str, context: str, seed: int, compliant: bool = True,
-                   backend: str = "pybullet") -> list:
+def training_demos(
+    results: Path, env: str, context: str, seed: int, compliant: bool = True, backend: str = "pybullet"
+) -> list:
     """Demos for (env, context, seed, compliance, backend), cached in the results directory."""
     home = "" if backend == "pybullet" else f"__{backend}"
     # the scene's fingerprint in the name: demos collected in another geometry are never reused
-    path = (results / "demos" /
-            f"{env}__{context}__s{seed}{'' if compliant else '__stiff'}{home}__{scene_fingerprint(env)}.npz")
+    path = (
+        results
+        / "demos"
+        / f"{env}__{context}__s{seed}{'' if compliant else '__stiff'}{home}__{scene_fingerprint(env)}.npz"
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     # one collector per demo set: a worker that finds another collecting waits for its file (advisory lock;
     # where the storage has no flock, e.g. some network file systems, both collect the same demos, harmlessly)
@@ -154,6 +192,7 @@ def training_demos(results: Path, env: str, context: str, seed: int, compliant: 
 def _lock(f) -> None:
     try:
         import fcntl
+
         fcntl.flock(f.fileno(), fcntl.LOCK_EX)  # released when the file is closed
     except (ImportError, OSError):
         pass
@@ -161,17 +200,36 @@ def _lock(f) -> None:
 
 def train_tasks(context: str, seed: int) -> list[protocol.Task]:
     """The training demos' own tasks (Table II), from the context's specs: no physics needed."""
-    return [protocol.Task(s["duration"], tuple(float(v) for v in s["goal_offset"]),
-                          round(100 * float(np.linalg.norm(s["goal_offset"])), 2))
-            for s in demos_mod.context_specs(context, seed)]
+    return [
+        protocol.Task(
+            s["duration"],
+            tuple(float(v) for v in s["goal_offset"]),
+            round(100 * float(np.linalg.norm(s["goal_offset"])), 2),
+        )
+        for s in demos_mod.context_specs(context, seed)
+    ]
 
 
 def _rows(cell: Cell, split: str, results, backend: str | None = None, control_hz: float = 5.0) -> list[dict]:
     """Episode rows; ``backend`` and ``control_hz`` say where they were executed (default: the cell's home)."""
     from tirl_irl.evaluate import episode_row
-    return [{"env": cell.env, "cost": cell.cost, "method": cell.method, "variant": cell.variant.label,
-             "context": cell.context, "seed": cell.seed, "split": split, "trained_on": cell.backend,
-             "backend": backend or cell.backend, "control_hz": control_hz, **episode_row(r)} for r in results]
+
+    return [
+        {
+            "env": cell.env,
+            "cost": cell.cost,
+            "method": cell.method,
+            "variant": cell.variant.label,
+            "context": cell.context,
+            "seed": cell.seed,
+            "split": split,
+            "trained_on": cell.backend,
+            "backend": backend or cell.backend,
+            "control_hz": control_hz,
+            **episode_row(r),
+        }
+        for r in results
+    ]
 
 
 def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
@@ -181,13 +239,23 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
     try:
         t0 = time.perf_counter()
         method = method_for(cell, preset)
-        env_kwargs = {"compliant": cell.variant.compliant,
-                      **({} if cell.backend == "pybullet" else {"backend": cell.backend})}
-        tasks = protocol.test_tasks(cell.env, preset.task_seed, durations=preset.durations,
-                                    bins_cm=preset.bins_cm, goals_per_bin=preset.goals_per_bin)
+        env_kwargs = {
+            "compliant": cell.variant.compliant,
+            **({} if cell.backend == "pybullet" else {"backend": cell.backend}),
+        }
+        tasks = protocol.test_tasks(
+            cell.env,
+            preset.task_seed,
+            durations=preset.durations,
+            bins_cm=preset.bins_cm,
+            goals_per_bin=preset.goals_per_bin,
+        )
         splits = [("test", tasks)] + ([("train", train_tasks(cell.context, cell.seed))] if preset.eval_train else [])
-        demos = training_demos(results, cell.env, cell.context, cell.seed, cell.variant.compliant, cell.backend) \
-            if method.needs_demos else None
+        demos = (
+            training_demos(results, cell.env, cell.context, cell.seed, cell.variant.compliant, cell.backend)
+            if method.needs_demos
+            else None
+        )
         t_demos = time.perf_counter() - t0
         training = method.train(demos, cell.seed)
         t_train = time.perf_counter() - t0 - t_demos
@@ -201,15 +269,22 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
                 rows += _rows(cell, "transfer", method.act(cell.env, tasks, kwargs), backend, hz)
         t_eval = time.perf_counter() - t0 - t_demos - t_train
         cfg = cell_config(cell, preset, method)
-        record = {"key": cell.key, **cell.to_dict(), "method": cell.method, "variant_label": cell.variant.label,
-                  "config_hash": config_hash(cfg), "config": cfg, **provenance(), "training": training,
-                  "base_horizon": getattr(getattr(method, "cost", None), "base_horizon", None),
-                  "train_loss": list(getattr(method, "train_loss", [])),
-                  "test": summarise([r for r in rows if r["split"] == "test"]),
-                  "train": summarise([r for r in rows if r["split"] == "train"]),
-                  "wall_time_s": {"demos": t_demos, "train": t_train, "eval": t_eval,
-                                  "total": time.perf_counter() - t0},
-                  "rows": rows}
+        record = {
+            "key": cell.key,
+            **cell.to_dict(),
+            "method": cell.method,
+            "variant_label": cell.variant.label,
+            "config_hash": config_hash(cfg),
+            "config": cfg,
+            **provenance(),
+            "training": training,
+            "base_horizon": getattr(getattr(method, "cost", None), "base_horizon", None),
+            "train_loss": list(getattr(method, "train_loss", [])),
+            "test": summarise([r for r in rows if r["split"] == "test"]),
+            "train": summarise([r for r in rows if r["split"] == "train"]),
+            "wall_time_s": {"demos": t_demos, "train": t_train, "eval": t_eval, "total": time.perf_counter() - t0},
+            "rows": rows,
+        }
         write_json(results / "cells" / f"{cell.key}.json", record)
         return record
     finally:
@@ -238,18 +313,35 @@ def check_manifest(results: Path, preset: Preset) -> None:
         except (json.JSONDecodeError, UnicodeDecodeError):
             raise ValueError(f"{path}: corrupt manifest; use another results directory") from None
         if m.get("format") != RESULTS_FORMAT or m.get("format_version") != RESULTS_FORMAT_VERSION:
-            raise ValueError(f"{results} was written by an incompatible version (format {m.get('format')!r} "
-                             f"v{m.get('format_version')!r}, tirl {m.get('tirl_version')!r}); this tirl writes "
-                             f"{RESULTS_FORMAT!r} v{RESULTS_FORMAT_VERSION}. Use another --out directory.")
-    write_json(path, {"format": RESULTS_FORMAT, "format_version": RESULTS_FORMAT_VERSION, **provenance(),
-                      "preset": preset.to_dict()})
+            raise ValueError(
+                f"{results} was written by an incompatible version (format {m.get('format')!r} "
+                f"v{m.get('format_version')!r}, tirl {m.get('tirl_version')!r}); this tirl writes "
+                f"{RESULTS_FORMAT!r} v{RESULTS_FORMAT_VERSION}. Use another --out directory."
+            )
+    write_json(
+        path,
+        {
+            "format": RESULTS_FORMAT,
+            "format_version": RESULTS_FORMAT_VERSION,
+            **provenance(),
+            "preset": preset.to_dict(),
+        },
+    )
 
 
 EXECUTORS = ("process", "ray")
 
 
-def run(preset: Preset, results: str | os.PathLike, *, workers: int = 1, progress: bool = True,
-        max_cells: int | None = None, executor: str = "process", address: str | None = None) -> list[dict]:
+def run(
+    preset: Preset,
+    results: str | os.PathLike,
+    *,
+    workers: int = 1,
+    progress: bool = True,
+    max_cells: int | None = None,
+    executor: str = "process",
+    address: str | None = None,
+) -> list[dict]:
     """Run (or resume) every cell of the preset; returns the cell records in grid order.
 
     ``executor="process"`` (the default) runs cells in a local process pool of ``workers``; ``"ray"`` runs
@@ -313,6 +405,7 @@ def _run_on_ray(todo: list[Cell], preset: Preset, results: Path, *, workers: int
         import ray
     except ImportError:
         from tirl_envs import MissingExtraError
+
         raise MissingExtraError('the Ray executor needs ray; install it with pip install "tirl[distributed]"') from None
     started = not ray.is_initialized()
     if started:
@@ -333,6 +426,7 @@ def _run_on_ray(todo: list[Cell], preset: Preset, results: Path, *, workers: int
 def write_outputs(results: Path, records: list[dict], *, plots: bool = True) -> None:
     """episodes.jsonl, cells.json, the leaderboard and the plots, from finished cell records."""
     from tirl_bench import leaderboard
+
     rows = [row for rec in records for row in rec["rows"]]
     atomic_write_bytes(results / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in rows).encode())
     write_json(results / "cells.json", [{k: v for k, v in rec.items() if k != "rows"} for rec in records])
@@ -341,6 +435,7 @@ def write_outputs(results: Path, records: list[dict], *, plots: bool = True) -> 
     lb = leaderboard.write(results, rows, records)
     if plots:
         from tirl_bench import plots as plots_mod
+
         plots_mod.write_all(results, rows, records, lb["headline_context"])
 
 
@@ -350,26 +445,43 @@ def main(args) -> int:
 
     from tirl_bench import leaderboard, presets
     from tirl_irl.settings import TrainSettings
+
     p = presets.get(args.preset)
     variants = None if args.inner is None else tuple(presets.variant_for(r) for r in args.inner)
     baselines = None if args.baselines is None else tuple(b for b in args.baselines if b != "none")
-    flagged = tuple((f.name, getattr(args, f.name)) for f in dc.fields(TrainSettings)
-                    if getattr(args, f.name, None) is not None)
+    flagged = tuple(
+        (f.name, getattr(args, f.name)) for f in dc.fields(TrainSettings) if getattr(args, f.name, None) is not None
+    )
     # a flag replaces the preset's change of that field, for every kind of cost
     flagged_names = {name for name, _ in flagged}
-    changes = None if not flagged else tuple(
-        (k, v) for k, v in p.train_changes if k.split(".")[-1] not in flagged_names) + flagged
-    p = presets.override(p, envs=args.envs, costs=args.costs, baselines=baselines, contexts=args.contexts,
-                         backends=args.backend, seeds=args.seeds, variants=variants, train_changes=changes,
-                         durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin)
+    changes = (
+        None
+        if not flagged
+        else tuple((k, v) for k, v in p.train_changes if k.split(".")[-1] not in flagged_names) + flagged
+    )
+    p = presets.override(
+        p,
+        envs=args.envs,
+        costs=args.costs,
+        baselines=baselines,
+        contexts=args.contexts,
+        backends=args.backend,
+        seeds=args.seeds,
+        variants=variants,
+        train_changes=changes,
+        durations=args.durations,
+        bins_cm=args.bins,
+        goals_per_bin=args.goals_per_bin,
+    )
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     out = Path(args.out or f"results/{p.name}")
     t0 = time.perf_counter()
-    records = run(p, out, workers=workers, progress=not args.no_progress, executor=args.executor,
-                  address=args.address)
+    records = run(p, out, workers=workers, progress=not args.no_progress, executor=args.executor, address=args.address)
     wall = time.perf_counter() - t0
     cell_min = sum(r["wall_time_s"]["total"] for r in records) / 60
     print(leaderboard.summary((out / "leaderboard.json")))
-    print(f"\n{len(records)} cells ({cell_min:.1f} cell-minutes) in {wall / 60:.1f} min wall with {workers} "
-          f"workers; full leaderboard: {out / 'leaderboard.md'}")
+    print(
+        f"\n{len(records)} cells ({cell_min:.1f} cell-minutes) in {wall / 60:.1f} min wall with {workers} "
+        f"workers; full leaderboard: {out / 'leaderboard.md'}"
+    )
     return 0

@@ -4,6 +4,7 @@ Rows are *methods*: a cost under a variant (inner rule / settings [/ stiff]), e.
 the naive movers' floor rows, e.g. ``joint-line [naive]``, and behaviour cloning, ``bc [baseline]``. Next to each executed number stands the plan's
 own final distance in the kinematic model (the paper's appendix measures the last planned state).
 """
+
 from __future__ import annotations
 
 import json
@@ -91,8 +92,17 @@ class Table:
         """(n_seeds, n_groups) metric per (duration, bin) group: the 'tasks' for IQM and P(improvement)."""
         seeds = self.seeds_of(env, method, context, split)
         keys = sorted({(r["duration"], r["bin_cm"]) for s in seeds for r in self.by[env, method, context, s, split]})
-        return np.array([[_value([r for r in self.by[env, method, context, s, split]
-                                  if (r["duration"], r["bin_cm"]) == k], env) for k in keys] for s in seeds])
+        return np.array(
+            [
+                [
+                    _value(
+                        [r for r in self.by[env, method, context, s, split] if (r["duration"], r["bin_cm"]) == k], env
+                    )
+                    for k in keys
+                ]
+                for s in seeds
+            ]
+        )
 
     def twin(self, method: str) -> str | None:
         """The non-λ twin of a λ method under the same variant."""
@@ -106,14 +116,32 @@ class Table:
 def build(rows: list[dict], records: list[dict]) -> dict:
     t = Table(rows)
     headline = "c" if "c" in t.contexts else t.contexts[0]
-    out = {"headline_context": headline, "seeds": t.seeds, "methods": t.methods, "variants": t.variants,
-           "cost_of": t.cost_of, "variant_of": t.variant_of, "envs": {}}
+    out = {
+        "headline_context": headline,
+        "seeds": t.seeds,
+        "methods": t.methods,
+        "variants": t.variants,
+        "cost_of": t.cost_of,
+        "variant_of": t.variant_of,
+        "envs": {},
+    }
     speed = lambda rows: 1e4 * float(np.mean([r["speed_error"] for r in rows]))  # cm^2
     for env in t.envs:
         m = metric_of(env)
-        e = {"metric": m["name"], "higher_is_better": m["higher_is_better"], "test": {}, "test_planned_cm": {},
-             "test_held_success": {}, "train": {}, "train_planned_cm": {}, "by_context": {}, "by_bin": {},
-             "by_duration": {}, "iqm": {}, "probability_of_improvement": {}}
+        e = {
+            "metric": m["name"],
+            "higher_is_better": m["higher_is_better"],
+            "test": {},
+            "test_planned_cm": {},
+            "test_held_success": {},
+            "train": {},
+            "train_planned_cm": {},
+            "by_context": {},
+            "by_bin": {},
+            "by_duration": {},
+            "iqm": {},
+            "probability_of_improvement": {},
+        }
         for meth in t.methods:
             if not t.seeds_of(env, meth, headline, "test"):
                 continue
@@ -125,15 +153,23 @@ def build(rows: list[dict], records: list[dict]) -> dict:
             e["by_context"][meth] = {x: mean_std(t.per_seed(env, meth, x)) for x in t.contexts}
             test_rows = [r for s in t.seeds for r in t.by.get((env, meth, headline, s, "test"), [])]
             e["by_bin"][meth] = {
-                f"{b:g}": {"metric": mean_std(t.per_seed(env, meth, headline, where=lambda r, b=b: r["bin_cm"] == b)),
-                           "planned_cm": mean_std(t.per_seed(env, meth, headline, value=_planned,
-                                                             where=lambda r, b=b: r["bin_cm"] == b))}
-                for b in sorted({r["bin_cm"] for r in test_rows})}
+                f"{b:g}": {
+                    "metric": mean_std(t.per_seed(env, meth, headline, where=lambda r, b=b: r["bin_cm"] == b)),
+                    "planned_cm": mean_std(
+                        t.per_seed(env, meth, headline, value=_planned, where=lambda r, b=b: r["bin_cm"] == b)
+                    ),
+                }
+                for b in sorted({r["bin_cm"] for r in test_rows})
+            }
             e["by_duration"][meth] = {
-                f"{d:g}": {"metric": mean_std(t.per_seed(env, meth, headline, where=lambda r, d=d: r["duration"] == d)),
-                           "speed_error_cm2": mean_std(t.per_seed(env, meth, headline, value=speed,
-                                                                  where=lambda r, d=d: r["duration"] == d))}
-                for d in sorted({r["duration"] for r in test_rows})}
+                f"{d:g}": {
+                    "metric": mean_std(t.per_seed(env, meth, headline, where=lambda r, d=d: r["duration"] == d)),
+                    "speed_error_cm2": mean_std(
+                        t.per_seed(env, meth, headline, value=speed, where=lambda r, d=d: r["duration"] == d)
+                    ),
+                }
+                for d in sorted({r["duration"] for r in test_rows})
+            }
         transfer = [r for r in rows if r["env"] == env and r["split"] == "transfer"]
         if transfer:
             e["transfer"] = _transfer(t, env, headline, transfer)
@@ -145,10 +181,13 @@ def build(rows: list[dict], records: list[dict]) -> dict:
             twin = t.twin(meth)
             if twin in scores and meth in scores and scores[meth].shape == scores[twin].shape:
                 e["probability_of_improvement"][f"{meth} > {twin}"] = probability_of_improvement(
-                    scores[meth], scores[twin], higher_is_better=m["higher_is_better"])
+                    scores[meth], scores[twin], higher_is_better=m["higher_is_better"]
+                )
         out["envs"][env] = e
-    out["wall_time_s"] = {"cells_total": float(sum(r["wall_time_s"]["total"] for r in records)),
-                          "n_cells": len(records)}
+    out["wall_time_s"] = {
+        "cells_total": float(sum(r["wall_time_s"]["total"] for r in records)),
+        "n_cells": len(records),
+    }
     return out
 
 
@@ -162,11 +201,14 @@ def _transfer(t: Table, env: str, headline: str, transfer_rows: list[dict]) -> d
     out = {}
     for meth in dict.fromkeys(method_of(r) for r in transfer_rows):
         home_rows = [r for s in t.seeds for r in t.by.get((env, meth, headline, s, "test"), [])]
-        out[meth] = {"trained_on": home_rows[0].get("trained_on", "pybullet") if home_rows else None,
-                     where_run(home_rows[0]) if home_rows else "home": mean_std(t.per_seed(env, meth, headline))}
+        out[meth] = {
+            "trained_on": home_rows[0].get("trained_on", "pybullet") if home_rows else None,
+            where_run(home_rows[0]) if home_rows else "home": mean_std(t.per_seed(env, meth, headline)),
+        }
         for where in dict.fromkeys(where_run(r) for r in transfer_rows if method_of(r) == meth):
-            out[meth][where] = mean_std(t.per_seed(env, meth, headline, "transfer",
-                                                   where=lambda r, w=where: where_run(r) == w))
+            out[meth][where] = mean_std(
+                t.per_seed(env, meth, headline, "transfer", where=lambda r, w=where: where_run(r) == w)
+            )
     return out
 
 
@@ -197,30 +239,46 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
     std = len(lb["seeds"]) > 1
     fmt = lambda ms: _fmt(ms, std)
     stat = f"Mean (std) over seeds {lb['seeds']}" if std else f"One seed ({lb['seeds'][0]}): no std or interval"
-    L = [f"# {title}", "", note, "",
-         f"{stat}; headline training context **{h}**. Place: mean final distance "
-         "in cm (lower is better); PegHole: success % (higher is better); *planned cm*: the mean keypoint "
-         "distance of the plan's last state in the kinematic model, before physics (what the paper's appendix "
-         "measures). Test tasks are the paper's meta-test protocol (durations x goal bins) executed in the "
-         "simulator the method was trained in (PyBullet unless its name says otherwise, e.g. `(mujoco)`). "
-         "Methods are `cost [inner rule/settings]`: `gn/tuned` is ours (Gauss-Newton inner step, settings from "
-         "training-loss curves), `paper/paper` the paper's setting; `[naive]` rows are the floor: plans with no "
-         "strategy (`tirl_envs.naive`); `bc [baseline]` is behaviour cloning on the same training demos, run closed "
-         "loop (`tirl_irl.bc`); `/stiff` marks the stiff (non-compliant) env.", ""]
+    L = [
+        f"# {title}",
+        "",
+        note,
+        "",
+        f"{stat}; headline training context **{h}**. Place: mean final distance "
+        "in cm (lower is better); PegHole: success % (higher is better); *planned cm*: the mean keypoint "
+        "distance of the plan's last state in the kinematic model, before physics (what the paper's appendix "
+        "measures). Test tasks are the paper's meta-test protocol (durations x goal bins) executed in the "
+        "simulator the method was trained in (PyBullet unless its name says otherwise, e.g. `(mujoco)`). "
+        "Methods are `cost [inner rule/settings]`: `gn/tuned` is ours (Gauss-Newton inner step, settings from "
+        "training-loss curves), `paper/paper` the paper's setting; `[naive]` rows are the floor: plans with no "
+        "strategy (`tirl_envs.naive`); `bc [baseline]` is behaviour cloning on the same training demos, run closed "
+        "loop (`tirl_irl.bc`); `/stiff` marks the stiff (non-compliant) env.",
+        "",
+    ]
     L += ["## Test time (Table I)", ""] + _env_header(envs) + _method_rows(lb, "test", "test_planned_cm")
     pegs = {env: e for env, e in envs.items() if "PegHole" in env and "test_held_success" in e}
     if pegs:  # PegHole's success counts a peg let go that drops in; this asks for the grasp too
-        L += ["", "### PegHole: success with the grasp still held (Table I)", "",
-              "| method | " + " | ".join(f"{env.split('-')[1]} success % | held %" for env in pegs) + " |",
-              "|---|" + "---|---|" * len(pegs)]
-        L += [f"| {meth} | " + " | ".join(f"{fmt(e['test'].get(meth))} | {fmt(e['test_held_success'].get(meth))}"
-                                        for e in pegs.values()) + " |" for meth in lb["methods"]]
+        L += [
+            "",
+            "### PegHole: success with the grasp still held (Table I)",
+            "",
+            "| method | " + " | ".join(f"{env.split('-')[1]} success % | held %" for env in pegs) + " |",
+            "|---|" + "---|---|" * len(pegs),
+        ]
+        L += [
+            f"| {meth} | "
+            + " | ".join(f"{fmt(e['test'].get(meth))} | {fmt(e['test_held_success'].get(meth))}" for e in pegs.values())
+            + " |"
+            for meth in lb["methods"]
+        ]
     if len([v for v in lb["variants"] if not v.startswith(("naive", "baseline"))]) > 2:
         L += ["", "## By variant (the ablation)", ""]
         costs = list(dict.fromkeys(c for c in lb["cost_of"].values()))
         cols = [(env, c) for env in envs for c in costs]
-        L += ["| variant | " + " | ".join(f"{env.split('-')[1]} {c}" for env, c in cols) + " |",
-              "|---|" + "---|" * len(cols)]
+        L += [
+            "| variant | " + " | ".join(f"{env.split('-')[1]} {c}" for env, c in cols) + " |",
+            "|---|" + "---|" * len(cols),
+        ]
         for v in lb["variants"]:
             cells = []
             for env, c in cols:
@@ -231,14 +289,25 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
         L += ["", "### By training context", ""]
         for env, e in envs.items():
             ctxs = sorted({x for c in e["by_context"].values() for x in c})
-            L += [f"**{env}** ({e['metric']})", "", "| method | " + " | ".join(ctxs) + " |", "|---|" + "---|" * len(ctxs)]
-            L += [f"| {meth} | " + " | ".join(fmt(v.get(x)) for x in ctxs) + " |" for meth, v in e["by_context"].items()]
+            L += [
+                f"**{env}** ({e['metric']})",
+                "",
+                "| method | " + " | ".join(ctxs) + " |",
+                "|---|" + "---|" * len(ctxs),
+            ]
+            L += [
+                f"| {meth} | " + " | ".join(fmt(v.get(x)) for x in ctxs) + " |" for meth, v in e["by_context"].items()
+            ]
             L.append("")
     L += ["", "## Per goal bin (Tables III and IV): metric, then planned cm", ""]
     for env, e in envs.items():
         bins = sorted({b for c in e["by_bin"].values() for b in c}, key=float)
-        L += [f"**{env}** ({e['metric']} / planned cm)", "", "| method | " + " | ".join(f"{b} cm" for b in bins) + " | avg |",
-              "|---|" + "---|" * (len(bins) + 1)]
+        L += [
+            f"**{env}** ({e['metric']} / planned cm)",
+            "",
+            "| method | " + " | ".join(f"{b} cm" for b in bins) + " | avg |",
+            "|---|" + "---|" * (len(bins) + 1),
+        ]
         for meth, v in e["by_bin"].items():
             cells = [("–" if b not in v else f"{v[b]['metric'][0]:.2f} / {_num(v[b]['planned_cm'][0])}") for b in bins]
             L.append(f"| {meth} | " + " | ".join(cells) + f" | {fmt(e['test'].get(meth))} |")
@@ -246,50 +315,87 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
     L += ["## Per duration: metric and speed error (executed vs the expert's keypoints, cm²)", ""]
     for env, e in envs.items():
         durs = sorted({d for c in e["by_duration"].values() for d in c}, key=float)
-        L += [f"**{env}** ({e['metric']} / speed error cm²)", "", "| method | " + " | ".join(f"{d} s" for d in durs) + " |",
-              "|---|" + "---|" * len(durs)]
+        L += [
+            f"**{env}** ({e['metric']} / speed error cm²)",
+            "",
+            "| method | " + " | ".join(f"{d} s" for d in durs) + " |",
+            "|---|" + "---|" * len(durs),
+        ]
         for meth, v in e["by_duration"].items():
-            cells = [("–" if d not in v else f"{v[d]['metric'][0]:.2f} / {v[d]['speed_error_cm2'][0]:.2f}") for d in durs]
+            cells = [
+                ("–" if d not in v else f"{v[d]['metric'][0]:.2f} / {v[d]['speed_error_cm2'][0]:.2f}") for d in durs
+            ]
             L.append(f"| {meth} | " + " | ".join(cells) + " |")
         L.append("")
     if any("transfer" in e for e in envs.values()):
-        L += ["## Transfer: trained in one simulator at 5 Hz, executed in each simulator and at other rates", "",
-              "Each row is a cost trained on one simulator's demos (PyBullet unless the row says otherwise); each "
-              "column says where it was executed, planned with that simulator's own arm. The training simulator "
-              "at 5 Hz is the same-simulator, same-rate number. At another rate the plan has round(duration x hz) "
-              "steps; the phase is over steps (see the README).", ""]
+        L += [
+            "## Transfer: trained in one simulator at 5 Hz, executed in each simulator and at other rates",
+            "",
+            "Each row is a cost trained on one simulator's demos (PyBullet unless the row says otherwise); each "
+            "column says where it was executed, planned with that simulator's own arm. The training simulator "
+            "at 5 Hz is the same-simulator, same-rate number. At another rate the plan has round(duration x hz) "
+            "steps; the phase is over steps (see the README).",
+            "",
+        ]
         for env, e in envs.items():
             tr = e.get("transfer")
             if not tr:
                 continue
             wheres = list(dict.fromkeys(w for v in tr.values() for w in v if w != "trained_on"))
             wheres.sort(key=lambda w: (float(w.split()[1]), w))
-            L += [f"**{env}** ({e['metric']})", "", "| method | trained on | " + " | ".join(wheres) + " |",
-                  "|---|---|" + "---|" * len(wheres)]
+            L += [
+                f"**{env}** ({e['metric']})",
+                "",
+                "| method | trained on | " + " | ".join(wheres) + " |",
+                "|---|---|" + "---|" * len(wheres),
+            ]
             for meth, v in tr.items():
                 L.append(f"| {meth} | {v['trained_on']} | " + " | ".join(fmt(v.get(w)) for w in wheres) + " |")
             L.append("")
-    L += ["## Train time (Table II): the training demos' own tasks", ""] + _env_header(envs) + _method_rows(
-        lb, "train", "train_planned_cm")
+    L += (
+        ["## Train time (Table II): the training demos' own tasks", ""]
+        + _env_header(envs)
+        + _method_rows(lb, "train", "train_planned_cm")
+    )
     if std:
         L += _robust(lb, envs)
-    L += ["", "## The paper's own numbers (a different simulator and task build: compare orderings, not decimals)",
-          "", "| cost | " + " | ".join(f"{env.split('-')[1]} Table I" for env in paper_numbers.TEST_TIME)
-          + " | " + " | ".join(f"{env.split('-')[1]} Table II" for env in paper_numbers.TRAIN_TIME) + " |",
-          "|---|" + "---|" * (len(paper_numbers.TEST_TIME) + len(paper_numbers.TRAIN_TIME))]
+    L += [
+        "",
+        "## The paper's own numbers (a different simulator and task build: compare orderings, not decimals)",
+        "",
+        "| cost | "
+        + " | ".join(f"{env.split('-')[1]} Table I" for env in paper_numbers.TEST_TIME)
+        + " | "
+        + " | ".join(f"{env.split('-')[1]} Table II" for env in paper_numbers.TRAIN_TIME)
+        + " |",
+        "|---|" + "---|" * (len(paper_numbers.TEST_TIME) + len(paper_numbers.TRAIN_TIME)),
+    ]
     for c in paper_numbers.COSTS:
-        L.append(f"| {c} | " + " | ".join(_fmt(v.get(c), False) for v in paper_numbers.TEST_TIME.values()) + " | "
-                 + " | ".join(_fmt(v.get(c), False) for v in paper_numbers.TRAIN_TIME.values()) + " |")
-    L += ["", f"Compute: {lb['wall_time_s']['n_cells']} cells, {lb['wall_time_s']['cells_total'] / 60:.1f} "
-          "cell-minutes (each cell's wall time, summed over cells).", ""]
+        L.append(
+            f"| {c} | "
+            + " | ".join(_fmt(v.get(c), False) for v in paper_numbers.TEST_TIME.values())
+            + " | "
+            + " | ".join(_fmt(v.get(c), False) for v in paper_numbers.TRAIN_TIME.values())
+            + " |"
+        )
+    L += [
+        "",
+        f"Compute: {lb['wall_time_s']['n_cells']} cells, {lb['wall_time_s']['cells_total'] / 60:.1f} "
+        "cell-minutes (each cell's wall time, summed over cells).",
+        "",
+    ]
     return "\n".join(L)
 
 
 def _robust(lb: dict, envs: dict) -> list[str]:
-    L = ["", "## Robust statistics", "",
-          "IQM over (seed x duration-bin group) scores with 95% stratified-bootstrap CIs (rliable, 2000 reps); "
-          "P(improvement) is the probability that the λ cost beats its non-λ twin (same variant) on a random group.",
-          ""] + _env_header(envs, planned=False)
+    L = [
+        "",
+        "## Robust statistics",
+        "",
+        "IQM over (seed x duration-bin group) scores with 95% stratified-bootstrap CIs (rliable, 2000 reps); "
+        "P(improvement) is the probability that the λ cost beats its non-λ twin (same variant) on a random group.",
+        "",
+    ] + _env_header(envs, planned=False)
     for meth in lb["methods"]:
         cells = []
         for e in envs.values():
@@ -310,8 +416,10 @@ def summary(path) -> str:
     cols = [f"{env.removeprefix('TIRL-')} {e['metric']}" for env, e in envs.items()]
     width = max(len(m) for m in lb["methods"])
     seeds = f"mean (std) over seeds {lb['seeds']}" if std else f"seed {lb['seeds'][0]}"
-    L = [f"Table I (test tasks), context {lb['headline_context']}, {seeds}:",
-         f"{'method':<{width}}  " + "  ".join(f"{c:>24}" for c in cols)]
+    L = [
+        f"Table I (test tasks), context {lb['headline_context']}, {seeds}:",
+        f"{'method':<{width}}  " + "  ".join(f"{c:>24}" for c in cols),
+    ]
     for m in lb["methods"]:
         L.append(f"{m:<{width}}  " + "  ".join(f"{_fmt(e['test'].get(m), std):>24}" for e in envs.values()))
     return "\n".join(L)

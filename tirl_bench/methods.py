@@ -8,6 +8,7 @@ A method is an object with
 A learned cost also has ``save(directory)``, its ``train_loss``, and ``transfers``: it can be planned for
 another backend or control rate. A new method, such as a closed-loop controller, is a new class here.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -18,6 +19,7 @@ from tirl_irl.settings import TrainSettings
 @dataclass
 class LearnedCost:
     """A cost learned by bi-level IRL (``tirl_irl.fit``), planned by its inner rule, executed open loop."""
+
     cost_name: str
     settings: TrainSettings
     transfers = True
@@ -30,22 +32,26 @@ class LearnedCost:
 
     def train(self, demos, seed: int) -> dict:
         from tirl_irl.fit import fit
+
         self.cost, hist = fit(self.cost_name, demos, self.settings, seed=seed)
         self.train_loss = hist.train_loss
         return self.cost.training_info
 
     def act(self, env_id, tasks, env_kwargs):
         from tirl_irl.evaluate import evaluate
+
         return evaluate(self.cost, env_id, tasks, env_kwargs=env_kwargs)
 
     def save(self, directory) -> None:
         from tirl_irl import save_cost
+
         save_cost(self.cost, directory)
 
 
 @dataclass
 class BehaviourCloning:
     """The BC baseline (``tirl_irl.bc``): a closed-loop policy trained on the same demos."""
+
     settings: dict
     transfers = False
     needs_demos = True
@@ -56,17 +62,20 @@ class BehaviourCloning:
 
     def train(self, demos, seed: int) -> dict:
         from tirl_irl.bc import fit_bc
+
         self.policy = fit_bc(demos, settings=self.settings, seed=seed)
         return {"baseline": "bc", "settings": self.policy.settings, "train_loss": self.policy.train_loss}
 
     def act(self, env_id, tasks, env_kwargs):
         from tirl_irl.evaluate import execute_policies
+
         return execute_policies(env_id, tasks, self.policy.for_duration, env_kwargs=env_kwargs)
 
 
 @dataclass
 class NaiveMover:
     """A straight move to the goal (``tirl_envs.naive``): the floor every learned method must beat."""
+
     mover: str
     transfers = False
     needs_demos = False
@@ -80,6 +89,7 @@ class NaiveMover:
     def act(self, env_id, tasks, env_kwargs):
         from tirl_envs.naive import naive_plan
         from tirl_irl.evaluate import execute_plans
+
         backend = env_kwargs.get("backend", "pybullet")
         plans = [naive_plan(env_id, self.mover, t.duration, t.goal_offset, backend=backend) for t in tasks]
         return execute_plans(env_id, tasks, plans, env_kwargs=env_kwargs)

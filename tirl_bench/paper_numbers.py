@@ -4,15 +4,30 @@ COSTS = ("rbf", "dtw-rbf", "lambda-rbf", "mlp", "lambda-mlp")
 
 #: Table I (test time): Place mean final distance in cm, PegHole success %, mean (std) over seeds.
 TEST_TIME = {
-    "TIRL-Place-v0": {"rbf": (4.08, 0.47), "dtw-rbf": (5.88, 0.25), "lambda-rbf": (1.08, 0.59),
-                      "mlp": (4.10, 0.02), "lambda-mlp": (0.96, 0.08)},
-    "TIRL-PegHole-v0": {"rbf": (22.22, 0.31), "dtw-rbf": (25.1, 0.83), "lambda-rbf": (59.33, 0.63),
-                        "mlp": (32.45, 8.45), "lambda-mlp": (70.22, 0.89)},
+    "TIRL-Place-v0": {
+        "rbf": (4.08, 0.47),
+        "dtw-rbf": (5.88, 0.25),
+        "lambda-rbf": (1.08, 0.59),
+        "mlp": (4.10, 0.02),
+        "lambda-mlp": (0.96, 0.08),
+    },
+    "TIRL-PegHole-v0": {
+        "rbf": (22.22, 0.31),
+        "dtw-rbf": (25.1, 0.83),
+        "lambda-rbf": (59.33, 0.63),
+        "mlp": (32.45, 8.45),
+        "lambda-mlp": (70.22, 0.89),
+    },
 }
 #: Table II (train time); the paper has no DTW-RBF column there.
 TRAIN_TIME = {
     "TIRL-Place-v0": {"rbf": (0.4, 0.0), "lambda-rbf": (0.5, 0.0), "mlp": (3.1, 0.0), "lambda-mlp": (0.9, 0.0)},
-    "TIRL-PegHole-v0": {"rbf": (100.0, 0.0), "lambda-rbf": (100.0, 0.0), "mlp": (100.0, 0.0), "lambda-mlp": (100.0, 0.0)},
+    "TIRL-PegHole-v0": {
+        "rbf": (100.0, 0.0),
+        "lambda-rbf": (100.0, 0.0),
+        "mlp": (100.0, 0.0),
+        "lambda-mlp": (100.0, 0.0),
+    },
 }
 #: Tables III (PegHole, success %) and IV (Place, cm) by goal bin.
 BY_BIN = {

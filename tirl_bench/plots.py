@@ -1,4 +1,5 @@
 """The benchmark's figures (matplotlib, PNG), written next to the leaderboard."""
+
 from __future__ import annotations
 
 import io
@@ -16,8 +17,16 @@ from tirl_envs.demos import atomic_write_bytes  # noqa: E402
 from tirl_envs.expert import expert_plan  # noqa: E402
 from tirl_envs.tasks import task_for  # noqa: E402
 
-COLOURS = {"rbf": "tab:blue", "dtw-rbf": "tab:purple", "lambda-rbf": "tab:orange", "mlp": "tab:green",
-           "lambda-mlp": "tab:red", "bc": "tab:brown", "cartesian-line": "0.55", "joint-line": "0.3"}
+COLOURS = {
+    "rbf": "tab:blue",
+    "dtw-rbf": "tab:purple",
+    "lambda-rbf": "tab:orange",
+    "mlp": "tab:green",
+    "lambda-mlp": "tab:red",
+    "bc": "tab:brown",
+    "cartesian-line": "0.55",
+    "joint-line": "0.3",
+}
 STYLES = ("-", "--", ":", "-.", (0, (1, 3)))
 
 
@@ -48,10 +57,26 @@ def by_bin(t: Table, context: str, path: Path) -> None:
         width = 0.8 / max(1, len(methods))
         heights = []
         for i, c in enumerate(methods):
-            stats = [_ci([m["scale"] * float(r[m["field"]]) for s in t.seeds
-                          for r in t.by.get((env, c, context, s, "test"), []) if r["bin_cm"] == b]) for b in bins]
-            ax.bar(np.arange(len(bins)) + i * width, [s[0] for s in stats], width, yerr=[s[1] for s in stats],
-                   color=COLOURS.get(t.cost_of[c]), label=c, capsize=2)
+            stats = [
+                _ci(
+                    [
+                        m["scale"] * float(r[m["field"]])
+                        for s in t.seeds
+                        for r in t.by.get((env, c, context, s, "test"), [])
+                        if r["bin_cm"] == b
+                    ]
+                )
+                for b in bins
+            ]
+            ax.bar(
+                np.arange(len(bins)) + i * width,
+                [s[0] for s in stats],
+                width,
+                yerr=[s[1] for s in stats],
+                color=COLOURS.get(t.cost_of[c]),
+                label=c,
+                capsize=2,
+            )
             heights += [s[0] for s in stats]
         positive = [h for h in heights if h > 0]
         if not m["higher_is_better"] and positive and max(positive) > 20 * min(positive):
@@ -72,11 +97,27 @@ def speed_by_duration(t: Table, context: str, path: Path) -> None:
         for c in t.methods:
             if t.variant_of[c].startswith("naive"):
                 continue
-            stats = [_ci([1e4 * r["speed_error"] for s in t.seeds for r in t.by.get((env, c, context, s, "test"), [])
-                          if r["duration"] == d]) for d in durs]
-            ax.errorbar(durs, [s[0] for s in stats], yerr=[s[1] for s in stats], marker="o", capsize=2,
-                        color=COLOURS.get(t.cost_of[c]), ls=STYLES[t.variants.index(t.variant_of[c]) % len(STYLES)],
-                        label=c)
+            stats = [
+                _ci(
+                    [
+                        1e4 * r["speed_error"]
+                        for s in t.seeds
+                        for r in t.by.get((env, c, context, s, "test"), [])
+                        if r["duration"] == d
+                    ]
+                )
+                for d in durs
+            ]
+            ax.errorbar(
+                durs,
+                [s[0] for s in stats],
+                yerr=[s[1] for s in stats],
+                marker="o",
+                capsize=2,
+                color=COLOURS.get(t.cost_of[c]),
+                ls=STYLES[t.variants.index(t.variant_of[c]) % len(STYLES)],
+                label=c,
+            )
         ax.set_yscale("log")
         ax.set_xlabel("episode duration (s)")
         ax.set_ylabel("speed error: MSE to expert keypoints (cm²)")
@@ -100,8 +141,9 @@ def lambda_rbf_weights(cost, path: Path, durations=(2.0, 4.0, 6.0), control_hz: 
             ax.set_title(f"learned λ-RBF weight on {name}")
             ax.set_xlabel("time / duration (phase)")
     axes[0].legend(fontsize=8)
-    fig.text(0.01, -0.03, "The same weight profile at every duration: the kernel centres move with the motion.",
-             fontsize=7)
+    fig.text(
+        0.01, -0.03, "The same weight profile at every duration: the kernel centres move with the motion.", fontsize=7
+    )
     _save(fig, path)
 
 
@@ -111,11 +153,19 @@ def training_curves(records: list[dict], context: str, path: Path) -> None:
     variants = list(dict.fromkeys(r.get("variant_label", "") for r in records if r["train_loss"]))
     for ax, env in zip(axes[0], envs):
         for rec in records:
-            if rec["env"] == env and rec["context"] == context and rec["seed"] == min(r["seed"] for r in records) \
-                    and rec["train_loss"]:
+            if (
+                rec["env"] == env
+                and rec["context"] == context
+                and rec["seed"] == min(r["seed"] for r in records)
+                and rec["train_loss"]
+            ):
                 v = rec.get("variant_label", "")
-                ax.plot(rec["train_loss"], color=COLOURS.get(rec["cost"]), ls=STYLES[variants.index(v) % len(STYLES)],
-                        label=rec.get("method", rec["cost"]))
+                ax.plot(
+                    rec["train_loss"],
+                    color=COLOURS.get(rec["cost"]),
+                    ls=STYLES[variants.index(v) % len(STYLES)],
+                    label=rec.get("method", rec["cost"]),
+                )
         ax.set_yscale("log")
         ax.set_xlabel("epoch (one outer step)")
         ax.set_ylabel("IRL loss (cm²)")
@@ -127,6 +177,7 @@ def training_curves(records: list[dict], context: str, path: Path) -> None:
 def planned_trajectories(costs: dict, env: str, path: Path, durations=(2.0, 4.0, 6.0)) -> None:
     """Tip x and z of plans (model prediction) for the centre goal, next to the expert's, at 3 durations."""
     from tirl_irl.plan import plan
+
     goal = task_for(env).desired_keypoints((0.0, 0.0))[None]
     fig, axes = plt.subplots(2, len(durations), figsize=(4 * len(durations), 5), sharey="row", squeeze=False)
     for j, d in enumerate(durations):
@@ -148,6 +199,7 @@ def planned_trajectories(costs: dict, env: str, path: Path, durations=(2.0, 4.0,
 
 def write_all(results: Path, rows: list[dict], records: list[dict], context: str) -> list[Path]:
     from tirl_irl import load_cost
+
     t = Table(rows)
     out = [results / "by_bin.png", results / "speed_by_duration.png", results / "training_loss.png"]
     by_bin(t, context, out[0])
@@ -158,8 +210,13 @@ def write_all(results: Path, rows: list[dict], records: list[dict], context: str
     for env in t.envs:
         loaded = {}
         for rec in records:
-            if rec["env"] == env and rec["context"] == context and rec["seed"] == seed \
-                    and rec.get("method", rec["cost"]) in main and (results / "cells" / rec["key"] / "cost").exists():
+            if (
+                rec["env"] == env
+                and rec["context"] == context
+                and rec["seed"] == seed
+                and rec.get("method", rec["cost"]) in main
+                and (results / "cells" / rec["key"] / "cost").exists()
+            ):
                 loaded[rec["cost"]] = load_cost(results / "cells" / rec["key"] / "cost")
         short = env.split("-")[1].lower()
         if "lambda-rbf" in loaded:
@@ -168,7 +225,8 @@ def write_all(results: Path, rows: list[dict], records: list[dict], context: str
             out.append(p)
         if loaded:
             p = results / f"planned_trajectories_{short}.png"
-            planned_trajectories({c: loaded[c] for c in loaded if c in ("rbf", "lambda-rbf", "lambda-mlp", "mlp")}
-                                 or loaded, env, p)
+            planned_trajectories(
+                {c: loaded[c] for c in loaded if c in ("rbf", "lambda-rbf", "lambda-mlp", "mlp")} or loaded, env, p
+            )
             out.append(p)
     return out

@@ -7,6 +7,7 @@ an exception in the parent (Ctrl-C included) cancels the queued jobs and stops t
 waiting for them. Results are written atomically, so a killed job leaves no half-written file; a rerun
 resumes where it stopped.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -34,8 +35,9 @@ def process_pool(workers: int):
     """A spawn-context ``ProcessPoolExecutor`` of ``workers`` processes, tied to this process's life."""
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"workers must be a positive int, got {workers!r}")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                               initializer=_die_with_parent, initargs=(os.getpid(),))
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_die_with_parent, initargs=(os.getpid(),)
+    )
     try:
         yield pool
     except BaseException:

@@ -1,4 +1,5 @@
 """Benchmark presets: dataclasses at the edge. ``tirl bench`` flags override their fields."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -19,6 +20,7 @@ class Variant:
 
     ``inner="none"`` marks the rows without a cost: the naive movers (``settings="none"``, label ``naive``)
     and the baselines trained on the demos (``settings="baseline"``, label ``baseline``)."""
+
     inner: str = "gn"
     settings: str = "tuned"
     compliant: bool = True
@@ -41,8 +43,9 @@ class Variant:
     def validate(self) -> "Variant":
         if self.inner == "none":
             if self.settings not in ("none", "baseline"):
-                raise ValueError(f"a variant without an inner rule is 'none' (naive) or 'baseline', got "
-                                 f"{self.settings!r}")
+                raise ValueError(
+                    f"a variant without an inner rule is 'none' (naive) or 'baseline', got {self.settings!r}"
+                )
         else:
             if self.inner not in INNER_RULES:
                 raise ValueError(f"unknown inner rule {self.inner!r}; known: {', '.join(INNER_RULES)}")
@@ -126,8 +129,11 @@ class Preset:
             check_control_hz(hz)
         fields = {f.name for f in dataclasses.fields(TrainSettings)}
         for name, _ in self.train_changes:
-            if name.split(".", 1)[-1] not in fields or name.count(".") > 1 or \
-                    ("." in name and name.split(".")[0] not in ("mlp", "structured")):
+            if (
+                name.split(".", 1)[-1] not in fields
+                or name.count(".") > 1
+                or ("." in name and name.split(".")[0] not in ("mlp", "structured"))
+            ):
                 raise ValueError(f"unknown training setting {name!r}; known: {', '.join(sorted(fields))}")
         for cost in self.costs:  # every change checked against every cost's settings, before any work
             for v in self.variants:
@@ -156,28 +162,70 @@ QUICK_CHANGES = (("epochs", 1000), ("mlp.epochs", 300))
 
 GN_TUNED = (Variant("gn", "tuned", True),)
 
-PRESETS: dict[str, Preset] = {p.name: p for p in (
-    Preset(name="quick", variants=GN_TUNED, contexts=("c",), seeds=(0,), durations=(2.0, 4.0, 6.0),
-           goals_per_bin=2, train_changes=QUICK_CHANGES, eval_train=False,
-           about="make bench: the five costs (gn/tuned, training shortened to 1000 epochs, MLP costs 300), BC and "
-                 "the naive floor on both envs, context c, seed 0, 18 test tasks; 16 cells, ~2 min on 2 cores"),
-    Preset(name="paper", about="the paper's protocol: 5 costs x 2 inner rules (gn/tuned, paper/paper), BC and the "
-                               "naive floor, contexts a/b/c, 3 seeds, 150 test tasks; 210 cells, ~50 min on 2 cores"),
-    Preset(name="paper-tuned", contexts=("c",), variants=(Variant("paper", "tuned", True),), baselines=(),
-           naive=False, about="the paper's rule with tuned settings, every cost, context c, 3 seeds; 30 cells, "
-                              "~12 min on 2 cores"),
-    Preset(name="ablation", costs=("lambda-rbf", "lambda-mlp"), contexts=("c",), seeds=(0,),
-           variants=ABLATION_VARIANTS, baselines=(),
-           about="the lambda costs under inner rule x settings x compliance, context c, seed 0; 40 cells, "
-                 "~10 min on 2 cores"),
-    Preset(name="transfer", contexts=("c",), seeds=(0,), variants=GN_TUNED, baselines=(),
-           backends=("pybullet", "mujoco"), transfer=(("other", 5.0), ("home", 10.0), ("home", 20.0)),
-           about="every cost trained in each simulator, executed in the other and at 10 and 20 Hz (needs the "
-                 "mujoco extra); 24 cells, ~25 min on 2 cores"),
-    Preset(name="micro", envs=("TIRL-Place-v0",), costs=("rbf", "lambda-rbf"), contexts=("b",), seeds=(0,),
-           train_changes=(("epochs", 5),), bc_epochs=20, durations=(2.0, 4.0), bins_cm=(1.0, 5.0),
-           goals_per_bin=1, about="for tests: the whole pipeline on 7 cells in well under a minute"),
-)}
+PRESETS: dict[str, Preset] = {
+    p.name: p
+    for p in (
+        Preset(
+            name="quick",
+            variants=GN_TUNED,
+            contexts=("c",),
+            seeds=(0,),
+            durations=(2.0, 4.0, 6.0),
+            goals_per_bin=2,
+            train_changes=QUICK_CHANGES,
+            eval_train=False,
+            about="make bench: the five costs (gn/tuned, training shortened to 1000 epochs, MLP costs 300), BC and "
+            "the naive floor on both envs, context c, seed 0, 18 test tasks; 16 cells, ~2 min on 2 cores",
+        ),
+        Preset(
+            name="paper",
+            about="the paper's protocol: 5 costs x 2 inner rules (gn/tuned, paper/paper), BC and the "
+            "naive floor, contexts a/b/c, 3 seeds, 150 test tasks; 210 cells, ~50 min on 2 cores",
+        ),
+        Preset(
+            name="paper-tuned",
+            contexts=("c",),
+            variants=(Variant("paper", "tuned", True),),
+            baselines=(),
+            naive=False,
+            about="the paper's rule with tuned settings, every cost, context c, 3 seeds; 30 cells, ~12 min on 2 cores",
+        ),
+        Preset(
+            name="ablation",
+            costs=("lambda-rbf", "lambda-mlp"),
+            contexts=("c",),
+            seeds=(0,),
+            variants=ABLATION_VARIANTS,
+            baselines=(),
+            about="the lambda costs under inner rule x settings x compliance, context c, seed 0; 40 cells, "
+            "~10 min on 2 cores",
+        ),
+        Preset(
+            name="transfer",
+            contexts=("c",),
+            seeds=(0,),
+            variants=GN_TUNED,
+            baselines=(),
+            backends=("pybullet", "mujoco"),
+            transfer=(("other", 5.0), ("home", 10.0), ("home", 20.0)),
+            about="every cost trained in each simulator, executed in the other and at 10 and 20 Hz (needs the "
+            "mujoco extra); 24 cells, ~25 min on 2 cores",
+        ),
+        Preset(
+            name="micro",
+            envs=("TIRL-Place-v0",),
+            costs=("rbf", "lambda-rbf"),
+            contexts=("b",),
+            seeds=(0,),
+            train_changes=(("epochs", 5),),
+            bc_epochs=20,
+            durations=(2.0, 4.0),
+            bins_cm=(1.0, 5.0),
+            goals_per_bin=1,
+            about="for tests: the whole pipeline on 7 cells in well under a minute",
+        ),
+    )
+}
 PRESET_NAMES = tuple(PRESETS)
 
 

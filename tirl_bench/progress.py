@@ -1,5 +1,6 @@
 """Progress of a benchmark run, one line per event: what is reused, what runs, what finished, and the time
 left, estimated from the cells measured so far (by kind of cell: a cost's name and epochs, BC, naive)."""
+
 from __future__ import annotations
 
 import sys

@@ -46,6 +46,7 @@ and JSON, loaded without unpickling), with its result beside it: rerunning into 
 agents already finished with the same config, so a killed run resumes. Agents run in parallel processes, one
 torch thread each.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -127,6 +128,7 @@ class RLPreset:
     def validate(self) -> "RLPreset":
         from tirl_irl.names import COST_NAMES
         from tirl_irl.rewards import REWARD_MODES
+
         check_env_id(self.env)
         if self.algo not in ("sac", "ppo"):
             raise ValueError(f"algo must be 'sac' or 'ppo', got {self.algo!r}")
@@ -150,12 +152,14 @@ class RLPreset:
         if self.clone_steps < 1:
             raise ValueError(f"clone_steps must be >= 1, got {self.clone_steps}")
         if self.algo != "sac" and any(replays_demos(r) for r in self.rewards):
-            raise ValueError("'+bc', '+bcq' and '+rlpd' agents use the demos in SAC's replay buffer: they need "
-                             "algo='sac'")
+            raise ValueError(
+                "'+bc', '+bcq' and '+rlpd' agents use the demos in SAC's replay buffer: they need algo='sac'"
+            )
         if not 0.0 < self.demo_fraction < 1.0:
             raise ValueError(f"demo_fraction must be in (0, 1), got {self.demo_fraction!r}")
-        if self.residual_init_std is not None and not (np.isfinite(self.residual_init_std)
-                                                       and self.residual_init_std > 0):
+        if self.residual_init_std is not None and not (
+            np.isfinite(self.residual_init_std) and self.residual_init_std > 0
+        ):
             raise ValueError(f"residual_init_std must be a positive number or None, got {self.residual_init_std!r}")
         if self.critic_burn_in < 0:
             raise ValueError(f"critic_burn_in must be >= 0 env steps, got {self.critic_burn_in}")
@@ -163,9 +167,11 @@ class RLPreset:
             types = {parse_agent(r)[2] or self.env_reward_type for r in self.rewards if parse_agent(r)[0] == "env"}
             negative = sorted(t for t in types if t != "staged")
             if negative or any(parse_agent(r)[0] != "env" for r in self.rewards):
-                raise ValueError("end_on_grasp_loss is for env agents on the 'staged' reward (>= 0 at every step); "
-                                 f"under {negative or 'a learned reward'} ending an episode early can pay, which "
-                                 "rewards dropping the object")
+                raise ValueError(
+                    "end_on_grasp_loss is for env agents on the 'staged' reward (>= 0 at every step); "
+                    f"under {negative or 'a learned reward'} ending an episode early can pay, which "
+                    "rewards dropping the object"
+                )
         policy_kwargs(self.features)
         if self.best_window < 1:
             raise ValueError(f"best_window must be >= 1 episode, got {self.best_window}")
@@ -178,14 +184,19 @@ class RLPreset:
         if self.agents:
             return tuple(dict.fromkeys(self.agents))
         plan = "+plan" if self.residual else ""
-        return ("env",) + tuple(f"{c}/{self.mode}{plan}" for c in self.costs) + (("gail",) if self.gail else ()) \
+        return (
+            ("env",)
+            + tuple(f"{c}/{self.mode}{plan}" for c in self.costs)
+            + (("gail",) if self.gail else ())
             + self.extra
+        )
 
 
 RL_PRESETS = {
     # a smoke run (1.8 min on 2 cores, 2026-12-15): from scratch, and as residuals on the λ-rbf plan
-    "quick": RLPreset(name="quick", costs=("lambda-rbf",), residual=True, extra=("env+plan:lambda-rbf",),
-                      end_at_horizon=True),
+    "quick": RLPreset(
+        name="quick", costs=("lambda-rbf",), residual=True, extra=("env+plan:lambda-rbf",), end_at_horizon=True
+    ),
     # 6 agents x 30k steps, 2 at a time: 29 min on Place, 31 min on PegHole (2 cores, 2026-12-15; 7 agents since
     # env+rlpd, not timed whole)
     # residual exploration starts near the plan (std 0.1) and the actor waits 2000 steps for the critic: without
@@ -197,9 +208,18 @@ RL_PRESETS = {
     # docs/rl_end_at_horizon_peghole.md)
     # env+rlpd (2026-12-17): the env reward with the demos in half of every batch, the first env-reward agent
     # that succeeds (100% at 4 s on seeds 0-2; docs/rl_env_rlpd.md); RLPD's published settings, none tuned here
-    "full": RLPreset(name="full", timesteps=30000, cost_epochs=None, eval_goals=10, eval_every=5000,
-                     residual=True, extra=("env+plan:lambda-rbf", "env+rlpd"), residual_init_std=0.1,
-                     critic_burn_in=2000, end_at_horizon=True),
+    "full": RLPreset(
+        name="full",
+        timesteps=30000,
+        cost_epochs=None,
+        eval_goals=10,
+        eval_every=5000,
+        residual=True,
+        extra=("env+plan:lambda-rbf", "env+rlpd"),
+        residual_init_std=0.1,
+        critic_burn_in=2000,
+        end_at_horizon=True,
+    ),
 }
 
 
@@ -208,29 +228,33 @@ def parse_agent(name: str) -> tuple[str, str | None, str | None, str | None]:
     agent the mode is its env ``reward_type`` (``env/staged``), None for the preset's (``env``)."""
     from tirl_irl.names import COST_NAMES
     from tirl_irl.rewards import REWARD_MODES
+
     base, plan_cost = name, None
     if replays_demos(name):  # a from-scratch agent that learns from the demos too (``rl_demos``)
-        suffix = name[name.rindex("+"):]
-        base = name = name[:-len(suffix)]
+        suffix = name[name.rindex("+") :]
+        base = name = name[: -len(suffix)]
         if "+plan" in name:
-            raise ValueError(f"agent {name}{suffix}: '{suffix}' is for agents from scratch; a '+plan' agent starts "
-                             f"at its plan")
+            raise ValueError(
+                f"agent {name}{suffix}: '{suffix}' is for agents from scratch; a '+plan' agent starts at its plan"
+            )
     if name.startswith("env+plan:"):
         base, plan_cost = "env", name.split(":", 1)[1]
     elif name.endswith("+plan"):
-        base = name[:-len("+plan")]
+        base = name[: -len("+plan")]
         plan_cost = base.split("/")[0]
     if base in ("env", "gail"):
         kind, cost, mode = base, None, None
     elif base.startswith("env/"):  # an env agent on another of the env's reward types
-        kind, cost, mode = "env", None, base[len("env/"):]
+        kind, cost, mode = "env", None, base[len("env/") :]
         if mode not in REWARD_TYPES:
             raise ValueError(f"agent {name!r}: 'env/<reward_type>' takes a reward type from {list(REWARD_TYPES)}")
     else:
         kind, (cost, _, mode) = "cost", base.partition("/")
         if cost not in COST_NAMES or mode not in REWARD_MODES:
-            raise ValueError(f"agent {name!r}: expected '<cost>/<mode>' with a cost from {list(COST_NAMES)} "
-                             f"and a mode from {list(REWARD_MODES)}")
+            raise ValueError(
+                f"agent {name!r}: expected '<cost>/<mode>' with a cost from {list(COST_NAMES)} "
+                f"and a mode from {list(REWARD_MODES)}"
+            )
     if plan_cost is not None and plan_cost not in COST_NAMES:
         raise ValueError(f"agent {name!r}: unknown plan cost {plan_cost!r}")
     return kind, cost, mode, plan_cost
@@ -244,10 +268,10 @@ def make_env(preset: RLPreset, reward: str, learned, seed: int, plan_cost=None, 
     from tirl_irl.gail import GAILReward
     from tirl_irl.residual import PlanResidual
     from tirl_irl.rewards import LearnedCostReward
+
     kind, _, mode, _ = parse_agent(reward)
     reward_type = mode if kind == "env" and mode else preset.env_reward_type
-    env = RandomTaskReset(gym.make(preset.env, reward_type=reward_type), durations=(2.0, 6.0),
-                          goal_radius=0.01)
+    env = RandomTaskReset(gym.make(preset.env, reward_type=reward_type), durations=(2.0, 6.0), goal_radius=0.01)
     if kind == "gail":
         env = GAILReward(env, learned)
     elif kind == "cost":
@@ -271,14 +295,26 @@ def make_agent(preset: RLPreset, env, logdir: Path, seed: int, residual: bool = 
     ``residual_init_std`` and ``critic_burn_in``."""
     import torch
     from stable_baselines3 import PPO
-    common = {"seed": seed, "device": "cpu", "verbose": 0, "tensorboard_log": None if logdir is None else str(logdir),
-              "policy_kwargs": policy_kwargs(preset.features)}
+
+    common = {
+        "seed": seed,
+        "device": "cpu",
+        "verbose": 0,
+        "tensorboard_log": None if logdir is None else str(logdir),
+        "policy_kwargs": policy_kwargs(preset.features),
+    }
     if preset.algo == "sac":
         starts = min(1000, preset.timesteps // 2)
         warm = residual or cloned
         burn_in = starts + preset.critic_burn_in if warm else 0
-        model = _burn_in_sac()("MultiInputPolicy", env, learning_starts=starts, ent_coef=preset.ent_coef,
-                               critic_only_until=burn_in, **common)
+        model = _burn_in_sac()(
+            "MultiInputPolicy",
+            env,
+            learning_starts=starts,
+            ent_coef=preset.ent_coef,
+            critic_only_until=burn_in,
+            **common,
+        )
         mean = model.actor.mu
         if warm and preset.residual_init_std is not None:
             with torch.no_grad():
@@ -309,7 +345,7 @@ def _burn_in_sac():
             super()._update_learning_rate(optimizers)
             if self.num_timesteps < self.critic_only_until:
                 for opt in (self.actor.optimizer, self.ent_coef_optimizer):
-                    for group in ([] if opt is None else opt.param_groups):
+                    for group in [] if opt is None else opt.param_groups:
                         group["lr"] = 0.0
 
     return BurnInSAC
@@ -324,32 +360,35 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     from tirl_irl.fit import fit
     from tirl_irl.gail import Discriminator
     from tirl_irl.rules import settings_for
+
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     kind, reward_cost, _, plan_name = parse_agent(reward)
     cloned, rlpd = clones_demos(reward), reward.endswith("+rlpd")
-    train_demos = demos.collect(preset.env, "c", seed) if kind != "env" or plan_name or replays_demos(reward) \
-        else None
-    fitted = {c: fit(c, train_demos, settings_for(c, epochs=preset.cost_epochs), seed=seed)[0]
-              for c in dict.fromkeys(x for x in (reward_cost, plan_name) if x)}
+    train_demos = demos.collect(preset.env, "c", seed) if kind != "env" or plan_name or replays_demos(reward) else None
+    fitted = {
+        c: fit(c, train_demos, settings_for(c, epochs=preset.cost_epochs), seed=seed)[0]
+        for c in dict.fromkeys(x for x in (reward_cost, plan_name) if x)
+    }
     learned = Discriminator(train_demos, seed=seed) if kind == "gail" else fitted.get(reward_cost)
     plan_cost = fitted.get(plan_name)
     scale = preset.potential_scale
     if scale is None and kind == "cost":
         from tirl_irl.rewards import potential_scale_from_demos
+
         scale = potential_scale_from_demos(learned, train_demos)
 
     class Curve(BaseCallback):
         def __init__(self):
             super().__init__()
             self.points = []
-            self.best = BestPolicy(preset.best_window, durations=preset.eval_durations,
-                                   control_hz=env.unwrapped.control_hz)
+            self.best = BestPolicy(
+                preset.best_window, durations=preset.eval_durations, control_hz=env.unwrapped.control_hz
+            )
 
         def _on_step(self) -> bool:
             self.best.update(self.model.policy, self.locals["infos"], self.locals["dones"], self.num_timesteps)
-            if kind == "gail" and self.num_timesteps % preset.gail_every == 0 and \
-                    self.model.replay_buffer.size() >= 64:
+            if kind == "gail" and self.num_timesteps % preset.gail_every == 0 and self.model.replay_buffer.size() >= 64:
                 update_discriminator(learned, self.model, preset.gail_steps)
             if self.num_timesteps % preset.eval_every == 0:
                 self._evaluate()
@@ -359,54 +398,94 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
             self._evaluate()  # the curve starts at step 0: the plan itself for a warm-started residual
 
         def _evaluate(self) -> None:
-            e = evaluate_agent(preset.env, self.model, preset.eval_durations, preset.curve_goals, seed + 7,
-                               plan_cost, preset.residual_scale)
+            e = evaluate_agent(
+                preset.env,
+                self.model,
+                preset.eval_durations,
+                preset.curve_goals,
+                seed + 7,
+                plan_cost,
+                preset.residual_scale,
+            )
             self.points.append({"steps": self.num_timesteps, **{d: v["success_rate"] for d, v in e.items()}})
 
     t0 = time.perf_counter()
-    plan_alone = None if plan_cost is None else evaluate_agent(  # a = 0: the floor a residual starts from
-        preset.env, ZeroResidual(), preset.eval_durations, preset.eval_goals, seed, plan_cost, preset.residual_scale)
+    plan_alone = (
+        None
+        if plan_cost is None
+        else evaluate_agent(  # a = 0: the floor a residual starts from
+            preset.env, ZeroResidual(), preset.eval_durations, preset.eval_goals, seed, plan_cost, preset.residual_scale
+        )
+    )
     env = make_env(preset, reward, learned, seed, plan_cost, potential_scale=scale or 1.0)
     model = make_agent(preset, env, out / "tensorboard", seed, residual=plan_cost is not None, cloned=cloned)
     if rlpd:
         layer_norm_critics(model)
     clone_loss = None
     if (preset.demo_copies or replays_demos(reward)) and plan_cost is None:
-        added = add_demos_to_replay(model, env, train_demos or demos.collect(preset.env, "c", seed),
-                                    1 if rlpd else max(1, preset.demo_copies))
+        added = add_demos_to_replay(
+            model, env, train_demos or demos.collect(preset.env, "c", seed), 1 if rlpd else max(1, preset.demo_copies)
+        )
         if rlpd:
             mix_demos_into_batches(model, added, fraction=preset.demo_fraction, seed=seed)
         if cloned:
             clone_loss = clone_demos(model, added, steps=preset.clone_steps, seed=seed)
         if reward.endswith("+bcq"):
             keep_demo_bc(model, added, alpha=preset.bc_alpha, seed=seed)
-    cloned_alone = None if clone_loss is None else evaluate_agent(  # the cloned actor before SAC: its floor
-        preset.env, model, preset.eval_durations, preset.eval_goals, seed)
+    cloned_alone = (
+        None
+        if clone_loss is None
+        else evaluate_agent(  # the cloned actor before SAC: its floor
+            preset.env, model, preset.eval_durations, preset.eval_goals, seed
+        )
+    )
     curve = Curve()
     model.learn(preset.timesteps, callback=curve, tb_log_name=f"{reward.replace('/', '-')}-s{seed}")
     t_train = time.perf_counter() - t0
     env.close()
     last = None
     if preset.keep_best and curve.best.state is not None:
-        last = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed, plan_cost,
-                              preset.residual_scale)  # the last policy, for comparison
+        last = evaluate_agent(
+            preset.env, model, preset.eval_durations, preset.eval_goals, seed, plan_cost, preset.residual_scale
+        )  # the last policy, for comparison
         curve.best.restore(model.policy)
-    result = evaluate_agent(preset.env, model, preset.eval_durations, preset.eval_goals, seed, plan_cost,
-                            preset.residual_scale)
-    agent_dir = save_agent(out / "agents" / agent_dirname(reward, seed), model=model, algo=preset.algo,
-                           env_id=preset.env, reward=reward, seed=seed, plan_cost=plan_cost,
-                           residual_scale=preset.residual_scale, features=preset.features)  # to act again
-    return {"reward": reward, "seed": seed, "eval": result, "agent_dir": str(agent_dir), "plan_alone": plan_alone,
-            "potential_scale": scale, "clone_loss": clone_loss, "cloned_alone": cloned_alone,
-            "last_policy": last, "best_training_success": None if last is None else curve.best.best,
-            "best_at_step": None if last is None else curve.best.best_step,
-            "learning_curve": curve.points, "train_wall_s": t_train, "eval_wall_s": time.perf_counter() - t0 - t_train}
+    result = evaluate_agent(
+        preset.env, model, preset.eval_durations, preset.eval_goals, seed, plan_cost, preset.residual_scale
+    )
+    agent_dir = save_agent(
+        out / "agents" / agent_dirname(reward, seed),
+        model=model,
+        algo=preset.algo,
+        env_id=preset.env,
+        reward=reward,
+        seed=seed,
+        plan_cost=plan_cost,
+        residual_scale=preset.residual_scale,
+        features=preset.features,
+    )  # to act again
+    return {
+        "reward": reward,
+        "seed": seed,
+        "eval": result,
+        "agent_dir": str(agent_dir),
+        "plan_alone": plan_alone,
+        "potential_scale": scale,
+        "clone_loss": clone_loss,
+        "cloned_alone": cloned_alone,
+        "last_policy": last,
+        "best_training_success": None if last is None else curve.best.best,
+        "best_at_step": None if last is None else curve.best.best_step,
+        "learning_curve": curve.points,
+        "train_wall_s": t_train,
+        "eval_wall_s": time.perf_counter() - t0 - t_train,
+    }
 
 
 def update_discriminator(discriminator, model, steps: int, batch: int = 256) -> float:
     """Train GAIL's discriminator on a batch of the agent's replay (observations before the step, actions
     as the env applied them)."""
     from tirl_envs import robot
+
     data = model.replay_buffer.sample(batch)
     obs = {k: v.cpu().numpy() for k, v in data.observations.items()}
     actions = model.policy.unscale_action(data.actions.cpu().numpy())
@@ -424,9 +503,15 @@ def agent_config(preset: RLPreset, reward: str, seed: int) -> dict:
     """Everything that sets one agent's result: the preset's settings, the agent, the code and the scene."""
     from tirl_envs.tasks import scene_fingerprint
     from tirl_envs.version import RESULTS_VERSION
+
     settings = {k: v for k, v in asdict(preset).items() if k not in _AGENT_LISTING}
-    return {**settings, "reward": reward, "seed": seed, "results_version": RESULTS_VERSION,
-            "scene": scene_fingerprint(preset.env)}
+    return {
+        **settings,
+        "reward": reward,
+        "seed": seed,
+        "results_version": RESULTS_VERSION,
+        "scene": scene_fingerprint(preset.env),
+    }
 
 
 def config_hash(cfg: dict) -> str:
@@ -451,8 +536,12 @@ def train_and_record(preset: RLPreset, reward: str, seed: int, out: Path) -> dic
     resumes from the agents it finished."""
     result = train_agent(preset, reward, seed, out)
     cfg = agent_config(preset, reward, seed)
-    atomic_write_bytes(Path(result["agent_dir"]) / RESULT, json.dumps(
-        {"config_hash": config_hash(cfg), "config": cfg, **provenance(), "result": result}, indent=1).encode())
+    atomic_write_bytes(
+        Path(result["agent_dir"]) / RESULT,
+        json.dumps(
+            {"config_hash": config_hash(cfg), "config": cfg, **provenance(), "result": result}, indent=1
+        ).encode(),
+    )
     return result
 
 
@@ -472,9 +561,14 @@ def run(preset: RLPreset, out: Path, *, workers: int = 2) -> dict:
             trained = list(pool.map(train_and_record, *zip(*[(preset, r, s, out) for r, s in todo])))
     done.update(zip(todo, trained))
     agents = [done[job] for job in jobs]
-    results = {**provenance(), "preset": asdict(preset), "wall_s": time.perf_counter() - t0, "reused": len(jobs) - len(todo),
-               "rewards": mean_over_seeds(agents),
-               "agents": agents}
+    results = {
+        **provenance(),
+        "preset": asdict(preset),
+        "wall_s": time.perf_counter() - t0,
+        "reused": len(jobs) - len(todo),
+        "rewards": mean_over_seeds(agents),
+        "agents": agents,
+    }
     atomic_write_bytes(out / "results.json", json.dumps(results, indent=1).encode())
     atomic_write_bytes(out / "results.md", to_markdown(results).encode())
     plot_curves(results, out / "learning_curves.png")
@@ -495,14 +589,22 @@ def main(args) -> int:
     if args.preset not in RL_PRESETS:
         raise ValueError(f"unknown preset {args.preset!r}; known: {', '.join(RL_PRESETS)}")
     p = RL_PRESETS[args.preset]
-    changes = {k: v for k, v in {"env": args.env, "algo": args.algo, "timesteps": args.timesteps,
-                                 "seeds": args.seeds if args.seed is None else (args.seed,), "mode": args.mode,
-                                 "env_reward_type": args.env_reward,
-                                 "end_at_horizon": getattr(args, "end_at_horizon", None),
-                                 "end_on_grasp_loss": getattr(args, "end_on_grasp_loss", None),
-                                 "features": getattr(args, "features", None),
-                                 "agents": None if args.agents is None else tuple(args.agents)}.items()
-               if v is not None}
+    changes = {
+        k: v
+        for k, v in {
+            "env": args.env,
+            "algo": args.algo,
+            "timesteps": args.timesteps,
+            "seeds": args.seeds if args.seed is None else (args.seed,),
+            "mode": args.mode,
+            "env_reward_type": args.env_reward,
+            "end_at_horizon": getattr(args, "end_at_horizon", None),
+            "end_on_grasp_loss": getattr(args, "end_on_grasp_loss", None),
+            "features": getattr(args, "features", None),
+            "agents": None if args.agents is None else tuple(args.agents),
+        }.items()
+        if v is not None
+    }
     p = replace(p, **changes).validate()
     out = Path(args.out or f"results/rl-{p.name}")
     run(p, out, workers=args.workers)

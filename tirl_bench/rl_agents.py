@@ -13,6 +13,7 @@ the weights' SHA-256), so a directory with an ``agent.json`` is complete.
     obs, _ = env.reset(options={"duration": 4.0, "goal_offset": (0.005, 0.0)})
     action = agent.predict(obs)            # deterministic, as it was scored
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -76,13 +77,24 @@ def _policy_module(policy, algo: str):
     return policy.actor if algo == "sac" else policy  # SAC acts through its actor alone
 
 
-def save_agent(directory: str | os.PathLike, *, model, algo: str, env_id: str, reward: str, seed: int,
-               plan_cost=None, residual_scale: float = 0.25, features: str | None = None) -> Path:
+def save_agent(
+    directory: str | os.PathLike,
+    *,
+    model,
+    algo: str,
+    env_id: str,
+    reward: str,
+    seed: int,
+    plan_cost=None,
+    residual_scale: float = 0.25,
+    features: str | None = None,
+) -> Path:
     """Write the policy of SB3 ``model`` (as it stands: call after restoring the kept policy) and what it
     needs to act. ``plan_cost``: the cost a residual agent follows (``tirl_irl.residual.PlanResidual``)."""
     from safetensors.torch import save as st_save
 
     from tirl_irl.checkpoint import save as save_cost
+
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
     check_env_id(env_id)
@@ -94,9 +106,17 @@ def save_agent(directory: str | os.PathLike, *, model, algo: str, env_id: str, r
     if plan_cost is not None:
         save_cost(plan_cost, d / PLAN_COST)
     atomic_write_bytes(d / WEIGHTS, weights)
-    meta = {"format": FORMAT, "algo": algo, "env_id": env_id, "reward": reward, "seed": int(seed),
-            "residual": plan_cost is not None, "residual_scale": float(residual_scale), "features": features,
-            "weights_sha256": hashlib.sha256(weights).hexdigest()}
+    meta = {
+        "format": FORMAT,
+        "algo": algo,
+        "env_id": env_id,
+        "reward": reward,
+        "seed": int(seed),
+        "residual": plan_cost is not None,
+        "residual_scale": float(residual_scale),
+        "features": features,
+        "weights_sha256": hashlib.sha256(weights).hexdigest(),
+    }
     atomic_write_bytes(d / META, json.dumps(meta, indent=2).encode())
     return d
 
@@ -104,6 +124,7 @@ def save_agent(directory: str | os.PathLike, *, model, algo: str, env_id: str, r
 @dataclass
 class Agent:
     """A loaded agent: ``predict(obs)`` acts on observations of ``make_env()``."""
+
     policy: object  # SB3's policy (SAC's MultiInputPolicy or PPO's MultiInputActorCriticPolicy)
     meta: dict
     plan_cost: object | None
@@ -125,6 +146,7 @@ def _acting_env(env_id: str, plan_cost, residual_scale: float, **env_kwargs) -> 
     env = gym.make(env_id, **env_kwargs)
     if plan_cost is not None:
         from tirl_irl.residual import PlanResidual
+
         env = PlanResidual(env, plan_cost, scale=residual_scale)
     return ObserveDuration(env)
 
@@ -147,6 +169,7 @@ def load_agent(directory: str | os.PathLike) -> Agent:
     if hashlib.sha256(weights).hexdigest() != meta["weights_sha256"]:
         raise ValueError(f"{d / WEIGHTS}: its SHA-256 differs from the one {META} records (damaged or replaced)")
     from safetensors.torch import load as st_load
+
     try:
         state = st_load(weights)
     except Exception as e:  # safetensors raises its own SafetensorError
@@ -154,6 +177,7 @@ def load_agent(directory: str | os.PathLike) -> Agent:
     plan_cost = None
     if meta["residual"]:
         from tirl_irl.checkpoint import load_cost
+
         plan_cost = load_cost(d / PLAN_COST, env_id=meta["env_id"])
     policy = _empty_policy(meta, plan_cost)
     module = _policy_module(policy, meta["algo"])
@@ -162,8 +186,10 @@ def load_agent(directory: str | os.PathLike) -> Agent:
     if expected != found:
         missing, extra = sorted(set(expected) - set(found)), sorted(set(found) - set(expected))
         wrong = sorted(k for k in set(expected) & set(found) if expected[k] != found[k])
-        raise ValueError(f"{d / WEIGHTS}: does not fit a {meta['algo']} policy for {meta['env_id']} "
-                         f"(missing {missing}, unexpected {extra}, wrong shapes {wrong})")
+        raise ValueError(
+            f"{d / WEIGHTS}: does not fit a {meta['algo']} policy for {meta['env_id']} "
+            f"(missing {missing}, unexpected {extra}, wrong shapes {wrong})"
+        )
     module.load_state_dict(state)
     policy.set_training_mode(False)
     return Agent(policy=policy, meta=meta, plan_cost=plan_cost)
@@ -171,8 +197,10 @@ def load_agent(directory: str | os.PathLike) -> Agent:
 
 def _check_meta(meta, where: Path) -> None:
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ValueError(f"{where}: not an agent file of format {FORMAT} (got format "
-                         f"{meta.get('format') if isinstance(meta, dict) else None!r})")
+        raise ValueError(
+            f"{where}: not an agent file of format {FORMAT} (got format "
+            f"{meta.get('format') if isinstance(meta, dict) else None!r})"
+        )
     if meta.get("algo") not in ALGOS:
         raise ValueError(f"{where}: 'algo' must be one of {list(ALGOS)}, got {meta.get('algo')!r}")
     try:

@@ -1,6 +1,7 @@
 """Expert demos in SAC (ours): replayed into the replay buffer, cloned into the actor before SAC, and kept as a
 Q-filtered behaviour-cloning term in the actor's loss during SAC, or mixed into every batch with an RLPD critic.
 Used by ``tirl_bench.rl``'s ``+bc``, ``+bcq`` and ``+rlpd`` agents."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -10,6 +11,7 @@ def demo_batch(model, n_transitions: int):
     """The first ``n_transitions`` of SAC's replay buffer (the replayed demos) as tensors: (obs dict, actions in
     SB3's scaled action space)."""
     import torch
+
     buf = model.replay_buffer
     obs = {k: torch.as_tensor(v[:n_transitions, 0]) for k, v in buf.observations.items()}
     return obs, torch.as_tensor(buf.actions[:n_transitions, 0])
@@ -20,6 +22,7 @@ def clone_demos(model, n_transitions: int, *, steps: int, seed: int, batch: int 
     action to the first ``n_transitions`` of the replay buffer (the replayed demos) by mean squared error in
     SB3's scaled action space, ``steps`` Adam steps. Returns the last batch's loss."""
     import torch
+
     obs, actions = demo_batch(model, n_transitions)
     opt = torch.optim.Adam(model.actor.parameters(), lr=lr)
     gen = torch.Generator().manual_seed(seed)
@@ -45,8 +48,13 @@ def add_demos_to_replay(model, env, train_demos, copies: int) -> int:
             info = {**info, "TimeLimit.truncated": trunc and not term}
             batched = [{k: v[None] for k, v in o.items()} for o in (obs, next_obs)]
             for _ in range(copies):
-                model.replay_buffer.add(*batched, model.policy.scale_action(np.asarray(a)[None]), np.array([r]),
-                                        np.array([term or trunc]), [info])
+                model.replay_buffer.add(
+                    *batched,
+                    model.policy.scale_action(np.asarray(a)[None]),
+                    np.array([r]),
+                    np.array([term or trunc]),
+                    [info],
+                )
             added += copies
             obs = next_obs
     return added
@@ -68,6 +76,7 @@ def keep_demo_bc(model, n_transitions: int, *, alpha: float, seed: int, batch: i
     pre-hook on the actor's optimizer adds its gradient to the SAC loss's before Adam steps. Returns the hook's
     handle (``.remove()`` stops it)."""
     import torch
+
     obs, actions = demo_batch(model, n_transitions)
     gen = torch.Generator().manual_seed(seed)
 
@@ -113,6 +122,7 @@ def layer_norm_critics(model) -> None:
     which bounds Q's extrapolation to actions the data never took. Rebuilds the critic's optimizer; call it
     before training."""
     from torch import nn
+
     policy = model.policy
     for critic in (policy.critic, policy.critic_target):
         for i, q in enumerate(critic.q_networks):
@@ -125,6 +135,9 @@ def layer_norm_critics(model) -> None:
             critic.q_networks[i] = q_new
             critic.add_module(f"qf{i}", q_new)
     policy.critic_target.load_state_dict(policy.critic.state_dict())
-    params = [p for name, p in policy.critic.named_parameters()
-              if not (policy.share_features_extractor and "features_extractor" in name)]
+    params = [
+        p
+        for name, p in policy.critic.named_parameters()
+        if not (policy.share_features_extractor and "features_extractor" in name)
+    ]
     policy.critic.optimizer = policy.optimizer_class(params, lr=model.lr_schedule(1), **policy.optimizer_kwargs)

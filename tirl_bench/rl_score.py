@@ -1,6 +1,7 @@
 """How an RL agent is scored and which of its policies is kept: the true success, final distance and speed
 error of the deterministic policy on held-out goals (``evaluate_agent``), and model selection on training
 episodes (``BestPolicy``). Used by ``tirl_bench.rl``."""
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -15,11 +16,13 @@ def scored_tasks(env_id: str, duration: float, goals: int, seed: int):
     return protocol.test_tasks(env_id, seed=seed + 100, durations=[duration], bins_cm=[1.0], goals_per_bin=goals)
 
 
-def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_cost=None,
-                   residual_scale: float = 0.25) -> dict:
+def evaluate_agent(
+    env_id: str, model, durations, goals: int, seed: int, plan_cost=None, residual_scale: float = 0.25
+) -> dict:
     """True success (and success with the grasp held), final distance (cm) and speed error (cm²) of the
     deterministic policy per duration (on top of ``plan_cost``'s plan for residual agents)."""
     from tirl_irl.residual import PlanResidual
+
     env = gym.make(env_id)
     if plan_cost is not None:
         env = PlanResidual(env, plan_cost, scale=residual_scale)
@@ -28,13 +31,18 @@ def evaluate_agent(env_id: str, model, durations, goals: int, seed: int, plan_co
         for d in durations:
             tasks = scored_tasks(env_id, d, goals, seed)
             seen = np.array([d], dtype=np.float32)
-            res = [protocol.execute(env_id, t, env=env, policy=lambda o: model.predict(
-                {**o, "duration": seen}, deterministic=True)[0]) for t in tasks]
-            out[f"{d:.1f}"] = {"success_rate": float(np.mean([r.success for r in res])),
-                               "success_with_grasp_rate": float(np.mean([r.success and r.final_info["grasp_intact"]
-                                                                         for r in res])),
-                               "final_distance_cm": 100 * float(np.mean([r.final_distance for r in res])),
-                               "speed_error_cm2": 1e4 * float(np.mean([r.speed_error for r in res]))}
+            res = [
+                protocol.execute(
+                    env_id, t, env=env, policy=lambda o: model.predict({**o, "duration": seen}, deterministic=True)[0]
+                )
+                for t in tasks
+            ]
+            out[f"{d:.1f}"] = {
+                "success_rate": float(np.mean([r.success for r in res])),
+                "success_with_grasp_rate": float(np.mean([r.success and r.final_info["grasp_intact"] for r in res])),
+                "final_distance_cm": 100 * float(np.mean([r.final_distance for r in res])),
+                "speed_error_cm2": 1e4 * float(np.mean([r.speed_error for r in res])),
+            }
     finally:
         env.close()
     return out
@@ -73,7 +81,7 @@ class BestPolicy:
                 continue
             ok = bool(info.get("is_success", False)) and bool(info.get("grasp_intact", True))
             group = self._group(info)
-            self.recent[group] = (self.recent[group] + [float(ok)])[-self.window:]
+            self.recent[group] = (self.recent[group] + [float(ok)])[-self.window :]
             if all(len(r) == self.window for r in self.recent.values()):
                 score = min(float(np.mean(r)) for r in self.recent.values())
                 if score >= self.best:
@@ -92,4 +100,5 @@ class ZeroResidual:
 
     def predict(self, obs, deterministic=True):
         from tirl_envs import robot
+
         return np.zeros(robot.N_JOINTS, dtype=np.float32), None

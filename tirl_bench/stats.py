@@ -1,5 +1,6 @@
 """Statistics for the leaderboard: mean and std over seeds, IQM with stratified-bootstrap CIs (rliable),
 and the probability of improvement."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -19,7 +20,9 @@ def iqm(values) -> float:
     return float(trim_mean(np.asarray(values, dtype=np.float64).ravel(), 0.25))
 
 
-def iqm_with_ci(scores: dict[str, np.ndarray], *, reps: int = 2000, seed: int = 0) -> dict[str, tuple[float, float, float]]:
+def iqm_with_ci(
+    scores: dict[str, np.ndarray], *, reps: int = 2000, seed: int = 0
+) -> dict[str, tuple[float, float, float]]:
     """IQM and its 95% stratified-bootstrap CI for each method. scores[m]: (n_runs, n_tasks)."""
     from rliable import library as rly
     from rliable import metrics
@@ -32,6 +35,7 @@ def iqm_with_ci(scores: dict[str, np.ndarray], *, reps: int = 2000, seed: int = 
 def probability_of_improvement(x: np.ndarray, y: np.ndarray, *, higher_is_better: bool = True) -> float:
     """P(X > Y) averaged over tasks (rliable's Mann-Whitney form). x, y: (n_runs, n_tasks)."""
     from rliable import metrics
+
     if not higher_is_better:
         x, y = -np.asarray(x), -np.asarray(y)
     return float(metrics.probability_of_improvement(np.asarray(x), np.asarray(y)))

@@ -3,6 +3,7 @@
 Importing this package registers the envs with Gymnasium. Gymnasium 1.x loads no env plugins, so a script
 that does not import tirl_envs names the module in the id: ``gym.make("tirl_envs:TIRL-PegHole-v0")``.
 """
+
 from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
@@ -14,7 +15,6 @@ ENVS: dict[str, str] = {
     "TIRL-Place-v0": "tirl_envs.envs.place:PlaceEnv",
     "TIRL-PegHole-v0": "tirl_envs.envs.peg_hole:PegHoleEnv",
 }
-
 
 
 def register_envs() -> None:

@@ -17,6 +17,7 @@ Datasets go under ``MINARI_DATASETS_PATH`` when set (Minari's rule), else ``~/.m
 is built in a hidden directory beside its final place and renamed into it, so a failed or killed export
 leaves nothing half-written where Minari looks.
 """
+
 from __future__ import annotations
 
 import json
@@ -58,24 +59,45 @@ def _base_kwargs(demo: Demo) -> dict:
 
 def _episode_buffer(demo: Demo, index: int, env):
     from minari.data_collector import EpisodeBuffer
+
     T = demo.horizon
     observations = demo_observations(demo)
     rewards = env.unwrapped.compute_reward(observations["achieved_goal"][1:], observations["desired_goal"][1:])
-    infos = {"joint_positions": demo.joint_positions, "joint_velocities": demo.joint_velocities,
-             "keypoints": demo.keypoints, "phase": np.array([t / T for t in range(T + 1)]),
-             "horizon": np.full(T + 1, T, dtype=np.int64)}
-    options = {"duration": float(demo.duration), "goal_offset": np.asarray(demo.env_kwargs["goal_offset"],
-                                                                            dtype=np.float64)}
-    return EpisodeBuffer(id=index, seed=int(demo.seed), options=options, observations=observations,
-                         actions=np.asarray(demo.actions, dtype=np.float64), rewards=list(map(float, rewards)),
-                         terminations=[False] * T, truncations=[False] * (T - 1) + [True], infos=infos)
+    infos = {
+        "joint_positions": demo.joint_positions,
+        "joint_velocities": demo.joint_velocities,
+        "keypoints": demo.keypoints,
+        "phase": np.array([t / T for t in range(T + 1)]),
+        "horizon": np.full(T + 1, T, dtype=np.int64),
+    }
+    options = {
+        "duration": float(demo.duration),
+        "goal_offset": np.asarray(demo.env_kwargs["goal_offset"], dtype=np.float64),
+    }
+    return EpisodeBuffer(
+        id=index,
+        seed=int(demo.seed),
+        options=options,
+        observations=observations,
+        actions=np.asarray(demo.actions, dtype=np.float64),
+        rewards=list(map(float, rewards)),
+        terminations=[False] * T,
+        truncations=[False] * (T - 1) + [True],
+        infos=infos,
+    )
 
 
 def _episode_metadata(demo: Demo) -> dict:
     p = _META_PREFIX
-    return {f"{p}/horizon": demo.horizon, f"{p}/control_hz": float(demo.control_hz), f"{p}/goal": demo.goal,
-            f"{p}/env_kwargs": json.dumps(demo.env_kwargs), f"{p}/success": bool(demo.success),
-            f"{p}/warp": demo.warp, f"{p}/final_distance": float(demo.final_distance)}
+    return {
+        f"{p}/horizon": demo.horizon,
+        f"{p}/control_hz": float(demo.control_hz),
+        f"{p}/goal": demo.goal,
+        f"{p}/env_kwargs": json.dumps(demo.env_kwargs),
+        f"{p}/success": bool(demo.success),
+        f"{p}/warp": demo.warp,
+        f"{p}/final_distance": float(demo.final_distance),
+    }
 
 
 def describe(demos: list[Demo], *, context: str | None = None, seed: int | None = None) -> str:
@@ -83,12 +105,14 @@ def describe(demos: list[Demo], *, context: str | None = None, seed: int | None 
     durations = ", ".join(f"{d.duration:.2f}" for d in demos)
     ctx = f"training context {context!r}" if context else "a custom set of demos"
     seed_text = f", seed {seed}" if seed is not None else ""
-    return (f"Expert demonstrations of {demos[0].env_id} ({ctx}{seed_text}) for time-invariant IRL (tirl "
-            f"{__version__}). {len(demos)} episodes; durations (s): {durations}; control at "
-            f"{demos[0].control_hz:g} Hz; env kwargs {_base_kwargs(demos[0])}. Scripted IK expert executed in "
-            f"PyBullet; each episode's reset options (duration, goal_offset) are its episode metadata. "
-            f"Actions are joint-position deltas (rad) as applied, stored in float64. Read back with "
-            f"tirl_envs.datasets.from_minari.")
+    return (
+        f"Expert demonstrations of {demos[0].env_id} ({ctx}{seed_text}) for time-invariant IRL (tirl "
+        f"{__version__}). {len(demos)} episodes; durations (s): {durations}; control at "
+        f"{demos[0].control_hz:g} Hz; env kwargs {_base_kwargs(demos[0])}. Scripted IK expert executed in "
+        f"PyBullet; each episode's reset options (duration, goal_offset) are its episode metadata. "
+        f"Actions are joint-position deltas (rad) as applied, stored in float64. Read back with "
+        f"tirl_envs.datasets.from_minari."
+    )
 
 
 @contextmanager
@@ -109,18 +133,24 @@ def check_new_dataset_id(dataset_id: str) -> Path:
     _minari()
     from minari.dataset.minari_dataset import parse_dataset_id
     from minari.storage.datasets_root_dir import get_dataset_path
+
     if not isinstance(dataset_id, str) or not dataset_id or dataset_id.startswith((".", "/")) or ".." in dataset_id:
-        raise ValueError(f"dataset id must be a Minari id '(namespace/)(env_name/)dataset_name-v<version>', "
-                         f"e.g. 'tirl/Place/context-c-seed0-v0'; got {dataset_id!r}")
+        raise ValueError(
+            f"dataset id must be a Minari id '(namespace/)(env_name/)dataset_name-v<version>', "
+            f"e.g. 'tirl/Place/context-c-seed0-v0'; got {dataset_id!r}"
+        )
     try:
         parse_dataset_id(dataset_id)
     except Exception as e:
-        raise ValueError(f"dataset id {dataset_id!r} is not a Minari id "
-                         f"'(namespace/)(env_name/)dataset_name-v<version>': {e}") from None
+        raise ValueError(
+            f"dataset id {dataset_id!r} is not a Minari id '(namespace/)(env_name/)dataset_name-v<version>': {e}"
+        ) from None
     final = Path(get_dataset_path(dataset_id))
     if final.exists():
-        raise ValueError(f"a Minari dataset {dataset_id!r} already exists at {final}; choose another id or "
-                         f"version, or delete it with `minari delete {dataset_id}`")
+        raise ValueError(
+            f"a Minari dataset {dataset_id!r} already exists at {final}; choose another id or "
+            f"version, or delete it with `minari delete {dataset_id}`"
+        )
     return final
 
 
@@ -130,9 +160,17 @@ def _permalink() -> str:
     return f"tirl=={__version__}" + (f" (git {sha})" if sha else "") + ": tirl_envs/datasets.py"
 
 
-def to_minari(demos: list[Demo], dataset_id: str, *, context: str | None = None, seed: int | None = None,
-              author: str = "tirl developers", author_email: str = "tirl developers (see the package)",
-              code_permalink: str | None = None, description: str | None = None):
+def to_minari(
+    demos: list[Demo],
+    dataset_id: str,
+    *,
+    context: str | None = None,
+    seed: int | None = None,
+    author: str = "tirl developers",
+    author_email: str = "tirl developers (see the package)",
+    code_permalink: str | None = None,
+    description: str | None = None,
+):
     """Write ``demos`` (one env id, one set of env kwargs) as the local Minari dataset ``dataset_id``.
 
     ``context``/``seed`` go into the description and metadata; ``code_permalink`` defaults to tirl's version
@@ -142,14 +180,17 @@ def to_minari(demos: list[Demo], dataset_id: str, *, context: str | None = None,
     from minari.namespace import create_namespace, list_local_namespaces
     from minari.storage.datasets_root_dir import get_dataset_path
     from minari.utils import create_dataset_from_buffers
+
     if not isinstance(demos, (list, tuple)) or not demos or not all(isinstance(d, Demo) for d in demos):
         raise ValueError("to_minari needs a non-empty list of tirl_envs.demos.Demo")
     env_id, base = demos[0].env_id, _base_kwargs(demos[0])
     for i, d in enumerate(demos):
         validate(d, where=f"demo {i}")
         if d.env_id != env_id or _base_kwargs(d) != base:
-            raise ValueError(f"demo {i} is from {d.env_id} {_base_kwargs(d)}, demo 0 from {env_id} {base}: one "
-                             f"dataset holds one env with one set of env kwargs")
+            raise ValueError(
+                f"demo {i} is from {d.env_id} {_base_kwargs(d)}, demo 0 from {env_id} {base}: one "
+                f"dataset holds one env with one set of env kwargs"
+            )
     final = check_new_dataset_id(dataset_id)
     root = Path(get_dataset_path())
     staging = Path(tempfile.mkdtemp(dir=root, prefix=".tmp-tirl-"))  # hidden: Minari's listings skip it
@@ -162,17 +203,29 @@ def to_minari(demos: list[Demo], dataset_id: str, *, context: str | None = None,
             with _datasets_root(staging), warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)  # eval_env None: the collecting env is the eval env
                 ds = create_dataset_from_buffers(
-                    dataset_id, buffers, env=env.spec, algorithm_name="scripted IK expert (tirl_envs.expert)",
-                    author=author, author_email=author_email,
+                    dataset_id,
+                    buffers,
+                    env=env.spec,
+                    algorithm_name="scripted IK expert (tirl_envs.expert)",
+                    author=author,
+                    author_email=author_email,
                     code_permalink=code_permalink or _permalink(),
-                    action_space=action_space, observation_space=env.observation_space,
+                    action_space=action_space,
+                    observation_space=env.observation_space,
                     description=description or describe(demos, context=context, seed=seed),
-                    requirements=[f"tirl=={__version__}", "pybullet>=3.2.5"], data_format="hdf5")
+                    requirements=[f"tirl=={__version__}", "pybullet>=3.2.5"],
+                    data_format="hdf5",
+                )
                 ds.storage.update_episode_metadata([_episode_metadata(d) for d in demos])
-                ds.storage.update_metadata({
-                    f"{_META_PREFIX}_format": DATASET_FORMAT, f"{_META_PREFIX}_format_version": DATASET_FORMAT_VERSION,
-                    f"{_META_PREFIX}_keypoint_offsets": robot.KEYPOINT_OFFSETS.tolist(),
-                    f"{_META_PREFIX}_context": context, f"{_META_PREFIX}_seed": seed})
+                ds.storage.update_metadata(
+                    {
+                        f"{_META_PREFIX}_format": DATASET_FORMAT,
+                        f"{_META_PREFIX}_format_version": DATASET_FORMAT_VERSION,
+                        f"{_META_PREFIX}_keypoint_offsets": robot.KEYPOINT_OFFSETS.tolist(),
+                        f"{_META_PREFIX}_context": context,
+                        f"{_META_PREFIX}_seed": seed,
+                    }
+                )
         finally:
             env.close()
         namespace = parse_dataset_id(dataset_id)[0]
@@ -191,12 +244,15 @@ def from_minari(dataset_id: str) -> list[Demo]:
     minari = _minari()
     from minari.dataset.minari_storage import MinariStorage
     from minari.storage.datasets_root_dir import get_dataset_path
+
     if not isinstance(dataset_id, str) or not dataset_id:
         raise ValueError(f"dataset id must be a non-empty string, got {dataset_id!r}")
     data_path = Path(get_dataset_path(dataset_id)) / "data"
     if not data_path.is_dir():
-        raise ValueError(f"no local Minari dataset {dataset_id!r} under {get_dataset_path()} (set "
-                         f"MINARI_DATASETS_PATH, or write one with `tirl demos ... --minari ID`)")
+        raise ValueError(
+            f"no local Minari dataset {dataset_id!r} under {get_dataset_path()} (set "
+            f"MINARI_DATASETS_PATH, or write one with `tirl demos ... --minari ID`)"
+        )
     # check our own metadata before Minari reads anything: a foreign dataset could name an env whose entry
     # point Minari would import
     try:
@@ -205,16 +261,24 @@ def from_minari(dataset_id: str) -> list[Demo]:
     except (ValueError, OSError, KeyError, TypeError) as e:
         raise ValueError(f"Minari dataset {dataset_id!r} has corrupt metadata ({type(e).__name__}: {e})") from None
     if meta.get(f"{_META_PREFIX}_format") != DATASET_FORMAT:
-        raise ValueError(f"Minari dataset {dataset_id!r} was not written by tirl_envs.datasets.to_minari (its "
-                         f"metadata has no {_META_PREFIX}_format={DATASET_FORMAT!r}); tirl reads only its own demos")
+        raise ValueError(
+            f"Minari dataset {dataset_id!r} was not written by tirl_envs.datasets.to_minari (its "
+            f"metadata has no {_META_PREFIX}_format={DATASET_FORMAT!r}); tirl reads only its own demos"
+        )
     if meta.get(f"{_META_PREFIX}_format_version") != DATASET_FORMAT_VERSION:
-        raise ValueError(f"Minari dataset {dataset_id!r} has tirl format version "
-                         f"{meta.get(f'{_META_PREFIX}_format_version')!r}; this tirl reads {DATASET_FORMAT_VERSION}")
+        raise ValueError(
+            f"Minari dataset {dataset_id!r} has tirl format version "
+            f"{meta.get(f'{_META_PREFIX}_format_version')!r}; this tirl reads {DATASET_FORMAT_VERSION}"
+        )
     offsets = meta.get(f"{_META_PREFIX}_keypoint_offsets")
-    if offsets is None or np.shape(offsets) != robot.KEYPOINT_OFFSETS.shape or not np.allclose(
-            offsets, robot.KEYPOINT_OFFSETS, atol=1e-12):
-        raise ValueError(f"Minari dataset {dataset_id!r} was made with another held-object model (keypoint "
-                         f"offsets {offsets!r})")
+    if (
+        offsets is None
+        or np.shape(offsets) != robot.KEYPOINT_OFFSETS.shape
+        or not np.allclose(offsets, robot.KEYPOINT_OFFSETS, atol=1e-12)
+    ):
+        raise ValueError(
+            f"Minari dataset {dataset_id!r} was made with another held-object model (keypoint offsets {offsets!r})"
+        )
     if env_id not in ENVS:
         raise ValueError(f"Minari dataset {dataset_id!r} is for env {env_id!r}; tirl knows {sorted(ENVS)}")
     try:
@@ -224,8 +288,10 @@ def from_minari(dataset_id: str) -> list[Demo]:
     try:
         episodes = list(ds.storage.get_episodes(range(ds.total_episodes)))
         metas = list(ds.storage.get_episode_metadata(range(ds.total_episodes)))
-        return [_demo_of(env_id, ep, m, where=f"{dataset_id!r} episode {i}")
-                for i, (ep, m) in enumerate(zip(episodes, metas))]
+        return [
+            _demo_of(env_id, ep, m, where=f"{dataset_id!r} episode {i}")
+            for i, (ep, m) in enumerate(zip(episodes, metas))
+        ]
     except (KeyError, TypeError, json.JSONDecodeError, OSError) as e:
         raise ValueError(f"Minari dataset {dataset_id!r} is corrupt ({type(e).__name__}: {e})") from None
 
@@ -235,16 +301,25 @@ def _demo_of(env_id: str, episode: dict, meta: dict, *, where: str) -> Demo:
     infos = episode.get("infos") or {}
     if not isinstance(p, dict) or not all(k in infos for k in INFO_KEYS):
         raise ValueError(f"{where}: missing tirl episode metadata or info keys {list(INFO_KEYS)}")
-    demo = Demo(env_id=env_id, env_kwargs=json.loads(str(p["env_kwargs"])), seed=int(meta["seed"]),
-                duration=float(meta["options"]["duration"]), control_hz=float(p["control_hz"]),
-                goal=np.asarray(p["goal"], dtype=np.float64), success=bool(p["success"]),
-                joint_positions=np.asarray(infos["joint_positions"], dtype=np.float64),
-                joint_velocities=np.asarray(infos["joint_velocities"], dtype=np.float64),
-                keypoints=np.asarray(infos["keypoints"], dtype=np.float64),
-                actions=np.asarray(episode["actions"], dtype=np.float64), warp=str(p["warp"]),
-                final_distance=float(p["final_distance"]))
+    demo = Demo(
+        env_id=env_id,
+        env_kwargs=json.loads(str(p["env_kwargs"])),
+        seed=int(meta["seed"]),
+        duration=float(meta["options"]["duration"]),
+        control_hz=float(p["control_hz"]),
+        goal=np.asarray(p["goal"], dtype=np.float64),
+        success=bool(p["success"]),
+        joint_positions=np.asarray(infos["joint_positions"], dtype=np.float64),
+        joint_velocities=np.asarray(infos["joint_velocities"], dtype=np.float64),
+        keypoints=np.asarray(infos["keypoints"], dtype=np.float64),
+        actions=np.asarray(episode["actions"], dtype=np.float64),
+        warp=str(p["warp"]),
+        final_distance=float(p["final_distance"]),
+    )
     validate(demo, where=where)
     if demo.horizon != int(p["horizon"]) or round(demo.duration * demo.control_hz) != demo.horizon:
-        raise ValueError(f"{where}: {demo.horizon} actions, but metadata horizon {p['horizon']} and duration "
-                         f"{demo.duration} s at {demo.control_hz} Hz")
+        raise ValueError(
+            f"{where}: {demo.horizon} actions, but metadata horizon {p['horizon']} and duration "
+            f"{demo.duration} s at {demo.control_hz} Hz"
+        )
     return demo

@@ -2,6 +2,7 @@
 
 Units are SI throughout: metres, seconds, radians.
 """
+
 from __future__ import annotations
 
 import io
@@ -35,6 +36,7 @@ class Demo:
     joint_positions (T+1, 7) rad; joint_velocities (T+1, 7) rad/s; keypoints (T+1, K, 3) m;
     actions (T, 7) rad (joint-position deltas as applied); goal (K, 3) m, the target keypoints.
     """
+
     env_id: str
     env_kwargs: dict
     seed: int
@@ -63,14 +65,25 @@ def observations(demo: Demo) -> dict[str, np.ndarray]:
     """The Dict observations the env emitted during ``demo``, stacked: each key (T+1, ...) float32, built by the
     env's own ``make_observation`` from the demo's measured state (bitwise what the env returned)."""
     T = demo.horizon
-    obs = [make_observation(demo.joint_positions[t], demo.joint_velocities[t], demo.keypoints[t], t / T, demo.goal)
-           for t in range(T + 1)]
+    obs = [
+        make_observation(demo.joint_positions[t], demo.joint_velocities[t], demo.keypoints[t], t / T, demo.goal)
+        for t in range(T + 1)
+    ]
     return {k: np.stack([o[k] for o in obs]) for k in obs[0]}
 
 
-def expert_demo(env_id: str, duration: float, goal_offset=(0.0, 0.0), seed: int = 0,
-                warp: Warp | None = None, *, warp_name: str | None = None, env=None,
-                env_kwargs: dict | None = None, backend: str | None = None) -> Demo:
+def expert_demo(
+    env_id: str,
+    duration: float,
+    goal_offset=(0.0, 0.0),
+    seed: int = 0,
+    warp: Warp | None = None,
+    *,
+    warp_name: str | None = None,
+    env=None,
+    env_kwargs: dict | None = None,
+    backend: str | None = None,
+) -> Demo:
     """Plan the expert's motion with IK and execute it in physics; the record is what the simulator did.
 
     ``env_kwargs`` (e.g. ``{"compliant": False}``) go to ``gym.make`` and are recorded in ``Demo.env_kwargs``;
@@ -84,17 +97,29 @@ def expert_demo(env_id: str, duration: float, goal_offset=(0.0, 0.0), seed: int 
         raise ValueError(f"the env given runs backend {env.unwrapped.backend!r}, the demo asks for {backend!r}")
     env = env if env is not None else gym.make(env_id, **kwargs)
     try:
-        plan, _ = expert_plan(env_id, duration, goal_offset, warp, control_hz=env.unwrapped.control_hz,
-                              backend=backend)
-        traj = run_episode(env, PlanFollower(plan, env.unwrapped.max_delta, backend=backend), seed=seed,
-                           options={"duration": float(duration), "goal_offset": kwargs["goal_offset"]})
+        plan, _ = expert_plan(env_id, duration, goal_offset, warp, control_hz=env.unwrapped.control_hz, backend=backend)
+        traj = run_episode(
+            env,
+            PlanFollower(plan, env.unwrapped.max_delta, backend=backend),
+            seed=seed,
+            options={"duration": float(duration), "goal_offset": kwargs["goal_offset"]},
+        )
         base = env.unwrapped
-        return Demo(env_id=env_id, env_kwargs=kwargs, seed=int(seed), duration=float(duration),
-                    control_hz=base.control_hz, goal=base.desired_keypoints,
-                    success=bool(traj.final_info["is_success"]), joint_positions=traj.joint_positions,
-                    joint_velocities=traj.joint_velocities, keypoints=traj.keypoints, actions=traj.actions,
-                    warp=warp_name or ("none" if warp is None else "custom"),
-                    final_distance=float(traj.final_info["distance"]))
+        return Demo(
+            env_id=env_id,
+            env_kwargs=kwargs,
+            seed=int(seed),
+            duration=float(duration),
+            control_hz=base.control_hz,
+            goal=base.desired_keypoints,
+            success=bool(traj.final_info["is_success"]),
+            joint_positions=traj.joint_positions,
+            joint_velocities=traj.joint_velocities,
+            keypoints=traj.keypoints,
+            actions=traj.actions,
+            warp=warp_name or ("none" if warp is None else "custom"),
+            final_distance=float(traj.final_info["distance"]),
+        )
     finally:
         if own:
             env.close()
@@ -119,13 +144,15 @@ def context_specs(context: str, seed: int) -> list[dict]:
     for lo, hi in ((2.8, 3.2), (4.8, 5.2)):
         for _ in range(n_per_group):
             offset = np.zeros(2) if context == "b" else goal_in_disc(rng, 0.01)
-            specs.append({"duration": float(rng.uniform(lo, hi)), "goal_offset": offset,
-                          "gamma": float(rng.uniform(0.85, 1.15))})
+            specs.append(
+                {"duration": float(rng.uniform(lo, hi)), "goal_offset": offset, "gamma": float(rng.uniform(0.85, 1.15))}
+            )
     return specs
 
 
-def collect(env_id: str, context: str, seed: int = 0, *, env_kwargs: dict | None = None,
-            backend: str | None = None) -> list[Demo]:
+def collect(
+    env_id: str, context: str, seed: int = 0, *, env_kwargs: dict | None = None, backend: str | None = None
+) -> list[Demo]:
     """Expert demos for one of the paper's training contexts, executed by ``backend`` (default PyBullet);
     the same seed gives the same demos."""
     check_env_id(env_id)
@@ -133,11 +160,19 @@ def collect(env_id: str, context: str, seed: int = 0, *, env_kwargs: dict | None
     env_kwargs = with_backend(env_kwargs, backend)
     env = gym.make(env_id, **env_kwargs)
     try:
-        return [expert_demo(env_id, s["duration"], s["goal_offset"], seed=seed + i,
-                            warp=None if s["gamma"] == 1.0 else power_warp(s["gamma"]),
-                            warp_name="none" if s["gamma"] == 1.0 else f"power({s['gamma']:.4f})", env=env,
-                            env_kwargs=env_kwargs)
-                for i, s in enumerate(specs)]
+        return [
+            expert_demo(
+                env_id,
+                s["duration"],
+                s["goal_offset"],
+                seed=seed + i,
+                warp=None if s["gamma"] == 1.0 else power_warp(s["gamma"]),
+                warp_name="none" if s["gamma"] == 1.0 else f"power({s['gamma']:.4f})",
+                env=env,
+                env_kwargs=env_kwargs,
+            )
+            for i, s in enumerate(specs)
+        ]
     finally:
         env.close()
 
@@ -177,8 +212,13 @@ def save(demos: list[Demo], path: str | os.PathLike) -> None:
         for name in _ARRAYS:
             arrays[f"{i}/{name}"] = np.asarray(getattr(d, name), dtype=np.float64)
         meta.append({k: getattr(d, k) for k in _META_FIELDS})
-    header = {"format": FORMAT, "format_version": FORMAT_VERSION, "tirl_version": __version__, "demos": meta,
-              "keypoint_offsets": robot.KEYPOINT_OFFSETS.tolist()}
+    header = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "tirl_version": __version__,
+        "demos": meta,
+        "keypoint_offsets": robot.KEYPOINT_OFFSETS.tolist(),
+    }
     arrays["__meta__"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
@@ -207,10 +247,15 @@ def load(path: str | os.PathLike) -> list[Demo]:
     if header.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: format version {header.get('format_version')!r}; this tirl reads {FORMAT_VERSION}")
     offsets = header.get("keypoint_offsets")
-    if offsets is None or np.shape(offsets) != robot.KEYPOINT_OFFSETS.shape or not np.allclose(
-            np.asarray(offsets, dtype=np.float64), robot.KEYPOINT_OFFSETS, atol=1e-12):
-        raise ValueError(f"{path}: recorded keypoint offsets {offsets!r} differ from this tirl's "
-                         f"{robot.KEYPOINT_OFFSETS.tolist()}; the demos were made with another held-object model")
+    if (
+        offsets is None
+        or np.shape(offsets) != robot.KEYPOINT_OFFSETS.shape
+        or not np.allclose(np.asarray(offsets, dtype=np.float64), robot.KEYPOINT_OFFSETS, atol=1e-12)
+    ):
+        raise ValueError(
+            f"{path}: recorded keypoint offsets {offsets!r} differ from this tirl's "
+            f"{robot.KEYPOINT_OFFSETS.tolist()}; the demos were made with another held-object model"
+        )
     metas = header.get("demos")
     if not isinstance(metas, list) or not metas:
         raise ValueError(f"{path}: corrupt metadata ('demos' must be a non-empty list, got {type(metas).__name__})")
@@ -234,10 +279,16 @@ def load(path: str | os.PathLike) -> list[Demo]:
         arr = {name: a.astype(np.float64) for name, a in arr.items()}
         if m["env_id"] not in ENVS:
             raise ValueError(f"{where}: unknown env id {m['env_id']!r}; known: {sorted(ENVS)}")
-        if not isinstance(m["control_hz"], (int, float)) or not isinstance(m["duration"], (int, float)) or \
-                m["control_hz"] <= 0 or round(m["duration"] * m["control_hz"]) != len(arr["actions"]):
-            raise ValueError(f"{where}: duration {m['duration']!r} s at control_hz {m['control_hz']!r} does not "
-                             f"match its {len(arr['actions'])} actions")
+        if (
+            not isinstance(m["control_hz"], (int, float))
+            or not isinstance(m["duration"], (int, float))
+            or m["control_hz"] <= 0
+            or round(m["duration"] * m["control_hz"]) != len(arr["actions"])
+        ):
+            raise ValueError(
+                f"{where}: duration {m['duration']!r} s at control_hz {m['control_hz']!r} does not "
+                f"match its {len(arr['actions'])} actions"
+            )
         demo = Demo(**m, **arr)
         validate(demo, where=where)
         demos.append(demo)
@@ -255,8 +306,13 @@ def validate(demo: Demo, where: str = "demo") -> None:
     """Check shapes and values; raises ValueError naming what is wrong."""
     T = len(demo.actions)
     k = demo.goal.shape[0] if demo.goal.ndim == 2 else -1
-    expected = {"joint_positions": (T + 1, robot.N_JOINTS), "joint_velocities": (T + 1, robot.N_JOINTS),
-                "keypoints": (T + 1, k, 3), "actions": (T, robot.N_JOINTS), "goal": (k, 3)}
+    expected = {
+        "joint_positions": (T + 1, robot.N_JOINTS),
+        "joint_velocities": (T + 1, robot.N_JOINTS),
+        "keypoints": (T + 1, k, 3),
+        "actions": (T, robot.N_JOINTS),
+        "goal": (k, 3),
+    }
     if T < 1:
         raise ValueError(f"{where}: has length 0; a demo needs at least one action")
     for name, shape in expected.items():

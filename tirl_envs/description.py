@@ -10,6 +10,7 @@ URDF joints with ``origin xyz/rpy`` and ``axis``; MJCF bodies with ``pos``/``qua
 body's origin. Anything else is refused rather than misread. Parsing is plain ``xml.etree`` (no code is
 executed, no simulator is started); ``tests/test_envs.py`` checks the result against each simulator's own forward kinematics.
 """
+
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
@@ -44,17 +45,25 @@ def _transform(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
 def _rpy(r: float, p: float, y: float) -> np.ndarray:
     """URDF's fixed-axis roll-pitch-yaw: R = Rz(y) Ry(p) Rx(r)."""
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def _quat(w: float, x: float, y: float, z: float) -> np.ndarray:
     n = np.sqrt(w * w + x * x + y * y + z * z)  # MuJoCo normalises quaternions
     w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _unit(axis: np.ndarray, what: str) -> np.ndarray:
@@ -92,7 +101,7 @@ def from_urdf(text: bytes | str, ee_link: str) -> Chain:
         j = by_child[link]
         path.append(j)
         link = j.find("parent").get("link")
-    if not path and ee_link not in {l.get("name") for l in root.iter("link")}:
+    if not path and ee_link not in {node.get("name") for node in root.iter("link")}:
         raise ValueError(f"URDF has no link {ee_link!r}")
     steps = []
     for j in reversed(path):

@@ -2,6 +2,7 @@
 
 The plan is made with IK on the kinematic model (no physics); ``tirl_envs.demos`` executes it in physics.
 """
+
 from __future__ import annotations
 
 from typing import Callable
@@ -46,8 +47,14 @@ def along_path(waypoints: np.ndarray, s: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(s, cum, waypoints[:, k]) for k in range(3)], axis=1)
 
 
-def expert_plan(env_id: str, duration: float, goal_offset=(0.0, 0.0), warp: Warp | None = None,
-                control_hz: float = robot.CONTROL_HZ, backend: str = "pybullet") -> tuple[np.ndarray, np.ndarray]:
+def expert_plan(
+    env_id: str,
+    duration: float,
+    goal_offset=(0.0, 0.0),
+    warp: Warp | None = None,
+    control_hz: float = robot.CONTROL_HZ,
+    backend: str = "pybullet",
+) -> tuple[np.ndarray, np.ndarray]:
     """Joint plan (T+1, 7) and its keypoints (T+1, K, 3) for the task, T = round(duration * control_hz), for
     the backend's arm (the keypoint path is the same on every backend; the joints are each arm's own)."""
     start_q = robot.arm(backend).start_q

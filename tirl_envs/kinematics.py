@@ -7,6 +7,7 @@ This is the *kinematic model* of the robot. The expert plans with ``solve_ik``; 
 ``keypoints_and_jacobian``. Neither touches a simulator. Every function takes ``backend`` (default
 ``"pybullet"``) and models that backend's arm.
 """
+
 from __future__ import annotations
 
 from functools import lru_cache, wraps
@@ -40,12 +41,15 @@ def tensor_cache(maxsize: int):
     """``functools.lru_cache`` for functions that return tensors, which it builds outside inference mode: a
     cache filled during an inference-mode plan must not hold inference tensors, which autograd cannot save
     when training later uses them."""
+
     def decorate(fn):
         @wraps(fn)
         def build(*args, **kwargs):
             with torch.inference_mode(False):
                 return fn(*args, **kwargs)
+
         return lru_cache(maxsize=maxsize)(build)
+
     return decorate
 
 
@@ -59,10 +63,14 @@ def _serial_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[st
     K = np.stack([_skew(a) for a in c.axes] + [np.zeros((4, 4))])
     offsets = np.asarray(robot.KEYPOINT_OFFSETS, dtype=np.float64)
     t = lambda x: torch.as_tensor(np.ascontiguousarray(x), dtype=dtype)
-    return {"F": t(F), "P1": t(F @ K), "P2": t(F @ K @ K),
-            "axes": t(c.axes),  # (7, 3) joint axes in their own frames (= in the frame after F_j)
-            # keypoints in homogeneous flange coordinates (4, K)
-            "offsets_h": t(np.concatenate([offsets.T, np.ones((1, len(offsets)))]))}
+    return {
+        "F": t(F),
+        "P1": t(F @ K),
+        "P2": t(F @ K @ K),
+        "axes": t(c.axes),  # (7, 3) joint axes in their own frames (= in the frame after F_j)
+        # keypoints in homogeneous flange coordinates (4, K)
+        "offsets_h": t(np.concatenate([offsets.T, np.ones((1, len(offsets)))])),
+    }
 
 
 # Homogeneous transforms are kept in structure-of-arrays layout, (4, 4, ..., N) with the N configurations
@@ -78,8 +86,13 @@ def _soa_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[str, 
     the homogeneous keypoint offsets (1, 4, K, 1)."""
     p = _serial_parameters(dtype, backend)
     soa = lambda m: m.permute(1, 2, 0)[..., None].contiguous()
-    return {"F": soa(p["F"]), "P1": soa(p["P1"]), "P2": soa(p["P2"]),
-            "axes": p["axes"].T[:, :, None].contiguous(), "offsets_h": p["offsets_h"][None, :, :, None].contiguous()}
+    return {
+        "F": soa(p["F"]),
+        "P1": soa(p["P1"]),
+        "P2": soa(p["P2"]),
+        "axes": p["axes"].T[:, :, None].contiguous(),
+        "offsets_h": p["offsets_h"][None, :, :, None].contiguous(),
+    }
 
 
 def _compose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -143,8 +156,8 @@ def _joint_axes(x: torch.Tensor, backend: str) -> tuple[torch.Tensor, torch.Tens
     """World axes (3, 7, N) and origins (3, 7, N) of the revolute joints from the prefix transforms.
     A_j = F_j R_j with R_j a rotation about the joint axis through joint j's origin, so the prefix up to
     A_j has joint j's origin as its translation and maps its axis a_j to the world axis."""
-    axes = (x[:3, :3, :robot.N_JOINTS] * _soa_parameters(x.dtype, backend)["axes"][None]).sum(1)
-    return axes, x[:3, 3, :robot.N_JOINTS]
+    axes = (x[:3, :3, : robot.N_JOINTS] * _soa_parameters(x.dtype, backend)["axes"][None]).sum(1)
+    return axes, x[:3, 3, : robot.N_JOINTS]
 
 
 def keypoints_and_jacobian(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
@@ -177,12 +190,21 @@ def keypoints_np(q: np.ndarray, backend: str = "pybullet") -> np.ndarray:
 def _rotation_error(r_des: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
     # Small-angle axis error of r_des r^T, good enough for the short IK steps here.
     e = r_des @ r.transpose(-1, -2)
-    return 0.5 * torch.stack([e[..., 2, 1] - e[..., 1, 2], e[..., 0, 2] - e[..., 2, 0],
-                              e[..., 1, 0] - e[..., 0, 1]], dim=-1)
+    return 0.5 * torch.stack(
+        [e[..., 2, 1] - e[..., 1, 2], e[..., 0, 2] - e[..., 2, 0], e[..., 1, 0] - e[..., 0, 1]], dim=-1
+    )
 
 
-def solve_ik(positions: np.ndarray, rotation: np.ndarray, q_init: np.ndarray, *,
-             iters: int = 60, damping: float = 1e-3, tol: float = 1e-6, backend: str = "pybullet") -> np.ndarray:
+def solve_ik(
+    positions: np.ndarray,
+    rotation: np.ndarray,
+    q_init: np.ndarray,
+    *,
+    iters: int = 60,
+    damping: float = 1e-3,
+    tol: float = 1e-6,
+    backend: str = "pybullet",
+) -> np.ndarray:
     """Damped-least-squares IK, batched over waypoints.
 
     positions: (N, 3) flange targets (m); rotation: (3, 3) flange orientation held for all of them;

@@ -7,6 +7,7 @@
 
 Both reach the goal in the kinematic model; the task geometry is what makes them fail in physics.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -19,8 +20,14 @@ from tirl_envs.tasks import task_for
 NAIVE_MOVERS = ("cartesian-line", "joint-line")
 
 
-def naive_plan(env_id: str, mover: str, duration: float, goal_offset=(0.0, 0.0),
-               control_hz: float = robot.CONTROL_HZ, backend: str = "pybullet") -> np.ndarray:
+def naive_plan(
+    env_id: str,
+    mover: str,
+    duration: float,
+    goal_offset=(0.0, 0.0),
+    control_hz: float = robot.CONTROL_HZ,
+    backend: str = "pybullet",
+) -> np.ndarray:
     """Joint plan (T+1, 7) of a naive mover for the backend's arm, T = round(duration * control_hz)."""
     if mover not in NAIVE_MOVERS:
         raise ValueError(f"unknown naive mover {mover!r}; known: {', '.join(NAIVE_MOVERS)}")
@@ -34,7 +41,6 @@ def naive_plan(env_id: str, mover: str, duration: float, goal_offset=(0.0, 0.0),
         q_goal = expert_plan(env_id, duration, offset, control_hz=hz, backend=backend)[0][-1]
         return start_q + s[:, None] * (q_goal - start_q)
     tips = along_path(task.expert_waypoints(offset)[[0, -1]], s)
-    q = kinematics.solve_ik(tips - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1], robot.EE_DOWN, start_q,
-                            backend=backend)
+    q = kinematics.solve_ik(tips - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1], robot.EE_DOWN, start_q, backend=backend)
     q[0] = start_q
     return q

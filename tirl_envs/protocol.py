@@ -1,4 +1,5 @@
 """The paper's meta-test protocol (Sec. IV-C): test tasks, and executing a plan or policy on them."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -36,8 +37,14 @@ class EpisodeResult:
     planned_distance: float = float("nan")
 
 
-def test_tasks(env_id: str, seed: int = 0, *, durations: Sequence[float] = PAPER_DURATIONS,
-               bins_cm: Sequence[float] = PAPER_BINS_CM, goals_per_bin: int = PAPER_GOALS_PER_BIN) -> list[Task]:
+def test_tasks(
+    env_id: str,
+    seed: int = 0,
+    *,
+    durations: Sequence[float] = PAPER_DURATIONS,
+    bins_cm: Sequence[float] = PAPER_BINS_CM,
+    goals_per_bin: int = PAPER_GOALS_PER_BIN,
+) -> list[Task]:
     """Meta-test tasks: every duration x bin, each with its own ``goals_per_bin`` goals at exactly
     ``bin_cm`` from the centre in a uniformly random direction. 150 tasks by default."""
     check_env_id(env_id)
@@ -57,21 +64,31 @@ def test_tasks(env_id: str, seed: int = 0, *, durations: Sequence[float] = PAPER
 
 
 @lru_cache(maxsize=4096)
-def _expert_keypoints(env_id: str, duration: float, goal_offset: tuple[float, float], control_hz: float,
-                      backend: str) -> np.ndarray:
+def _expert_keypoints(
+    env_id: str, duration: float, goal_offset: tuple[float, float], control_hz: float, backend: str
+) -> np.ndarray:
     return expert_plan(env_id, duration, goal_offset, control_hz=control_hz, backend=backend)[1]
 
 
-def expert_keypoints(env_id: str, task: Task, *, control_hz: float = robot.CONTROL_HZ,
-                     backend: str = "pybullet") -> np.ndarray:
+def expert_keypoints(
+    env_id: str, task: Task, *, control_hz: float = robot.CONTROL_HZ, backend: str = "pybullet"
+) -> np.ndarray:
     """The expert's (unwarped) keypoint trajectory (T+1, K, 3) for a task: the target speed."""
-    return _expert_keypoints(env_id, float(task.duration), tuple(task.goal_offset), float(control_hz),
-                             robot.check_backend(backend)).copy()
+    return _expert_keypoints(
+        env_id, float(task.duration), tuple(task.goal_offset), float(control_hz), robot.check_backend(backend)
+    ).copy()
 
 
-def execute(env_id: str, task: Task, joint_plan: np.ndarray | None = None, *,
-            policy: Callable[[dict], np.ndarray] | None = None, env=None,
-            env_kwargs: dict | None = None, backend: str | None = None) -> EpisodeResult:
+def execute(
+    env_id: str,
+    task: Task,
+    joint_plan: np.ndarray | None = None,
+    *,
+    policy: Callable[[dict], np.ndarray] | None = None,
+    env=None,
+    env_kwargs: dict | None = None,
+    backend: str | None = None,
+) -> EpisodeResult:
     """Execute a joint plan (T+1, 7) for the backend's arm, or a policy obs -> action, on one task in physics.
 
     ``env`` reuses an env instance; otherwise one is made with ``env_kwargs`` (e.g. ``{"compliant": False}``).
@@ -82,16 +99,18 @@ def execute(env_id: str, task: Task, joint_plan: np.ndarray | None = None, *,
     env_kwargs = with_backend(env_kwargs, backend, env.unwrapped.backend if env is not None else None)
     backend = env_kwargs.get("backend", "pybullet")
     own = env is None
-    env = env if env is not None else gym.make(env_id, **env_kwargs, duration=task.duration,
-                                               goal_offset=task.goal_offset)
+    env = (
+        env if env is not None else gym.make(env_id, **env_kwargs, duration=task.duration, goal_offset=task.goal_offset)
+    )
     try:
         options = {"duration": task.duration, "goal_offset": task.goal_offset}
         if joint_plan is not None:
             horizon = horizon_for(task.duration, env.unwrapped.control_hz)
             plan = np.asarray(joint_plan, dtype=np.float64)
             if plan.ndim != 2 or len(plan) != horizon + 1:
-                raise ValueError(f"joint plan for a {task.duration} s task must have shape ({horizon + 1}, 7), "
-                                 f"got {plan.shape}")
+                raise ValueError(
+                    f"joint plan for a {task.duration} s task must have shape ({horizon + 1}, 7), got {plan.shape}"
+                )
             policy = PlanFollower(plan, env.unwrapped.max_delta, backend=backend)
         traj = run_episode(env, policy, options=options)
     finally:
@@ -104,5 +123,6 @@ def execute(env_id: str, task: Task, joint_plan: np.ndarray | None = None, *,
     if joint_plan is not None:
         desired = task_for(env_id).desired_keypoints(task.goal_offset)
         planned = float(keypoint_distance(kinematics.keypoints_np(plan[-1], backend), desired))
-    return EpisodeResult(task, float(info["distance"]), bool(info["is_success"]), traj.keypoints, speed_error, info,
-                         planned)
+    return EpisodeResult(
+        task, float(info["distance"]), bool(info["is_success"]), traj.keypoints, speed_error, info, planned
+    )

@@ -14,6 +14,7 @@ pose of the flange, the control rate and the physics rate.
 
 Units are SI: metres, radians, seconds.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -33,8 +34,9 @@ JOINT_NAMES: tuple[str, ...] = tuple(f"lbr_iiwa_joint_{i}" for i in range(1, 8))
 N_JOINTS: int = 7
 
 #: Joint position limits of ``kuka_iiwa/model.urdf`` (rad); tests check these against the URDF.
-JOINT_LOWER = np.array([-2.96705972839, -2.09439510239, -2.96705972839, -2.09439510239,
-                        -2.96705972839, -2.09439510239, -3.05432619099])
+JOINT_LOWER = np.array(
+    [-2.96705972839, -2.09439510239, -2.96705972839, -2.09439510239, -2.96705972839, -2.09439510239, -3.05432619099]
+)
 JOINT_UPPER = -JOINT_LOWER
 
 #: Physics runs at 240 Hz; each control step runs ``PHYSICS_HZ / control_hz`` substeps.
@@ -47,8 +49,9 @@ HELD_LENGTH: float = 0.08
 HELD_CENTRE_OFFSET: float = 0.07
 #: Keypoints (K, 3) in the end-effector link frame: the held object's two axis end points
 #: (top near the flange, then the tip), so tilt of the object is visible in the state.
-KEYPOINT_OFFSETS = np.array([[0.0, 0.0, HELD_CENTRE_OFFSET - HELD_LENGTH / 2],
-                             [0.0, 0.0, HELD_CENTRE_OFFSET + HELD_LENGTH / 2]])
+KEYPOINT_OFFSETS = np.array(
+    [[0.0, 0.0, HELD_CENTRE_OFFSET - HELD_LENGTH / 2], [0.0, 0.0, HELD_CENTRE_OFFSET + HELD_LENGTH / 2]]
+)
 N_KEYPOINTS: int = KEYPOINT_OFFSETS.shape[0]
 KEYPOINT_DIM: int = N_KEYPOINTS * 3
 
@@ -67,6 +70,7 @@ BACKENDS: tuple[str, ...] = ("pybullet", "mujoco")
 @dataclass(frozen=True, eq=False)
 class Arm:
     """One backend's robot: its description file and what a kinematic model of it needs."""
+
     backend: str
     name: str
     description_format: str  # "urdf" or "mjcf"
@@ -92,6 +96,7 @@ def robosuite_iiwa_path() -> str:
     spec = importlib.util.find_spec("robosuite")
     if spec is None or not spec.submodule_search_locations:
         from tirl_envs import MissingExtraError
+
         raise MissingExtraError("backend='mujoco' needs robosuite and mujoco: pip install 'tirl[mujoco]'")
     return os.path.join(spec.submodule_search_locations[0], "models", "assets", "robots", "iiwa", "robot.xml")
 
@@ -100,12 +105,29 @@ def robosuite_iiwa_path() -> str:
 def arm(backend: str = "pybullet") -> Arm:
     """The ``Arm`` of a backend."""
     if check_backend(backend) == "pybullet":
-        return Arm(backend, "Kuka LBR iiwa 14 R820 (pybullet_data kuka_iiwa/model.urdf)", "urdf", URDF_PATH,
-                   EE_LINK, JOINT_NAMES, JOINT_LOWER, JOINT_UPPER, START_Q)
+        return Arm(
+            backend,
+            "Kuka LBR iiwa 14 R820 (pybullet_data kuka_iiwa/model.urdf)",
+            "urdf",
+            URDF_PATH,
+            EE_LINK,
+            JOINT_NAMES,
+            JOINT_LOWER,
+            JOINT_UPPER,
+            START_Q,
+        )
     lower = np.array([-2.96706, -2.0944, -2.96706, -2.0944, -2.96706, -2.0944, -3.05433])
-    return Arm(backend, "Kuka LBR iiwa 7 R800 (robosuite 1.5.1 iiwa/robot.xml)", "mjcf", robosuite_iiwa_path(),
-               "link_7", tuple(f"joint_{i}" for i in range(1, 8)), lower, -lower,
-               np.array([0.0, 0.3267539156, 0.0, -1.8807970728, 0.0, 0.9340416652, 0.0]))
+    return Arm(
+        backend,
+        "Kuka LBR iiwa 7 R800 (robosuite 1.5.1 iiwa/robot.xml)",
+        "mjcf",
+        robosuite_iiwa_path(),
+        "link_7",
+        tuple(f"joint_{i}" for i in range(1, 8)),
+        lower,
+        -lower,
+        np.array([0.0, 0.3267539156, 0.0, -1.8807970728, 0.0, 0.9340416652, 0.0]),
+    )
 
 
 def keypoints_from_pose(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:

@@ -1,4 +1,5 @@
 """Run one episode of a TIRL env under a joint plan or a policy, recording what the simulator did."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -32,9 +33,11 @@ class PlanFollower:
             raise ValueError("joint plan contains NaN or inf")
         self.arm = robot.arm(backend)
         if np.abs(plan[0] - self.arm.start_q).max() > 1e-3:
-            raise ValueError(f"joint plan must start at the {backend} arm's START_Q (the env's start configuration, "
-                             f"robot.arm({backend!r}).start_q); max difference is "
-                             f"{np.abs(plan[0] - self.arm.start_q).max():.4f} rad")
+            raise ValueError(
+                f"joint plan must start at the {backend} arm's START_Q (the env's start configuration, "
+                f"robot.arm({backend!r}).start_q); max difference is "
+                f"{np.abs(plan[0] - self.arm.start_q).max():.4f} rad"
+            )
         self.plan, self.max_delta = plan, max_delta
         self._cmd = self.arm.start_q.copy()
         self._t = 0

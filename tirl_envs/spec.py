@@ -3,6 +3,7 @@
 Training contexts a/b/c (``tirl_envs.demos.context_specs``) and the meta-test grid: 5 durations, goals in 3
 distance bins, 10 goals per (duration, bin) (``tirl_envs.protocol.test_tasks``).
 """
+
 CONTEXTS = ("a", "b", "c")
 PAPER_DURATIONS = (2.0, 3.0, 4.0, 5.0, 6.0)  # s
 PAPER_BINS_CM = (1.0, 3.0, 5.0)

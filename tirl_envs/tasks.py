@@ -5,6 +5,7 @@ All positions are in metres in the world frame; the robot base is at the origin,
 A task's fixtures and target move together with ``goal_offset`` (dx, dy), so the geometry that makes
 the task strategy-sensitive is the same for every goal.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -23,6 +24,7 @@ _KEYPOINTS_IN_OBJECT = robot.KEYPOINT_OFFSETS - np.array([0.0, 0.0, robot.HELD_C
 class Box:
     """A static box: centre (3,), half extents (3,), colour, and orientation as roll-pitch-yaw (rad).
     Its centre moves with the goal offset."""
+
     centre: tuple[float, float, float]
     half_extents: tuple[float, float, float]
     rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.65, 1.0)
@@ -47,6 +49,7 @@ def upright_keypoints(tip: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Task:
     """What a task is made of. Subclasses set the geometry and the success rule."""
+
     name: str
     goal_centre: np.ndarray  # (2,) xy of the target for goal_offset = (0, 0)
     target_tip_z: float  # height of the held object's tip at the target
@@ -73,8 +76,10 @@ class Task:
 
     def fixtures(self, goal_offset) -> list[Box]:
         dx, dy = np.asarray(goal_offset, dtype=np.float64)
-        return [Box((b.centre[0] + dx, b.centre[1] + dy, b.centre[2]), b.half_extents, b.rgba, b.rpy, b.friction)
-                for b in self.fixtures_at_centre]
+        return [
+            Box((b.centre[0] + dx, b.centre[1] + dy, b.centre[2]), b.half_extents, b.rgba, b.rpy, b.friction)
+            for b in self.fixtures_at_centre
+        ]
 
     def expert_waypoints(self, goal_offset) -> np.ndarray:
         """Tip waypoints (N, 3) of the demonstrated strategy: move at the start height above the target, then down."""
@@ -147,8 +152,12 @@ class PlaceTask(Task):
 
     def evaluate(self, keypoints, goal_offset, grasp_intact):
         dist = float(keypoint_distance(keypoints, self.desired_keypoints(goal_offset)))
-        return {"distance": dist, "grasp_intact": bool(grasp_intact), "tilt": float(_tilt(keypoints)),
-                "is_success": bool(grasp_intact and dist < self.success_radius)}
+        return {
+            "distance": dist,
+            "grasp_intact": bool(grasp_intact),
+            "tilt": float(_tilt(keypoints)),
+            "is_success": bool(grasp_intact and dist < self.success_radius),
+        }
 
     def goal_reached(self, achieved, desired):
         return keypoint_distance(achieved, desired) < self.success_radius
@@ -156,9 +165,14 @@ class PlaceTask(Task):
 
 def place_task() -> PlaceTask:
     # descend_radius: the near wall's inner face is 6 cm behind the target and the box 2 cm half-wide
-    return PlaceTask(name="place", goal_centre=_PLACE_CENTRE.copy(), target_tip_z=_BIN_FLOOR_Z + 0.003,
-                     held_half_extents=(0.02, 0.02, robot.HELD_LENGTH / 2),
-                     fixtures_at_centre=_bin(*_PLACE_CENTRE), descend_radius=0.03)
+    return PlaceTask(
+        name="place",
+        goal_centre=_PLACE_CENTRE.copy(),
+        target_tip_z=_BIN_FLOOR_Z + 0.003,
+        held_half_extents=(0.02, 0.02, robot.HELD_LENGTH / 2),
+        fixtures_at_centre=_bin(*_PLACE_CENTRE),
+        descend_radius=0.03,
+    )
 
 
 # --- PegHole: a block with a square hole, 3 mm clearance per side for a round peg and a 45-degree chamfer (2 cm
@@ -195,10 +209,24 @@ def _holed_block(cx: float, cy: float) -> tuple[Box, ...]:
     span = _HOLE_HALF + _CHAMFER + t
     for sign in (-1.0, 1.0):
         r = mid_r + back
-        boxes.append(Box((cx + sign * r, cy, mid_z - back), (half_slope, span, t), funnel,
-                         (0.0, -np.pi / 4 if sign > 0 else -3 * np.pi / 4, 0.0), _CHAMFER_FRICTION))
-        boxes.append(Box((cx, cy + sign * r, mid_z - back), (span, half_slope, t), funnel,
-                         (np.pi / 4 if sign > 0 else 3 * np.pi / 4, 0.0, 0.0), _CHAMFER_FRICTION))
+        boxes.append(
+            Box(
+                (cx + sign * r, cy, mid_z - back),
+                (half_slope, span, t),
+                funnel,
+                (0.0, -np.pi / 4 if sign > 0 else -3 * np.pi / 4, 0.0),
+                _CHAMFER_FRICTION,
+            )
+        )
+        boxes.append(
+            Box(
+                (cx, cy + sign * r, mid_z - back),
+                (span, half_slope, t),
+                funnel,
+                (np.pi / 4 if sign > 0 else 3 * np.pi / 4, 0.0, 0.0),
+                _CHAMFER_FRICTION,
+            )
+        )
     return tuple(boxes)
 
 
@@ -214,8 +242,13 @@ class PegHoleTask(Task):
         depth = float(max(0.0, _BLOCK_TOP - tip[2])) if inside else 0.0
         tilt = float(_tilt(keypoints))
         dist = float(keypoint_distance(keypoints, self.desired_keypoints(goal_offset)))
-        return {"distance": dist, "grasp_intact": bool(grasp_intact), "tilt": tilt, "insertion_depth": depth,
-                "is_success": bool(depth >= self.required_depth and tilt <= self.max_tilt)}
+        return {
+            "distance": dist,
+            "grasp_intact": bool(grasp_intact),
+            "tilt": tilt,
+            "insertion_depth": depth,
+            "is_success": bool(depth >= self.required_depth and tilt <= self.max_tilt),
+        }
 
     def goal_reached(self, achieved, desired):
         a = np.asarray(achieved, dtype=np.float64)
@@ -229,14 +262,18 @@ class PegHoleTask(Task):
 
 
 def peg_hole_task() -> PegHoleTask:
-    return PegHoleTask(name="peg_hole", goal_centre=_PEG_CENTRE.copy(),
-                       target_tip_z=_BLOCK_TOP - _HOLE_DEPTH + 0.01,
-                       held_half_extents=(_PEG_HALF, _PEG_HALF, robot.HELD_LENGTH / 2),
-                       held_rgba=(0.9, 0.75, 0.2, 1.0), fixtures_at_centre=_holed_block(*_PEG_CENTRE),
-                       # round, as robosuite's peg-in-hole: the keypoints lie on the peg's axis, so a plan
-                       # cannot see (or correct) the peg's turn about it, which a square peg must match
-                       held_shape="cylinder",
-                       descend_radius=0.01)  # inside the chamfer's capture range (2 cm) with room to spare
+    return PegHoleTask(
+        name="peg_hole",
+        goal_centre=_PEG_CENTRE.copy(),
+        target_tip_z=_BLOCK_TOP - _HOLE_DEPTH + 0.01,
+        held_half_extents=(_PEG_HALF, _PEG_HALF, robot.HELD_LENGTH / 2),
+        held_rgba=(0.9, 0.75, 0.2, 1.0),
+        fixtures_at_centre=_holed_block(*_PEG_CENTRE),
+        # round, as robosuite's peg-in-hole: the keypoints lie on the peg's axis, so a plan
+        # cannot see (or correct) the peg's turn about it, which a square peg must match
+        held_shape="cylinder",
+        descend_radius=0.01,
+    )  # inside the chamfer's capture range (2 cm) with room to spare
 
 
 _TASKS = {"TIRL-Place-v0": place_task, "TIRL-PegHole-v0": peg_hole_task}

@@ -17,6 +17,7 @@ it waits, so use it only with a core for every env and nothing else on them.
 Requires stable-baselines3 (the ``rl`` extra). ``python -m benchmarks.perf_vec`` measures it against
 ``SubprocVecEnv`` and ``AsyncVectorEnv``.
 """
+
 from __future__ import annotations
 
 import math
@@ -37,13 +38,18 @@ class HybridVecEnv(VecEnv):
     message before blocking (0: never; see the module's docstring). The workers are closed by ``close()``, or
     when this object is garbage-collected or the interpreter exits."""
 
-    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], *, start_method: str | None = None,
-                 spin_s: float = 0.0):
+    def __init__(
+        self, env_fns: Sequence[Callable[[], gym.Env]], *, start_method: str | None = None, spin_s: float = 0.0
+    ):
         env_fns = list(env_fns)
         if not env_fns or not all(callable(f) for f in env_fns):
             raise ValueError(f"env_fns must be a non-empty list of callables that make envs, got {env_fns!r}")
-        if isinstance(spin_s, bool) or not isinstance(spin_s, (int, float)) or not math.isfinite(spin_s) \
-                or not 0 <= spin_s <= 1:
+        if (
+            isinstance(spin_s, bool)
+            or not isinstance(spin_s, (int, float))
+            or not math.isfinite(spin_s)
+            or not 0 <= spin_s <= 1
+        ):
             raise ValueError(f"spin_s must be a number of seconds in [0, 1] (0: never spin), got {spin_s!r}")
         self.spin_s = float(spin_s)
         self.local = DummyVecEnv(env_fns[:1])
@@ -53,12 +59,16 @@ class HybridVecEnv(VecEnv):
             self.remote = _SpinningSubprocVecEnv(env_fns[1:], start_method=start_method, spin_s=self.spin_s)
         else:
             self.remote = SubprocVecEnv(env_fns[1:], start_method=start_method)
-        if self.remote is not None and (self.remote.observation_space != self.local.observation_space
-                                        or self.remote.action_space != self.local.action_space):
+        if self.remote is not None and (
+            self.remote.observation_space != self.local.observation_space
+            or self.remote.action_space != self.local.action_space
+        ):
             self.close()
-            raise ValueError("every env must have the same observation and action spaces; env 0 has "
-                             f"{self.local.observation_space} / {self.local.action_space}, the others "
-                             f"{self.remote.observation_space} / {self.remote.action_space}")
+            raise ValueError(
+                "every env must have the same observation and action spaces; env 0 has "
+                f"{self.local.observation_space} / {self.local.action_space}, the others "
+                f"{self.remote.observation_space} / {self.remote.action_space}"
+            )
         super().__init__(len(env_fns), self.local.observation_space, self.local.action_space)
         self._finalizer = weakref.finalize(self, _close_all, self.local, self.remote)
         self._actions = None
@@ -103,8 +113,12 @@ class HybridVecEnv(VecEnv):
         obs, rews, dones, infos = zip(*outs)
         self.reset_infos = [info for part in self._parts for info in part.reset_infos]
         # rewards as float32, as DummyVecEnv and SB3's buffers hold them
-        return (_concat_obs(obs), np.concatenate(rews).astype(np.float32), np.concatenate(dones),
-                [info for part_infos in infos for info in part_infos])
+        return (
+            _concat_obs(obs),
+            np.concatenate(rews).astype(np.float32),
+            np.concatenate(dones),
+            [info for part_infos in infos for info in part_infos],
+        )
 
     def close(self) -> None:
         self._finalizer()
@@ -139,8 +153,9 @@ class HybridVecEnv(VecEnv):
             part.set_attr(attr_name, value, idx)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list:
-        return self._gather(indices, lambda part, idx: part.env_method(method_name, *method_args, indices=idx,
-                                                                        **method_kwargs))
+        return self._gather(
+            indices, lambda part, idx: part.env_method(method_name, *method_args, indices=idx, **method_kwargs)
+        )
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices=None) -> list[bool]:
         return self._gather(indices, lambda part, idx: part.env_is_wrapped(wrapper_class, idx))
@@ -177,6 +192,7 @@ class _SpinningConnection:
 
 def _spinning_worker(remote, parent_remote, env_fn_wrapper, spin_s: float) -> None:
     from stable_baselines3.common.vec_env.subproc_vec_env import _worker  # SB3's command loop, unchanged
+
     _worker(_SpinningConnection(remote, spin_s), parent_remote, env_fn_wrapper)
 
 
@@ -192,8 +208,9 @@ class _SpinningSubprocVecEnv(SubprocVecEnv):
         self.remotes, self.work_remotes = zip(*[ctx.Pipe() for _ in env_fns])
         self.processes = []
         for work_remote, remote, env_fn in zip(self.work_remotes, self.remotes, env_fns):
-            process = ctx.Process(target=_spinning_worker, daemon=True,
-                                  args=(work_remote, remote, CloudpickleWrapper(env_fn), spin_s))
+            process = ctx.Process(
+                target=_spinning_worker, daemon=True, args=(work_remote, remote, CloudpickleWrapper(env_fn), spin_s)
+            )
             process.start()
             self.processes.append(process)
             work_remote.close()

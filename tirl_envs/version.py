@@ -4,6 +4,7 @@
 result (physics, experts, tasks, training, planning, evaluation), so a rerun never reuses a cell computed by
 code that computes differently. CHANGELOG.md records each bump.
 """
+
 from __future__ import annotations
 
 import functools
@@ -21,8 +22,9 @@ def git_commit() -> str | None:
     when it is not a git checkout (an installed wheel)."""
     here = os.fspath(Path(__file__).resolve().parent)
     try:
-        run = lambda *a: subprocess.run(["git", "-C", here, *a], capture_output=True, text=True, timeout=5,
-                                        check=True).stdout.strip()
+        run = lambda *a: subprocess.run(
+            ["git", "-C", here, *a], capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
         sha = run("rev-parse", "HEAD")
         dirty = bool(run("status", "--porcelain", "--untracked-files=no"))
     except (OSError, subprocess.SubprocessError):

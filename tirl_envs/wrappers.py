@@ -1,4 +1,5 @@
 """Wrappers around the TIRL envs."""
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -47,8 +48,9 @@ class ObserveDuration(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         if not isinstance(space, gym.spaces.Dict) or "duration" in space.spaces:
             raise ValueError("ObserveDuration needs a TIRL env's Dict observation without a 'duration' key")
         lo, hi = DURATION_RANGE
-        self.observation_space = gym.spaces.Dict({**space.spaces, "duration": gym.spaces.Box(
-            np.float32(lo), np.float32(hi), shape=(1,), dtype=np.float32)})
+        self.observation_space = gym.spaces.Dict(
+            {**space.spaces, "duration": gym.spaces.Box(np.float32(lo), np.float32(hi), shape=(1,), dtype=np.float32)}
+        )
 
     def observation(self, observation: dict) -> dict:
         return {**observation, "duration": np.array([self.env.unwrapped.episode_duration], dtype=np.float32)}

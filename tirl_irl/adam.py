@@ -6,6 +6,7 @@ about 1.2 s and 75 MB of resident memory, for every training process and benchma
 operation for operation the one ``torch.optim.Adam`` runs on CPU tensors, so results are bitwise the same
 (tests/test_irl.py checks this against ``torch.optim.Adam(foreach=False)``).
 """
+
 from __future__ import annotations
 
 from typing import Iterable
@@ -17,8 +18,14 @@ class Adam:
     """Adam with torch's defaults (betas 0.9 / 0.999, eps 1e-8). ``param_groups[0]["lr"]`` may be changed
     between steps (learning-rate decay)."""
 
-    def __init__(self, params: Iterable[torch.nn.Parameter], *, lr: float, betas: tuple[float, float] = (0.9, 0.999),
-                 eps: float = 1e-8) -> None:
+    def __init__(
+        self,
+        params: Iterable[torch.nn.Parameter],
+        *,
+        lr: float,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
         self.params = list(params)
         if not self.params:
             raise ValueError("Adam got no parameters")
@@ -48,8 +55,8 @@ class Adam:
             step = float(self._steps[i])
             m.lerp_(g, 1 - beta1)
             v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
-            step_size = lr / (1 - beta1 ** step)
-            denom = (v.sqrt() / (1 - beta2 ** step) ** 0.5).add_(eps)
+            step_size = lr / (1 - beta1**step)
+            denom = (v.sqrt() / (1 - beta2**step) ** 0.5).add_(eps)
             p.addcdiv_(m, denom, value=-step_size)
 
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
@@ -59,8 +66,9 @@ class Adam:
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], values: dict) -> None:
         n = len(self.params)
-        if len(values.get("steps", ())) != n or any(f"m.{i}" not in tensors or f"v.{i}" not in tensors
-                                                    for i in range(n)):
+        if len(values.get("steps", ())) != n or any(
+            f"m.{i}" not in tensors or f"v.{i}" not in tensors for i in range(n)
+        ):
             raise ValueError(f"the optimiser state does not match {n} parameters")
         with torch.no_grad():
             for i in range(n):

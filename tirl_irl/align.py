@@ -1,4 +1,5 @@
 """Dynamic time warping of demos onto a reference demo (for the DTW-RBF baseline), with dtw-python."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -19,6 +20,7 @@ def align_to(batch: DemoBatch, reference: int) -> DemoBatch:
     (the last match when several demo steps map to one j, so the endpoint is the demo's own goal).
     """
     from dtw import dtw  # imported here: dtw-python brings scipy (+29 MB, 0.4 s), which only DTW-RBF needs
+
     ref_T = int(batch.horizons[reference])
     ref = batch.keypoints[reference, : ref_T + 1].double().numpy()
     out, joints = [], []
@@ -34,6 +36,13 @@ def align_to(batch: DemoBatch, reference: int) -> DemoBatch:
             joints.append(batch.joints[i, idx])
     kp = torch.as_tensor(np.stack(out), dtype=batch.keypoints.dtype)
     B = len(batch)
-    return DemoBatch(kp, torch.ones(B, ref_T, dtype=batch.mask.dtype), torch.full((B,), ref_T),
-                     kp[:, -1].clone(), batch.q0.clone(), batch.env_id,
-                     torch.stack(joints) if joints else None, batch.backend)
+    return DemoBatch(
+        kp,
+        torch.ones(B, ref_T, dtype=batch.mask.dtype),
+        torch.full((B,), ref_T),
+        kp[:, -1].clone(),
+        batch.q0.clone(),
+        batch.env_id,
+        torch.stack(joints) if joints else None,
+        batch.backend,
+    )

@@ -7,6 +7,7 @@ commanded duration sets the speed, as the phase sets it for the λ costs. (This 
 paper does not describe a BC baseline.) Training minimises the mean squared error of the standardised
 dq/ds with torchrl's ``BCLoss``. ``pip install "tirl[bc]"``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -29,7 +30,7 @@ _KD = robot.KEYPOINT_DIM
 def features(obs: dict) -> np.ndarray:
     """(..., 7 + 2K*3 + 1) policy input from the env's Dict observation (batched or not)."""
     o = np.asarray(obs["observation"], dtype=np.float32)
-    q, z, phase = o[..., :robot.N_JOINTS], o[..., 2 * robot.N_JOINTS:2 * robot.N_JOINTS + _KD], o[..., -1:]
+    q, z, phase = o[..., : robot.N_JOINTS], o[..., 2 * robot.N_JOINTS : 2 * robot.N_JOINTS + _KD], o[..., -1:]
     g = np.asarray(obs["desired_goal"], dtype=np.float32)
     return np.concatenate([q, z, g - z, phase], axis=-1)
 
@@ -55,6 +56,7 @@ def _mlp(n_in: int, n_out: int, hidden: int, layers: int) -> nn.Sequential:
 @dataclass
 class BCPolicy:
     """A trained BC policy. ``for_duration(d)`` gives the obs -> action callable for one episode."""
+
     env_id: str
     control_hz: float
     net: nn.Module
@@ -91,8 +93,15 @@ def _check_settings(settings: dict) -> dict:
     return s
 
 
-def fit_bc(demos: Sequence[Demo], *, settings: dict | None = None, seed: int = 0, threads: int = 1,
-           heldout: Sequence[Demo] | None = None, eval_every: int = 100) -> BCPolicy:
+def fit_bc(
+    demos: Sequence[Demo],
+    *,
+    settings: dict | None = None,
+    seed: int = 0,
+    threads: int = 1,
+    heldout: Sequence[Demo] | None = None,
+    eval_every: int = 100,
+) -> BCPolicy:
     """Train a BC policy on ``demos`` (one env, one control rate), full batch, deterministic for a seed.
 
     With ``heldout`` demos, ``policy.heldout_error`` records (epoch, MSE of dq/ds) every ``eval_every``
@@ -118,14 +127,23 @@ def fit_bc(demos: Sequence[Demo], *, settings: dict | None = None, seed: int = 0
         net = _mlp(x.shape[1], y.shape[1], s["hidden"], s["layers"])
         with warnings.catch_warnings():  # torchrl notes a target-network annotation BC does not use
             warnings.simplefilter("ignore", UserWarning)
-            loss_fn = BCLoss(TensorDictModule(net, in_keys=["observation"], out_keys=["action"]),
-                             loss_function="mse")
+            loss_fn = BCLoss(TensorDictModule(net, in_keys=["observation"], out_keys=["action"]), loss_function="mse")
         # BCLoss trains the module's own parameters in place (its functional params share their storage)
-        data = TensorDict({"observation": torch.as_tensor((x - x_mean) / x_std),
-                           "action": torch.as_tensor((y - y_mean) / y_std)}, batch_size=[len(x)])
+        data = TensorDict(
+            {"observation": torch.as_tensor((x - x_mean) / x_std), "action": torch.as_tensor((y - y_mean) / y_std)},
+            batch_size=[len(x)],
+        )
         opt = torch.optim.Adam(loss_fn.parameters(), lr=s["lr"], weight_decay=s["weight_decay"])
-        policy = BCPolicy(env_id=demos[0].env_id, control_hz=float(demos[0].control_hz), net=net, x_mean=x_mean,
-                          x_std=x_std, y_mean=y_mean, y_std=y_std, settings=s)
+        policy = BCPolicy(
+            env_id=demos[0].env_id,
+            control_hz=float(demos[0].control_hz),
+            net=net,
+            x_mean=x_mean,
+            x_std=x_std,
+            y_mean=y_mean,
+            y_std=y_std,
+            settings=s,
+        )
         for epoch in range(1, s["epochs"] + 1):
             opt.zero_grad()
             loss = loss_fn(data)["loss_bc"]

@@ -4,6 +4,7 @@ A checkpoint directory holds ``weights.safetensors`` and ``cost.json``. Each fil
 file and renamed into place; ``cost.json`` goes last and records the SHA-256 of the weights, so a directory
 with a half-written or foreign weights file is refused.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -32,10 +33,18 @@ def save(cost: Cost, directory: str | os.PathLike) -> Path:
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     blob = st_save({k: v.detach().contiguous().cpu() for k, v in cost.state_dict().items()})
-    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, **provenance(),
-            "cost": cost.name, "hyperparameters": cost.hyperparameters(), "base_horizon": cost.base_horizon,
-            "keypoint_dim": cost.keypoint_dim, "env_id": cost.env_id, "training": cost.training_info,
-            "weights_sha256": hashlib.sha256(blob).hexdigest()}
+    meta = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        **provenance(),
+        "cost": cost.name,
+        "hyperparameters": cost.hyperparameters(),
+        "base_horizon": cost.base_horizon,
+        "keypoint_dim": cost.keypoint_dim,
+        "env_id": cost.env_id,
+        "training": cost.training_info,
+        "weights_sha256": hashlib.sha256(blob).hexdigest(),
+    }
     atomic_write_bytes(d / WEIGHTS, blob)
     atomic_write_bytes(d / META, json.dumps(meta, indent=2).encode())
     return d
@@ -51,9 +60,13 @@ def load_cost(directory: str | os.PathLike, *, env_id: str | None = None) -> Cos
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"{d / META}: corrupt metadata ({e})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ValueError(f"{d}: not a tirl cost checkpoint (format {meta.get('format') if isinstance(meta, dict) else None!r})")
+        raise ValueError(
+            f"{d}: not a tirl cost checkpoint (format {meta.get('format') if isinstance(meta, dict) else None!r})"
+        )
     if meta.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{d}: checkpoint format version {meta.get('format_version')!r}; this tirl reads {FORMAT_VERSION}")
+        raise ValueError(
+            f"{d}: checkpoint format version {meta.get('format_version')!r}; this tirl reads {FORMAT_VERSION}"
+        )
     if env_id is not None and meta.get("env_id") not in (None, env_id):
         raise ValueError(f"{d}: this cost was trained on {meta['env_id']!r}, not {env_id!r}")
     if not (d / WEIGHTS).is_file():
@@ -71,8 +84,12 @@ def load_cost(directory: str | os.PathLike, *, env_id: str | None = None) -> Cos
     except Exception as e:  # safetensors raises its own SafetensorError for a foreign or damaged file
         raise ValueError(f"{d / WEIGHTS}: not a readable safetensors file ({type(e).__name__}: {e})") from None
     try:
-        cost = costs_mod.make(meta["cost"], keypoint_dim=int(meta["keypoint_dim"]),
-                              base_horizon=float(meta["base_horizon"]), **meta.get("hyperparameters", {}))
+        cost = costs_mod.make(
+            meta["cost"],
+            keypoint_dim=int(meta["keypoint_dim"]),
+            base_horizon=float(meta["base_horizon"]),
+            **meta.get("hyperparameters", {}),
+        )
         cost.load_state_dict(state, strict=True)
     except (KeyError, TypeError, RuntimeError, ValueError) as e:
         raise ValueError(f"{d}: checkpoint does not match its cost type ({type(e).__name__}: {e})") from None

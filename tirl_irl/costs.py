@@ -11,6 +11,7 @@ made by ``cost.phase(horizons, n_steps)`` for steps x = 1..T of each trajectory:
 
 |tau_base| (``base_horizon``) is the mean horizon, in steps, of the training demos, stored with the cost.
 """
+
 from __future__ import annotations
 
 import math
@@ -28,8 +29,10 @@ DEFAULT_FEATURE_SCALE = 1e-3
 def check_feature_scale(value) -> float:
     """A positive, finite number, else a ValueError that says so."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
-        raise ValueError(f"feature_scale must be a positive finite number (the MLP's scale on squared errors in "
-                         f"cm^2, e.g. 3e-4), got {value!r}")
+        raise ValueError(
+            f"feature_scale must be a positive finite number (the MLP's scale on squared errors in "
+            f"cm^2, e.g. 3e-4), got {value!r}"
+        )
     return float(value)
 
 
@@ -121,8 +124,9 @@ class RBFCost(Cost):
 
     name = "rbf"
 
-    def __init__(self, *, keypoint_dim: int, base_horizon: float, n_kernels: int = 10,
-                 init_weight: float = 0.01) -> None:
+    def __init__(
+        self, *, keypoint_dim: int, base_horizon: float, n_kernels: int = 10, init_weight: float = 0.01
+    ) -> None:
         super().__init__(keypoint_dim=keypoint_dim, base_horizon=base_horizon)
         if n_kernels < 2:
             raise ValueError(f"n_kernels must be >= 2, got {n_kernels}")
@@ -164,10 +168,18 @@ class DTWRBFCost(RBFCost):
 
     name = "dtw-rbf"
 
-    def __init__(self, *, keypoint_dim: int, base_horizon: float, n_kernels: int = 10,
-                 init_weight: float = 0.01, reference: str = "slowest") -> None:
-        super().__init__(keypoint_dim=keypoint_dim, base_horizon=base_horizon, n_kernels=n_kernels,
-                         init_weight=init_weight)
+    def __init__(
+        self,
+        *,
+        keypoint_dim: int,
+        base_horizon: float,
+        n_kernels: int = 10,
+        init_weight: float = 0.01,
+        reference: str = "slowest",
+    ) -> None:
+        super().__init__(
+            keypoint_dim=keypoint_dim, base_horizon=base_horizon, n_kernels=n_kernels, init_weight=init_weight
+        )
         if reference not in ("slowest", "cv"):
             raise ValueError(f"dtw reference must be 'slowest' or 'cv', got {reference!r}")
         self.reference = reference
@@ -191,13 +203,15 @@ class MLPCost(Cost):
 
     name = "mlp"
 
-    def __init__(self, *, keypoint_dim: int, base_horizon: float, hidden: int = 16,
-                 feature_scale: float = DEFAULT_FEATURE_SCALE) -> None:
+    def __init__(
+        self, *, keypoint_dim: int, base_horizon: float, hidden: int = 16, feature_scale: float = DEFAULT_FEATURE_SCALE
+    ) -> None:
         super().__init__(keypoint_dim=keypoint_dim, base_horizon=base_horizon)
         self.hidden = int(hidden)
         self.feature_scale = check_feature_scale(feature_scale)
-        self.net = nn.Sequential(nn.Linear(keypoint_dim + int(self.uses_lambda), hidden), nn.Sigmoid(),
-                                 nn.Linear(hidden, 1))
+        self.net = nn.Sequential(
+            nn.Linear(keypoint_dim + int(self.uses_lambda), hidden), nn.Sigmoid(), nn.Linear(hidden, 1)
+        )
 
     def hyperparameters(self) -> dict:
         return {"hidden": self.hidden, "feature_scale": self.feature_scale}

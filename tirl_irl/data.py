@@ -1,4 +1,5 @@
 """Demos as one padded batch in model units (cm), with masks, for the trainer and the planner."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -20,6 +21,7 @@ class DemoBatch:
     joints (B, T+1, 7) rad, padded like the keypoints, or None when only keypoints are known;
     backend: the physics backend whose arm executed the demos (its joints are that arm's).
     """
+
     keypoints: torch.Tensor
     mask: torch.Tensor
     horizons: torch.Tensor
@@ -43,8 +45,16 @@ class DemoBatch:
     def select(self, idx: Sequence[int]) -> "DemoBatch":
         i = torch.as_tensor(list(idx), dtype=torch.long)
         T = int(self.horizons[i].max())
-        return DemoBatch(self.keypoints[i, : T + 1], self.mask[i, :T], self.horizons[i], self.goals[i], self.q0[i],
-                         self.env_id, None if self.joints is None else self.joints[i, : T + 1], self.backend)
+        return DemoBatch(
+            self.keypoints[i, : T + 1],
+            self.mask[i, :T],
+            self.horizons[i],
+            self.goals[i],
+            self.q0[i],
+            self.env_id,
+            None if self.joints is None else self.joints[i, : T + 1],
+            self.backend,
+        )
 
 
 def _pad(trajs: list[np.ndarray], T: int) -> np.ndarray:
@@ -52,13 +62,19 @@ def _pad(trajs: list[np.ndarray], T: int) -> np.ndarray:
     out = np.zeros((len(trajs), T + 1, trajs[0].shape[1]))
     for i, a in enumerate(trajs):
         out[i, : len(a)] = a
-        out[i, len(a):] = a[-1]
+        out[i, len(a) :] = a[-1]
     return out
 
 
-def from_trajectories(keypoints_m: Sequence[np.ndarray], q0: Sequence[np.ndarray], *, env_id: str | None = None,
-                      dtype: torch.dtype = torch.float32, joints: Sequence[np.ndarray] | None = None,
-                      backend: str = "pybullet") -> DemoBatch:
+def from_trajectories(
+    keypoints_m: Sequence[np.ndarray],
+    q0: Sequence[np.ndarray],
+    *,
+    env_id: str | None = None,
+    dtype: torch.dtype = torch.float32,
+    joints: Sequence[np.ndarray] | None = None,
+    backend: str = "pybullet",
+) -> DemoBatch:
     """Batch keypoint trajectories, each (T_i+1, K, 3) or (T_i+1, D) in metres, with start joints (7,)
     and optionally the joint trajectories (T_i+1, 7) rad."""
     if len(keypoints_m) == 0:
@@ -68,7 +84,9 @@ def from_trajectories(keypoints_m: Sequence[np.ndarray], q0: Sequence[np.ndarray
         a = np.asarray(kp, dtype=np.float64)
         a = a.reshape(len(a), -1) if a.ndim == 3 else a
         if a.ndim != 2 or len(a) < 2:
-            raise ValueError(f"demo {i}: keypoints must be (T+1, D) with T >= 1 (length 0 is not a demo), got {a.shape}")
+            raise ValueError(
+                f"demo {i}: keypoints must be (T+1, D) with T >= 1 (length 0 is not a demo), got {a.shape}"
+            )
         if not np.all(np.isfinite(a)):
             raise ValueError(f"demo {i}: keypoints contain NaN or inf")
         trajs.append(a)
@@ -87,14 +105,22 @@ def from_trajectories(keypoints_m: Sequence[np.ndarray], q0: Sequence[np.ndarray
     js = None
     if joints is not None:
         js = [np.asarray(j, dtype=np.float64) for j in joints]
-        if len(js) != len(trajs) or any(j.shape != (h + 1, 7) or not np.all(np.isfinite(j))
-                                        for j, h in zip(js, horizons)):
+        if len(js) != len(trajs) or any(
+            j.shape != (h + 1, 7) or not np.all(np.isfinite(j)) for j, h in zip(js, horizons)
+        ):
             raise ValueError("joints must be one finite (T_i+1, 7) array per demo, matching its keypoints")
         js = torch.as_tensor(_pad(js, T), dtype=dtype)
     kp_t = torch.as_tensor(kp * UNITS_PER_METRE, dtype=dtype)
-    return DemoBatch(kp_t, torch.as_tensor(mask, dtype=dtype), torch.as_tensor(horizons), kp_t[
-        torch.arange(len(trajs)), torch.as_tensor(horizons)].clone(), torch.as_tensor(q, dtype=dtype), env_id, js,
-        robot.check_backend(backend))
+    return DemoBatch(
+        kp_t,
+        torch.as_tensor(mask, dtype=dtype),
+        torch.as_tensor(horizons),
+        kp_t[torch.arange(len(trajs)), torch.as_tensor(horizons)].clone(),
+        torch.as_tensor(q, dtype=dtype),
+        env_id,
+        js,
+        robot.check_backend(backend),
+    )
 
 
 def from_demos(demos: Sequence, *, dtype: torch.dtype = torch.float32) -> DemoBatch:
@@ -106,11 +132,18 @@ def from_demos(demos: Sequence, *, dtype: torch.dtype = torch.float32) -> DemoBa
         raise ValueError(f"demos come from several envs {sorted(envs)}; train on one env at a time")
     backends = {d.backend for d in demos}
     if len(backends) != 1:
-        raise ValueError(f"demos come from several backends {sorted(backends)}; their arms differ, so train on "
-                         f"one backend's demos at a time")
-    return from_trajectories([d.keypoints for d in demos], [d.joint_positions[0] for d in demos],
-                             env_id=envs.pop(), dtype=dtype, joints=[d.joint_positions for d in demos],
-                             backend=backends.pop())
+        raise ValueError(
+            f"demos come from several backends {sorted(backends)}; their arms differ, so train on "
+            f"one backend's demos at a time"
+        )
+    return from_trajectories(
+        [d.keypoints for d in demos],
+        [d.joint_positions[0] for d in demos],
+        env_id=envs.pop(),
+        dtype=dtype,
+        joints=[d.joint_positions for d in demos],
+        backend=backends.pop(),
+    )
 
 
 def base_horizon(batch: DemoBatch) -> float:

@@ -11,6 +11,7 @@ The trainer and the planner receive a model object, so a learned dynamics model 
 ``rollout`` signature can be dropped in (``linearise``, the analytic Jacobians along a rollout, is optional:
 without it the solvers differentiate ``rollout`` by autograd).
 """
+
 from __future__ import annotations
 
 from typing import Protocol
@@ -70,8 +71,9 @@ class KinematicModel:
         kp = kinematics.keypoints(q, self.backend)
         return UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1)
 
-    def linearise(self, q0: torch.Tensor, actions: torch.Tensor, *,
-                  at_limits: bool = False) -> tuple[torch.Tensor, torch.Tensor] | None:
+    def linearise(
+        self, q0: torch.Tensor, actions: torch.Tensor, *, at_limits: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Keypoints (B, T+1, D) in cm and their Jacobians dz_t/dq_t (B, T+1, D, 7) in cm/rad along the
         rollout, analytic. None if a joint limit is reached, where dq/du is no longer the running sum that
         the closed-form action gradient assumes; with ``at_limits``, the linearisation at the clamped
@@ -83,8 +85,10 @@ class KinematicModel:
                 return None
             q = self._clamped_joints(q0, actions)
         kp, jac = kinematics.keypoints_and_jacobian(q, self.backend)
-        return (UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1),
-                UNITS_PER_METRE * jac.reshape(*jac.shape[:-3], -1, jac.shape[-1]))
+        return (
+            UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1),
+            UNITS_PER_METRE * jac.reshape(*jac.shape[:-3], -1, jac.shape[-1]),
+        )
 
     def attach(self, q0: torch.Tensor, actions: torch.Tensor, lin: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
         """Keypoints (B, T+1, D) equal to ``lin[0]``, the keypoints of ``linearise(q0, actions,

@@ -1,4 +1,5 @@
 """Evaluate a cost on protocol tasks: plan through the model, execute the plan in physics, summarise."""
+
 from __future__ import annotations
 
 from collections import defaultdict
@@ -16,27 +17,44 @@ from tirl_irl.plan import plan
 
 def episode_row(result: protocol.EpisodeResult) -> dict:
     t = result.task
-    return {"duration": t.duration, "bin_cm": t.bin_cm, "goal_offset": list(t.goal_offset),
-            "final_distance": result.final_distance, "planned_distance": result.planned_distance,
-            "success": result.success, "speed_error": result.speed_error,
-            # PegHole's success does not ask for the grasp (a peg let go that drops into the hole counts), so the
-            # grasp at the end is kept beside it
-            "grasp_intact": bool(result.final_info["grasp_intact"])}
+    return {
+        "duration": t.duration,
+        "bin_cm": t.bin_cm,
+        "goal_offset": list(t.goal_offset),
+        "final_distance": result.final_distance,
+        "planned_distance": result.planned_distance,
+        "success": result.success,
+        "speed_error": result.speed_error,
+        # PegHole's success does not ask for the grasp (a peg let go that drops into the hole counts), so the
+        # grasp at the end is kept beside it
+        "grasp_intact": bool(result.final_info["grasp_intact"]),
+    }
 
 
 def summarise(rows: Sequence[dict]) -> dict:
     """Means over episodes: executed and planned (kinematic model) final distance in cm, success rate in
     [0, 1], speed error in m^2."""
     if not rows:
-        return {"final_distance_cm_mean": float("nan"), "planned_distance_cm_mean": float("nan"),
-                "success_rate": float("nan"), "success_with_grasp_rate": float("nan"),
-                "speed_error_mean": float("nan"), "n": 0}
-    return {"final_distance_cm_mean": 100 * float(np.mean([r["final_distance"] for r in rows])),
-            "planned_distance_cm_mean": 100 * float(np.mean([r.get("planned_distance", np.nan) for r in rows])),
-            "success_rate": float(np.mean([r["success"] for r in rows])),
-            "success_with_grasp_rate": (float(np.mean([r["success"] and r["grasp_intact"] for r in rows]))
-                                        if all("grasp_intact" in r for r in rows) else float("nan")),
-            "speed_error_mean": float(np.mean([r["speed_error"] for r in rows])), "n": len(rows)}
+        return {
+            "final_distance_cm_mean": float("nan"),
+            "planned_distance_cm_mean": float("nan"),
+            "success_rate": float("nan"),
+            "success_with_grasp_rate": float("nan"),
+            "speed_error_mean": float("nan"),
+            "n": 0,
+        }
+    return {
+        "final_distance_cm_mean": 100 * float(np.mean([r["final_distance"] for r in rows])),
+        "planned_distance_cm_mean": 100 * float(np.mean([r.get("planned_distance", np.nan) for r in rows])),
+        "success_rate": float(np.mean([r["success"] for r in rows])),
+        "success_with_grasp_rate": (
+            float(np.mean([r["success"] and r["grasp_intact"] for r in rows]))
+            if all("grasp_intact" in r for r in rows)
+            else float("nan")
+        ),
+        "speed_error_mean": float(np.mean([r["speed_error"] for r in rows])),
+        "n": len(rows),
+    }
 
 
 def group(rows: Sequence[dict], key: str) -> dict[str, dict]:
@@ -46,9 +64,17 @@ def group(rows: Sequence[dict], key: str) -> dict[str, dict]:
     return {f"{k:g}": summarise(v) for k, v in sorted(groups.items())}
 
 
-def evaluate(cost: Cost, env_id: str, tasks: Sequence[protocol.Task], *, steps: int | None = None,
-             lr: float | None = None, inner: str | None = None, force_inner: bool = False,
-             env_kwargs: dict | None = None) -> list[protocol.EpisodeResult]:
+def evaluate(
+    cost: Cost,
+    env_id: str,
+    tasks: Sequence[protocol.Task],
+    *,
+    steps: int | None = None,
+    lr: float | None = None,
+    inner: str | None = None,
+    force_inner: bool = False,
+    env_kwargs: dict | None = None,
+) -> list[protocol.EpisodeResult]:
     """Plan every task (batched per duration) and execute each plan in one env instance.
 
     ``inner``/``force_inner``/``steps``/``lr`` go to ``plan``; ``env_kwargs`` (e.g. ``{"compliant": False}``)
@@ -69,14 +95,24 @@ def evaluate(cost: Cost, env_id: str, tasks: Sequence[protocol.Task], *, steps: 
     plans: dict[int, np.ndarray] = {}
     for duration, idx in by_duration.items():
         goals = np.stack([task.desired_keypoints(tasks[i].goal_offset) for i in idx])
-        p = plan(cost, goal=goals, duration=duration, control_hz=hz, steps=steps, lr=lr, inner=inner,
-                 force_inner=force_inner, backend=backend)
+        p = plan(
+            cost,
+            goal=goals,
+            duration=duration,
+            control_hz=hz,
+            steps=steps,
+            lr=lr,
+            inner=inner,
+            force_inner=force_inner,
+            backend=backend,
+        )
         plans.update({i: p.joint_positions[j] for j, i in enumerate(idx)})
     return execute_plans(env_id, tasks, [plans[i] for i in range(len(tasks))], env_kwargs=env_kwargs)
 
 
-def execute_plans(env_id: str, tasks: Sequence[protocol.Task], plans: Sequence[np.ndarray], *,
-                  env_kwargs: dict | None = None) -> list[protocol.EpisodeResult]:
+def execute_plans(
+    env_id: str, tasks: Sequence[protocol.Task], plans: Sequence[np.ndarray], *, env_kwargs: dict | None = None
+) -> list[protocol.EpisodeResult]:
     """Execute one joint plan per task in physics, in one env instance."""
     if len(plans) != len(tasks):
         raise ValueError(f"got {len(plans)} plans for {len(tasks)} tasks; give one plan per task")
@@ -87,8 +123,13 @@ def execute_plans(env_id: str, tasks: Sequence[protocol.Task], plans: Sequence[n
         env.close()
 
 
-def execute_policies(env_id: str, tasks: Sequence[protocol.Task], policy_for: Callable[[float], Callable], *,
-                     env_kwargs: dict | None = None) -> list[protocol.EpisodeResult]:
+def execute_policies(
+    env_id: str,
+    tasks: Sequence[protocol.Task],
+    policy_for: Callable[[float], Callable],
+    *,
+    env_kwargs: dict | None = None,
+) -> list[protocol.EpisodeResult]:
     """Run a closed-loop policy on every task in one env instance; ``policy_for(duration)`` gives the
     obs -> action callable for an episode of that duration (e.g. ``BCPolicy.for_duration``)."""
     env = gym.make(env_id, **(env_kwargs or {}))
@@ -100,13 +141,19 @@ def execute_policies(env_id: str, tasks: Sequence[protocol.Task], policy_for: Ca
 
 def report(results: Sequence[protocol.EpisodeResult]) -> dict:
     rows = [episode_row(r) for r in results]
-    return {"summary": summarise(rows), "by_duration": group(rows, "duration"), "by_bin": group(rows, "bin_cm"),
-            "episodes": rows}
+    return {
+        "summary": summarise(rows),
+        "by_duration": group(rows, "duration"),
+        "by_bin": group(rows, "bin_cm"),
+        "episodes": rows,
+    }
 
 
 def format_table(title: str, groups: dict[str, dict], unit: str) -> str:
     lines = [f"{title:>10} | {'dist cm':>8} | {'success':>7} | {'speed err cm^2':>14} | {'n':>4}"]
     for k, s in groups.items():
-        lines.append(f"{k + unit:>10} | {s['final_distance_cm_mean']:8.2f} | {100 * s['success_rate']:6.1f}% | "
-                     f"{1e4 * s['speed_error_mean']:14.3f} | {s['n']:4d}")
+        lines.append(
+            f"{k + unit:>10} | {s['final_distance_cm_mean']:8.2f} | {100 * s['success_rate']:6.1f}% | "
+            f"{1e4 * s['speed_error_mean']:14.3f} | {s['n']:4d}"
+        )
     return "\n".join(lines)

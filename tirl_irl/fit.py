@@ -3,6 +3,7 @@
 ``fit(cost_name, demos, settings)`` is ``prepare(...).run()``; ``prepare`` gives the run itself, which the
 CLI drives with snapshots so that ``tirl train --resume`` continues an interrupted run bit for bit.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -25,8 +26,15 @@ from tirl_irl.train import History, Snapshots, choose_dtw_reference, train
 EVAL_EVERY = 10  # epochs between the validation scores of select_epoch="rotated"
 
 
-def fit(cost_name: str, demos: Sequence, settings: TrainSettings | None = None, *,
-        heldout: Sequence | None = None, seed: int = 0, progress: bool = False) -> tuple[Cost, History]:
+def fit(
+    cost_name: str,
+    demos: Sequence,
+    settings: TrainSettings | None = None,
+    *,
+    heldout: Sequence | None = None,
+    seed: int = 0,
+    progress: bool = False,
+) -> tuple[Cost, History]:
     """Train a cost named ``cost_name`` on ``demos`` (``tirl_envs.demos.Demo`` records of one env).
 
     ``settings``: a ``TrainSettings``; None gives ``rules.settings_for(cost_name)``, the default rule (gn,
@@ -43,6 +51,7 @@ def fit(cost_name: str, demos: Sequence, settings: TrainSettings | None = None, 
 @dataclass
 class TrainingRun:
     """A prepared training run: the cost (untrained), its solver, batches and training record."""
+
     cost: Cost
     model: KinematicModel
     solver: object
@@ -58,33 +67,58 @@ class TrainingRun:
         resume from the last one saved."""
         s = self.settings
         with torch_threads(DEFAULT_THREADS):
-            hist = train(self.cost, self.model, self.solver, self.batch, epochs=s.epochs, outer_lr=s.outer_lr,
-                         lr_decay=s.lr_decay, heldout=self.heldout, validation=self.validation,
-                         select_best=self.validation is not None, eval_every=EVAL_EVERY, seed=self.seed,
-                         progress=progress, snapshots=snapshots)
+            hist = train(
+                self.cost,
+                self.model,
+                self.solver,
+                self.batch,
+                epochs=s.epochs,
+                outer_lr=s.outer_lr,
+                lr_decay=s.lr_decay,
+                heldout=self.heldout,
+                validation=self.validation,
+                select_best=self.validation is not None,
+                eval_every=EVAL_EVERY,
+                seed=self.seed,
+                progress=progress,
+                snapshots=snapshots,
+            )
         info = dict(self.record)
         if self.validation is not None:
-            info["selection"] = {**info["selection"], "epochs_trained": hist.selected_epochs,
-                                 "rotated_loss": min(hist.validation_loss)}
+            info["selection"] = {
+                **info["selection"],
+                "epochs_trained": hist.selected_epochs,
+                "rotated_loss": min(hist.validation_loss),
+            }
         self.cost.training_info = info
         return self.cost, hist
 
 
-def prepare(cost_name: str, demos: Sequence, settings: TrainSettings | None = None, *,
-            heldout: Sequence | None = None, seed: int = 0) -> TrainingRun:
+def prepare(
+    cost_name: str,
+    demos: Sequence,
+    settings: TrainSettings | None = None,
+    *,
+    heldout: Sequence | None = None,
+    seed: int = 0,
+) -> TrainingRun:
     """Everything ``fit`` trains with, checked before any training."""
     settings = rules.settings_for(cost_name) if settings is None else settings
     if not isinstance(settings, TrainSettings):
-        raise ValueError(f"settings must be a tirl_irl.settings.TrainSettings (see rules.settings_for), "
-                         f"got {type(settings).__name__}")
+        raise ValueError(
+            f"settings must be a tirl_irl.settings.TrainSettings (see rules.settings_for), "
+            f"got {type(settings).__name__}"
+        )
     settings.check(cost_name)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a whole number >= 0, got {seed!r}")
     batch = demos if isinstance(demos, DemoBatch) else from_demos(demos)
     held = None if heldout is None else (heldout if isinstance(heldout, DemoBatch) else from_demos(heldout))
     if held is not None and (held.env_id, held.backend) != (batch.env_id, batch.backend):
-        raise ValueError(f"held-out demos come from {held.env_id!r} on {held.backend!r}, training demos from "
-                         f"{batch.env_id!r} on {batch.backend!r}")
+        raise ValueError(
+            f"held-out demos come from {held.env_id!r} on {held.backend!r}, training demos from "
+            f"{batch.env_id!r} on {batch.backend!r}"
+        )
     with torch_threads(DEFAULT_THREADS):
         torch.manual_seed(seed)
         model = KinematicModel(dtype=batch.keypoints.dtype, backend=batch.backend)
@@ -92,11 +126,18 @@ def prepare(cost_name: str, demos: Sequence, settings: TrainSettings | None = No
         if cost_name == "dtw-rbf":
             kwargs["reference"] = settings.dtw_reference
             if settings.dtw_reference == "cv":
-                factory = lambda base: costs_mod.make(cost_name, keypoint_dim=batch.keypoint_dim, base_horizon=base,
-                                                      **kwargs).to(batch.keypoints.dtype)
-                ref = choose_dtw_reference(factory, model, lambda b: rules.solver_for(solver_settings(settings, b)),
-                                           batch, epochs=max(1, settings.epochs // 4), outer_lr=settings.outer_lr,
-                                           seed=seed)
+                factory = lambda base: costs_mod.make(
+                    cost_name, keypoint_dim=batch.keypoint_dim, base_horizon=base, **kwargs
+                ).to(batch.keypoints.dtype)
+                ref = choose_dtw_reference(
+                    factory,
+                    model,
+                    lambda b: rules.solver_for(solver_settings(settings, b)),
+                    batch,
+                    epochs=max(1, settings.epochs // 4),
+                    outer_lr=settings.outer_lr,
+                    seed=seed,
+                )
             else:
                 ref = slowest(batch)
             batch = align_to(batch, ref)
@@ -104,15 +145,19 @@ def prepare(cost_name: str, demos: Sequence, settings: TrainSettings | None = No
         validation = None
         if settings.select_epoch == "rotated":
             validation, angles = rotated_copies(batch, MAX_GOAL_OFFSET)
-            record["selection"] = {"kind": "rotated", "angles_rad": [float(a) for a in angles],
-                                   "eval_every": EVAL_EVERY}
+            record["selection"] = {
+                "kind": "rotated",
+                "angles_rad": [float(a) for a in angles],
+                "eval_every": EVAL_EVERY,
+            }
         record = {**solver_settings(settings, batch), "seed": int(seed), "n_demos": len(batch), **record}
         solver = rules.solver_for(record)
         if settings.feature_scale is not None:
             kwargs["feature_scale"] = settings.feature_scale
         torch.manual_seed(seed)
-        cost = costs_mod.make(cost_name, keypoint_dim=batch.keypoint_dim, base_horizon=base_horizon(batch),
-                              **kwargs).to(batch.keypoints.dtype)
+        cost = costs_mod.make(
+            cost_name, keypoint_dim=batch.keypoint_dim, base_horizon=base_horizon(batch), **kwargs
+        ).to(batch.keypoints.dtype)
     cost.env_id = batch.env_id
     return TrainingRun(cost, model, solver, batch, held, validation, settings, record, seed)
 

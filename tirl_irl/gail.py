@@ -11,6 +11,7 @@ callback). Rewards are computed at step time, so older replay entries keep the d
 Inputs: joints (7), keypoints (K*3), goal − keypoints (K*3), phase, duration (s), and the action scaled by
 the horizon (T·a, rad per unit phase), each standardised with the demos' statistics.
 """
+
 from __future__ import annotations
 
 from typing import Sequence
@@ -27,8 +28,14 @@ from tirl_irl.bc import features
 
 
 def _inputs(obs: dict, actions: np.ndarray, horizons: np.ndarray, durations: np.ndarray) -> np.ndarray:
-    return np.concatenate([features(obs), np.asarray(durations, np.float32).reshape(-1, 1),
-                           np.asarray(horizons, np.float32).reshape(-1, 1) * np.asarray(actions, np.float32)], -1)
+    return np.concatenate(
+        [
+            features(obs),
+            np.asarray(durations, np.float32).reshape(-1, 1),
+            np.asarray(horizons, np.float32).reshape(-1, 1) * np.asarray(actions, np.float32),
+        ],
+        -1,
+    )
 
 
 class Discriminator:
@@ -48,13 +55,21 @@ class Discriminator:
         self.mean, self.std = self.expert.mean(0), self.expert.std(0) + 1e-6
         torch.manual_seed(seed)
         self._rng = np.random.default_rng(seed)
-        self.net = nn.Sequential(nn.Linear(self.expert.shape[1], hidden), nn.Tanh(), nn.Linear(hidden, hidden),
-                                 nn.Tanh(), nn.Linear(hidden, 1), nn.Sigmoid())
+        self.net = nn.Sequential(
+            nn.Linear(self.expert.shape[1], hidden),
+            nn.Tanh(),
+            nn.Linear(hidden, hidden),
+            nn.Tanh(),
+            nn.Linear(hidden, 1),
+            nn.Sigmoid(),
+        )
         import warnings
+
         with warnings.catch_warnings():  # torchrl notes a target-network annotation GAIL does not use
             warnings.simplefilter("ignore", UserWarning)
-            self.loss = GAILLoss(TensorDictModule(_Joined(self.net), in_keys=["observation", "action"],
-                                                  out_keys=["d_logits"]))
+            self.loss = GAILLoss(
+                TensorDictModule(_Joined(self.net), in_keys=["observation", "action"], out_keys=["d_logits"])
+            )
         self.opt = torch.optim.Adam(self.loss.parameters(), lr=lr)
         self.losses: list[float] = []
 
@@ -70,13 +85,20 @@ class Discriminator:
     def update(self, obs: dict, actions, horizons, durations, *, steps: int = 1) -> float:
         """``steps`` gradient steps on the agent's transitions against as many expert pairs; returns the loss."""
         from tensordict import TensorDict
+
         agent = self._standardise(_inputs(obs, actions, horizons, durations))
         n = len(agent)
         for _ in range(steps):
             expert = self._standardise(self.expert[self._rng.integers(0, len(self.expert), n)])
-            data = TensorDict({"observation": expert[:, :-7], "action": expert[:, -7:],
-                               "collector_observation": agent[:, :-7], "collector_action": agent[:, -7:]},
-                              batch_size=[n])
+            data = TensorDict(
+                {
+                    "observation": expert[:, :-7],
+                    "action": expert[:, -7:],
+                    "collector_observation": agent[:, :-7],
+                    "collector_action": agent[:, -7:],
+                },
+                batch_size=[n],
+            )
             self.opt.zero_grad()
             loss = self.loss(data)["loss"]
             loss.backward()

@@ -7,6 +7,7 @@ parameters (the bi-level outer gradient flows through them).
 ``step_scale`` (B,) multiplies each trajectory's gradient: ``Cost.step_scale`` gives lambda =
 |tau_base| / T for the time-invariant costs and 1 for the baselines (see its docstring for why).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -31,6 +32,7 @@ class Problem:
     limit it linearises at the clamped rollout's joints, which ``attach`` can use (it takes dq/du from the
     clamp), so a line search that reaches a limit needs no second rollout with a graph.
     """
+
     rollout: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
     cost: Callable[[torch.Tensor], torch.Tensor]
     linearise: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor] | None] | None = None
@@ -49,8 +51,13 @@ class Problem:
         their linearisation ``(z, J)`` for ``attach``; else None."""
         with torch.no_grad():
             if linearised and self.attach is not None:
-                lin = self.tangent(u) if self.tangent is not None else \
-                    None if self.linearise is None else self.linearise(u)
+                lin = (
+                    self.tangent(u)
+                    if self.tangent is not None
+                    else None
+                    if self.linearise is None
+                    else self.linearise(u)
+                )
                 if lin is not None:
                     return lin[0], lin
             return self.rollout(u)[0], None
@@ -100,14 +107,16 @@ def sum_over_later_steps(per_state: torch.Tensor) -> torch.Tensor:
 class GradientDescent:
     """Plain gradient descent on the actions: dC/du in closed form while the actions are constants
     (``Problem.action_gradient``), else by ``torch.autograd.grad`` through the rollout."""
+
     steps: int = 1
     lr: float = 0.01
 
     def __post_init__(self):
         _check(self.steps, self.lr)
 
-    def solve(self, problem: Problem, u0: torch.Tensor, step_scale: torch.Tensor, *,
-              create_graph: bool) -> torch.Tensor:
+    def solve(
+        self, problem: Problem, u0: torch.Tensor, step_scale: torch.Tensor, *, create_graph: bool
+    ) -> torch.Tensor:
         u = u0
         scale = step_scale.to(u.dtype).reshape(-1, *[1] * (u.ndim - 1))
         for k in range(self.steps):
@@ -126,6 +135,7 @@ class GradientDescent:
 @dataclass(frozen=True)
 class TorchOptimInner:
     """Any ``torch.optim`` optimiser made differentiable by ``higher`` (e.g. Adam)."""
+
     optimizer: type[torch.optim.Optimizer] = torch.optim.SGD
     steps: int = 1
     lr: float = 0.01
@@ -134,16 +144,18 @@ class TorchOptimInner:
     def __post_init__(self):
         _check(self.steps, self.lr)
 
-    def solve(self, problem: Problem, u0: torch.Tensor, step_scale: torch.Tensor, *,
-              create_graph: bool) -> torch.Tensor:
+    def solve(
+        self, problem: Problem, u0: torch.Tensor, step_scale: torch.Tensor, *, create_graph: bool
+    ) -> torch.Tensor:
         u = u0.detach().clone().requires_grad_(True)
         opt = self.optimizer([u], lr=self.lr, **self.kwargs)
         diffopt = higher.optim.get_diff_optim(opt, [u], track_higher_grads=create_graph)
         scale = step_scale.to(u.dtype).reshape(-1, *[1] * (u.ndim - 1))
         params = [u]
         for _ in range(self.steps):
-            params = diffopt.step(problem.value(params[0]).sum(), params=params,
-                                  grad_callback=lambda grads: [g * scale for g in grads])
+            params = diffopt.step(
+                problem.value(params[0]).sum(), params=params, grad_callback=lambda grads: [g * scale for g in grads]
+            )
         return params[0]
 
 
@@ -164,6 +176,7 @@ class GaussNewton:
     linearisation stands in for the next step's rollout (``Problem.attach``): the same keypoints, and one FK
     per step instead of two.
     """
+
     pinv: torch.Tensor = field(compare=False)
     steps: int = 1
     lr: float = 8.0
@@ -178,8 +191,9 @@ class GaussNewton:
         if self.pinv.ndim != 2 or self.pinv.shape[0] != 7:
             raise ValueError(f"pinv must be (7, D), got {tuple(self.pinv.shape)}")
 
-    def solve(self, problem: "Problem", u0: torch.Tensor, step_scale: torch.Tensor, *,
-              create_graph: bool) -> torch.Tensor:
+    def solve(
+        self, problem: "Problem", u0: torch.Tensor, step_scale: torch.Tensor, *, create_graph: bool
+    ) -> torch.Tensor:
         u = u0
         lr_scale = self.lr * step_scale.to(u.dtype).reshape(-1, *[1] * (u.ndim - 1))
         M_T = self.pinv.to(u.dtype).T
@@ -242,8 +256,11 @@ class GaussNewton:
                 take = todo & ok
                 accepted = torch.where(take[:, None, None], z, accepted)
                 accepted_value = torch.where(take, trial, accepted_value)
-                accepted_lin = None if lin is None or accepted_lin is None else (
-                    accepted, torch.where(take[:, None, None, None], lin[1], accepted_lin[1]))
+                accepted_lin = (
+                    None
+                    if lin is None or accepted_lin is None
+                    else (accepted, torch.where(take[:, None, None, None], lin[1], accepted_lin[1]))
+                )
                 todo = todo & ~ok
                 if not todo.any():
                     break
@@ -251,6 +268,7 @@ class GaussNewton:
         if bool(todo.any()):
             return factor[:, None, None], None, None, None
         return factor[:, None, None], accepted, accepted_value, accepted_lin
+
 
 def _check(steps: int, lr: float) -> None:
     if int(steps) != steps or steps < 1:

@@ -1,4 +1,5 @@
 """Planning with a cost through the model: the paper's Algorithm 1, batched over tasks."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -43,8 +44,18 @@ def _start_pose_linearisation(backend: str, dtype: torch.dtype):
     return held_start(model, model.start(1), 0)
 
 
-def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: torch.Tensor,
-             horizons: torch.Tensor, mask: torch.Tensor, *, create_graph: bool, start=None):
+def optimise(
+    cost: Cost,
+    model: DynamicsModel,
+    solver,
+    q0: torch.Tensor,
+    goals: torch.Tensor,
+    horizons: torch.Tensor,
+    mask: torch.Tensor,
+    *,
+    create_graph: bool,
+    start=None,
+):
     """Inner loop from zero actions; returns planned keypoints (B, T+1, D), joints (B, T+1, 7), actions.
 
     ``start``: ``held_start(model, q0, T)``, if the caller has it (the trainer computes it once, since it
@@ -53,8 +64,10 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
     if start is None:
         start = held_start(model, q0, T)
     elif tuple(start[0].shape[:2]) != (B, T + 1):
-        raise ValueError(f"start holds {tuple(start[0].shape[:2])} (trajectories, states); this problem has "
-                         f"{(B, T + 1)}: make it with held_start(model, q0, {T}) for these demos or tasks")
+        raise ValueError(
+            f"start holds {tuple(start[0].shape[:2])} (trajectories, states); this problem has "
+            f"{(B, T + 1)}: make it with held_start(model, q0, {T}) for these demos or tasks"
+        )
     phase = cost.phase(horizons, T).to(goals.dtype)
     step_scale = cost.step_scale(horizons).to(goals.dtype)  # lambda for lambda-costs, else 1
 
@@ -68,14 +81,16 @@ def optimise(cost: Cost, model: DynamicsModel, solver, q0: torch.Tensor, goals: 
             last.update(u=u, out=out)
         return out
 
-    problem = Problem(rollout=rollout,
-                      cost=lambda z: cost.total(phase, z[:, 1:], goals, mask),
-                      linearise=None if linearise is None else (lambda u: linearise(q0, u)),
-                      cost_grad=lambda z, create_graph: cost.total_grad(phase, z[:, 1:], goals, mask,
-                                                                        create_graph=create_graph),
-                      start=start, attach=None if attach is None else (lambda u, lin: attach(q0, u, lin)),
-                      tangent=None if attach is None else (lambda u: linearise(q0, u, at_limits=True)),
-                      returned=lambda u, lin: last.update(returned=(u, lin)))
+    problem = Problem(
+        rollout=rollout,
+        cost=lambda z: cost.total(phase, z[:, 1:], goals, mask),
+        linearise=None if linearise is None else (lambda u: linearise(q0, u)),
+        cost_grad=lambda z, create_graph: cost.total_grad(phase, z[:, 1:], goals, mask, create_graph=create_graph),
+        start=start,
+        attach=None if attach is None else (lambda u, lin: attach(q0, u, lin)),
+        tangent=None if attach is None else (lambda u: linearise(q0, u, at_limits=True)),
+        returned=lambda u, lin: last.update(returned=(u, lin)),
+    )
     u0 = torch.zeros(B, T, robot.N_JOINTS, dtype=goals.dtype)
     u = solver.solve(problem, u0, step_scale, create_graph=create_graph)
     if not create_graph:  # planning only: the final rollout needs no graph
@@ -99,8 +114,11 @@ def _grad_mode(cost: Cost, solver):
     and the cost's dC/dz is closed-form; else on, for the paper's step at a joint limit or a cost whose
     gradient autograd takes. The plan is the same either way (tested)."""
     closed_form = type(cost).total_grad is not Cost.total_grad
-    return torch.inference_mode() if closed_form and getattr(solver, "plans_without_autograd", False) \
+    return (
+        torch.inference_mode()
+        if closed_form and getattr(solver, "plans_without_autograd", False)
         else torch.enable_grad()
+    )
 
 
 @dataclass
@@ -110,8 +128,14 @@ class Plan:
     actions: np.ndarray  # (B, T, 7) rad
 
 
-def planning_settings(cost: Cost, *, inner: str | None = None, force_inner: bool = False,
-                      steps: int | None = None, lr: float | None = None) -> dict:
+def planning_settings(
+    cost: Cost,
+    *,
+    inner: str | None = None,
+    force_inner: bool = False,
+    steps: int | None = None,
+    lr: float | None = None,
+) -> dict:
     """The inner settings to plan with: those the cost was trained with (``cost.training_info``).
 
     Planning under another rule than the training one is refused unless ``force_inner=True``; then that
@@ -123,19 +147,35 @@ def planning_settings(cost: Cost, *, inner: str | None = None, force_inner: bool
     trained = info.get("inner_rule", "paper")  # checkpoints from before the rules existed used the paper's step
     if inner is not None and rules.check_rule(inner) != trained:
         if not force_inner:
-            raise ValueError(f"this cost was trained with the {trained!r} inner rule; planning it with {inner!r} "
-                             f"is refused unless you say so (force_inner=True, or --force-inner on the CLI)")
+            raise ValueError(
+                f"this cost was trained with the {trained!r} inner rule; planning it with {inner!r} "
+                f"is refused unless you say so (force_inner=True, or --force-inner on the CLI)"
+            )
         d = rules.settings_for(cost.name, inner).to_dict()
-        info = {**info, "inner_rule": inner, **{k: d[k] for k in ("inner_steps", "inner_lr")},
-                **({"damping": d["damping"], "line_search": d["line_search"]} if inner == "gn" else {})}
+        info = {
+            **info,
+            "inner_rule": inner,
+            **{k: d[k] for k in ("inner_steps", "inner_lr")},
+            **({"damping": d["damping"], "line_search": d["line_search"]} if inner == "gn" else {}),
+        }
     info.update({k: v for k, v in (("inner_steps", steps), ("inner_lr", lr)) if v is not None})
     return info
 
 
-def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, duration: float = 4.0,
-         control_hz: float = robot.CONTROL_HZ, steps: int | None = None, lr: float | None = None,
-         inner: str | None = None, force_inner: bool = False, threads: int = DEFAULT_THREADS,
-         backend: str | None = None) -> Plan:
+def plan(
+    cost: Cost,
+    model: DynamicsModel | None = None,
+    q0=None,
+    goal=None,
+    duration: float = 4.0,
+    control_hz: float = robot.CONTROL_HZ,
+    steps: int | None = None,
+    lr: float | None = None,
+    inner: str | None = None,
+    force_inner: bool = False,
+    threads: int = DEFAULT_THREADS,
+    backend: str | None = None,
+) -> Plan:
     """Plan joint trajectories for goals (B, K, 3) or (B, K*3) in metres (the env's ``desired_goal``).
 
     ``backend``: whose arm to plan for (its kinematic model, start configuration and, under gn, the reference
@@ -159,7 +199,9 @@ def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, dur
         g = g.reshape(*g.shape[:-2], -1)  # (..., K, 3) -> (..., K*3)
     g = np.atleast_2d(g)
     if g.ndim != 2 or g.shape[1] != cost.keypoint_dim or not np.all(np.isfinite(g)):
-        raise ValueError(f"goal must be finite keypoints with {cost.keypoint_dim} numbers each, got shape {np.shape(goal)}")
+        raise ValueError(
+            f"goal must be finite keypoints with {cost.keypoint_dim} numbers each, got shape {np.shape(goal)}"
+        )
     B = len(g)
     start = robot.arm(backend).start_q
     q = np.broadcast_to(start if q0 is None else np.asarray(q0, dtype=np.float64), (B, robot.N_JOINTS))
@@ -169,8 +211,16 @@ def plan(cost: Cost, model: DynamicsModel | None = None, q0=None, goal=None, dur
     # from the start pose, every plan begins with the same linearisation: computed once per arm
     held = _held(_start_pose_linearisation(backend, dtype), B, T) if q0 is None and own_model else None
     with _grad_mode(cost, solver), torch_threads(threads):
-        z, qs, u = optimise(cost, model, solver, torch.as_tensor(q.copy(), dtype=dtype),
-                            torch.as_tensor(g * UNITS_PER_METRE, dtype=dtype), horizons,
-                            torch.ones(B, T, dtype=dtype), create_graph=False, start=held)
+        z, qs, u = optimise(
+            cost,
+            model,
+            solver,
+            torch.as_tensor(q.copy(), dtype=dtype),
+            torch.as_tensor(g * UNITS_PER_METRE, dtype=dtype),
+            horizons,
+            torch.ones(B, T, dtype=dtype),
+            create_graph=False,
+            start=held,
+        )
     kp = z.detach().numpy().astype(np.float64) / UNITS_PER_METRE
     return Plan(qs.detach().numpy().astype(np.float64), kp.reshape(B, T + 1, -1, 3), u.detach().numpy())

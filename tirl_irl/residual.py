@@ -6,6 +6,7 @@ scratch (ours; a lever the RL issue names).
 plus ``scale * max_delta * a``. With a = 0 the agent executes the plan exactly as ``PlanFollower`` does.
 The reward and observation are the wrapped env's.
 """
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -31,10 +32,16 @@ class PlanResidual(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, **kwargs):
         from tirl_irl.plan import plan
+
         obs, info = self.env.reset(**kwargs)
         base = self.env.unwrapped
-        joints = plan(self.cost, goal=base.desired_keypoints[None], duration=base.episode_duration,
-                      control_hz=base.control_hz, backend=base.backend).joint_positions[0]
+        joints = plan(
+            self.cost,
+            goal=base.desired_keypoints[None],
+            duration=base.episode_duration,
+            control_hz=base.control_hz,
+            backend=base.backend,
+        ).joint_positions[0]
         self._follower = PlanFollower(joints, base.max_delta, backend=base.backend)  # the env's own arm
         return obs, info
 

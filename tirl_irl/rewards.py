@@ -12,6 +12,7 @@ s_{t+1}, the state the action led to (as in training, where steps 1..T are coste
 shapes the env's own reward with Φ = −C (see ``REWARD_MODES``). Rewards are computed without gradients:
 this is the predict path; the differentiable path is the cost itself (``Cost.__call__``).
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -64,14 +65,18 @@ class CostRewardFn:
         z = np.asarray(achieved, dtype=np.float64)
         g = np.asarray(desired, dtype=np.float64)
         if z.ndim != 2 or z.shape[1] != self.cost.keypoint_dim or g.shape != z.shape:
-            raise ValueError(f"expected batched keypoints (N, {self.cost.keypoint_dim}) in achieved_goal and "
-                             f"desired_goal, got {z.shape} and {g.shape}")
+            raise ValueError(
+                f"expected batched keypoints (N, {self.cost.keypoint_dim}) in achieved_goal and "
+                f"desired_goal, got {z.shape} and {g.shape}"
+            )
         x = self.time_input(np.asarray(phase, dtype=np.float64).reshape(len(z)), horizons)
         with torch.no_grad():
-            c = self.cost(torch.as_tensor(x[:, None], dtype=self.dtype),
-                          torch.as_tensor(UNITS_PER_METRE * z[:, None], dtype=self.dtype),
-                          torch.as_tensor(UNITS_PER_METRE * g, dtype=self.dtype),
-                          torch.ones(len(z), 1, dtype=self.dtype))
+            c = self.cost(
+                torch.as_tensor(x[:, None], dtype=self.dtype),
+                torch.as_tensor(UNITS_PER_METRE * z[:, None], dtype=self.dtype),
+                torch.as_tensor(UNITS_PER_METRE * g, dtype=self.dtype),
+                torch.ones(len(z), 1, dtype=self.dtype),
+            )
         return c[:, 0].double().numpy()
 
     def shaped(self, task_reward, c_prev, c_next, done) -> np.ndarray:
@@ -82,14 +87,22 @@ class CostRewardFn:
     def __call__(self, obs: Any, action: Any, next_obs: dict, done: Any, horizons=None, task_reward=None) -> np.ndarray:
         if self.mode == "tracking":
             raise ValueError("the tracking mode needs each episode's plan; use LearnedCostReward (one env)")
-        c_next = self.costs(next_obs["achieved_goal"], next_obs["desired_goal"],
-                            np.asarray(next_obs["observation"], dtype=np.float64)[..., -1], horizons)
+        c_next = self.costs(
+            next_obs["achieved_goal"],
+            next_obs["desired_goal"],
+            np.asarray(next_obs["observation"], dtype=np.float64)[..., -1],
+            horizons,
+        )
         if self.mode == "raw":
             return -c_next
         if task_reward is None or obs is None:
             raise ValueError("the potential mode needs obs (the states before the step) and the env's task_reward")
-        c_prev = self.costs(obs["achieved_goal"], obs["desired_goal"],
-                            np.asarray(obs["observation"], dtype=np.float64)[..., -1], horizons)
+        c_prev = self.costs(
+            obs["achieved_goal"],
+            obs["desired_goal"],
+            np.asarray(obs["observation"], dtype=np.float64)[..., -1],
+            horizons,
+        )
         return self.shaped(task_reward, c_prev, c_next, done)
 
 
@@ -102,8 +115,7 @@ def potential_scale_from_demos(cost: Cost, demos) -> float:
     for d in demos:
         z = d.keypoints.reshape(len(d.keypoints), -1)
         steps = np.arange(len(z))
-        c = fn.costs(z, np.repeat(d.goal.reshape(1, -1), len(z), 0), steps / d.horizon,
-                     np.full(len(z), d.horizon))
+        c = fn.costs(z, np.repeat(d.goal.reshape(1, -1), len(z), 0), steps / d.horizon, np.full(len(z), d.horizon))
         spans.append(c.max() - c.min())
     if not spans or not np.isfinite(np.mean(spans)) or np.mean(spans) <= 0:
         raise ValueError("the cost is constant (or not finite) along the demos: no potential scale follows from them")
@@ -113,14 +125,17 @@ def potential_scale_from_demos(cost: Cost, demos) -> float:
 def check_fits(cost: Cost, observation_space: gym.spaces.Space, env_id: str | None, *, force: bool) -> None:
     """Refuse a cost whose keypoint size or env does not match (env id check skipped with force=True)."""
     if not isinstance(observation_space, gym.spaces.Dict) or "achieved_goal" not in observation_space.spaces:
-        raise ValueError("LearnedCostReward needs a goal-env Dict observation with 'achieved_goal', "
-                         "'desired_goal' and 'observation' (phase last), as the TIRL envs have")
+        raise ValueError(
+            "LearnedCostReward needs a goal-env Dict observation with 'achieved_goal', "
+            "'desired_goal' and 'observation' (phase last), as the TIRL envs have"
+        )
     k = observation_space["achieved_goal"].shape[0]
     if k != cost.keypoint_dim:
         raise ValueError(f"the cost expects {cost.keypoint_dim} keypoint numbers but the env's achieved_goal has {k}")
     if not force and cost.env_id is not None and env_id is not None and cost.env_id != env_id:
-        raise ValueError(f"the cost was trained on {cost.env_id!r} but the env is {env_id!r}; "
-                         "pass force=True to use it anyway")
+        raise ValueError(
+            f"the cost was trained on {cost.env_id!r} but the env is {env_id!r}; pass force=True to use it anyway"
+        )
 
 
 class LearnedCostReward(gym.Wrapper):
@@ -135,8 +150,16 @@ class LearnedCostReward(gym.Wrapper):
     learned reward too. The step reward is that function's value, exactly.
     """
 
-    def __init__(self, env: gym.Env, cost: Cost, *, mode: str = "raw", gamma: float = 0.99,
-                 potential_scale: float = 1.0, force: bool = False) -> None:
+    def __init__(
+        self,
+        env: gym.Env,
+        cost: Cost,
+        *,
+        mode: str = "raw",
+        gamma: float = 0.99,
+        potential_scale: float = 1.0,
+        force: bool = False,
+    ) -> None:
         super().__init__(env)
         spec_id = env.spec.id if env.spec is not None else None
         check_fits(cost, env.observation_space, spec_id, force=force)
@@ -152,9 +175,15 @@ class LearnedCostReward(gym.Wrapper):
         self._remember(obs)
         if self.reward_fn.mode == "tracking":
             from tirl_irl.plan import plan
+
             base = self.env.unwrapped
-            p = plan(self.reward_fn.cost, goal=base.desired_keypoints[None], duration=base.episode_duration,
-                     control_hz=base.control_hz, backend=base.backend)
+            p = plan(
+                self.reward_fn.cost,
+                goal=base.desired_keypoints[None],
+                duration=base.episode_duration,
+                control_hz=base.control_hz,
+                backend=base.backend,
+            )
             self._plan = (p.keypoints[0].reshape(len(p.keypoints[0]), -1), np.asarray(obs["desired_goal"]).copy())
         return obs, info
 
@@ -170,8 +199,9 @@ class LearnedCostReward(gym.Wrapper):
         info = dict(info)
         info["original_env_rew"] = rew
         info["previous_achieved_goal"], info["previous_phase"] = self._previous
-        learned = self.compute_reward(np.asarray(obs["achieved_goal"])[None], np.asarray(obs["desired_goal"])[None],
-                                      [info])[0]
+        learned = self.compute_reward(
+            np.asarray(obs["achieved_goal"])[None], np.asarray(obs["desired_goal"])[None], [info]
+        )[0]
         self._remember(obs)
         return obs, float(learned), terminated, truncated, info
 
@@ -200,12 +230,15 @@ class LearnedCostReward(gym.Wrapper):
 
     def _tracking(self, z, g, phase, horizons, single):
         from tirl_envs.tasks import keypoint_distance
+
         if self._plan is None:
             raise RuntimeError("the tracking reward needs reset() first (it plans the episode there)")
         keypoints, goal = self._plan
         if not np.allclose(g, goal, atol=1e-6):
-            raise ValueError("the tracking reward follows the plan for the episode's own goal; it cannot score "
-                             "relabelled goals (use mode='raw' or 'potential' with HER)")
+            raise ValueError(
+                "the tracking reward follows the plan for the episode's own goal; it cannot score "
+                "relabelled goals (use mode='raw' or 'potential' with HER)"
+            )
         steps = np.rint(phase * horizons).astype(int)
         if np.any(steps < 0) or np.any(steps >= len(keypoints)) or np.any(horizons != len(keypoints) - 1):
             raise ValueError("the tracking reward scores steps of the running episode only")
@@ -228,8 +261,16 @@ class LearnedCostVecReward(VecEnvWrapper):
     ``info["original_env_rew"]``.
     """
 
-    def __init__(self, venv: "VecEnv", cost: Cost, *, mode: str = "raw", gamma: float = 0.99,
-                 potential_scale: float = 1.0, force: bool = False) -> None:
+    def __init__(
+        self,
+        venv: "VecEnv",
+        cost: Cost,
+        *,
+        mode: str = "raw",
+        gamma: float = 0.99,
+        potential_scale: float = 1.0,
+        force: bool = False,
+    ) -> None:
         if VecEnvWrapper is object:
             raise ImportError("LearnedCostVecReward needs stable-baselines3 (pip install 'tirl[rl]')")
         if mode == "tracking":
@@ -253,8 +294,9 @@ class LearnedCostVecReward(VecEnvWrapper):
                 for k in next_obs:
                     next_obs[k][i] = infos[i]["terminal_observation"][k]
         horizons = np.array([info["horizon"] for info in infos])
-        learned = self.reward_fn(self._last_obs, None, next_obs, dones, horizons=horizons,
-                                 task_reward=rews).astype(np.float32)
+        learned = self.reward_fn(self._last_obs, None, next_obs, dones, horizons=horizons, task_reward=rews).astype(
+            np.float32
+        )
         self._last_obs = {k: np.array(v, copy=True) for k, v in obs.items()}
         for i, info in enumerate(infos):
             info["original_env_rew"] = float(rews[i])

@@ -12,6 +12,7 @@ env's goal range (``MAX_GOAL_OFFSET`` sideways at the demo goals' mean distance 
 range comes from the task's specification, not from the test results. Only the model's copies move: no
 physics is run, and the demos themselves are unchanged.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -29,9 +30,11 @@ def check_vertical_base_axis(backend: str) -> float:
     axis = chain.fixed[0, :3, :3] @ chain.axes[0]
     origin = chain.fixed[0, :3, 3]
     if not (np.allclose(np.abs(axis), (0, 0, 1), atol=1e-9) and np.allclose(origin[:2], 0, atol=1e-9)):
-        raise ValueError(f"the {backend!r} arm's first joint does not turn about the vertical axis through the "
-                         f"origin (axis {axis.round(6).tolist()}, at {origin.round(6).tolist()}); "
-                         "base rotations would not be exact")
+        raise ValueError(
+            f"the {backend!r} arm's first joint does not turn about the vertical axis through the "
+            f"origin (axis {axis.round(6).tolist()}, at {origin.round(6).tolist()}); "
+            "base rotations would not be exact"
+        )
     return float(np.sign(axis[2]))
 
 
@@ -73,5 +76,13 @@ def with_base_rotations(batch: DemoBatch, angles) -> DemoBatch:
     """The demos and their rotated copies, one batch (angle 0 is the demos themselves)."""
     parts = [batch if a == 0 else rotate_about_base(batch, a) for a in angles]  # same horizons and padding
     cat = lambda name: torch.cat([getattr(p, name) for p in parts])
-    return DemoBatch(cat("keypoints"), cat("mask"), cat("horizons"), cat("goals"), cat("q0"), batch.env_id,
-                     cat("joints"), batch.backend)
+    return DemoBatch(
+        cat("keypoints"),
+        cat("mask"),
+        cat("horizons"),
+        cat("goals"),
+        cat("q0"),
+        batch.env_id,
+        cat("joints"),
+        batch.backend,
+    )

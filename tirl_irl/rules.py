@@ -15,6 +15,7 @@ so one step from zero actions answers a goal change with a matching change of th
 A cost's settings (``tirl_irl.settings.TrainSettings``) go into ``cost.training_info`` and its checkpoint,
 so the planner rebuilds exactly the solver that the cost was trained with.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -31,8 +32,10 @@ from tirl_irl.settings import TrainSettings
 
 def check_rule(rule: str) -> str:
     if rule not in INNER_RULES:
-        raise ValueError(f"unknown inner rule {rule!r}; known: {', '.join(INNER_RULES)} "
-                         f"(gn = Gauss-Newton, ours and the default; paper = the paper's gradient step)")
+        raise ValueError(
+            f"unknown inner rule {rule!r}; known: {', '.join(INNER_RULES)} "
+            f"(gn = Gauss-Newton, ours and the default; paper = the paper's gradient step)"
+        )
     return rule
 
 
@@ -42,8 +45,7 @@ def default_profile(rule: str) -> str:
     return "tuned" if check_rule(rule) == "gn" else "paper"
 
 
-def settings_for(cost_name: str, inner: str = DEFAULT_RULE, profile: str | None = None,
-                 **changes) -> TrainSettings:
+def settings_for(cost_name: str, inner: str = DEFAULT_RULE, profile: str | None = None, **changes) -> TrainSettings:
     """The training settings of a cost under an inner rule and a settings profile, with ``changes``
     (non-None values) applied and checked.
 
@@ -84,8 +86,7 @@ _PAPER_MLP = {"epochs": 1000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-
 #: goals worse, which a loss on rotated copies of the training demos sees
 #: (benchmarks/studies/lambda_mlp_epochs); so the MLP costs under gn return the parameters of their lowest
 #: rotated-copy loss (``select_epoch="rotated"``).
-TUNED_EPOCHS = {("paper", "structured"): 9000, ("gn", "structured"): 9000, ("paper", "mlp"): 3000,
-                ("gn", "mlp"): 9000}
+TUNED_EPOCHS = {("paper", "structured"): 9000, ("gn", "structured"): 9000, ("paper", "mlp"): 3000, ("gn", "mlp"): 9000}
 
 
 def _tuned(rule: str, base: dict, **changes) -> dict:
@@ -111,11 +112,18 @@ _SETTINGS = {
     ("gn", "tuned", "rbf"): _tuned("gn", _PAPER_STRUCTURED, inner_lr=4.0, **_GN),
     ("gn", "tuned", "dtw-rbf"): _tuned("gn", _PAPER_STRUCTURED, inner_lr=4.0, **_GN),
     ("gn", "tuned", "lambda-rbf"): _tuned("gn", _PAPER_STRUCTURED, inner_lr=4.0, **_GN),
-    ("gn", "tuned", "mlp"): _tuned("gn", _PAPER_MLP, inner_lr=3.0, outer_lr=3e-2,
-                                   **{**_GN, "line_search": True}, select_epoch="rotated"),
-    ("gn", "tuned", "lambda-mlp"): _tuned("gn", _PAPER_MLP, inner_lr=8.0, outer_lr=1e-2,
-                                          **{**_GN, "line_search": True}, select_epoch="rotated",
-                                          feature_scale=3e-4),
+    ("gn", "tuned", "mlp"): _tuned(
+        "gn", _PAPER_MLP, inner_lr=3.0, outer_lr=3e-2, **{**_GN, "line_search": True}, select_epoch="rotated"
+    ),
+    ("gn", "tuned", "lambda-mlp"): _tuned(
+        "gn",
+        _PAPER_MLP,
+        inner_lr=8.0,
+        outer_lr=1e-2,
+        **{**_GN, "line_search": True},
+        select_epoch="rotated",
+        feature_scale=3e-4,
+    ),
 }
 
 
@@ -192,5 +200,9 @@ def solver_for(settings: dict, *, backend: str | None = None):
     trained_on = settings.get("backend", "pybullet")
     backend = robot.check_backend(backend or trained_on)
     q_ref = carry_pose(settings["reference_q"], trained_on, backend)
-    return inner.GaussNewton(damped_pinv(q_ref, float(settings["damping"]), backend), steps=steps,
-                             lr=lr, line_search=bool(settings.get("line_search", False)))
+    return inner.GaussNewton(
+        damped_pinv(q_ref, float(settings["damping"]), backend),
+        steps=steps,
+        lr=lr,
+        line_search=bool(settings.get("line_search", False)),
+    )

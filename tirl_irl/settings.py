@@ -5,6 +5,7 @@ Fields that do not apply to a cost or a rule are None (for example ``damping`` u
 ``feature_scale`` for an RBF cost); ``check`` refuses a value where it would be ignored. This module imports
 no torch, so ``tirl --help`` stays fast.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -29,30 +30,54 @@ def _doc(help: str, **cli) -> dict:
 class TrainSettings:
     """How a cost is trained. Build it with ``rules.settings_for(cost_name, inner, profile, **changes)``."""
 
-    inner_rule: str = field(default="gn", metadata=_doc(
-        "inner update rule: gn (damped Gauss-Newton, ours) or paper (the paper's gradient step)", choices=INNER_RULES))
-    profile: str = field(default="tuned", metadata=_doc(
-        "settings profile: tuned (ours, from training-loss curves) or paper (the paper's)",
-        choices=SETTINGS_PROFILES))
+    inner_rule: str = field(
+        default="gn",
+        metadata=_doc(
+            "inner update rule: gn (damped Gauss-Newton, ours) or paper (the paper's gradient step)",
+            choices=INNER_RULES,
+        ),
+    )
+    profile: str = field(
+        default="tuned",
+        metadata=_doc(
+            "settings profile: tuned (ours, from training-loss curves) or paper (the paper's)",
+            choices=SETTINGS_PROFILES,
+        ),
+    )
     epochs: int = field(metadata=_doc("outer steps (one batched step on all demos per epoch)", kind="count"))
     inner_steps: int = field(metadata=_doc("inner steps per plan", kind="count"))
     inner_lr: float = field(metadata=_doc("inner step size", kind="positive"))
     outer_lr: float = field(metadata=_doc("outer Adam learning rate", kind="positive"))
-    lr_decay: float = field(default=1.0, metadata=_doc(
-        "the outer lr decays exponentially to this fraction over training", kind="fraction"))
-    damping: float | None = field(default=None, metadata=_doc(
-        "gn only: damping as a fraction of the largest eigenvalue of J^T J", kind="positive"))
-    line_search: bool | None = field(default=None, metadata=_doc(
-        "gn only: halve each inner step until the cost does not rise", kind="bool"))
-    inner_optimizer: str | None = field(default=None, metadata=_doc(
-        "paper rule only: sgd (fast path) or a torch.optim name run through higher", choices=INNER_OPTIMIZERS))
-    feature_scale: float | None = field(default=None, metadata=_doc(
-        "MLP costs only: the scale on the squared errors (cm^2) at the network's input", kind="positive"))
-    select_epoch: str = field(default="last", metadata=_doc(
-        "ours: keep the last epoch, or the one with the lowest IRL loss on rotated copies of the demos",
-        choices=EPOCH_SELECTIONS))
-    dtw_reference: str | None = field(default=None, metadata=_doc(
-        "dtw-rbf only: the demo the others are warped to", choices=DTW_REFERENCES))
+    lr_decay: float = field(
+        default=1.0, metadata=_doc("the outer lr decays exponentially to this fraction over training", kind="fraction")
+    )
+    damping: float | None = field(
+        default=None,
+        metadata=_doc("gn only: damping as a fraction of the largest eigenvalue of J^T J", kind="positive"),
+    )
+    line_search: bool | None = field(
+        default=None, metadata=_doc("gn only: halve each inner step until the cost does not rise", kind="bool")
+    )
+    inner_optimizer: str | None = field(
+        default=None,
+        metadata=_doc(
+            "paper rule only: sgd (fast path) or a torch.optim name run through higher", choices=INNER_OPTIMIZERS
+        ),
+    )
+    feature_scale: float | None = field(
+        default=None,
+        metadata=_doc("MLP costs only: the scale on the squared errors (cm^2) at the network's input", kind="positive"),
+    )
+    select_epoch: str = field(
+        default="last",
+        metadata=_doc(
+            "ours: keep the last epoch, or the one with the lowest IRL loss on rotated copies of the demos",
+            choices=EPOCH_SELECTIONS,
+        ),
+    )
+    dtw_reference: str | None = field(
+        default=None, metadata=_doc("dtw-rbf only: the demo the others are warped to", choices=DTW_REFERENCES)
+    )
 
     def replace(self, **changes) -> "TrainSettings":
         """A copy with ``changes`` (None values ignored); unknown fields are refused by name."""
@@ -87,8 +112,7 @@ class TrainSettings:
                 raise ValueError(f"training settings: {name} must be a whole number >= 1, got {v!r}")
         for name in ("inner_lr", "outer_lr"):
             _positive(name, getattr(self, name))
-        if isinstance(self.lr_decay, bool) or not isinstance(self.lr_decay, (int, float)) \
-                or not 0 < self.lr_decay <= 1:
+        if isinstance(self.lr_decay, bool) or not isinstance(self.lr_decay, (int, float)) or not 0 < self.lr_decay <= 1:
             raise ValueError(f"training settings: lr_decay must be in (0, 1], got {self.lr_decay!r}")
         gn = self.inner_rule == "gn"
         _applies("damping", self.damping, gn, "the gn rule")

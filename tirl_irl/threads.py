@@ -6,6 +6,7 @@ synchronisation; on a busy 2-core machine torch's default of one thread per core
 sum in another order and weights differ in the last bits (~1e-8). ``fit``, ``plan`` and the CLI take
 ``threads`` (default 1); the previous setting is restored afterwards, so callers' own torch code is untouched.
 """
+
 from __future__ import annotations
 
 from contextlib import contextmanager

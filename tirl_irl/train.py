@@ -15,6 +15,7 @@ exponential schedule: the outer lr falls smoothly to ``lr_decay`` times its star
 ends with the parameters of its lowest validation loss (early stopping by selection: all epochs still run,
 so the result does not depend on a patience setting).
 """
+
 from __future__ import annotations
 
 import json
@@ -44,16 +45,16 @@ def irl_loss(z_pred: torch.Tensor, batch: DemoBatch) -> torch.Tensor:
 
 def outer_loss(cost: Cost, model: DynamicsModel, solver, batch: DemoBatch, *, start=None) -> torch.Tensor:
     """Mean IRL loss of the plans made through the (differentiable) inner loop. ``start``: see ``optimise``."""
-    z, _, _ = optimise(cost, model, solver, batch.q0, batch.goals, batch.horizons, batch.mask, create_graph=True,
-                       start=start)
+    z, _, _ = optimise(
+        cost, model, solver, batch.q0, batch.goals, batch.horizons, batch.mask, create_graph=True, start=start
+    )
     return irl_loss(z, batch).mean()
 
 
 def evaluate_loss(cost: Cost, model: DynamicsModel, solver, batch: DemoBatch) -> float:
     """IRL loss of plans on (e.g. held-out) demos; no outer graph is kept."""
     with torch.enable_grad():
-        z, _, _ = optimise(cost, model, solver, batch.q0, batch.goals, batch.horizons, batch.mask,
-                           create_graph=False)
+        z, _, _ = optimise(cost, model, solver, batch.q0, batch.goals, batch.horizons, batch.mask, create_graph=False)
     return float(irl_loss(z.detach(), batch).mean())
 
 
@@ -67,9 +68,14 @@ class History:
     selected_epochs: int | None = None  # outer steps behind the returned parameters (None: all of them)
 
     def to_dict(self) -> dict:
-        return {"train_loss": self.train_loss, "heldout_loss": self.heldout_loss,
-                "heldout_epochs": self.heldout_epochs, "validation_loss": self.validation_loss,
-                "validation_epochs": self.validation_epochs, "selected_epochs": self.selected_epochs}
+        return {
+            "train_loss": self.train_loss,
+            "heldout_loss": self.heldout_loss,
+            "heldout_epochs": self.heldout_epochs,
+            "validation_loss": self.validation_loss,
+            "validation_epochs": self.validation_epochs,
+            "selected_epochs": self.selected_epochs,
+        }
 
 
 @dataclass(frozen=True)
@@ -77,6 +83,7 @@ class Snapshots:
     """Save the training state to ``path`` every ``every`` epochs (atomically: safetensors tensors and JSON
     values, no pickles); ``train`` resumes from ``path`` when it exists and was made by the same run
     (``run_id``: anything that tells runs apart, e.g. a digest of the settings, demos and seed)."""
+
     path: Path
     every: int
     run_id: str
@@ -91,8 +98,13 @@ class Snapshots:
         tensors |= {f"adam.{k}": v.contiguous() for k, v in adam_tensors.items()}
         if best[1] is not None:
             tensors |= {f"best.{k}": v.contiguous() for k, v in best[1].items()}
-        values = {"run_id": self.run_id, "epoch": epoch, "adam": adam_values, "history": hist.to_dict(),
-                  "best_loss": best[0] if best[1] is not None else None}
+        values = {
+            "run_id": self.run_id,
+            "epoch": epoch,
+            "adam": adam_values,
+            "history": hist.to_dict(),
+            "best_loss": best[0] if best[1] is not None else None,
+        }
         atomic_write_bytes(self.path, st_save(tensors, metadata={"tirl": json.dumps(values)}))
 
     def load(self):
@@ -103,12 +115,14 @@ class Snapshots:
         try:
             tensors = st_load(blob)
             header_len = int.from_bytes(blob[:8], "little")
-            values = json.loads(json.loads(blob[8:8 + header_len])["__metadata__"]["tirl"])
+            values = json.loads(json.loads(blob[8 : 8 + header_len])["__metadata__"]["tirl"])
         except Exception as e:  # a damaged snapshot is refused, not silently restarted
             raise ValueError(f"{self.path}: not a readable training snapshot ({type(e).__name__}: {e})") from None
         if values.get("run_id") != self.run_id:
-            raise ValueError(f"{self.path}: the snapshot belongs to another run (other settings, demos or seed); "
-                             "delete it or train into another directory")
+            raise ValueError(
+                f"{self.path}: the snapshot belongs to another run (other settings, demos or seed); "
+                "delete it or train into another directory"
+            )
         return int(values["epoch"]), tensors, values
 
 
@@ -119,10 +133,23 @@ def check_batch(cost: Cost, batch: DemoBatch, what: str = "demos") -> None:
         raise ValueError(f"{what} come from {batch.env_id!r} but the cost belongs to {cost.env_id!r}")
 
 
-def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs: int, outer_lr: float = 1e-3,
-          lr_decay: float = 1.0, heldout: DemoBatch | None = None, validation: DemoBatch | None = None,
-          select_best: bool = False, eval_every: int = 10, seed: int = 0, progress: bool = False,
-          snapshots: Snapshots | None = None) -> History:
+def train(
+    cost: Cost,
+    model: DynamicsModel,
+    solver,
+    demos: DemoBatch,
+    *,
+    epochs: int,
+    outer_lr: float = 1e-3,
+    lr_decay: float = 1.0,
+    heldout: DemoBatch | None = None,
+    validation: DemoBatch | None = None,
+    select_best: bool = False,
+    eval_every: int = 10,
+    seed: int = 0,
+    progress: bool = False,
+    snapshots: Snapshots | None = None,
+) -> History:
     """Train ``cost`` in place on ``demos`` (already aligned for dtw-rbf; see ``fit``). Deterministic per seed.
 
     ``heldout`` and ``validation`` are both scored every ``eval_every`` epochs (and after the last);
@@ -151,15 +178,23 @@ def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs:
     saved = snapshots.load() if snapshots is not None else None
     if saved is not None:
         first, tensors, values = saved
-        pick = lambda prefix: {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+        pick = lambda prefix: {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
         with torch.no_grad():
             cost.load_state_dict(pick("cost."), strict=True)
         opt.load_state_dict(pick("adam."), values["adam"])
         hist = History(**values["history"])
         if values["best_loss"] is not None:
             best = (float(values["best_loss"]), pick("best."))
-    bar = tqdm(range(first, epochs), desc=f"train {cost.name}", disable=not progress, leave=False,
-               mininterval=0.5, initial=first, total=epochs, unit="epoch")
+    bar = tqdm(
+        range(first, epochs),
+        desc=f"train {cost.name}",
+        disable=not progress,
+        leave=False,
+        mininterval=0.5,
+        initial=first,
+        total=epochs,
+        unit="epoch",
+    )
     for epoch in bar:
         opt.zero_grad(set_to_none=True)
         loss = outer_loss(cost, model, solver, demos, start=start)
@@ -193,10 +228,12 @@ def train(cost: Cost, model: DynamicsModel, solver, demos: DemoBatch, *, epochs:
     return hist
 
 
-def choose_dtw_reference(cost_factory, model, solver_factory, demos: DemoBatch, *, epochs: int, outer_lr: float,
-                         seed: int) -> int:
+def choose_dtw_reference(
+    cost_factory, model, solver_factory, demos: DemoBatch, *, epochs: int, outer_lr: float, seed: int
+) -> int:
     """Cross-validated DTW reference: for each candidate, 2-fold train on aligned demos, score held-out IRL loss."""
     from tirl_irl.align import align_to
+
     n = len(demos)
     if n < 2:
         return 0

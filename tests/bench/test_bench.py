@@ -1,4 +1,5 @@
 """The benchmark pipeline on the micro preset, resume, statistics and argument checks."""
+
 import json
 
 import numpy as np
@@ -6,13 +7,22 @@ import pytest
 
 from tirl_bench import grid as bench
 from tirl_bench import presets
-from tirl_bench.stats import iqm, iqm_with_ci, mean_std, probability_of_improvement
 from tirl_bench.cli import main as cli_main
+from tirl_bench.stats import iqm, iqm_with_ci, mean_std, probability_of_improvement
 
 MICRO = presets.get("micro")
-OUTPUTS = ["manifest.json", "episodes.jsonl", "cells.json", "leaderboard.md", "leaderboard.json", "by_bin.png",
-           "speed_by_duration.png", "training_loss.png", "lambda_rbf_weights_place.png",
-           "planned_trajectories_place.png"]
+OUTPUTS = [
+    "manifest.json",
+    "episodes.jsonl",
+    "cells.json",
+    "leaderboard.md",
+    "leaderboard.json",
+    "by_bin.png",
+    "speed_by_duration.png",
+    "training_loss.png",
+    "lambda_rbf_weights_place.png",
+    "planned_trajectories_place.png",
+]
 
 
 @pytest.fixture(scope="module")
@@ -31,18 +41,40 @@ def test_micro_pipeline_writes_every_file(micro_run):
     rows = [json.loads(l_) for l_ in (out / "episodes.jsonl").read_text().splitlines()]
     n_test = len(MICRO.durations) * len(MICRO.bins_cm) * MICRO.goals_per_bin
     assert sum(r["split"] == "test" for r in rows) == 7 * n_test
-    assert {"env", "cost", "method", "variant", "context", "seed", "duration", "bin_cm", "goal_offset",
-            "final_distance", "planned_distance", "success", "speed_error", "grasp_intact"} <= set(rows[0])
+    assert {
+        "env",
+        "cost",
+        "method",
+        "variant",
+        "context",
+        "seed",
+        "duration",
+        "bin_cm",
+        "goal_offset",
+        "final_distance",
+        "planned_distance",
+        "success",
+        "speed_error",
+        "grasp_intact",
+    } <= set(rows[0])
     lb = json.loads((out / "leaderboard.json").read_text())
     place = lb["envs"]["TIRL-Place-v0"]
-    assert lb["methods"] == ["rbf [gn/tuned]", "lambda-rbf [gn/tuned]", "rbf [paper/paper]", "lambda-rbf [paper/paper]",
-                             "bc [baseline]", "cartesian-line [naive]", "joint-line [naive]"]
+    assert lb["methods"] == [
+        "rbf [gn/tuned]",
+        "lambda-rbf [gn/tuned]",
+        "rbf [paper/paper]",
+        "lambda-rbf [paper/paper]",
+        "bc [baseline]",
+        "cartesian-line [naive]",
+        "joint-line [naive]",
+    ]
     # the leaderboard's numbers are the means of the episodes they summarise
     for method in lb["methods"]:
         mine = [r for r in rows if r["method"] == method and r["split"] == "test"]
         assert place["test"][method][0] == pytest.approx(100 * np.mean([r["final_distance"] for r in mine]))
-        assert place["test_planned_cm"][method][0] == pytest.approx(100 * np.mean([r["planned_distance"] for r in mine]),
-                                                                    nan_ok=True)
+        assert place["test_planned_cm"][method][0] == pytest.approx(
+            100 * np.mean([r["planned_distance"] for r in mine]), nan_ok=True
+        )
     # the naive movers reach the goal in the model and miss it in physics (by more than Place's 2 cm radius)
     for mover in ("cartesian-line [naive]", "joint-line [naive]"):
         assert place["test_planned_cm"][mover][0] < 0.5 and place["test"][mover][0] > 2.0
@@ -52,8 +84,10 @@ def test_micro_pipeline_writes_every_file(micro_run):
     assert bc["training"]["train_loss"][-1] < bc["training"]["train_loss"][0]
     assert all(np.isnan(r["planned_distance"]) for r in bc["rows"]) and "bc [baseline]" in place["by_duration"]
     # the cost cells record the rule they were trained with
-    assert {r["training"]["inner_rule"] for r in records if r["training"] and "inner_rule" in r["training"]} == \
-        {"gn", "paper"}
+    assert {r["training"]["inner_rule"] for r in records if r["training"] and "inner_rule" in r["training"]} == {
+        "gn",
+        "paper",
+    }
     assert "lambda-rbf [gn/tuned] > rbf [gn/tuned]" in place["probability_of_improvement"]
     md = (out / "leaderboard.md").read_text()
     assert "Table I" in md and "paper" in md and "joint-line [naive]" in md
@@ -94,12 +128,15 @@ def test_statistics_on_hand_made_numbers():
     assert probability_of_improvement(scores["a"], scores["b"], higher_is_better=False) == 0.0
 
 
-@pytest.mark.parametrize("argv, match", [
-    (["--preset", "huge"], "invalid choice: 'huge'"),
-    (["--preset", "micro", "--costs", "gp"], "expected comma-separated names from rbf, dtw-rbf"),
-    (["--preset", "micro", "--envs", "CartPole-v1"], "expected comma-separated names from TIRL-Place-v0"),
-    (["--preset", "micro", "--workers", "0"], "expected a whole number >= 1"),
-])
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["--preset", "huge"], "invalid choice: 'huge'"),
+        (["--preset", "micro", "--costs", "gp"], "expected comma-separated names from rbf, dtw-rbf"),
+        (["--preset", "micro", "--envs", "CartPole-v1"], "expected comma-separated names from TIRL-Place-v0"),
+        (["--preset", "micro", "--workers", "0"], "expected a whole number >= 1"),
+    ],
+)
 def test_bad_bench_arguments(argv, match, capsys, tmp_path):
     with pytest.raises(SystemExit) as e:
         cli_main(["bench", *argv, "--out", str(tmp_path / "r"), "--no-progress"])
@@ -119,14 +156,16 @@ def test_bad_preset_fields_are_refused_by_the_library_too():
 
 
 def test_incompatible_results_directory_is_refused(tmp_path):
-    (tmp_path / "manifest.json").write_text(json.dumps({"format": "tirl-bench", "format_version": 0,
-                                                        "tirl_version": "0.0.1"}))
+    (tmp_path / "manifest.json").write_text(
+        json.dumps({"format": "tirl-bench", "format_version": 0, "tirl_version": "0.0.1"})
+    )
     with pytest.raises(ValueError, match="incompatible version"):
         bench.run(MICRO, tmp_path, progress=False)
 
 
 def test_damaged_demo_cache_and_cell_files_are_rebuilt(micro_run, tmp_path):
     import shutil
+
     full_dir, _ = micro_run
     work = tmp_path / "r"
     shutil.copytree(full_dir, work)
@@ -180,7 +219,9 @@ def test_concurrent_cells_collect_each_demo_set_once(tmp_path, monkeypatch):
     """Two workers missing the demo cache at once: one collects, the other waits and loads its file."""
     import threading
     import time
+
     from tirl_envs import demos as demos_mod
+
     calls = []
     real = demos_mod.collect
 
@@ -191,8 +232,10 @@ def test_concurrent_cells_collect_each_demo_set_once(tmp_path, monkeypatch):
 
     monkeypatch.setattr(demos_mod, "collect", slow_collect)
     got = []
-    workers = [threading.Thread(target=lambda: got.append(bench.training_demos(tmp_path, "TIRL-Place-v0", "b", 0)))
-               for _ in range(2)]
+    workers = [
+        threading.Thread(target=lambda: got.append(bench.training_demos(tmp_path, "TIRL-Place-v0", "b", 0)))
+        for _ in range(2)
+    ]
     for w in workers:
         w.start()
     for w in workers:
@@ -203,6 +246,7 @@ def test_concurrent_cells_collect_each_demo_set_once(tmp_path, monkeypatch):
 
 def test_a_changed_scene_invalidates_cached_cells_and_demos(micro_run, monkeypatch):
     from tirl_envs import tasks
+
     out, records = micro_run
     place = next(c for c in bench.cells_of(MICRO) if c.env == "TIRL-Place-v0" and not (c.naive or c.baseline))
     assert bench.load_finished(out, place, MICRO) is not None
@@ -218,9 +262,23 @@ def test_leaderboard_reports_peghole_success_with_the_grasp_held():
     from tirl_bench import leaderboard
 
     def row(seed, success, held, **extra):
-        return {"env": "TIRL-PegHole-v0", "cost": "lambda-rbf", "method": "lambda-rbf [gn/tuned]", "variant": "gn/tuned",
-                "context": "c", "seed": seed, "split": "test", "duration": 2.0, "bin_cm": 1.0, "final_distance": 0.01,
-                "planned_distance": 0.01, "speed_error": 0.0, "success": success, "grasp_intact": held, **extra}
+        return {
+            "env": "TIRL-PegHole-v0",
+            "cost": "lambda-rbf",
+            "method": "lambda-rbf [gn/tuned]",
+            "variant": "gn/tuned",
+            "context": "c",
+            "seed": seed,
+            "split": "test",
+            "duration": 2.0,
+            "bin_cm": 1.0,
+            "final_distance": 0.01,
+            "planned_distance": 0.01,
+            "speed_error": 0.0,
+            "success": success,
+            "grasp_intact": held,
+            **extra,
+        }
 
     rows = [row(0, True, True), row(0, True, False), row(1, True, False), row(1, False, True)]
     lb = leaderboard.build(rows, [])
@@ -229,7 +287,9 @@ def test_leaderboard_reports_peghole_success_with_the_grasp_held():
     assert e["test_held_success"]["lambda-rbf [gn/tuned]"][0] == 25.0  # seeds: 50% and 0% held
     assert "| lambda-rbf [gn/tuned] | 75.00 (35.36) | 25.00 (35.36) |" in leaderboard.to_markdown(lb)
     old = [{k: v for k, v in r.items() if k != "grasp_intact"} for r in rows]  # rows from before the field
-    assert np.isnan(leaderboard.build(old, [])["envs"]["TIRL-PegHole-v0"]["test_held_success"]["lambda-rbf [gn/tuned]"][0])
+    assert np.isnan(
+        leaderboard.build(old, [])["envs"]["TIRL-PegHole-v0"]["test_held_success"]["lambda-rbf [gn/tuned]"][0]
+    )
 
 
 def _cost_cells(preset):
@@ -258,6 +318,7 @@ def test_train_changes_reach_only_the_costs_they_concern_and_change_their_hash()
 
 def test_a_results_version_bump_recomputes_every_cell(micro_run, tmp_path, monkeypatch):
     import shutil
+
     full_dir, _ = micro_run
     work = tmp_path / "r"
     shutil.copytree(full_dir, work)
@@ -275,6 +336,7 @@ def test_a_results_version_bump_recomputes_every_cell(micro_run, tmp_path, monke
 
 def test_cells_checkpoints_and_manifest_record_their_provenance(micro_run):
     from tirl_envs.version import RESULTS_VERSION, __version__, git_commit
+
     out, records = micro_run
     manifest = json.loads((out / "manifest.json").read_text())
     cost_meta = json.loads(next((out / "cells").glob("*/cost/cost.json")).read_text())

@@ -1,4 +1,5 @@
 """The tirl command end to end on tiny settings."""
+
 import json
 import re
 
@@ -6,8 +7,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from tirl_envs.wrappers import RandomTaskReset
 from tirl_bench.cli import main
+from tirl_envs.wrappers import RandomTaskReset
 
 
 def test_demos_train_eval_roundtrip(tmp_path, capsys):
@@ -16,14 +17,46 @@ def test_demos_train_eval_roundtrip(tmp_path, capsys):
     table = capsys.readouterr().out
     assert "final dist cm" in table and table.count("True") == 4
     run = tmp_path / "run"
-    assert main(["train", "--env", "TIRL-Place-v0", "--cost", "lambda-rbf", "--demos", str(demos), "--epochs", "20",
-                 "--out", str(run)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--env",
+                "TIRL-Place-v0",
+                "--cost",
+                "lambda-rbf",
+                "--demos",
+                str(demos),
+                "--epochs",
+                "20",
+                "--out",
+                str(run),
+            ]
+        )
+        == 0
+    )
     metrics = json.loads((run / "metrics.json").read_text())
     assert len(metrics["train_loss"]) == 20 and metrics["final_train_loss"] < metrics["train_loss"][0]
     assert (run / "weights.safetensors").exists() and (run / "cost.json").exists()
     out = tmp_path / "eval.json"
-    assert main(["eval", "--checkpoint", str(run), "--durations", "2.5,7", "--bins", "2", "--goals-per-bin", "2",
-                 "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--checkpoint",
+                str(run),
+                "--durations",
+                "2.5,7",
+                "--bins",
+                "2",
+                "--goals-per-bin",
+                "2",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     rep = json.loads(out.read_text())
     assert set(rep["summary"]) >= {"final_distance_cm_mean", "success_rate", "speed_error_mean"}
     assert set(rep["by_duration"]) == {"2.5", "7"} and set(rep["by_bin"]) == {"2"}
@@ -37,6 +70,7 @@ def test_train_and_bench_flags_are_the_training_settings_fields():
 
     from tirl_bench.cli import build_parser
     from tirl_irl.settings import TrainSettings
+
     sub = build_parser()._subparsers._group_actions[0].choices
     for command in ("train", "bench"):
         dests = {a.dest for a in sub[command]._actions}
@@ -49,6 +83,7 @@ def test_train_and_bench_flags_are_the_training_settings_fields():
 
 def test_train_resume_continues_bit_for_bit(tmp_path, monkeypatch, capsys):
     from tirl_irl import train as train_mod
+
     demos = tmp_path / "d.npz"
     assert main(["demos", "--context", "b", "--out", str(demos)]) == 0
     flags = ["train", "--cost", "lambda-mlp", "--demos", str(demos), "--epochs", "30", "--snapshot-every", "10"]
@@ -61,6 +96,7 @@ def test_train_resume_continues_bit_for_bit(tmp_path, monkeypatch, capsys):
         saves.append(epoch)
         if len(saves) == 2:
             raise KeyboardInterrupt
+
     monkeypatch.setattr(train_mod.Snapshots, "save", interrupt_after_two)
     part = tmp_path / "part"
     assert main(flags + ["--out", str(part)]) == 130
@@ -72,8 +108,9 @@ def test_train_resume_continues_bit_for_bit(tmp_path, monkeypatch, capsys):
     assert (part / "weights.safetensors").read_bytes() == (tmp_path / "whole" / "weights.safetensors").read_bytes()
     whole, resumed = (json.loads((d / "metrics.json").read_text()) for d in (tmp_path / "whole", part))
     assert whole["train_loss"] == resumed["train_loss"] and whole["validation_loss"] == resumed["validation_loss"]
-    assert main(["train", "--cost", "lambda-rbf", "--demos", str(demos), "--out", str(tmp_path / "none"),
-                 "--resume"]) == 2
+    assert (
+        main(["train", "--cost", "lambda-rbf", "--demos", str(demos), "--out", str(tmp_path / "none"), "--resume"]) == 2
+    )
     assert "holds no snapshot.safetensors" in capsys.readouterr().err
     # a snapshot of another run (other settings) is refused, not silently continued
     assert main(flags + ["--out", str(part), "--epochs", "40"]) == 0  # fresh: the old snapshot was removed
@@ -88,6 +125,7 @@ def test_train_resume_continues_bit_for_bit(tmp_path, monkeypatch, capsys):
 def test_version_and_examples_and_no_doubled_defaults(capsys):
     from tirl_bench.cli import build_parser
     from tirl_envs.version import __version__
+
     with pytest.raises(SystemExit, match="0"):
         main(["--version"])
     assert capsys.readouterr().out.strip() == f"tirl {__version__}"
@@ -103,8 +141,26 @@ def test_train_select_epoch_flag(tmp_path, capsys):
     assert main(["demos", "--env", "TIRL-Place-v0", "--context", "b", "--out", str(demos)]) == 0
     for choice in ("rotated", "last"):
         run = tmp_path / choice
-        assert main(["train", "--env", "TIRL-Place-v0", "--cost", "lambda-mlp", "--demos", str(demos), "--epochs", "20",
-                     "--select-epoch", choice, "--out", str(run)]) == 0
+        assert (
+            main(
+                [
+                    "train",
+                    "--env",
+                    "TIRL-Place-v0",
+                    "--cost",
+                    "lambda-mlp",
+                    "--demos",
+                    str(demos),
+                    "--epochs",
+                    "20",
+                    "--select-epoch",
+                    choice,
+                    "--out",
+                    str(run),
+                ]
+            )
+            == 0
+        )
         metrics = json.loads((run / "metrics.json").read_text())
         assert metrics["training"]["select_epoch"] == choice
         if choice == "rotated":
@@ -121,18 +177,68 @@ def test_backend_and_rate_flags(tmp_path, capsys):
     demos = tmp_path / "d.npz"
     assert main(["demos", "--env", "TIRL-Place-v0", "--context", "b", "--backend", "mujoco", "--out", str(demos)]) == 0
     run = tmp_path / "run"
-    assert main(["train", "--env", "TIRL-Place-v0", "--cost", "lambda-rbf", "--demos", str(demos), "--epochs", "3",
-                 "--out", str(run)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--env",
+                "TIRL-Place-v0",
+                "--cost",
+                "lambda-rbf",
+                "--demos",
+                str(demos),
+                "--epochs",
+                "3",
+                "--out",
+                str(run),
+            ]
+        )
+        == 0
+    )
     assert json.loads((run / "metrics.json").read_text())["training"]["backend"] == "mujoco"
     out = tmp_path / "eval.json"
-    assert main(["eval", "--checkpoint", str(run), "--durations", "2", "--bins", "1", "--goals-per-bin", "1",
-                 "--backend", "pybullet", "--control-hz", "10", "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--checkpoint",
+                str(run),
+                "--durations",
+                "2",
+                "--bins",
+                "1",
+                "--goals-per-bin",
+                "1",
+                "--backend",
+                "pybullet",
+                "--control-hz",
+                "10",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     rep = json.loads(out.read_text())
     assert (rep["backend"], rep["control_hz"]) == ("pybullet", 10.0)
     assert np.isfinite(rep["episodes"][0]["speed_error"])  # against the expert at 10 Hz (same shape)
     capsys.readouterr()
-    assert main(["train", "--env", "TIRL-Place-v0", "--demos", str(demos), "--backend", "pybullet",
-                 "--out", str(tmp_path / "x")]) == 2
+    assert (
+        main(
+            [
+                "train",
+                "--env",
+                "TIRL-Place-v0",
+                "--demos",
+                str(demos),
+                "--backend",
+                "pybullet",
+                "--out",
+                str(tmp_path / "x"),
+            ]
+        )
+        == 2
+    )
     assert "'mujoco' backend but --backend is 'pybullet'" in capsys.readouterr().err
 
 
@@ -166,24 +272,44 @@ def test_random_task_reset_draws_from_the_seeded_generator():
 
 def test_rl_benchmark_smoke(tmp_path):
     from tirl_bench.rl import RLPreset, run
-    res = run(RLPreset(name="t", algo="ppo", timesteps=64, cost_epochs=2, eval_durations=(2.0,), eval_goals=1,
-                       costs=("lambda-rbf", "rbf"), eval_every=256, curve_goals=1, gail=False,
-                       extra=("env+plan:lambda-rbf",)), tmp_path, workers=1)
+
+    res = run(
+        RLPreset(
+            name="t",
+            algo="ppo",
+            timesteps=64,
+            cost_epochs=2,
+            eval_durations=(2.0,),
+            eval_goals=1,
+            costs=("lambda-rbf", "rbf"),
+            eval_every=256,
+            curve_goals=1,
+            gail=False,
+            extra=("env+plan:lambda-rbf",),
+        ),
+        tmp_path,
+        workers=1,
+    )
     assert set(res["rewards"]) == {"env", "lambda-rbf/potential", "rbf/potential", "env+plan:lambda-rbf"}
     by_name = {a["reward"]: a for a in res["agents"]}
     assert by_name["env"]["plan_alone"] is None and by_name["env"]["potential_scale"] is None
     assert set(by_name["env+plan:lambda-rbf"]["plan_alone"]) == {"2.0"}
     assert by_name["lambda-rbf/potential"]["potential_scale"] > 0
     for by_duration in res["rewards"].values():
-        assert set(by_duration["2.0"]) == {"success_rate", "success_with_grasp_rate", "final_distance_cm",
-                                           "speed_error_cm2"}
+        assert set(by_duration["2.0"]) == {
+            "success_rate",
+            "success_with_grasp_rate",
+            "final_distance_cm",
+            "speed_error_cm2",
+        }
         assert by_duration["2.0"]["success_with_grasp_rate"] <= by_duration["2.0"]["success_rate"]
     assert [p["steps"] for p in res["agents"][0]["learning_curve"]] == [0, 256, 512]  # PPO collects 512 at least
     for name in ("results.md", "results.json", "learning_curves.png"):
         assert (tmp_path / name).stat().st_size > 0
     assert any((tmp_path / "tensorboard").rglob("events.out.tfevents*"))
-    from tirl_bench.rl_score import evaluate_agent
     from tirl_bench.rl_agents import load_agent
+    from tirl_bench.rl_score import evaluate_agent
+
     for name, a in by_name.items():  # every scored policy is saved, and acts as it was scored
         agent = load_agent(a["agent_dir"])
         assert agent.meta["reward"] == name and (agent.plan_cost is not None) == ("+plan" in name)
@@ -192,19 +318,22 @@ def test_rl_benchmark_smoke(tmp_path):
     assert again == by_name["env+plan:lambda-rbf"]["eval"]
 
 
-@pytest.mark.parametrize("argv, match", [
-    (["eval", "--checkpoint", "x", "--durations", ""], "at least one duration"),
-    (["eval", "--checkpoint", "x", "--bins", "-1"], r"goal bins must be cm in \(0, 8\]"),
-    (["train", "--out", "x", "--epochs", "0"], "whole number >= 1"),
-    (["train", "--out", "x", "--outer-lr", "inf"], "finite number > 0"),
-    (["train", "--out", "x", "--demos", "/nonexistent.npz"], "no such file"),
-    (["train", "--out", "x", "--inner", "newton"], "invalid choice: 'newton'"),
-    (["bench", "--durations", "0"], r"durations must be seconds in \[1, 10\]"),
-    (["bench", "--bins", "50"], r"goal bins must be cm in \(0, 8\]"),
-    (["bench", "--inner", "gn,magic"], "expected comma-separated names from gn, paper"),
-    (["demos", "--seed", "-1"], "whole number >= 0"),
-    (["train", "--out", "x", "--seed", "1.5"], "whole number >= 0"),
-])
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["eval", "--checkpoint", "x", "--durations", ""], "at least one duration"),
+        (["eval", "--checkpoint", "x", "--bins", "-1"], r"goal bins must be cm in \(0, 8\]"),
+        (["train", "--out", "x", "--epochs", "0"], "whole number >= 1"),
+        (["train", "--out", "x", "--outer-lr", "inf"], "finite number > 0"),
+        (["train", "--out", "x", "--demos", "/nonexistent.npz"], "no such file"),
+        (["train", "--out", "x", "--inner", "newton"], "invalid choice: 'newton'"),
+        (["bench", "--durations", "0"], r"durations must be seconds in \[1, 10\]"),
+        (["bench", "--bins", "50"], r"goal bins must be cm in \(0, 8\]"),
+        (["bench", "--inner", "gn,magic"], "expected comma-separated names from gn, paper"),
+        (["demos", "--seed", "-1"], "whole number >= 0"),
+        (["train", "--out", "x", "--seed", "1.5"], "whole number >= 0"),
+    ],
+)
 def test_bad_cli_arguments_are_refused_before_any_work(argv, match, capsys):
     with pytest.raises(SystemExit) as e:
         main(argv)
@@ -215,9 +344,12 @@ def test_bad_cli_arguments_are_refused_before_any_work(argv, match, capsys):
 def test_unusable_output_paths_are_refused_before_any_work(tmp_path, capsys):
     a_file = tmp_path / "file"
     a_file.write_text("x")
-    for argv in (["train", "--out", str(a_file)], ["demos", "--out", str(a_file / "d.npz")],
-                 ["bench", "--preset", "micro", "--out", str(a_file)],
-                 ["eval", "--checkpoint", "x", "--json", str(tmp_path)]):
+    for argv in (
+        ["train", "--out", str(a_file)],
+        ["demos", "--out", str(a_file / "d.npz")],
+        ["bench", "--preset", "micro", "--out", str(a_file)],
+        ["eval", "--checkpoint", "x", "--json", str(tmp_path)],
+    ):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert "is an existing file" in err or "is a directory" in err or "not writable" in err, err
@@ -227,11 +359,13 @@ def test_unusable_output_paths_are_refused_before_any_work(tmp_path, capsys):
 def test_help_is_fast_and_does_not_import_torch():
     import subprocess
     import sys
+
     code = "import sys, tirl_bench.cli as c; c.build_parser(); print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
-    helps = subprocess.run([sys.executable, "-m", "tirl_bench.cli", "train", "--help"], capture_output=True,
-                           text=True, check=True).stdout
+    helps = subprocess.run(
+        [sys.executable, "-m", "tirl_bench.cli", "train", "--help"], capture_output=True, text=True, check=True
+    ).stdout
     assert "(default: gn)" in helps and "(default: 500)" in helps and "(default: None)" not in helps
 
 
@@ -241,15 +375,18 @@ def test_thread_policy_training_is_single_threaded_and_restores_the_setting():
     from tests.irl.test_irl import kinematic_batch
     from tirl_irl.fit import fit
     from tirl_irl.rules import settings_for
+
     batch = kinematic_batch(dtype=torch.float32)
     before = torch.get_num_threads()
     seen = []
     from tirl_irl.adam import Adam  # the trainer's outer optimiser
+
     real = Adam.step
 
     def spy(self, *a, **k):
         seen.append(torch.get_num_threads())
         return real(self, *a, **k)
+
     Adam.step = spy
     torch.set_num_threads(2)
     try:
@@ -277,6 +414,7 @@ def test_rl_cli_choices_are_the_librarys_reward_types_and_modes():
     from tirl_bench.cli import build_parser
     from tirl_envs.envs.base import REWARD_TYPES
     from tirl_irl.rewards import REWARD_MODES
+
     rl = build_parser()._subparsers._group_actions[0].choices["rl"]
     choices = {a.dest: tuple(a.choices) for a in rl._actions if a.choices}
     assert choices["env_reward"] == REWARD_TYPES and choices["mode"] == REWARD_MODES
@@ -284,6 +422,7 @@ def test_rl_cli_choices_are_the_librarys_reward_types_and_modes():
 
 def test_rl_preset_refuses_demos_in_replay_without_a_replay_buffer():
     from tirl_bench.rl import RLPreset
+
     with pytest.raises(ValueError, match="needs algo='sac'"):
         RLPreset(name="t", algo="ppo", gail=False, demo_copies=2).validate()
     with pytest.raises(ValueError, match="demo_copies must be >= 0"):
@@ -294,6 +433,7 @@ def test_best_policy_keeps_the_policy_of_the_best_training_window():
     import torch
 
     from tirl_bench.rl_score import BestPolicy
+
     policy = torch.nn.Linear(1, 1)
     best = BestPolicy(window=2)
     outcomes = [(0, 0.0), (1, 1.0), (1, 2.0), (0, 3.0), (1, 4.0), (1, 5.0), (0, 6.0)]  # (success, weight)
@@ -311,6 +451,7 @@ def test_best_policy_scores_the_worst_duration_group_and_asks_for_the_grasp():
     import torch
 
     from tirl_bench.rl_score import BestPolicy
+
     policy = torch.nn.Linear(1, 1)
     best = BestPolicy(window=1, durations=(2.0, 6.0), control_hz=10.0)
 
@@ -336,6 +477,7 @@ def test_best_policy_scores_the_worst_duration_group_and_asks_for_the_grasp():
 def test_bench_cli_presets_are_the_librarys_presets():
     from tirl_bench.cli import build_parser
     from tirl_bench.presets import PRESETS
+
     bench = build_parser()._subparsers._group_actions[0].choices["bench"]
     choices = {a.dest: tuple(a.choices) for a in bench._actions if a.choices}
     assert set(choices["preset"]) == set(PRESETS)
@@ -343,6 +485,7 @@ def test_bench_cli_presets_are_the_librarys_presets():
 
 def test_rl_env_agent_names_pick_the_envs_reward_type():
     from tirl_bench.rl import RLPreset, make_env, parse_agent
+
     preset = RLPreset(name="t", gail=False, extra=("env/staged",)).validate()
     assert parse_agent("env") == ("env", None, None, None)
     assert parse_agent("env/staged") == ("env", None, "staged", None)

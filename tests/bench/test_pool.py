@@ -1,4 +1,5 @@
 """The benchmarks' process pool: its workers end with the run that started them."""
+
 import os
 import signal
 import subprocess
@@ -39,8 +40,9 @@ def _workers_after(how: str, tmp_path) -> tuple[list[int], float]:
     script = tmp_path / "parent.py"
     script.write_text(PARENT)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, str(script), how], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            text=True, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, str(script), how], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env
+    )
     pids = [int(p) for p in proc.stdout.readline().split()]
     assert len(pids) == 2 and all(_alive(p) for p in pids)
     t0 = time.monotonic()

@@ -4,18 +4,41 @@ import pytest
 
 from benchmarks.rl_seeds import load, merge, to_markdown
 
-PRESET = {"name": "full", "env": "TIRL-Place-v0", "algo": "sac", "timesteps": 100, "eval_durations": [2.0, 4.0],
-          "eval_goals": 2, "seeds": [0], "agents": [], "extra": [], "gail": True, "best_window": 10}
+PRESET = {
+    "name": "full",
+    "env": "TIRL-Place-v0",
+    "algo": "sac",
+    "timesteps": 100,
+    "eval_durations": [2.0, 4.0],
+    "eval_goals": 2,
+    "seeds": [0],
+    "agents": [],
+    "extra": [],
+    "gail": True,
+    "best_window": 10,
+}
 
 
 def scores(success, held=None):
-    return {"success_rate": success, "success_with_grasp_rate": success if held is None else held,
-            "final_distance_cm": 1.0, "speed_error_cm2": 2.0}
+    return {
+        "success_rate": success,
+        "success_with_grasp_rate": success if held is None else held,
+        "final_distance_cm": 1.0,
+        "speed_error_cm2": 2.0,
+    }
 
 
 def run(seeds, **preset):
-    agents = [{"reward": "lambda-rbf/potential+plan", "seed": s, "eval": {"2.0": scores(s / 2), "4.0": scores(1.0, 0.5)},
-               "last_policy": {"2.0": scores(1.0), "4.0": scores(0.0)}, "plan_alone": None} for s in seeds]
+    agents = [
+        {
+            "reward": "lambda-rbf/potential+plan",
+            "seed": s,
+            "eval": {"2.0": scores(s / 2), "4.0": scores(1.0, 0.5)},
+            "last_policy": {"2.0": scores(1.0), "4.0": scores(0.0)},
+            "plan_alone": None,
+        }
+        for s in seeds
+    ]
     return {"preset": {**PRESET, "seeds": list(seeds), **preset}, "wall_s": 1.0, "agents": agents}
 
 

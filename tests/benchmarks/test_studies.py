@@ -1,4 +1,5 @@
 """The reproduction, speed, tuning and study scripts of benchmarks/, at tiny sizes."""
+
 import json
 
 import numpy as np
@@ -9,6 +10,7 @@ from tirl_bench import presets  # noqa: F401
 
 def test_perf_train_runs_and_prints_both_rules(capsys):
     from benchmarks import perf_train
+
     perf_train.main(["--repeats", "1"])
     out = capsys.readouterr().out
     assert "1 threads" in out
@@ -21,8 +23,16 @@ def test_train_curves_choose_and_keep_only_curves_of_the_current_scene(tmp_path)
     from tirl_envs.tasks import scene_fingerprint
 
     def curve(env, label, final, wall, scene=None):
-        return {"env": env, "cost": "rbf", "rule": "gn", "settings": {"inner_lr": label}, "label": str(label),
-                "loss": [10.0] * 2 + [final], "wall_s": wall, "scene": scene or scene_fingerprint(env)}
+        return {
+            "env": env,
+            "cost": "rbf",
+            "rule": "gn",
+            "settings": {"inner_lr": label},
+            "label": str(label),
+            "loss": [10.0] * 2 + [final],
+            "wall_s": wall,
+            "scene": scene or scene_fingerprint(env),
+        }
 
     place, peg = "TIRL-Place-v0", "TIRL-PegHole-v0"
     curves = [curve(place, 1, 1.0, 10), curve(peg, 1, 2.0, 10), curve(place, 2, 1.1, 4), curve(peg, 2, 2.2, 4)]
@@ -35,7 +45,9 @@ def test_train_curves_choose_and_keep_only_curves_of_the_current_scene(tmp_path)
 
 def test_lambda_mlp_epochs_tracks_a_validation_loss_on_rotated_copies(tmp_path):
     import json
+
     from benchmarks.studies.lambda_mlp_epochs.run import main
+
     assert main(["--seeds", "0", "--epochs", "12", "--workers", "1", "--out", str(tmp_path)]) == 0
     run = json.loads((tmp_path / "lambda_mlp_epochs.json").read_text())["runs"][0]
     assert run["rotated_epochs"] == [0, 10, 11] and len(run["train_loss"]) == 12
@@ -46,11 +58,13 @@ def test_lambda_mlp_epochs_tracks_a_validation_loss_on_rotated_copies(tmp_path):
 
 def test_plan_reach_tables_every_direction_and_step_count(tmp_path, capsys):
     import torch
+
     from benchmarks.studies.plan_reach import run as plan_reach
+    from tests.irl.test_irl import kinematic_batch
     from tirl_irl import save_cost
     from tirl_irl.fit import fit
     from tirl_irl.rules import settings_for
-    from tests.irl.test_irl import kinematic_batch
+
     cost, _ = fit("lambda-rbf", kinematic_batch(dtype=torch.float32), settings_for("lambda-rbf", epochs=2))
     save_cost(cost, tmp_path / "cost")
     plan_reach.main([str(tmp_path / "cost"), "--steps", "1,2", "--out", str(tmp_path / "reach.md")])
@@ -65,8 +79,10 @@ def test_plan_reach_tables_every_direction_and_step_count(tmp_path, capsys):
 
 def test_mean_cost_is_the_members_mean_and_its_gradient_is_autograds():
     import torch
+
     from benchmarks.studies.lambda_mlp_ensemble.run import MeanCost
     from tirl_irl.costs import make
+
     torch.manual_seed(0)
     members = [make("lambda-mlp", keypoint_dim=6, base_horizon=20.0).double() for _ in range(3)]
     for m in members:
@@ -88,11 +104,26 @@ def test_mean_cost_is_the_members_mean_and_its_gradient_is_autograds():
 def test_lambda_mlp_ensemble_scores_members_and_their_mean(tmp_path, monkeypatch):
     from benchmarks.studies.lambda_mlp_ensemble import run as ens
     from tirl_irl.rules import settings_for
+
     real_fit, real_tasks = ens.fit, ens.test_tasks
-    monkeypatch.setattr(ens, "fit", lambda name, demos, *a, **k: real_fit(name, demos, settings_for(name, epochs=3), **k))
+    monkeypatch.setattr(
+        ens, "fit", lambda name, demos, *a, **k: real_fit(name, demos, settings_for(name, epochs=3), **k)
+    )
     monkeypatch.setattr(ens, "test_tasks", lambda env, seed: real_tasks(env, seed)[::50])  # 3 tasks
-    args = ["--envs", "TIRL-Place-v0", "--seeds", "0", "--members", "2", "--workers", "1",
-            "--work", str(tmp_path / "work"), "--out", str(tmp_path)]
+    args = [
+        "--envs",
+        "TIRL-Place-v0",
+        "--seeds",
+        "0",
+        "--members",
+        "2",
+        "--workers",
+        "1",
+        "--work",
+        str(tmp_path / "work"),
+        "--out",
+        str(tmp_path),
+    ]
     assert ens.main(args) == 0
     rows = json.loads((tmp_path / "lambda_mlp_ensemble.json").read_text())["rows"]
     assert [r["which"] for r in rows] == [0, 1, "mean"]
@@ -112,11 +143,18 @@ def _scale_run(env, scale, train, rotated):
 
 def test_feature_scale_rule_needs_a_lower_rotated_loss_on_both_envs_and_a_bounded_training_loss():
     from benchmarks.studies.feature_scale.run import rule_outcome
+
     place, peg = "TIRL-Place-v0", "TIRL-PegHole-v0"
-    runs = [_scale_run(place, 1e-3, 0.3, 0.6), _scale_run(peg, 1e-3, 0.4, 3.0),
-            _scale_run(place, 3e-4, 0.35, 0.4), _scale_run(peg, 3e-4, 0.5, 1.5),   # passes: ratios 2/3 and 1/2
-            _scale_run(place, 1e-4, 0.35, 0.3), _scale_run(peg, 1e-4, 0.9, 1.0),   # rotated lower, training > 2x
-            _scale_run(place, 5e-4, 0.3, 0.7), _scale_run(peg, 5e-4, 0.4, 1.0)]    # Place's rotated higher
+    runs = [
+        _scale_run(place, 1e-3, 0.3, 0.6),
+        _scale_run(peg, 1e-3, 0.4, 3.0),
+        _scale_run(place, 3e-4, 0.35, 0.4),
+        _scale_run(peg, 3e-4, 0.5, 1.5),  # passes: ratios 2/3 and 1/2
+        _scale_run(place, 1e-4, 0.35, 0.3),
+        _scale_run(peg, 1e-4, 0.9, 1.0),  # rotated lower, training > 2x
+        _scale_run(place, 5e-4, 0.3, 0.7),
+        _scale_run(peg, 5e-4, 0.4, 1.0),
+    ]  # Place's rotated higher
     out = rule_outcome(runs, 1e-3, (3e-4, 1e-4, 5e-4))
     assert out["chosen"] == 3e-4 and list(out["passed"]) == ["0.0003"]
     assert out["passed"]["0.0003"] == pytest.approx((2 / 3 * 1 / 2) ** 0.5)
@@ -127,8 +165,11 @@ def test_feature_scale_rule_needs_a_lower_rotated_loss_on_both_envs_and_a_bounde
 
 def test_feature_scale_script_trains_each_scale_and_writes_its_table(tmp_path, monkeypatch):
     from benchmarks.studies.feature_scale import run as feature_scale
+
     real_fit = feature_scale.fit
-    monkeypatch.setattr(feature_scale, "fit", lambda name, demos, s, **k: real_fit(name, demos, s.replace(epochs=3), **k))
+    monkeypatch.setattr(
+        feature_scale, "fit", lambda name, demos, s, **k: real_fit(name, demos, s.replace(epochs=3), **k)
+    )
     feature_scale.main(["--envs", "TIRL-Place-v0", "--seeds", "0", "--scales", "1e-3,3e-4", "--out", str(tmp_path)])
     record = json.loads((tmp_path / "feature_scale.json").read_text())
     assert [r["feature_scale"] for r in record["runs"]] == [1e-3, 3e-4]

@@ -1,4 +1,5 @@
 """Minari export and import of demos (tirl_envs.datasets)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -110,6 +111,7 @@ def test_a_failed_export_leaves_nothing_behind(context_c, root, monkeypatch):
 
     def boom(*a, **k):
         raise RuntimeError("disk full")
+
     monkeypatch.setattr(minari.utils, "create_dataset_from_buffers", boom)
     with pytest.raises(RuntimeError, match="disk full"):
         datasets.to_minari(context_c[:1], "tirl/Place/failed-v0")
@@ -128,11 +130,25 @@ def test_corrupt_and_foreign_datasets_get_clear_errors(context_c, root):
         datasets.from_minari("tirl/Place/badmeta-v0")
     # a dataset Minari wrote for another env
     from minari.data_collector import EpisodeBuffer
+
     obs = np.zeros((3, 4), dtype=np.float32)
-    buf = EpisodeBuffer(observations=obs, actions=np.zeros(2, dtype=np.int64), rewards=[1.0, 1.0],
-                        terminations=[False, True], truncations=[False, False])
-    minari.create_dataset_from_buffers("other/cartpole-v0", [buf], env="CartPole-v1", author="x",
-                                       author_email="x", code_permalink="x", algorithm_name="x", description="x")
+    buf = EpisodeBuffer(
+        observations=obs,
+        actions=np.zeros(2, dtype=np.int64),
+        rewards=[1.0, 1.0],
+        terminations=[False, True],
+        truncations=[False, False],
+    )
+    minari.create_dataset_from_buffers(
+        "other/cartpole-v0",
+        [buf],
+        env="CartPole-v1",
+        author="x",
+        author_email="x",
+        code_permalink="x",
+        algorithm_name="x",
+        description="x",
+    )
     with pytest.raises(ValueError, match="not written by tirl"):
         datasets.from_minari("other/cartpole-v0")
     meta_path = root / "tirl" / "Place" / "ours-v0" / "data" / "metadata.json"
@@ -146,6 +162,7 @@ def test_corrupt_and_foreign_datasets_get_clear_errors(context_c, root):
 
 def test_cli_writes_and_trains_from_a_dataset(root, tmp_path, capsys):
     from tirl_bench.cli import main
+
     assert main(["demos", "--context", "b", "--minari", "tirl/Place/cli-b-v0"]) == 0
     assert "wrote Minari dataset tirl/Place/cli-b-v0 (4 episodes" in capsys.readouterr().out
     assert main(["demos", "--context", "b", "--minari", "tirl/Place/cli-b-v0"]) == 2  # refused before physics
@@ -154,19 +171,36 @@ def test_cli_writes_and_trains_from_a_dataset(root, tmp_path, capsys):
     assert main(["train", "--dataset", "tirl/Place/cli-b-v0", "--cost", "rbf", "--epochs", "2", "--out", str(out)]) == 0
     info = json.loads((out / "metrics.json").read_text())["training"]
     assert info["demos"] == {"dataset": "tirl/Place/cli-b-v0"}
-    assert main(["train", "--dataset", "tirl/Place/cli-b-v0", "--env", "TIRL-PegHole-v0", "--out",
-                 str(tmp_path / "ck2")]) == 2
+    assert (
+        main(["train", "--dataset", "tirl/Place/cli-b-v0", "--env", "TIRL-PegHole-v0", "--out", str(tmp_path / "ck2")])
+        == 2
+    )
     assert "come from 'TIRL-Place-v0'" in capsys.readouterr().err
     # without --env, the env is the dataset's own, not the flag's default
     assert main(["demos", "--env", "TIRL-PegHole-v0", "--context", "b", "--minari", "tirl/PegHole/cli-b-v0"]) == 0
-    assert main(["train", "--dataset", "tirl/PegHole/cli-b-v0", "--cost", "rbf", "--epochs", "2",
-                 "--out", str(tmp_path / "peg")]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--dataset",
+                "tirl/PegHole/cli-b-v0",
+                "--cost",
+                "rbf",
+                "--epochs",
+                "2",
+                "--out",
+                str(tmp_path / "peg"),
+            ]
+        )
+        == 0
+    )
     assert json.loads((tmp_path / "peg" / "metrics.json").read_text())["env_id"] == "TIRL-PegHole-v0"
 
 
 def test_minari_show_prints_the_dataset_card(context_c, root):
-    from typer.testing import CliRunner
     from minari.cli import app
+    from typer.testing import CliRunner
+
     datasets.to_minari(context_c, "tirl/Place/card-v0", context="c", seed=0)
     out = CliRunner().invoke(app, ["show", "tirl/Place/card-v0"], terminal_width=200)
     assert out.exit_code == 0, out.output

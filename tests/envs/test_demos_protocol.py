@@ -63,7 +63,13 @@ def test_save_load_roundtrip(tmp_path):
     assert len(back) == 2
     for x, y in zip(ds, back):
         np.testing.assert_array_equal(x.keypoints, y.keypoints)
-        assert (x.env_id, x.duration, x.success, x.warp, x.env_kwargs) == (y.env_id, y.duration, y.success, y.warp, y.env_kwargs)
+        assert (x.env_id, x.duration, x.success, x.warp, x.env_kwargs) == (
+            y.env_id,
+            y.duration,
+            y.success,
+            y.warp,
+            y.env_kwargs,
+        )
     assert not list(tmp_path.glob(".tmp-*"))  # atomic write leaves no temp file
 
 
@@ -135,8 +141,9 @@ def test_execute_expert_plan_and_bad_plans():
 def test_each_naive_mover_reaches_the_goal_in_the_model_and_fails_in_physics(env_id, mover):
     tasks = protocol.test_tasks(env_id, seed=0, goals_per_bin=1)  # 15 tasks over every duration and bin
     env = gym.make(env_id)
-    results = [protocol.execute(env_id, t, naive_plan(env_id, mover, t.duration, t.goal_offset), env=env)
-               for t in tasks]
+    results = [
+        protocol.execute(env_id, t, naive_plan(env_id, mover, t.duration, t.goal_offset), env=env) for t in tasks
+    ]
     env.close()
     assert all(r.planned_distance < 0.005 for r in results)  # no strategy, but the right goal
     assert sum(r.success for r in results) <= 0.2 * len(results)
@@ -156,8 +163,7 @@ def _off_axis_successes(compliant: bool, miss_m: float, n: int = 6, first_angle:
         angle = first_angle + 2 * np.pi * i / n
         miss = miss_m * np.array([np.cos(angle), np.sin(angle)])
         task = protocol.Task((2.0, 4.0)[i % 2], (0.0, 0.0), 0.0)
-        res = protocol.execute("TIRL-PegHole-v0", task, expert_plan("TIRL-PegHole-v0", task.duration, miss)[0],
-                               env=env)
+        res = protocol.execute("TIRL-PegHole-v0", task, expert_plan("TIRL-PegHole-v0", task.duration, miss)[0], env=env)
         wins += res.success and res.final_info["grasp_intact"]
     env.close()
     return wins
@@ -175,6 +181,7 @@ def test_a_diagonal_miss_is_caught_thanks_to_the_grasps_firm_axial_hold(monkeypa
     import dataclasses
 
     import tirl_envs.envs.base as env_base
+
     monkeypatch.setattr(env_base, "COMPLIANT", dataclasses.replace(env_base.COMPLIANT, grasp_axial_max_force=None))
     assert _off_axis_successes(True, 0.006, n=4, first_angle=np.pi / 4) <= 1
 
@@ -185,8 +192,8 @@ def _expert_path_with_flange(rotation, backend: str = "pybullet") -> np.ndarray:
     from tirl_envs import kinematics, robot
     from tirl_envs.expert import along_path, min_jerk
     from tirl_envs.tasks import task_for
-    tips = along_path(task_for("TIRL-PegHole-v0").expert_waypoints(np.zeros(2)),
-                      min_jerk(np.linspace(0.0, 1.0, 21)))
+
+    tips = along_path(task_for("TIRL-PegHole-v0").expert_waypoints(np.zeros(2)), min_jerk(np.linspace(0.0, 1.0, 21)))
     orientation = rotation @ robot.EE_DOWN
     start_q = robot.arm(backend).start_q
     q = kinematics.solve_ik(tips - orientation @ robot.KEYPOINT_OFFSETS[-1], orientation, start_q, backend=backend)
@@ -197,6 +204,7 @@ def _expert_path_with_flange(rotation, backend: str = "pybullet") -> np.ndarray:
 def test_the_round_peg_goes_in_whatever_its_turn_about_its_axis():
     # The keypoints lie on the peg's axis, so a plan cannot see the flange's turn about it: the peg is round.
     from scipy.spatial.transform import Rotation
+
     task = protocol.Task(4.0, (0.0, 0.0), 0.0)
     env = gym.make("TIRL-PegHole-v0")
     for turn in (np.radians(30.0), np.radians(-45.0)):
@@ -210,6 +218,7 @@ def _tilted_insertions(tilt: float, backend: str = "pybullet") -> list[tuple[boo
     """Expert tip paths executed with the flange (and the peg) tilted ``tilt`` rad about x and about y:
     (success, grasp held, final tilt) per path."""
     from scipy.spatial.transform import Rotation
+
     task = protocol.Task(4.0, (0.0, 0.0), 0.0)
     env, out = gym.make("TIRL-PegHole-v0", backend=backend), []
     for axis in ([tilt, 0.0, 0.0], [0.0, -tilt, 0.0]):
@@ -228,6 +237,7 @@ def test_a_tilted_peg_is_turned_upright_by_the_hole_thanks_to_the_grasps_soft_ro
     import dataclasses
 
     import tirl_envs.envs.base as env_base
+
     monkeypatch.setattr(env_base, "COMPLIANT", dataclasses.replace(env_base.COMPLIANT, grasp_max_torque=None))
     assert not any(success and held for success, held, _ in _tilted_insertions(0.19))
 
@@ -237,6 +247,7 @@ def test_a_grasp_lets_go_of_an_object_turned_past_its_slip_limit(compliant):
     # A 1 N m twist exceeds the compliant grasp's 0.2 N m rotation bound but not the stiff one's 30 N m; turning
     # moves the object's ends, and the grasp lets go once one has moved the slip limit (3 cm, ~0.75 rad).
     import pybullet as p
+
     env = gym.make("TIRL-PegHole-v0", compliant=compliant)
     env.reset(seed=0)
     backend, turned = env.unwrapped._backend, 0
@@ -266,6 +277,7 @@ def test_place_expert_ends_on_its_target_with_the_arm_clear_of_the_near_wall():
     # With the near wall 5 cm behind the target, the arm's wrist rested on its top edge (~700 N) and every demo
     # ended 0.53 cm off the target; the costs learned that offset and physics added it again.
     import pybullet as p
+
     env = gym.make("TIRL-Place-v0")
     backend = env.unwrapped._backend
     wall = backend._fixture_ids[1]  # the near wall (tasks._bin's order)
@@ -298,6 +310,7 @@ def test_expert_succeeds_on_every_protocol_task(env_id):
 def _rewrite_demos(src, dst, header=None, files=None):
     """Copy a demos file with its JSON header and/or arrays changed by the given functions."""
     import io
+
     with np.load(src) as z:
         arrays = dict(z.items())
     text = arrays.pop("__meta__").tobytes().decode()
@@ -315,22 +328,37 @@ def _edit(fn):
     def header(text):
         h = json.loads(text)
         return json.dumps(fn(h) or h)
+
     return header
 
 
-@pytest.mark.parametrize("case, change, match", [
-    ("extra key", {"header": _edit(lambda h: h["demos"][0].update(extra=1))}, "metadata keys must be exactly"),
-    ("missing key", {"header": _edit(lambda h: h["demos"][0].pop("seed") and None)}, "metadata keys must be exactly"),
-    ("duplicate key", {"header": lambda t: t.replace('"seed":', '"seed": 1, "seed":', 1)}, "duplicate keys"),
-    ("header is a list", {"header": lambda t: "[" + t + "]"}, "header is a list"),
-    ("no demos key", {"header": _edit(lambda h: h.pop("demos") and None)}, "'demos' must be a non-empty list"),
-    ("zero demos", {"header": _edit(lambda h: h.update(demos=[]))}, "'demos' must be a non-empty list"),
-    ("string actions", {"files": lambda f: f.update({"0/actions": f["0/actions"].astype(str)})}, "real numbers"),
-    ("control rate disagrees", {"header": _edit(lambda h: h["demos"][0].update(control_hz=10.0))}, "does not match"),
-    ("keypoint offsets disagree", {"header": _edit(lambda h: h.update(keypoint_offsets=[[0, 0, 0], [0, 0, 0.2]]))},
-     "keypoint offsets"),
-    ("stray array", {"files": lambda f: f.update({"9/actions": f["0/actions"]})}, "belong to no demo"),
-])
+@pytest.mark.parametrize(
+    "case, change, match",
+    [
+        ("extra key", {"header": _edit(lambda h: h["demos"][0].update(extra=1))}, "metadata keys must be exactly"),
+        (
+            "missing key",
+            {"header": _edit(lambda h: h["demos"][0].pop("seed") and None)},
+            "metadata keys must be exactly",
+        ),
+        ("duplicate key", {"header": lambda t: t.replace('"seed":', '"seed": 1, "seed":', 1)}, "duplicate keys"),
+        ("header is a list", {"header": lambda t: "[" + t + "]"}, "header is a list"),
+        ("no demos key", {"header": _edit(lambda h: h.pop("demos") and None)}, "'demos' must be a non-empty list"),
+        ("zero demos", {"header": _edit(lambda h: h.update(demos=[]))}, "'demos' must be a non-empty list"),
+        ("string actions", {"files": lambda f: f.update({"0/actions": f["0/actions"].astype(str)})}, "real numbers"),
+        (
+            "control rate disagrees",
+            {"header": _edit(lambda h: h["demos"][0].update(control_hz=10.0))},
+            "does not match",
+        ),
+        (
+            "keypoint offsets disagree",
+            {"header": _edit(lambda h: h.update(keypoint_offsets=[[0, 0, 0], [0, 0, 0.2]]))},
+            "keypoint offsets",
+        ),
+        ("stray array", {"files": lambda f: f.update({"9/actions": f["0/actions"]})}, "belong to no demo"),
+    ],
+)
 def test_malformed_demo_files_raise_value_error(tmp_path, case, change, match):
     good = tmp_path / "good.npz"
     demos.save(demos.collect("TIRL-Place-v0", "b", seed=0)[:2], good)
@@ -345,6 +373,7 @@ def test_malformed_demo_files_raise_value_error(tmp_path, case, change, match):
 def test_written_files_get_the_mode_of_an_ordinary_write(tmp_path, umask, mode):
     import os
     import stat
+
     old = os.umask(umask)
     try:
         demos.atomic_write_bytes(tmp_path / "f.json", b"{}")
@@ -357,6 +386,7 @@ def test_written_files_get_the_mode_of_an_ordinary_write(tmp_path, umask, mode):
 def test_success_with_the_grasp_held_is_reported_beside_success():
     """PegHole's success does not ask for the grasp; the rows and summaries say whether it was still held."""
     from tirl_irl.evaluate import episode_row, execute_plans, summarise
+
     env_id = "TIRL-PegHole-v0"
     tasks = [protocol.Task(3.0, (0.0, 0.0), 0.0), protocol.Task(3.0, (0.01, 0.0), 1.0)]
     expert = [expert_plan(env_id, t.duration, t.goal_offset)[0] for t in tasks]
@@ -373,6 +403,7 @@ def test_task_held_shape_is_checked_and_the_grasp_is_firmer_along_the_axis_only_
 
     from tirl_envs.backends import COMPLIANT, STIFF
     from tirl_envs.tasks import task_for
+
     with pytest.raises(ValueError, match="held_shape must be 'box' or 'cylinder'"):
         dataclasses.replace(task_for("TIRL-PegHole-v0"), held_shape="sphere")
     assert task_for("TIRL-PegHole-v0").held_shape == "cylinder" and task_for("TIRL-Place-v0").held_shape == "box"

@@ -1,4 +1,5 @@
 """The envs' reward types: each step reward equals compute_reward exactly, single and batched (HER's call)."""
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -24,7 +25,10 @@ def _episode(env_id: str, reward_type: str, policy: str):
             a = follow(obs) if policy == "expert" else rng.uniform(-0.4, 0.4, 7)
             obs, r, term, trunc, info = env.step(a)
             done = term or trunc
-            ach.append(obs["achieved_goal"]); des.append(obs["desired_goal"]); infos.append(info); rews.append(r)
+            ach.append(obs["achieved_goal"])
+            des.append(obs["desired_goal"])
+            infos.append(info)
+            rews.append(r)
         return env.unwrapped, np.array(ach), np.array(des), infos, np.array(rews)
     finally:
         env.close()
@@ -55,7 +59,8 @@ def test_step_reward_equals_compute_reward_single_and_batched(env_id, reward_typ
 
 def test_a_lost_grasp_is_penalised_and_never_a_success():
     env = gym.make("TIRL-Place-v0", reward_type="dense-grasp").unwrapped
-    a = np.zeros((2, 6)); d = np.zeros((2, 6))
+    a = np.zeros((2, 6))
+    d = np.zeros((2, 6))
     infos = [{"grasp_intact": True}, {"grasp_intact": False}]
     assert env.compute_reward(a, d, infos).tolist() == [1.0, -1.0]  # at the goal: held, or dropped there
     sparse = gym.make("TIRL-PegHole-v0", reward_type="sparse").unwrapped
@@ -63,7 +68,8 @@ def test_a_lost_grasp_is_penalised_and_never_a_success():
     goal = task.desired_keypoints((0.0, 0.0)).ravel()
     assert sparse.compute_reward(goal, goal, {"grasp_intact": True}) == 0.0
     assert sparse.compute_reward(goal, goal, {"grasp_intact": False}) == -1.0
-    env.close(); sparse.close()
+    env.close()
+    sparse.close()
 
 
 def test_goal_test_matches_the_task_success_on_the_true_goal():
@@ -87,6 +93,7 @@ def test_bad_reward_type_and_missing_info_are_refused():
 @pytest.mark.parametrize("env_id", sorted(tirl_envs.ENVS))
 def test_staged_reward_pays_each_stage_of_the_expert_more_and_a_naive_mover_less(env_id):
     from tirl_envs.naive import NAIVE_MOVERS, naive_plan
+
     _, _, _, infos, expert = _episode(env_id, "staged", "expert")
     assert np.all(np.diff(expert) > -1e-3) and expert[-1] == pytest.approx(2.0, abs=0.01) and infos[-1]["is_success"]
     env = gym.make(env_id, duration=2.0, reward_type="staged")
@@ -110,6 +117,9 @@ def test_staged_reward_opens_the_descent_only_above_the_target_and_pays_nothing_
     held = [{"grasp_intact": True}] * 3
     r = env.compute_reward(kp, np.repeat(goal.reshape(1, -1), 3, 0), held)
     assert r[1] < 0.5 <= r[0] < 1.0 and r[2] == pytest.approx(2.0)
-    assert env.compute_reward(kp, np.repeat(goal.reshape(1, -1), 3, 0), [{"grasp_intact": False}] * 3).tolist() \
-        == [0.0, 0.0, 0.0]
+    assert env.compute_reward(kp, np.repeat(goal.reshape(1, -1), 3, 0), [{"grasp_intact": False}] * 3).tolist() == [
+        0.0,
+        0.0,
+        0.0,
+    ]
     env.close()

@@ -1,4 +1,5 @@
 """API tests over every registered TIRL env id (in the style of Gymnasium's tests/envs/test_envs.py)."""
+
 import gymnasium as gym
 import numpy as np
 import pybullet as p
@@ -137,16 +138,21 @@ def test_robot_facts_match_urdf():
 
 def test_robot_facts_match_mjcf():
     import mujoco
+
     arm = robot.arm("mujoco")
     m = mujoco.MjModel.from_xml_path(arm.description_path)
-    np.testing.assert_allclose(np.array([m.joint(n).range for n in arm.joint_names]),
-                               np.stack([arm.joint_lower, arm.joint_upper], 1), atol=1e-9)
+    np.testing.assert_allclose(
+        np.array([m.joint(n).range for n in arm.joint_names]),
+        np.stack([arm.joint_lower, arm.joint_upper], 1),
+        atol=1e-9,
+    )
     assert m.body(arm.ee_link).id > 0
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_start_configuration_fk(backend):
     import torch
+
     pos, rot = kinematics.ee_pose(torch.as_tensor(robot.arm(backend).start_q), backend)
     np.testing.assert_allclose(pos.numpy(), robot.START_EE_POSITION, atol=1e-6)
     np.testing.assert_allclose(rot.numpy(), robot.EE_DOWN, atol=1e-6)
@@ -155,6 +161,7 @@ def test_start_configuration_fk(backend):
 def test_the_two_arms_differ():
     """The MuJoCo arm is robosuite's iiwa 7, not PyBullet's iiwa 14: the same joints put the flange elsewhere."""
     import torch
+
     q = torch.as_tensor(robot.START_Q)
     a, b = kinematics.ee_pose(q, "pybullet")[0], kinematics.ee_pose(q, "mujoco")[0]
     assert float((a - b).norm()) > 0.02
@@ -177,14 +184,24 @@ def test_fk_model_matches_simulator_keypoints_in_free_motion(env_id, backend):
 
 
 # --- bad input -------------------------------------------------------------------------------------
-@pytest.mark.parametrize("kwargs, match", [
-    ({"duration": 0.0}, "duration"), ({"duration": -1.0}, "duration"), ({"duration": float("nan")}, "duration"),
-    ({"duration": 11.0}, r"\[1.0, 10.0\]"), ({"duration": "fast"}, "duration"),
-    ({"goal_offset": (0.1,)}, "shape"), ({"goal_offset": (0.0, 0.0, 0.0)}, "shape"),
-    ({"goal_offset": (0.09, 0.0)}, "0.08"), ({"goal_offset": (np.nan, 0.0)}, "finite"),
-    ({"control_hz": 7.0}, "whole number"), ({"control_hz": 0.0}, "whole number"),
-    ({"backend": "bullet"}, r"backend must be one of \['pybullet', 'mujoco'\]"), ({"backend": None}, "backend"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"duration": 0.0}, "duration"),
+        ({"duration": -1.0}, "duration"),
+        ({"duration": float("nan")}, "duration"),
+        ({"duration": 11.0}, r"\[1.0, 10.0\]"),
+        ({"duration": "fast"}, "duration"),
+        ({"goal_offset": (0.1,)}, "shape"),
+        ({"goal_offset": (0.0, 0.0, 0.0)}, "shape"),
+        ({"goal_offset": (0.09, 0.0)}, "0.08"),
+        ({"goal_offset": (np.nan, 0.0)}, "finite"),
+        ({"control_hz": 7.0}, "whole number"),
+        ({"control_hz": 0.0}, "whole number"),
+        ({"backend": "bullet"}, r"backend must be one of \['pybullet', 'mujoco'\]"),
+        ({"backend": None}, "backend"),
+    ],
+)
 def test_bad_constructor_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         gym.make("TIRL-Place-v0", **kwargs)
@@ -192,6 +209,7 @@ def test_bad_constructor_arguments(kwargs, match):
 
 def test_bad_render_mode():
     from tirl_envs.envs.place import PlaceEnv
+
     with pytest.raises(ValueError, match="render_mode"):
         PlaceEnv(render_mode="human")
 
@@ -205,10 +223,15 @@ def test_bad_reset_options():
     env.close()
 
 
-@pytest.mark.parametrize("action, match", [
-    (np.zeros(6), "shape"), (np.zeros((7, 1)), "shape"),
-    (np.array([np.nan] + [0.0] * 6), "finite"), (np.array([np.inf] + [0.0] * 6), "finite"),
-])
+@pytest.mark.parametrize(
+    "action, match",
+    [
+        (np.zeros(6), "shape"),
+        (np.zeros((7, 1)), "shape"),
+        (np.array([np.nan] + [0.0] * 6), "finite"),
+        (np.array([np.inf] + [0.0] * 6), "finite"),
+    ],
+)
 def test_bad_actions_are_rejected_and_env_stays_usable(action, match):
     env = gym.make("TIRL-PegHole-v0", duration=1.0)
     env.reset(seed=0)
@@ -226,18 +249,21 @@ def _simulator_flange_positions(backend, qs):
     out = []
     if backend == "pybullet":
         import pybullet as p
+
         cid = p.connect(p.DIRECT)
         try:
             rid = p.loadURDF(a.description_path, useFixedBase=True, physicsClientId=cid)
             for q in qs:
                 for j, v in enumerate(q):
                     p.resetJointState(rid, j, v, physicsClientId=cid)
-                out.append(p.getLinkState(rid, robot.EE_LINK_INDEX, computeForwardKinematics=True,
-                                          physicsClientId=cid)[4])
+                out.append(
+                    p.getLinkState(rid, robot.EE_LINK_INDEX, computeForwardKinematics=True, physicsClientId=cid)[4]
+                )
         finally:
             p.disconnect(cid)
     else:
         import mujoco
+
         m = mujoco.MjModel.from_xml_path(a.description_path)
         d = mujoco.MjData(m)
         body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, a.ee_link)
@@ -251,13 +277,15 @@ def _simulator_flange_positions(backend, qs):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_serial_fk_matches_the_simulator_and_is_twice_differentiable(backend):
     import torch
+
     if backend == "mujoco":
         pytest.importorskip("mujoco")
     q = (torch.rand(32, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) - 0.5) * 4
     ours = kinematics.ee_pose(q, backend)[0].numpy()
     # MuJoCo computes in float64 (agrees to ~1e-15); PyBullet's own FK is good to ~1e-7 m
-    np.testing.assert_allclose(ours, _simulator_flange_positions(backend, q.numpy()), rtol=0,
-                               atol=1e-12 if backend == "mujoco" else 1e-6)
+    np.testing.assert_allclose(
+        ours, _simulator_flange_positions(backend, q.numpy()), rtol=0, atol=1e-12 if backend == "mujoco" else 1e-6
+    )
     q0 = torch.as_tensor(robot.arm(backend).start_q)[None].requires_grad_(True)
     assert torch.autograd.gradgradcheck(lambda q: kinematics.keypoints(q, backend), (q0,))
 
@@ -265,6 +293,7 @@ def test_serial_fk_matches_the_simulator_and_is_twice_differentiable(backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_analytic_jacobians_equal_autograd_and_finite_differences(backend):
     import torch
+
     q = (torch.rand(6, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) - 0.5) * 3
     kp, jac = kinematics.keypoints_and_jacobian(q, backend)
     assert torch.equal(kp, kinematics.keypoints(q, backend))
@@ -280,29 +309,42 @@ def test_analytic_jacobians_equal_autograd_and_finite_differences(backend):
         (p1, r1), (p0, r0) = kinematics.ee_pose(q + dq, backend), kinematics.ee_pose(q - dq, backend)
         torch.testing.assert_close(ee[:, :3, j], (p1 - p0) / (2 * h), atol=1e-8, rtol=0)
         w = (r1 - r0) / (2 * h) @ kinematics.ee_pose(q, backend)[1].transpose(-1, -2)  # skew(omega)
-        torch.testing.assert_close(ee[:, 3:, j], torch.stack([w[:, 2, 1], w[:, 0, 2], w[:, 1, 0]], -1),
-                                   atol=1e-8, rtol=0)
+        torch.testing.assert_close(
+            ee[:, 3:, j], torch.stack([w[:, 2, 1], w[:, 0, 2], w[:, 1, 0]], -1), atol=1e-8, rtol=0
+        )
 
 
-@pytest.mark.parametrize("bad, match", [
-    ('<robot><joint name="j" type="prismatic"><parent link="a"/><child link="b"/></joint><link name="a"/>'
-     '<link name="b"/></robot>', "prismatic"),
-    ('<robot><link name="a"/></robot>', "no link 'b'"),
-    ('<robot><joint name="j" type="revolute"><parent link="a"/><child link="b"/><origin xyz="0 0"/></joint>'
-     '<link name="a"/><link name="b"/></robot>', "expected 3 numbers"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (
+            '<robot><joint name="j" type="prismatic"><parent link="a"/><child link="b"/></joint><link name="a"/>'
+            '<link name="b"/></robot>',
+            "prismatic",
+        ),
+        ('<robot><link name="a"/></robot>', "no link 'b'"),
+        (
+            '<robot><joint name="j" type="revolute"><parent link="a"/><child link="b"/><origin xyz="0 0"/></joint>'
+            '<link name="a"/><link name="b"/></robot>',
+            "expected 3 numbers",
+        ),
+    ],
+)
 def test_robot_descriptions_outside_the_supported_subset_are_refused(bad, match):
     from tirl_envs import description
+
     with pytest.raises(ValueError, match=match):
         description.from_urdf(bad, "b")
     with pytest.raises(ValueError, match="euler"):
-        description.from_mjcf('<mujoco><worldbody><body name="b" euler="0 0 1"><joint name="j"/></body>'
-                              '</worldbody></mujoco>', "b")
+        description.from_mjcf(
+            '<mujoco><worldbody><body name="b" euler="0 0 1"><joint name="j"/></body></worldbody></mujoco>', "b"
+        )
 
 
 # --- hardening: resources, copies, bad input ------------------------------------------------------
 def test_unclosed_envs_free_their_physics_clients_when_collected():
     import gc
+
     clients = []
     for _ in range(20):
         env = gym.make("TIRL-Place-v0")
@@ -316,11 +358,13 @@ def test_unclosed_envs_free_their_physics_clients_when_collected():
 def test_copies_are_independent_envs(how):
     import copy
     import pickle
+
     env = gym.make("TIRL-Place-v0", duration=2.0, goal_offset=(0.01, 0.0))
     env.reset(seed=0)
     before = env.unwrapped._backend.joint_state()[0]
-    other = {"copy": copy.copy, "deepcopy": copy.deepcopy,
-             "pickle": lambda e: pickle.loads(pickle.dumps(e))}[how](env.unwrapped)
+    other = {"copy": copy.copy, "deepcopy": copy.deepcopy, "pickle": lambda e: pickle.loads(pickle.dumps(e))}[how](
+        env.unwrapped
+    )
     assert other._backend._client != env.unwrapped._backend._client
     assert other.duration == 2.0 and tuple(other.goal_offset) == (0.01, 0.0)
     other.reset(seed=0)
@@ -331,15 +375,18 @@ def test_copies_are_independent_envs(how):
     env.close()
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"duration": 1.0, "control_hz": 0.5}, "gives 0 control steps"),
-    ({"duration": 1.0, "control_hz": 1e-9}, "gives 0 control steps"),
-    ({"control_hz": 7.0}, "whole number of 240 Hz physics substeps"),
-    ({"duration": "3"}, "duration must be a real number"),
-    ({"duration": True}, "duration must be a real number"),
-    ({"goal_offset": ("0.01", "0")}, "goal_offset must be two real numbers"),
-    ({"compliant": 1}, "compliant must be True"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"duration": 1.0, "control_hz": 0.5}, "gives 0 control steps"),
+        ({"duration": 1.0, "control_hz": 1e-9}, "gives 0 control steps"),
+        ({"control_hz": 7.0}, "whole number of 240 Hz physics substeps"),
+        ({"duration": "3"}, "duration must be a real number"),
+        ({"duration": True}, "duration must be a real number"),
+        ({"goal_offset": ("0.01", "0")}, "goal_offset must be two real numbers"),
+        ({"compliant": 1}, "compliant must be True"),
+    ],
+)
 def test_bad_constructor_arguments_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         gym.make("TIRL-Place-v0", **kwargs)
@@ -380,6 +427,7 @@ def test_a_closed_env_says_so():
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_sb3_env_checker_and_exact_compute_reward(env_id, backend):
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
     env = gym.make(env_id, backend=backend)
     with pytest.warns(UserWarning):  # SB3 recommends a [-1, 1] action box; ours is in rad per step
         sb3_check_env(env.unwrapped)
@@ -417,8 +465,15 @@ def test_seeded_tasks_and_rollouts_are_identical_across_processes(env_id, backen
     fresh interpreters given the same seed produce the same bytes; another seed gives another task."""
     import subprocess
     import sys
-    run = lambda seed: subprocess.run([sys.executable, "-c", _ROLLOUT_IN_A_PROCESS, env_id, str(seed), backend],
-                                      capture_output=True, text=True, check=True).stdout
+
+    run = lambda seed: (
+        subprocess.run(
+            [sys.executable, "-c", _ROLLOUT_IN_A_PROCESS, env_id, str(seed), backend],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    )
     a, b, c = run(3), run(3), run(4)
     assert a == b and len(a) > 100
     assert a != c

@@ -1,6 +1,7 @@
 """The MuJoCo backend and transfer: expert and naive movers, demos, training and planning on each arm, carrying a
 cost across simulators and rates, the transfer tables, and refusals. (The API tests over both backends are in
 test_envs.py.)"""
+
 import json
 
 import gymnasium as gym
@@ -19,8 +20,8 @@ from tirl_irl import rules
 from tirl_irl.data import from_demos
 from tirl_irl.evaluate import evaluate
 from tirl_irl.fit import fit
-from tirl_irl.rules import settings_for
 from tirl_irl.plan import plan
+from tirl_irl.rules import settings_for
 
 ENV_IDS = sorted(tirl_envs.ENVS)
 
@@ -55,6 +56,7 @@ def test_a_blocked_object_slips_and_is_let_go_in_mujoco():
 
 def test_a_tilted_peg_is_turned_upright_by_the_hole_in_mujoco_too():
     from tests.envs.test_demos_protocol import _tilted_insertions
+
     for success, held, tilt in _tilted_insertions(0.19, "mujoco"):
         assert success and held and tilt < 0.15, (success, held, tilt)
 
@@ -68,8 +70,10 @@ def test_mujoco_demos_record_their_backend_and_are_deterministic(mujoco_demos):
     assert all(d.success and d.backend == "mujoco" and d.env_kwargs["backend"] == "mujoco" for d in mujoco_demos)
     np.testing.assert_allclose(mujoco_demos[0].joint_positions[0], robot.arm("mujoco").start_q, atol=1e-9)
     again = demos.expert_demo("TIRL-Place-v0", mujoco_demos[0].duration, seed=0, backend="mujoco")
-    np.testing.assert_array_equal(again.keypoints, demos.expert_demo(
-        "TIRL-Place-v0", mujoco_demos[0].duration, seed=0, backend="mujoco").keypoints)
+    np.testing.assert_array_equal(
+        again.keypoints,
+        demos.expert_demo("TIRL-Place-v0", mujoco_demos[0].duration, seed=0, backend="mujoco").keypoints,
+    )
     pyb = demos.collect("TIRL-Place-v0", "b", 0)
     assert "backend" not in pyb[0].env_kwargs  # PyBullet demos are written as before
     with pytest.raises(ValueError, match="several backends"):
@@ -85,14 +89,19 @@ def test_a_cost_trained_in_mujoco_plans_for_either_arm(mujoco_demos):
     np.testing.assert_allclose(home.joint_positions[0, 0], robot.arm("mujoco").start_q)
     np.testing.assert_allclose(other.joint_positions[0, 0], robot.START_Q)
     # each plan's keypoints are its own arm's FK
-    np.testing.assert_allclose(kinematics.keypoints_np(other.joint_positions[0], "pybullet"), other.keypoints[0],
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        kinematics.keypoints_np(other.joint_positions[0], "pybullet"), other.keypoints[0], atol=1e-5
+    )
     # the other arm follows its own plan in its own simulator, and refuses the wrong arm's plan
     PlanFollower(other.joint_positions[0], 0.4, backend="pybullet")
     with pytest.raises(ValueError, match="mujoco arm's START_Q"):
         PlanFollower(other.joint_positions[0], 0.4, backend="mujoco")
-    res = evaluate(cost, "TIRL-Place-v0", [protocol.Task(3.0, (0.0, 0.0), 0.0)],
-                   env_kwargs={"backend": "pybullet", "control_hz": 10.0})
+    res = evaluate(
+        cost,
+        "TIRL-Place-v0",
+        [protocol.Task(3.0, (0.0, 0.0), 0.0)],
+        env_kwargs={"backend": "pybullet", "control_hz": 10.0},
+    )
     assert len(res[0].keypoints) == 31 and np.isfinite(res[0].final_distance)
 
 
@@ -124,6 +133,7 @@ def test_backend_disagreements_are_refused():
 
 def test_missing_mujoco_extra_names_the_extra(monkeypatch):
     import importlib.util
+
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "robosuite" else real(name, *a))
     with pytest.raises(tirl_envs.MissingExtraError, match=r"tirl\[mujoco\]"):
@@ -131,19 +141,33 @@ def test_missing_mujoco_extra_names_the_extra(monkeypatch):
 
 
 def test_transfer_preset_cells_and_tables(tmp_path):
-    p = presets.override(presets.get("micro"), costs=("lambda-rbf",), variants=(presets.Variant(),), baselines=(),
-                         naive=False, backends=("pybullet", "mujoco"), transfer=(("other", 5.0), ("home", 10.0)))
+    p = presets.override(
+        presets.get("micro"),
+        costs=("lambda-rbf",),
+        variants=(presets.Variant(),),
+        baselines=(),
+        naive=False,
+        backends=("pybullet", "mujoco"),
+        transfer=(("other", 5.0), ("home", 10.0)),
+    )
     records = bench.run(p, tmp_path, workers=1, progress=False)
-    assert [r["key"] for r in records] == ["TIRL-Place-v0__lambda-rbf__b__s0__gn-tuned",
-                                           "TIRL-Place-v0__lambda-rbf__b__s0__gn-tuned__mujoco"]
+    assert [r["key"] for r in records] == [
+        "TIRL-Place-v0__lambda-rbf__b__s0__gn-tuned",
+        "TIRL-Place-v0__lambda-rbf__b__s0__gn-tuned__mujoco",
+    ]
     rows = [json.loads(x) for x in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     n = len(p.durations) * len(p.bins_cm) * p.goals_per_bin
     where = lambda r: (r["trained_on"], r["backend"], r["control_hz"], r["split"])
     from collections import Counter
+
     assert Counter(where(r) for r in rows if r["split"] != "train") == {
-        ("pybullet", "pybullet", 5.0, "test"): n, ("pybullet", "mujoco", 5.0, "transfer"): n,
-        ("pybullet", "pybullet", 10.0, "transfer"): n, ("mujoco", "mujoco", 5.0, "test"): n,
-        ("mujoco", "pybullet", 5.0, "transfer"): n, ("mujoco", "mujoco", 10.0, "transfer"): n}
+        ("pybullet", "pybullet", 5.0, "test"): n,
+        ("pybullet", "mujoco", 5.0, "transfer"): n,
+        ("pybullet", "pybullet", 10.0, "transfer"): n,
+        ("mujoco", "mujoco", 5.0, "test"): n,
+        ("mujoco", "pybullet", 5.0, "transfer"): n,
+        ("mujoco", "mujoco", 10.0, "transfer"): n,
+    }
     lb = json.loads((tmp_path / "leaderboard.json").read_text())
     tr = lb["envs"]["TIRL-Place-v0"]["transfer"]
     assert tr["lambda-rbf [gn/tuned] (mujoco)"]["trained_on"] == "mujoco"
@@ -158,6 +182,7 @@ def test_transfer_preset_cells_and_tables(tmp_path):
 
 def test_mujoco_demos_round_trip_through_minari(mujoco_demos, tmp_path, monkeypatch):
     from tirl_envs import datasets
+
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     m = datasets.to_minari(mujoco_demos[:2], "tirl/place-mujoco-b-v0", context="b", seed=0)
     back = datasets.from_minari("tirl/place-mujoco-b-v0")
@@ -173,6 +198,7 @@ def test_plan_wrappers_plan_for_the_env_arm(mujoco_demos):
     on a MuJoCo env plans with the MuJoCo arm)."""
     from tirl_irl.residual import PlanResidual
     from tirl_irl.rewards import LearnedCostReward
+
     cost, _ = fit("lambda-rbf", demos.collect("TIRL-Place-v0", "b", 0), settings_for("lambda-rbf", epochs=2))
     env = PlanResidual(gym.make("TIRL-Place-v0", backend="mujoco"), cost=cost)
     env.reset(seed=0)
@@ -183,4 +209,3 @@ def test_plan_wrappers_plan_for_the_env_arm(mujoco_demos):
     tracking.reset(seed=0)
     assert np.isfinite(tracking.step(np.zeros(7))[1])
     tracking.close()
-

@@ -1,4 +1,5 @@
 """HybridVecEnv: env 0 in this process, the rest in workers; the same transitions as DummyVecEnv."""
+
 import gc
 
 import gymnasium as gym
@@ -22,8 +23,15 @@ def _run(venv, steps=12):
     out = []
     for _ in range(steps):
         o, r, d, infos = venv.step(rng.uniform(-0.05, 0.05, (venv.num_envs, 7)).astype(np.float32))
-        out.append((o, r, d, [{k: v for k, v in i.items() if k != "terminal_observation"} for i in infos],
-                    [i.get("terminal_observation") for i in infos]))
+        out.append(
+            (
+                o,
+                r,
+                d,
+                [{k: v for k, v in i.items() if k != "terminal_observation"} for i in infos],
+                [i.get("terminal_observation") for i in infos],
+            )
+        )
     return obs, out
 
 
@@ -106,6 +114,7 @@ def test_hybrid_vec_env_frees_its_workers_when_not_closed(spin_s):
 
 def test_sac_trains_on_a_hybrid_vec_env():
     from stable_baselines3 import SAC
+
     venv = HybridVecEnv(_fns(2))
     try:
         model = SAC("MultiInputPolicy", venv, learning_starts=20, batch_size=16, seed=0, device="cpu")

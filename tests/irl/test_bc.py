@@ -1,4 +1,5 @@
 """The behaviour-cloning baseline (tirl_irl.bc): tiny configs, determinism, the protocol, bad input."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -38,7 +39,7 @@ def test_targets_are_phase_velocities_and_the_duration_sets_the_speed(train):
     x, y = dataset(train)
     assert len(x) == len(y) == sum(d.horizon for d in train)
     d = train[0]
-    assert np.allclose(y[:d.horizon], d.horizon * d.actions, atol=1e-6)
+    assert np.allclose(y[: d.horizon], d.horizon * d.actions, atol=1e-6)
     policy = fit_bc(train, settings=TINY, seed=0)
     obs = {"observation": np.zeros(21, dtype=np.float32), "desired_goal": np.zeros(6, dtype=np.float32)}
     obs["observation"][:7] = train[0].joint_positions[0]

@@ -1,4 +1,5 @@
 """The GAIL comparison reward (tirl_irl.gail): discriminator, reward wrapper, SB3."""
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -39,8 +40,18 @@ def test_discriminator_learns_to_tell_the_demos_from_other_actions_deterministic
 
 def test_gail_reward_runs_through_sb3_and_keeps_the_env_reward(train, tmp_path):
     from tirl_bench.rl import RLPreset, train_agent
-    p = RLPreset(name="t", timesteps=300, costs=(), eval_durations=(2.0,), eval_goals=1, eval_every=150,
-                 curve_goals=1, gail_every=100, gail_steps=2)
+
+    p = RLPreset(
+        name="t",
+        timesteps=300,
+        costs=(),
+        eval_durations=(2.0,),
+        eval_goals=1,
+        eval_every=150,
+        curve_goals=1,
+        gail_every=100,
+        gail_steps=2,
+    )
     out = train_agent(p, "gail", 0, tmp_path)
     assert out["reward"] == "gail" and np.isfinite(out["eval"]["2.0"]["final_distance_cm"])
     assert [c["steps"] for c in out["learning_curve"]] == [0, 150, 300]  # the curve starts before training

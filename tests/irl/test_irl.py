@@ -1,4 +1,5 @@
 """Trainer tests: hypergradients, time invariance, learning, batching, determinism, checkpoints, bad input."""
+
 import json
 
 import numpy as np
@@ -14,8 +15,8 @@ from tirl_irl.align import align_to
 from tirl_irl.data import base_horizon, from_demos, from_trajectories
 from tirl_irl.dynamics import KinematicModel
 from tirl_irl.fit import fit
-from tirl_irl.rules import settings_for
 from tirl_irl.plan import plan
+from tirl_irl.rules import settings_for
 from tirl_irl.train import outer_loss, train
 
 ENV = "TIRL-Place-v0"
@@ -51,16 +52,19 @@ def fd_cost(name, batch):
 @pytest.mark.parametrize("name, steps, lr", [("lambda-rbf", 2, 1e-3), ("lambda-mlp", 2, 0.1)])
 def test_hypergradient_matches_finite_differences(name, steps, lr):
     batch = kinematic_batch()
-    assert_hypergradient_matches_fd(fd_cost(name, batch), KinematicModel(dtype=torch.float64),
-                                    inner.GradientDescent(steps=steps, lr=lr), batch)
+    assert_hypergradient_matches_fd(
+        fd_cost(name, batch), KinematicModel(dtype=torch.float64), inner.GradientDescent(steps=steps, lr=lr), batch
+    )
 
 
 def assert_hypergradient_matches_fd(cost, model, solver, batch, *, eps=1e-6, rel=1e-5, abs_=1e-7, n=3):
     """The outer gradient through the inner solver against central finite differences, float64."""
     params = list(cost.parameters())
     # The output bias shifts the cost by a constant, so it has no effect on the plan: its hypergradient is 0.
-    grads = [torch.zeros_like(p_) if g is None else g for p_, g in
-             zip(params, torch.autograd.grad(outer_loss(cost, model, solver, batch), params, allow_unused=True))]
+    grads = [
+        torch.zeros_like(p_) if g is None else g
+        for p_, g in zip(params, torch.autograd.grad(outer_loss(cost, model, solver, batch), params, allow_unused=True))
+    ]
     assert max(float(g.abs().max()) for g in grads) > 0
     rng = np.random.default_rng(0)
     for p_, g in zip(params, grads):
@@ -130,8 +134,11 @@ def test_closed_form_step_steps_aside_at_a_joint_limit():
     assert model.linearise(q0, u) is not None
     u[0, :, 0] = 0.01  # joint 1 reaches its upper limit: the clamp zeroes its gradient, so autograd decides
     assert model.linearise(q0, u) is None
-    problem = inner.Problem(rollout=lambda a: model.rollout(q0, a), cost=lambda z: (z ** 2).sum((1, 2)),
-                            linearise=lambda a: model.linearise(q0, a))
+    problem = inner.Problem(
+        rollout=lambda a: model.rollout(q0, a),
+        cost=lambda z: (z**2).sum((1, 2)),
+        linearise=lambda a: model.linearise(q0, a),
+    )
     assert problem.action_gradient(u, create_graph=False) is None
 
 
@@ -161,8 +168,9 @@ def test_higher_sgd_path_equals_fast_path():
     cost = make_cost("lambda-mlp", batch)
     params = list(cost.parameters())[:-1]  # all but the output bias, which does not move the plan
     fast = torch.autograd.grad(outer_loss(cost, model, inner.GradientDescent(steps=3, lr=0.1), batch), params)
-    slow = torch.autograd.grad(outer_loss(cost, model, inner.TorchOptimInner(torch.optim.SGD, steps=3, lr=0.1), batch),
-                               params)
+    slow = torch.autograd.grad(
+        outer_loss(cost, model, inner.TorchOptimInner(torch.optim.SGD, steps=3, lr=0.1), batch), params
+    )
     for a, b in zip(fast, slow):
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
     # and Adam through higher gives a different hypergradient, which matches finite differences too
@@ -238,6 +246,7 @@ def test_rotated_selection_returns_the_parameters_of_the_lowest_validation_loss(
     from tirl_irl import rules
     from tirl_irl.rotations import rotation_angles, with_base_rotations
     from tirl_irl.train import evaluate_loss
+
     batch = kinematic_batch(dtype=torch.float32)
     cost, hist = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=40, select_epoch="rotated"), seed=1)
     sel = cost.training_info["selection"]
@@ -250,20 +259,32 @@ def test_rotated_selection_returns_the_parameters_of_the_lowest_validation_loss(
     solver = rules.solver_for(cost.training_info)
     assert evaluate_loss(cost, KinematicModel(dtype=torch.float32), solver, val) == pytest.approx(sel["rotated_loss"])
     # ...and equals training for just that many epochs
-    short, _ = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=sel["epochs_trained"], select_epoch="last"), seed=1)
+    short, _ = fit(
+        "lambda-mlp", batch, settings_for("lambda-mlp", epochs=sel["epochs_trained"], select_epoch="last"), seed=1
+    )
     for x, y in zip(cost.state_dict().values(), short.state_dict().values()):
         assert torch.equal(x, y)
 
 
 def test_select_best_keeps_an_early_epoch_when_the_validation_loss_rises():
     from tirl_irl.train import evaluate_loss
+
     train_batch, val = kinematic_batch(), kinematic_batch(durations=(3.0, 1.0), offsets=((0, 0), (0, 0)))
     solver, model = inner.GradientDescent(steps=1, lr=1e-2), KinematicModel()
     runs = {}
     for epochs, select in ((30, True), (3, False)):
         cost = make_cost("lambda-rbf", train_batch)
-        hist = train(cost, model, solver, train_batch, epochs=epochs, outer_lr=0.1, validation=val,
-                     select_best=select, eval_every=3)
+        hist = train(
+            cost,
+            model,
+            solver,
+            train_batch,
+            epochs=epochs,
+            outer_lr=0.1,
+            validation=val,
+            select_best=select,
+            eval_every=3,
+        )
         runs[epochs] = cost, hist
     cost, hist = runs[30]
     assert hist.selected_epochs == 3 and max(hist.validation_loss) > hist.validation_loss[0]  # it did rise
@@ -274,15 +295,26 @@ def test_select_best_keeps_an_early_epoch_when_the_validation_loss_rises():
 
 def test_epoch_selection_defaults_and_bad_input():
     batch = kinematic_batch(dtype=torch.float32)
-    assert fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=2))[0].training_info["select_epoch"] == "rotated"  # gn/tuned MLP
-    assert fit("lambda-mlp", batch, settings_for("lambda-mlp", "paper", epochs=2))[0].training_info["select_epoch"] == "last"
+    assert (
+        fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=2))[0].training_info["select_epoch"] == "rotated"
+    )  # gn/tuned MLP
+    assert (
+        fit("lambda-mlp", batch, settings_for("lambda-mlp", "paper", epochs=2))[0].training_info["select_epoch"]
+        == "last"
+    )
     assert fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=2))[0].training_info["select_epoch"] == "last"
     with pytest.raises(ValueError, match="known: last, rotated"):
         fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=2, select_epoch="best"))
     cost = make_cost("lambda-rbf", kinematic_batch())
     with pytest.raises(ValueError, match="validation batch"):
-        train(cost, KinematicModel(), inner.GradientDescent(steps=1, lr=1e-3), kinematic_batch(), epochs=3,
-              select_best=True)
+        train(
+            cost,
+            KinematicModel(),
+            inner.GradientDescent(steps=1, lr=1e-3),
+            kinematic_batch(),
+            epochs=3,
+            select_best=True,
+        )
 
 
 def test_end_to_end_lambda_rbf_at_heldout_duration_reaches_goal():
@@ -416,6 +448,7 @@ def test_cost_from_another_env_is_refused():
     batch = kinematic_batch(dtype=torch.float32)
     cost, _ = fit("rbf", batch, settings_for("rbf", epochs=2))
     from tirl_irl.evaluate import evaluate
+
     with pytest.raises(ValueError, match="trained on 'TIRL-Place-v0'"):
         evaluate(cost, "TIRL-PegHole-v0", protocol.test_tasks("TIRL-PegHole-v0", goals_per_bin=1))
     other = from_trajectories([expert_plan("TIRL-PegHole-v0", 1.0)[1]], [robot.START_Q], env_id="TIRL-PegHole-v0")
@@ -443,7 +476,9 @@ def test_only_time_invariant_costs_scale_their_inner_step_by_lambda():
 
 def test_checkpoint_loader_refuses_foreign_weights_bad_training_and_nan(tmp_path):
     import hashlib
+
     from safetensors.torch import save as st_save
+
     batch = kinematic_batch(dtype=torch.float32)
     cost, _ = fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=2))
     d = tmp_path / "c"
@@ -479,6 +514,7 @@ def test_outer_adam_is_bitwise_torch_adam(dtype):
     """tirl_irl.adam.Adam runs torch.optim.Adam's CPU update exactly: same parameters after 60 steps with
     learning-rate decay and a parameter that sometimes has no gradient (skipped, its step not counted)."""
     from tirl_irl.adam import Adam
+
     g = torch.Generator().manual_seed(0)
     init = [torch.randn(5, 3, generator=g, dtype=dtype), torch.randn(7, generator=g, dtype=dtype)]
     ours = [torch.nn.Parameter(x.clone()) for x in init]
@@ -502,6 +538,7 @@ def test_outer_adam_is_bitwise_torch_adam(dtype):
 def test_base_rotations_are_exact_for_the_kinematic_model_and_span_the_goal_range():
     from tirl_envs.envs.base import MAX_GOAL_OFFSET
     from tirl_irl.rotations import rotate_about_base, rotation_angles, with_base_rotations
+
     batch = kinematic_batch()
     model = KinematicModel(dtype=torch.float64)
     angles = rotation_angles(batch, MAX_GOAL_OFFSET)
@@ -514,6 +551,4 @@ def test_base_rotations_are_exact_for_the_kinematic_model_and_span_the_goal_rang
     assert float(moved) == pytest.approx(MAX_GOAL_OFFSET, rel=0.05)  # the chord of the arc, a little shorter
     both = with_base_rotations(batch, angles)
     n = len(batch)
-    assert len(both) == 5 * n and torch.equal(both.keypoints[2 * n: 3 * n], batch.keypoints)  # angle 0: the demos
-
-
+    assert len(both) == 5 * n and torch.equal(both.keypoints[2 * n : 3 * n], batch.keypoints)  # angle 0: the demos

@@ -1,4 +1,5 @@
 """Learned-cost reward wrappers for Gymnasium and Stable-Baselines3."""
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -87,8 +88,12 @@ def test_mismatched_cost_or_env_is_refused():
     with pytest.raises(ValueError, match="Dict observation"):
         LearnedCostReward(gym.make("CartPole-v1"), make_cost())
     with pytest.raises(ValueError, match="pass horizons"):
-        CostRewardFn(make_cost("rbf"))(None, None, {"achieved_goal": np.zeros((1, 6)), "desired_goal": np.zeros((1, 6)),
-                                                   "observation": np.zeros((1, 21))}, None)
+        CostRewardFn(make_cost("rbf"))(
+            None,
+            None,
+            {"achieved_goal": np.zeros((1, 6)), "desired_goal": np.zeros((1, 6)), "observation": np.zeros((1, 21))},
+            None,
+        )
 
 
 @pytest.mark.parametrize("vec_cls", ["dummy", "subproc"])
@@ -96,10 +101,12 @@ def test_ppo_runs_with_vec_wrapper_and_terminal_rewards_are_right(vec_cls):
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
     cost = make_cost("rbf")
     cls = DummyVecEnv if vec_cls == "dummy" else SubprocVecEnv
-    venv = LearnedCostVecReward(make_vec_env(f"tirl_envs:{ENV}", n_envs=2, vec_env_cls=cls,
-                                             env_kwargs={"duration": 1.0}), cost)
+    venv = LearnedCostVecReward(
+        make_vec_env(f"tirl_envs:{ENV}", n_envs=2, vec_env_cls=cls, env_kwargs={"duration": 1.0}), cost
+    )
     venv.seed(0)
     venv.reset()
     actions = np.zeros((2, 7), dtype=np.float32)
@@ -118,6 +125,7 @@ def test_ppo_runs_with_vec_wrapper_and_terminal_rewards_are_right(vec_cls):
 
 def test_ppo_runs_with_gym_wrapper():
     from stable_baselines3 import PPO
+
     env = LearnedCostReward(gym.make(ENV, duration=2.0), make_cost("lambda-mlp"))
     model = PPO("MultiInputPolicy", env, n_steps=128, batch_size=64, n_epochs=1, seed=0, device="cpu")
     _learn_and_check_buffer(model, env.reward_fn)
@@ -127,6 +135,7 @@ def _learn_and_check_buffer(model, reward_fn, horizons=None):
     """learn(256), then check that the policy changed and that PPO's last rollout stored the learned reward:
     the reward of step t is -C of the state reached, which the buffer holds as the observation of step t+1."""
     import torch
+
     before = [p_.detach().clone() for p_ in model.policy.parameters()]
     model.learn(256)
     assert any(not torch.equal(a, b) for a, b in zip(before, model.policy.parameters()))
@@ -138,8 +147,9 @@ def _learn_and_check_buffer(model, reward_fn, horizons=None):
         # after training, SB3 has flattened the observations env-major: row env_i * n + t
         nxt = {k: v[[env_i * n + t + 1 for t in ts]] for k, v in buf.observations.items()}
         h = None if horizons is None else np.full(len(ts), horizons)
-        np.testing.assert_allclose(buf.rewards[ts, env_i], reward_fn(None, None, nxt, None, horizons=h), rtol=1e-5,
-                                   atol=1e-6)
+        np.testing.assert_allclose(
+            buf.rewards[ts, env_i], reward_fn(None, None, nxt, None, horizons=h), rtol=1e-5, atol=1e-6
+        )
 
 
 def _episode_with_infos(env, seed=0, duration=None):
@@ -149,7 +159,10 @@ def _episode_with_infos(env, seed=0, duration=None):
     done = False
     while not done:
         obs, r, term, trunc, info = env.step(rng.uniform(-0.05, 0.05, 7))
-        ach.append(obs["achieved_goal"]); des.append(obs["desired_goal"]); infos.append(info); rews.append(r)
+        ach.append(obs["achieved_goal"])
+        des.append(obs["desired_goal"])
+        infos.append(info)
+        rews.append(r)
         done = term or trunc
     return first, np.array(ach), np.array(des), infos, np.array(rews)
 
@@ -168,13 +181,22 @@ def test_compute_reward_equals_the_step_reward_single_and_batched(mode, name):
 @pytest.mark.parametrize("gamma", [1.0, 0.9])
 def test_potential_mode_return_is_the_task_return_plus_the_telescoped_potential(gamma):
     cost = make_cost("lambda-rbf")
-    env = LearnedCostReward(gym.make(ENV, duration=2.0, reward_type="dense-grasp"), cost, mode="potential",
-                            gamma=gamma, potential_scale=0.01)
+    env = LearnedCostReward(
+        gym.make(ENV, duration=2.0, reward_type="dense-grasp"),
+        cost,
+        mode="potential",
+        gamma=gamma,
+        potential_scale=0.01,
+    )
     first, _, _, infos, rews = _episode_with_infos(env, seed=3)
     task = np.array([i["original_env_rew"] for i in infos])
     discount = gamma ** np.arange(len(rews))
-    phi0 = -0.01 * env.reward_fn.costs(first["achieved_goal"][None], first["desired_goal"][None],
-                                       first["observation"][-1:].astype(np.float64))[0]
+    phi0 = (
+        -0.01
+        * env.reward_fn.costs(
+            first["achieved_goal"][None], first["desired_goal"][None], first["observation"][-1:].astype(np.float64)
+        )[0]
+    )
     # sum_t g^t (g Phi(s_t+1) - Phi(s_t)) = g^T Phi(s_T) - Phi(s_0), and Phi(s_T) = 0 at the episode's end
     assert np.dot(discount, rews) == pytest.approx(np.dot(discount, task) - phi0, rel=1e-9, abs=1e-9)
     assert not np.allclose(rews, task)
@@ -183,9 +205,11 @@ def test_potential_mode_return_is_the_task_return_plus_the_telescoped_potential(
 
 def test_vec_wrapper_potential_mode_matches_the_gym_wrapper():
     from stable_baselines3.common.vec_env import DummyVecEnv
+
     cost = make_cost("lambda-rbf")
-    venv = LearnedCostVecReward(DummyVecEnv([lambda: gym.make(ENV, duration=2.0, reward_type="sparse")]), cost,
-                                mode="potential")
+    venv = LearnedCostVecReward(
+        DummyVecEnv([lambda: gym.make(ENV, duration=2.0, reward_type="sparse")]), cost, mode="potential"
+    )
     env = LearnedCostReward(gym.make(ENV, duration=2.0, reward_type="sparse"), cost, mode="potential")
     venv.seed(0)
     venv.reset()
@@ -198,7 +222,8 @@ def test_vec_wrapper_potential_mode_matches_the_gym_wrapper():
         assert rv[0] == pytest.approx(r, rel=1e-5, abs=1e-6)
         if term or trunc:
             env.reset()
-    venv.close(); env.close()
+    venv.close()
+    env.close()
 
 
 def test_bad_reward_modes_are_refused():
@@ -208,22 +233,33 @@ def test_bad_reward_modes_are_refused():
     with pytest.raises(ValueError, match="gamma must be in"):
         CostRewardFn(cost, gamma=0.0)
     with pytest.raises(ValueError, match="needs obs"):
-        CostRewardFn(cost, mode="potential")(None, None, {"achieved_goal": np.zeros((1, 6)),
-                                                          "desired_goal": np.zeros((1, 6)),
-                                                          "observation": np.zeros((1, 21))}, [False])
+        CostRewardFn(cost, mode="potential")(
+            None,
+            None,
+            {"achieved_goal": np.zeros((1, 6)), "desired_goal": np.zeros((1, 6)), "observation": np.zeros((1, 21))},
+            [False],
+        )
     with pytest.raises(ValueError, match="trained on 'TIRL-Place-v0'"):
         LearnedCostReward(gym.make("TIRL-PegHole-v0"), cost, mode="potential")
 
 
 def test_sac_with_her_relabels_with_the_learned_cost():
     from stable_baselines3 import SAC, HerReplayBuffer
+
     from tirl_envs.wrappers import ObserveDuration
+
     cost = make_cost("lambda-rbf")
     env = ObserveDuration(LearnedCostReward(gym.make(ENV, duration=2.0), cost))
-    model = SAC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, learning_starts=100,
-                replay_buffer_kwargs={"n_sampled_goal": 4, "goal_selection_strategy": "future",
-                                      "copy_info_dict": True}, seed=0,
-                device="cpu", policy_kwargs={"net_arch": [32, 32]})
+    model = SAC(
+        "MultiInputPolicy",
+        env,
+        replay_buffer_class=HerReplayBuffer,
+        learning_starts=100,
+        replay_buffer_kwargs={"n_sampled_goal": 4, "goal_selection_strategy": "future", "copy_info_dict": True},
+        seed=0,
+        device="cpu",
+        policy_kwargs={"net_arch": [32, 32]},
+    )
     model.learn(200)
     batch = model.replay_buffer.sample(256)
     nxt = {k: v.numpy() for k, v in batch.next_observations.items()}
@@ -241,7 +277,9 @@ def test_sac_with_her_relabels_with_the_learned_cost():
 def test_observe_duration_passes_the_checkers_and_follows_the_episode():
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
     from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+
     env = ObserveDuration(RandomTaskReset(gym.make(ENV)))
     check_env(env, skip_render_check=True)
     sb3_check_env(env, warn=False)
@@ -254,7 +292,9 @@ def test_observe_duration_passes_the_checkers_and_follows_the_episode():
 
 def test_end_at_horizon_terminates_where_the_env_truncates_and_changes_nothing_else():
     from gymnasium.utils.env_checker import check_env
+
     from tirl_envs.wrappers import EndAtHorizon
+
     plain, wrapped = gym.make(ENV, duration=2.0), EndAtHorizon(gym.make(ENV, duration=2.0))
     check_env(EndAtHorizon(gym.make(ENV, duration=2.0)), skip_render_check=True)
     obs_p, _ = plain.reset(seed=3)
@@ -275,6 +315,7 @@ def test_end_at_horizon_terminates_where_the_env_truncates_and_changes_nothing_e
 def test_the_rl_preset_ends_training_episodes_at_the_horizon_when_asked():
     from tirl_bench.rl import RLPreset, make_env
     from tirl_envs.wrappers import EndAtHorizon
+
     for flag in (False, True):
         env = make_env(RLPreset(name="t", end_at_horizon=flag), "env", None, seed=0)
         wrappers, e = [], env
@@ -288,6 +329,7 @@ def test_the_rl_preset_ends_training_episodes_at_the_horizon_when_asked():
 class _GraspScript(gym.Env):
     """A stand-in env whose info reports the grasp lost from step ``lose_at`` on (the TIRL envs' grasp is
     only lost by contact, which a test cannot script cheaply)."""
+
     observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
     action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
 
@@ -307,6 +349,7 @@ class _GraspScript(gym.Env):
 
 def test_end_on_grasp_loss_terminates_at_the_first_lost_step_and_changes_nothing_else():
     from tirl_envs.wrappers import EndOnGraspLoss
+
     env = EndOnGraspLoss(_GraspScript(lose_at=3))
     env.reset(seed=0)
     steps = [env.step(np.zeros(1, np.float32)) for _ in range(3)]
@@ -325,8 +368,10 @@ def test_end_on_grasp_loss_terminates_at_the_first_lost_step_and_changes_nothing
 
 def test_end_on_grasp_loss_passes_the_env_checker_on_a_tirl_env_and_the_expert_runs_through():
     from gymnasium.utils.env_checker import check_env
+
     from tirl_envs import demos
     from tirl_envs.wrappers import EndOnGraspLoss
+
     check_env(EndOnGraspLoss(gym.make("TIRL-PegHole-v0", duration=2.0)), skip_render_check=True)
     demo = demos.expert_demo("TIRL-PegHole-v0", 2.0, (0.0, 0.0))
     env = EndOnGraspLoss(gym.make("TIRL-PegHole-v0", duration=2.0))
@@ -339,6 +384,7 @@ def test_end_on_grasp_loss_passes_the_env_checker_on_a_tirl_env_and_the_expert_r
 def test_the_rl_preset_ends_on_grasp_loss_only_for_staged_env_agents():
     from tirl_bench.rl import RLPreset, make_env
     from tirl_envs.wrappers import EndOnGraspLoss
+
     ok = RLPreset(name="t", agents=("env/staged+rlpd",), end_on_grasp_loss=True).validate()
     env = make_env(ok, "env/staged+rlpd", None, seed=0)
     wrappers, e = [], env
@@ -356,6 +402,7 @@ def test_tracking_mode_rewards_the_distance_to_the_costs_own_plan():
     from tirl_envs import demos
     from tirl_irl.fit import fit
     from tirl_irl.rules import settings_for
+
     cost, _ = fit("lambda-rbf", demos.collect(ENV, "b", 0), settings_for("lambda-rbf", epochs=5))
     env = LearnedCostReward(gym.make(ENV, duration=2.0), cost, mode="tracking")
     _, ach, des, infos, rews = _episode_with_infos(env, duration=3.0)
@@ -368,6 +415,7 @@ def test_tracking_mode_rewards_the_distance_to_the_costs_own_plan():
     with pytest.raises(ValueError, match="relabelled goals"):
         env.compute_reward(ach, ach, infos)
     from stable_baselines3.common.vec_env import DummyVecEnv
+
     with pytest.raises(ValueError, match="wrap each env in LearnedCostReward"):
         LearnedCostVecReward(DummyVecEnv([lambda: gym.make(ENV)]), cost, mode="tracking")
     env.close()
@@ -376,9 +424,10 @@ def test_tracking_mode_rewards_the_distance_to_the_costs_own_plan():
 def test_a_zero_residual_executes_the_costs_plan_exactly():
     from tirl_envs import demos, protocol
     from tirl_irl.fit import fit
-    from tirl_irl.rules import settings_for
     from tirl_irl.plan import plan
     from tirl_irl.residual import PlanResidual
+    from tirl_irl.rules import settings_for
+
     cost, _ = fit("lambda-rbf", demos.collect(ENV, "b", 0), settings_for("lambda-rbf", epochs=5))
     task = protocol.Task(3.0, (0.005, 0.0), 0.5)
     env = PlanResidual(gym.make(ENV), cost)
@@ -397,6 +446,7 @@ def test_a_zero_residual_executes_the_costs_plan_exactly():
 def test_potential_scale_from_demos_gives_phi_a_unit_range_on_the_demos():
     from tirl_envs import demos
     from tirl_irl.rewards import potential_scale_from_demos
+
     ds = demos.collect(ENV, "b", 0)[:2]
     cost = make_cost()
     scale = potential_scale_from_demos(cost, ds)
@@ -404,8 +454,9 @@ def test_potential_scale_from_demos_gives_phi_a_unit_range_on_the_demos():
     spans = []
     for d in ds:
         z = d.keypoints.reshape(len(d.keypoints), -1)
-        phi = -scale * fn.costs(z, np.repeat(d.goal.reshape(1, -1), len(z), 0), np.arange(len(z)) / d.horizon,
-                                np.full(len(z), d.horizon))
+        phi = -scale * fn.costs(
+            z, np.repeat(d.goal.reshape(1, -1), len(z), 0), np.arange(len(z)) / d.horizon, np.full(len(z), d.horizon)
+        )
         spans.append(phi.max() - phi.min())
     assert np.mean(spans) == pytest.approx(1.0)
     with torch.no_grad():
@@ -416,12 +467,17 @@ def test_potential_scale_from_demos_gives_phi_a_unit_range_on_the_demos():
 
 def test_a_warm_started_residual_agent_acts_as_the_plan():
     from tirl_bench.rl import RLPreset, make_agent
-    from tirl_envs.wrappers import ObserveDuration
     from tirl_envs import demos
+    from tirl_envs.wrappers import ObserveDuration
     from tirl_irl.fit import fit
-    from tirl_irl.rules import settings_for
     from tirl_irl.residual import PlanResidual
-    env = ObserveDuration(PlanResidual(gym.make(ENV), fit("lambda-rbf", demos.collect(ENV, "b", 0), settings_for("lambda-rbf", epochs=2))[0]))
+    from tirl_irl.rules import settings_for
+
+    env = ObserveDuration(
+        PlanResidual(
+            gym.make(ENV), fit("lambda-rbf", demos.collect(ENV, "b", 0), settings_for("lambda-rbf", epochs=2))[0]
+        )
+    )
     obs, _ = env.reset(seed=0)
     for algo in ("sac", "ppo"):
         warm = make_agent(RLPreset(name="t", algo=algo), env, None, 0, residual=True)
@@ -434,12 +490,14 @@ def test_a_warm_started_residual_agent_acts_as_the_plan():
 def test_a_residual_sacs_critic_burn_in_holds_the_actor_and_its_initial_std_is_set():
     from tirl_bench.rl import RLPreset, make_agent
     from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+
     env = ObserveDuration(RandomTaskReset(gym.make(ENV, duration=1.0)))
     preset = RLPreset(name="t", timesteps=120, critic_burn_in=100, residual_init_std=0.1)
     model = make_agent(preset, env, None, 0, residual=True)
     assert model.critic_only_until == 160  # learning_starts (60) + the burn-in
-    assert torch.allclose(model.actor.log_std(torch.zeros(1, model.actor.log_std.in_features)),
-                          torch.full((1, 7), float(np.log(0.1))))
+    assert torch.allclose(
+        model.actor.log_std(torch.zeros(1, model.actor.log_std.in_features)), torch.full((1, 7), float(np.log(0.1)))
+    )
     actor = [q.detach().clone() for q in model.actor.parameters()]
     critic = [q.detach().clone() for q in model.critic.parameters()]
     model.learn(120)  # 60 gradient steps, all inside the burn-in
@@ -458,9 +516,11 @@ def test_a_residual_sacs_critic_burn_in_holds_the_actor_and_its_initial_std_is_s
 
 def test_demos_replayed_into_sacs_buffer_are_the_demos_own_transitions():
     from stable_baselines3 import SAC
+
     from tirl_bench.rl_demos import add_demos_to_replay
     from tirl_envs import demos
     from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+
     ds = demos.collect(ENV, "b", 0)[:2]
     env = ObserveDuration(RandomTaskReset(gym.make(ENV, reward_type="dense-grasp")))
     model = SAC("MultiInputPolicy", env, seed=0, device="cpu")
@@ -469,10 +529,10 @@ def test_demos_replayed_into_sacs_buffer_are_the_demos_own_transitions():
     buf, first = model.replay_buffer, ds[0]
     expected = demos.observations(first)
     for key in ("observation", "achieved_goal", "desired_goal"):
-        assert np.allclose(buf.observations[key][0:2 * first.horizon:2, 0], expected[key][:-1], atol=1e-6)
-        assert np.allclose(buf.next_observations[key][0:2 * first.horizon:2, 0], expected[key][1:], atol=1e-6)
+        assert np.allclose(buf.observations[key][0 : 2 * first.horizon : 2, 0], expected[key][:-1], atol=1e-6)
+        assert np.allclose(buf.next_observations[key][0 : 2 * first.horizon : 2, 0], expected[key][1:], atol=1e-6)
     assert np.allclose(buf.observations["duration"][0, 0], first.duration)
-    assert np.allclose(model.policy.unscale_action(buf.actions[0:2 * first.horizon:2, 0]), first.actions, atol=1e-6)
+    assert np.allclose(model.policy.unscale_action(buf.actions[0 : 2 * first.horizon : 2, 0]), first.actions, atol=1e-6)
     assert buf.timeouts[2 * first.horizon - 1, 0] and not buf.timeouts[0, 0]
     env.close()
 
@@ -482,6 +542,7 @@ def test_cloning_fits_sacs_actor_to_the_replayed_demos_and_bc_agents_are_named_f
     from tirl_bench.rl_demos import add_demos_to_replay, clone_demos
     from tirl_envs import demos
     from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+
     env = ObserveDuration(RandomTaskReset(gym.make(ENV, reward_type="dense-grasp")))
     preset = RLPreset(name="t", timesteps=120, critic_burn_in=100, residual_init_std=0.1)
     model = make_agent(preset, env, None, 0, cloned=True)
@@ -510,6 +571,7 @@ def test_cloning_fits_sacs_actor_to_the_replayed_demos_and_bc_agents_are_named_f
 
 def test_the_filtered_cloning_term_pulls_only_where_the_critic_prefers_the_demo():
     from tirl_bench.rl_demos import filtered_bc_loss
+
     pi = torch.zeros(4, 2, requires_grad=True)
     demo = torch.ones(4, 2)
     q_demo, q_pi = torch.ones(4), torch.tensor([-2.0, -2.0, 2.0, 2.0])
@@ -527,6 +589,7 @@ def test_a_bcq_agent_keeps_the_cloning_term_in_every_actor_update():
     from tirl_bench.rl_demos import add_demos_to_replay, demo_batch, keep_demo_bc
     from tirl_envs import demos
     from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+
     env = ObserveDuration(RandomTaskReset(gym.make(ENV, reward_type="dense-grasp")))
     model = make_agent(RLPreset(name="t", timesteps=200), env, None, 0, cloned=True)
     n = add_demos_to_replay(model, env, demos.collect(ENV, "b", 0)[:2], copies=1)
@@ -546,6 +609,7 @@ def test_an_rlpd_agent_samples_half_of_every_batch_from_the_demos_through_layer_
     from tirl_bench.rl_demos import add_demos_to_replay, layer_norm_critics, mix_demos_into_batches
     from tirl_envs import demos
     from tirl_envs.wrappers import ObserveDuration, RandomTaskReset
+
     env = ObserveDuration(RandomTaskReset(gym.make(ENV, reward_type="dense-grasp")))
     model = make_agent(RLPreset(name="t", timesteps=200), env, None, 0)
     layer_norm_critics(model)

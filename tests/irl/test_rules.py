@@ -1,5 +1,7 @@
 """Inner update rules: the Gauss-Newton step, its hypergradient, its reference pose, and rule bookkeeping."""
+
 import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -11,13 +13,14 @@ from tirl_irl import inner, load_cost, rules, save_cost
 from tirl_irl.dynamics import KinematicModel
 from tirl_irl.evaluate import evaluate
 from tirl_irl.fit import fit
-from tirl_irl.rules import settings_for
 from tirl_irl.plan import optimise, plan
+from tirl_irl.rules import settings_for
 
 
 def _gn(batch, steps=1, lr=8.0, line_search=False):
-    return inner.GaussNewton(rules.damped_pinv(rules.reference_pose(batch), 1e-3), steps=steps, lr=lr,
-                             line_search=line_search)
+    return inner.GaussNewton(
+        rules.damped_pinv(rules.reference_pose(batch), 1e-3), steps=steps, lr=lr, line_search=line_search
+    )
 
 
 def _uniform_lambda_rbf():
@@ -32,8 +35,12 @@ def _uniform_lambda_rbf():
 @pytest.mark.parametrize("name, steps", [("lambda-rbf", 1), ("lambda-rbf", 2), ("lambda-mlp", 2)])
 def test_gauss_newton_hypergradient_matches_finite_differences(name, steps):
     batch = kinematic_batch()
-    assert_hypergradient_matches_fd(fd_cost(name, batch), KinematicModel(dtype=torch.float64),
-                                    _gn(batch, steps=steps, lr=2.0 if "rbf" in name else 0.5), batch)
+    assert_hypergradient_matches_fd(
+        fd_cost(name, batch),
+        KinematicModel(dtype=torch.float64),
+        _gn(batch, steps=steps, lr=2.0 if "rbf" in name else 0.5),
+        batch,
+    )
 
 
 def test_gauss_newton_step_moves_the_keypoints_towards_the_goal_where_the_gradient_step_does_not():
@@ -44,8 +51,16 @@ def test_gauss_newton_step_moves_the_keypoints_towards_the_goal_where_the_gradie
     T = 20
     cosines = {}
     for rule, solver in (("gn", _gn(batch)), ("paper", inner.GradientDescent(steps=1, lr=1e-3))):
-        z, _, _ = optimise(cost, model, solver, q0, goal[None], torch.tensor([T]), torch.ones(1, T,
-                           dtype=torch.float64), create_graph=False)
+        z, _, _ = optimise(
+            cost,
+            model,
+            solver,
+            q0,
+            goal[None],
+            torch.tensor([T]),
+            torch.ones(1, T, dtype=torch.float64),
+            create_graph=False,
+        )
         move = z[0, -1] - z0
         cosines[rule] = float(move @ (goal - z0) / (move.norm() * (goal - z0).norm()))
     assert cosines["gn"] > 0.99
@@ -63,8 +78,16 @@ def test_line_search_never_raises_the_inner_objective():
     u0 = torch.zeros(len(batch), T, 7, dtype=torch.float64)
     prev = value(u0)
     for k in range(1, 4):
-        z, _, u = optimise(cost, model, inner.GaussNewton(big.pinv, steps=k, lr=50.0, line_search=True),
-                           batch.q0, batch.goals, batch.horizons, batch.mask, create_graph=False)
+        z, _, u = optimise(
+            cost,
+            model,
+            inner.GaussNewton(big.pinv, steps=k, lr=50.0, line_search=True),
+            batch.q0,
+            batch.goals,
+            batch.horizons,
+            batch.mask,
+            create_graph=False,
+        )
         now = value(u).detach()
         assert torch.all(now <= prev + 1e-12)
         prev = now
@@ -75,7 +98,11 @@ class _Counting:
 
     def __init__(self, *, attach: bool):
         self.model = KinematicModel(dtype=torch.float64)
-        self.keypoint_dim, self.joints, self.linearise = self.model.keypoint_dim, self.model.joints, self.model.linearise
+        self.keypoint_dim, self.joints, self.linearise = (
+            self.model.keypoint_dim,
+            self.model.joints,
+            self.model.linearise,
+        )
         self.graph_rollouts = 0
         if attach:
             self.attach = self.model.attach
@@ -90,6 +117,7 @@ class _Counting:
 @pytest.mark.parametrize("name, lr", [("lambda-mlp", 0.5), ("uniform-lambda-rbf", 20.0)])
 def test_line_search_training_attaches_to_accepted_trials_and_equals_rolling_out_again(name, lr):
     from tirl_irl.train import outer_loss
+
     batch = kinematic_batch()
     cost = fd_cost(name, batch) if name == "lambda-mlp" else _uniform_lambda_rbf()[2]
     solver = _gn(batch, steps=3, lr=lr, line_search=True)
@@ -119,7 +147,7 @@ def test_batched_line_search_equals_each_trajectory_alone():
         zi, qi, ui = solve(batch.select([i]))
         T = int(batch.horizons[i])
         torch.testing.assert_close(u[i, :T], ui[0, :T], rtol=1e-12, atol=1e-12)
-        torch.testing.assert_close(z[i, :T + 1], zi[0, :T + 1], rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(z[i, : T + 1], zi[0, : T + 1], rtol=1e-12, atol=1e-12)
 
 
 def test_planning_from_the_cached_start_pose_equals_planning_from_the_same_pose_given():
@@ -134,6 +162,7 @@ def test_planning_from_the_cached_start_pose_equals_planning_from_the_same_pose_
 
 def test_gn_plans_without_autograd_and_the_same_as_with_it(monkeypatch):
     import tirl_irl.plan as plan_mod
+
     batch = kinematic_batch(dtype=torch.float32)
     cost, _ = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=3))
     goals = task_for(ENV).desired_keypoints((0.02, -0.01))[None].repeat(2, 0)
@@ -147,29 +176,39 @@ def test_gn_plans_without_autograd_and_the_same_as_with_it(monkeypatch):
     # the paper's step may need autograd (a joint limit), and so does a cost without a closed-form gradient
     paper = rules.solver_for({**cost.training_info, "inner_rule": "paper"})
     assert not isinstance(plan_mod._grad_mode(cost, paper), torch.inference_mode)
+
     class AutogradOnly(type(cost)):
         total_grad = plan_mod.Cost.total_grad
+
     assert not isinstance(plan_mod._grad_mode(AutogradOnly.__new__(AutogradOnly), solver), torch.inference_mode)
 
 
 def test_caches_filled_while_planning_without_autograd_still_train():
-    from tirl_envs import kinematics
     import tirl_irl.plan as plan_mod
+    from tirl_envs import kinematics
+
     batch = kinematic_batch(dtype=torch.float32)
     cost, _ = fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=2))
     goals = task_for(ENV).desired_keypoints((0.0, 0.0))[None]
-    for cache in (kinematics._serial_parameters, kinematics._soa_parameters, plan_mod._start_pose_linearisation,
-                  rules._damped_pinv):
+    for cache in (
+        kinematics._serial_parameters,
+        kinematics._soa_parameters,
+        plan_mod._start_pose_linearisation,
+        rules._damped_pinv,
+    ):
         cache.cache_clear()
     with torch.inference_mode():  # even inside a caller's own inference mode
         plan(cost, goal=goals, duration=2.0)
-    fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=2))  # autograd through the FK with the caches the plan filled
+    fit(
+        "lambda-rbf", batch, settings_for("lambda-rbf", epochs=2)
+    )  # autograd through the FK with the caches the plan filled
     plan(cost, goal=goals, duration=2.0, inner="paper", force_inner=True)
 
 
 def test_a_start_made_for_other_demos_is_refused():
     from tirl_irl.plan import held_start
     from tirl_irl.train import outer_loss
+
     batch = kinematic_batch()
     model = KinematicModel(dtype=torch.float64)
     cost = make_cost("lambda-rbf", batch)
@@ -188,15 +227,19 @@ def test_reference_pose_comes_from_the_training_demos_only(tmp_path):
     save_cost(cost, tmp_path / "a")
     before = {p.name: p.read_bytes() for p in (tmp_path / "a").iterdir()}
     # planning and evaluating on two different task sets changes nothing in the trained cost
-    for tasks in (protocol.test_tasks(ENV, 0, durations=(2.0,), bins_cm=(1.0,), goals_per_bin=1),
-                  protocol.test_tasks(ENV, 5, durations=(6.0,), bins_cm=(5.0,), goals_per_bin=1)):
+    for tasks in (
+        protocol.test_tasks(ENV, 0, durations=(2.0,), bins_cm=(1.0,), goals_per_bin=1),
+        protocol.test_tasks(ENV, 5, durations=(6.0,), bins_cm=(5.0,), goals_per_bin=1),
+    ):
         evaluate(cost, ENV, tasks)
         save_cost(cost, tmp_path / "a")
         assert {p.name: p.read_bytes() for p in (tmp_path / "a").iterdir()} == before
     # and the checkpoint plans exactly as the trained cost does
     goal = task_for(ENV).desired_keypoints((0.01, 0.0))[None]
-    np.testing.assert_array_equal(plan(cost, goal=goal, duration=3.0).joint_positions,
-                                  plan(load_cost(tmp_path / "a"), goal=goal, duration=3.0).joint_positions)
+    np.testing.assert_array_equal(
+        plan(cost, goal=goal, duration=3.0).joint_positions,
+        plan(load_cost(tmp_path / "a"), goal=goal, duration=3.0).joint_positions,
+    )
 
 
 def test_rule_names_and_mismatched_rules_are_refused():
@@ -231,21 +274,24 @@ def test_settings_differ_by_rule_and_profile_and_are_recorded():
 
 def test_lr_decay_schedule_reaches_its_fraction_and_changes_training():
     from tirl_irl.train import train
+
     batch = kinematic_batch(dtype=torch.float32)
     seen = []
     from tirl_irl.adam import Adam  # the trainer's outer optimiser
+
     real = Adam.step
 
     def spy(self, *a, **k):
         seen.append(self.param_groups[0]["lr"])
         return real(self, *a, **k)
+
     Adam.step = spy
     try:
         decayed = make_cost("lambda-rbf", batch, dtype=torch.float32)
         train(decayed, KinematicModel(), _gn(batch), batch, epochs=10, outer_lr=1e-3, lr_decay=0.1)
     finally:
         Adam.step = real
-    assert seen[0] == pytest.approx(1e-3) and seen[-1] == pytest.approx(1e-3 * 0.1 ** 0.9, rel=1e-6)
+    assert seen[0] == pytest.approx(1e-3) and seen[-1] == pytest.approx(1e-3 * 0.1**0.9, rel=1e-6)
     flat = make_cost("lambda-rbf", batch, dtype=torch.float32)
     train(flat, KinematicModel(), _gn(batch), batch, epochs=10, outer_lr=1e-3)
     assert not torch.equal(flat.weights, decayed.weights)
@@ -255,6 +301,7 @@ def test_lr_decay_schedule_reaches_its_fraction_and_changes_training():
 
 def test_train_settings_refuse_fields_that_do_not_apply_and_bad_values_by_name():
     from tirl_irl.settings import TrainSettings
+
     s = rules.settings_for("lambda-mlp")
     assert isinstance(s, TrainSettings) and s.feature_scale == 3e-4 and s.line_search is True
     assert TrainSettings.from_dict({**s.to_dict(), "reference_q": [0.0] * 7}) == s  # facts of a run are ignored
@@ -281,6 +328,7 @@ def test_train_settings_refuse_fields_that_do_not_apply_and_bad_values_by_name()
 
 def test_the_checkpoint_stores_the_settings_and_they_rebuild_the_same_settings(tmp_path):
     from tirl_irl.settings import TrainSettings
+
     batch = kinematic_batch(dtype=torch.float32)
     settings = rules.settings_for("lambda-mlp", epochs=2, select_epoch="last")
     cost, _ = fit("lambda-mlp", batch, settings)

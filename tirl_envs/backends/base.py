@@ -3,6 +3,7 @@
 A backend owns one physics world: its arm (``robot.arm(backend)``), static boxes, and a held object attached to
 the flange with a force-bounded grasp. Tasks, success checks and the expert do not depend on the backend.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -26,6 +27,7 @@ class Compliance:
     bound for every row of a constraint); ``grasp_slip_limit``: how far (m) either end of the held object (a
     keypoint) may move in the grasp, by sliding or turning, before the object is let go.
     """
+
     joint_position_gain: float
     joint_max_force: float
     grasp_max_force: float
@@ -34,8 +36,14 @@ class Compliance:
     grasp_max_torque: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("joint_position_gain", "joint_max_force", "grasp_max_force", "grasp_slip_limit",
-                     "grasp_axial_max_force", "grasp_max_torque"):
+        for name in (
+            "joint_position_gain",
+            "joint_max_force",
+            "grasp_max_force",
+            "grasp_slip_limit",
+            "grasp_axial_max_force",
+            "grasp_max_torque",
+        ):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise ValueError(f"Compliance.{name} must be a positive finite number, got {v!r}")
@@ -59,13 +67,24 @@ STIFF = Compliance(joint_position_gain=0.1, joint_max_force=300.0, grasp_max_for
 #: peg that enters the hole tilted is turned upright by its walls; at 5 N m (the first compliant build, PyBullet's
 #: one bound for every row) it kept the plan's tilt. Lower servo gains were tried and made insertion worse
 #: (they only add tracking lag in PyBullet's position servo).
-COMPLIANT = Compliance(joint_position_gain=0.1, joint_max_force=300.0, grasp_max_force=5.0, grasp_slip_limit=0.03,
-                       grasp_axial_max_force=15.0, grasp_max_torque=5.0 * robot.HELD_LENGTH / 2)
+COMPLIANT = Compliance(
+    joint_position_gain=0.1,
+    joint_max_force=300.0,
+    grasp_max_force=5.0,
+    grasp_slip_limit=0.03,
+    grasp_axial_max_force=15.0,
+    grasp_max_torque=5.0 * robot.HELD_LENGTH / 2,
+)
 
 
 class Backend(Protocol):
-    def build(self, fixtures: Sequence[Box], held_half_extents: Sequence[float],
-              held_rgba: Sequence[float], held_shape: str = "box") -> None:
+    def build(
+        self,
+        fixtures: Sequence[Box],
+        held_half_extents: Sequence[float],
+        held_rgba: Sequence[float],
+        held_shape: str = "box",
+    ) -> None:
         """Create the scene once. Later resets only move bodies. ``held_shape``: ``Task.held_shape``."""
 
     def reset(self, q: np.ndarray, fixtures: Sequence[Box]) -> None:

@@ -18,6 +18,7 @@ model, primitive boxes), compiled once, then driven directly through ``mujoco`` 
   two (0.6 x 0.1 on PegHole's chamfer): each fixture geom carries that product and a higher priority, since
   MuJoCo would otherwise take the larger of the two (0.6), and a peg could not slide down the chamfer.
 """
+
 from __future__ import annotations
 
 import atexit
@@ -52,8 +53,9 @@ def _import_mujoco():
         from robosuite.models.objects import BoxObject, CylinderObject
         from robosuite.models.robots import IIWA
     except ImportError as e:
-        raise MissingExtraError(f"backend='mujoco' needs robosuite and mujoco ({e}): pip install 'tirl[mujoco]'") \
-            from None
+        raise MissingExtraError(
+            f"backend='mujoco' needs robosuite and mujoco ({e}): pip install 'tirl[mujoco]'"
+        ) from None
     return mujoco, MujocoWorldBase, EmptyArena, BoxObject, CylinderObject, IIWA
 
 
@@ -61,8 +63,12 @@ def _quat(rpy) -> str:
     """MuJoCo quaternion (w x y z) of roll-pitch-yaw (extrinsic x, y, z, as PyBullet's getQuaternionFromEuler)."""
     r, p, y = (0.5 * float(v) for v in rpy)
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-         cr * cp * sy - sr * sp * cy)
+    q = (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
     return " ".join(f"{v:.12g}" for v in q)
 
 
@@ -104,34 +110,61 @@ class MuJoCoBackend:
         motors = list(arm.actuator)
         for motor in motors:  # torque motors -> position servos bounded by the same torque limits
             arm.actuator.remove(motor)
-            servo = motor.makeelement("position", {
-                "name": motor.get("name").replace("torq", "servo"), "joint": motor.get("joint"),
-                "kp": f"{SERVO_KP:g}", "dampratio": "1", "forcelimited": "true",
-                "forcerange": motor.get("ctrlrange"), "ctrllimited": "false"})
+            servo = motor.makeelement(
+                "position",
+                {
+                    "name": motor.get("name").replace("torq", "servo"),
+                    "joint": motor.get("joint"),
+                    "kp": f"{SERVO_KP:g}",
+                    "dampratio": "1",
+                    "forcelimited": "true",
+                    "forcerange": motor.get("ctrlrange"),
+                    "ctrllimited": "false",
+                },
+            )
             arm.actuator.append(servo)
         for body in arm.worldbody.iter("body"):
             body.set("gravcomp", "1")
         flange = next(b for b in arm.worldbody.iter("body") if b.get("name", "").endswith(robot.arm("mujoco").ee_link))
         grasp = flange.makeelement("body", {"name": "grasp", "pos": f"0 0 {robot.HELD_CENTRE_OFFSET:g}"})
         grasp.append(grasp.makeelement("inertial", {"pos": "0 0 0", "mass": "1e-4", "diaginertia": "1e-8 1e-8 1e-8"}))
-        for kind, axis in [("slide", a) for a in ("1 0 0", "0 1 0", "0 0 1")] + \
-                          [("hinge", a) for a in ("1 0 0", "0 1 0", "0 0 1")]:
+        for kind, axis in [("slide", a) for a in ("1 0 0", "0 1 0", "0 0 1")] + [
+            ("hinge", a) for a in ("1 0 0", "0 1 0", "0 0 1")
+        ]:
             name = f"grasp_{kind}_{axis.index('1') // 2}"
-            grasp.append(grasp.makeelement("joint", {"name": name, "type": kind, "axis": axis,
-                                                     "armature": f"{_GRASP_ARMATURE:g}"}))
+            grasp.append(
+                grasp.makeelement(
+                    "joint", {"name": name, "type": kind, "axis": axis, "armature": f"{_GRASP_ARMATURE:g}"}
+                )
+            )
             kp = GRASP_KP_SLIDE if kind == "slide" else GRASP_KP_HINGE
             if kind == "hinge":
                 bound = self.compliance.torque
             else:
                 bound = self.compliance.axial_force if name == "grasp_slide_2" else self.compliance.grasp_max_force
-            arm.actuator.append(arm.actuator.makeelement("position", {
-                "name": f"servo_{name}", "joint": name, "kp": f"{kp:g}", "dampratio": "1",
-                "forcelimited": "true", "forcerange": f"{-bound:g} {bound:g}"}))
+            arm.actuator.append(
+                arm.actuator.makeelement(
+                    "position",
+                    {
+                        "name": f"servo_{name}",
+                        "joint": name,
+                        "kp": f"{kp:g}",
+                        "dampratio": "1",
+                        "forcelimited": "true",
+                        "forcerange": f"{-bound:g} {bound:g}",
+                    },
+                )
+            )
         _set_collision_bits(arm.worldbody, 0, _ARM_BITS)
         world.merge(arm)
         for i, box in enumerate(fixtures):
-            obj = BoxObject(name=f"fixture{i}", size=box.half_extents, rgba=box.rgba,
-                            friction=(box.friction * HELD_FRICTION, 0.005, 0.0001), joints=None)
+            obj = BoxObject(
+                name=f"fixture{i}",
+                size=box.half_extents,
+                rgba=box.rgba,
+                friction=(box.friction * HELD_FRICTION, 0.005, 0.0001),
+                joints=None,
+            )
             _set_collision_bits(obj.get_obj(), 1, 1 | _HELD_BITS)
             for geom in obj.get_obj().iter("geom"):
                 geom.set("priority", "1")  # this geom's (PyBullet-combined) friction rules its contacts
@@ -139,12 +172,24 @@ class MuJoCoBackend:
         friction = (HELD_FRICTION, 0.005, 0.0001)
         if held_shape == "cylinder":  # along its z axis, the held object's axis
             r, half = float(held_half_extents[0]), float(held_half_extents[2])
-            held = CylinderObject(name="held", size=(r, half), rgba=held_rgba, density=HELD_MASS / (np.pi * r * r * 2 * half),
-                                  friction=friction, joints=None)
+            held = CylinderObject(
+                name="held",
+                size=(r, half),
+                rgba=held_rgba,
+                density=HELD_MASS / (np.pi * r * r * 2 * half),
+                friction=friction,
+                joints=None,
+            )
         else:
             volume = 8 * float(np.prod(held_half_extents))
-            held = BoxObject(name="held", size=held_half_extents, rgba=held_rgba, density=HELD_MASS / volume,
-                             friction=friction, joints=None)  # rigidly part of the grasp body
+            held = BoxObject(
+                name="held",
+                size=held_half_extents,
+                rgba=held_rgba,
+                density=HELD_MASS / volume,
+                friction=friction,
+                joints=None,
+            )  # rigidly part of the grasp body
         held_body = held.get_obj()
         held_body.set("pos", "0 0 0")
         _set_collision_bits(held_body, _HELD_BITS, _HELD_BITS)
@@ -162,8 +207,10 @@ class MuJoCoBackend:
         self._grasp_act = np.array([m.actuator(f"servo_{m.joint(j).name}").id for j in grasp_joints])
         # what a release switches off and a reset restores: the force bound, stiffness and damping (the damping
         # too, since implicit integration would otherwise keep damping the clamped servo)
-        self._grasp_servo = {k: getattr(m, k)[self._grasp_act].copy()
-                             for k in ("actuator_forcerange", "actuator_gainprm", "actuator_biasprm")}
+        self._grasp_servo = {
+            k: getattr(m, k)[self._grasp_act].copy()
+            for k in ("actuator_forcerange", "actuator_gainprm", "actuator_biasprm")
+        }
         self._fixture_bodies = [m.body(f"fixture{i}_main").id for i in range(len(fixtures))]
         self._held_body = m.body(held_body.get("name")).id
         self._flange_body = m.body(f"robot0_{robot.arm('mujoco').ee_link}").id

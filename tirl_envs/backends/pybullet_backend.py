@@ -1,4 +1,5 @@
 """PyBullet backend: DIRECT mode (headless), 240 Hz physics, one physics client per instance."""
+
 from __future__ import annotations
 
 import weakref
@@ -37,8 +38,10 @@ class PyBulletBackend:
 
     def __init__(self, compliance: Compliance = COMPLIANT) -> None:
         if compliance.torque > compliance.grasp_max_force:
-            raise ValueError(f"PyBullet bounds a grasp's rotation by at most its force bound's number: "
-                             f"grasp_max_torque {compliance.torque!r} > grasp_max_force {compliance.grasp_max_force!r}")
+            raise ValueError(
+                f"PyBullet bounds a grasp's rotation by at most its force bound's number: "
+                f"grasp_max_torque {compliance.torque!r} > grasp_max_force {compliance.grasp_max_force!r}"
+            )
         self.compliance = compliance
         self._client = p.connect(p.DIRECT)
         self._c = {"physicsClientId": self._client}
@@ -67,8 +70,9 @@ class PyBulletBackend:
         for box in fixtures:
             col = p.createCollisionShape(p.GEOM_BOX, halfExtents=box.half_extents, **self._c)
             vis = p.createVisualShape(p.GEOM_BOX, halfExtents=box.half_extents, rgbaColor=box.rgba, **self._c)
-            body = p.createMultiBody(0.0, col, vis, basePosition=box.centre,
-                                     baseOrientation=p.getQuaternionFromEuler(box.rpy), **self._c)
+            body = p.createMultiBody(
+                0.0, col, vis, basePosition=box.centre, baseOrientation=p.getQuaternionFromEuler(box.rpy), **self._c
+            )
             p.changeDynamics(body, -1, lateralFriction=box.friction, **self._c)
             self._fixture_ids.append(body)
         if held_shape == "cylinder":  # PyBullet's cylinders lie along their z axis, as the held object's axis
@@ -104,8 +108,18 @@ class PyBulletBackend:
         self._axial_prev = 0.0
 
     def _constrain(self, kind: int, max_force: float, frame_pos, frame_orn) -> int:
-        uid = p.createConstraint(self.robot_id, robot.EE_LINK_INDEX, self.held_id, -1, kind, (0, 0, 0), frame_pos,
-                                 (0, 0, 0), parentFrameOrientation=frame_orn, **self._c)
+        uid = p.createConstraint(
+            self.robot_id,
+            robot.EE_LINK_INDEX,
+            self.held_id,
+            -1,
+            kind,
+            (0, 0, 0),
+            frame_pos,
+            (0, 0, 0),
+            parentFrameOrientation=frame_orn,
+            **self._c,
+        )
         p.changeConstraint(uid, maxForce=max_force, **self._c)
         return uid
 
@@ -117,11 +131,15 @@ class PyBulletBackend:
 
     # -- control -----------------------------------------------------------------------------------
     def set_joint_targets(self, q_target: np.ndarray) -> None:
-        p.setJointMotorControlArray(self.robot_id, self._joints, p.POSITION_CONTROL,
-                                    targetPositions=[float(v) for v in q_target],
-                                    forces=[self.compliance.joint_max_force] * robot.N_JOINTS,
-                                    positionGains=[self.compliance.joint_position_gain] * robot.N_JOINTS,
-                                    **self._c)
+        p.setJointMotorControlArray(
+            self.robot_id,
+            self._joints,
+            p.POSITION_CONTROL,
+            targetPositions=[float(v) for v in q_target],
+            forces=[self.compliance.joint_max_force] * robot.N_JOINTS,
+            positionGains=[self.compliance.joint_position_gain] * robot.N_JOINTS,
+            **self._c,
+        )
 
     def step(self, n_substeps: int) -> None:
         for _ in range(n_substeps):

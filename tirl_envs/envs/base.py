@@ -2,6 +2,7 @@
 
 Each concrete env (``place.py``, ``peg_hole.py``) only picks its task and documents it.
 """
+
 from __future__ import annotations
 
 import math
@@ -36,8 +37,10 @@ def _is_real(x: Any) -> bool:
 
 def check_duration(duration: Any) -> float:
     if not _is_real(duration):
-        raise ValueError(f"duration must be a real number of seconds in {list(DURATION_RANGE)} (not a string or "
-                         f"bool), got {duration!r}")
+        raise ValueError(
+            f"duration must be a real number of seconds in {list(DURATION_RANGE)} (not a string or "
+            f"bool), got {duration!r}"
+        )
     d = float(duration)
     if not math.isfinite(d) or not DURATION_RANGE[0] <= d <= DURATION_RANGE[1]:
         raise ValueError(f"duration must be a finite number of seconds in {list(DURATION_RANGE)}, got {duration!r}")
@@ -65,8 +68,10 @@ def check_control_hz(control_hz: Any) -> tuple[float, int]:
     hz = float(control_hz)
     ratio = robot.PHYSICS_HZ / hz if hz > 0 and math.isfinite(hz) else float("nan")
     if not math.isfinite(ratio) or ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
-        raise ValueError(f"control_hz must give a whole number of {robot.PHYSICS_HZ:g} Hz physics substeps "
-                         f"(e.g. 1, 2, 4, 5, 10, 20), got {control_hz!r}")
+        raise ValueError(
+            f"control_hz must give a whole number of {robot.PHYSICS_HZ:g} Hz physics substeps "
+            f"(e.g. 1, 2, 4, 5, 10, 20), got {control_hz!r}"
+        )
     return hz, int(round(ratio))
 
 
@@ -86,8 +91,10 @@ def horizon_for(duration: float, control_hz: float) -> int:
     """Number of control steps in an episode of ``duration`` seconds: ``round(duration * control_hz)`` >= 1."""
     horizon = int(round(duration * control_hz))
     if horizon < 1:
-        raise ValueError(f"duration {duration:g} s at control_hz {control_hz:g} gives {horizon} control steps; an "
-                         f"episode needs at least 1 (duration >= {0.5 / control_hz:g} s at this rate)")
+        raise ValueError(
+            f"duration {duration:g} s at control_hz {control_hz:g} gives {horizon} control steps; an "
+            f"episode needs at least 1 (duration >= {0.5 / control_hz:g} s at this rate)"
+        )
     return horizon
 
 
@@ -98,8 +105,10 @@ def check_action(action: Any) -> np.ndarray:
     except (TypeError, ValueError):
         raw = np.asarray(None)
     if raw.dtype.kind not in "iuf":
-        raise ValueError(f"action must be {robot.N_JOINTS} real numbers (joint-position deltas in rad); got "
-                         f"{type(action).__name__} of dtype {raw.dtype}")
+        raise ValueError(
+            f"action must be {robot.N_JOINTS} real numbers (joint-position deltas in rad); got "
+            f"{type(action).__name__} of dtype {raw.dtype}"
+        )
     a = raw.astype(np.float64)
     if a.shape != (robot.N_JOINTS,):
         raise ValueError(f"action must have shape ({robot.N_JOINTS},) joint-position deltas (rad), got shape {a.shape}")
@@ -111,10 +120,12 @@ def check_action(action: Any) -> np.ndarray:
 # Bounds of obs["observation"] = [q (7), qd (7), keypoints (K*3), phase]: joint limits, a generous joint-speed
 # bound, a 3 m workspace cube and phase in [0, 1].
 _KD = robot.KEYPOINT_DIM
-OBSERVATION_LOW = np.concatenate([robot.JOINT_LOWER, np.full(robot.N_JOINTS, -50.0), np.full(_KD, -3.0),
-                                  [0.0]]).astype(np.float32)
-OBSERVATION_HIGH = np.concatenate([robot.JOINT_UPPER, np.full(robot.N_JOINTS, 50.0), np.full(_KD, 3.0),
-                                   [1.0]]).astype(np.float32)
+OBSERVATION_LOW = np.concatenate([robot.JOINT_LOWER, np.full(robot.N_JOINTS, -50.0), np.full(_KD, -3.0), [0.0]]).astype(
+    np.float32
+)
+OBSERVATION_HIGH = np.concatenate([robot.JOINT_UPPER, np.full(robot.N_JOINTS, 50.0), np.full(_KD, 3.0), [1.0]]).astype(
+    np.float32
+)
 
 
 def make_observation(q, qd, keypoints, phase: float, desired_keypoints) -> dict:
@@ -122,8 +133,9 @@ def make_observation(q, qd, keypoints, phase: float, desired_keypoints) -> dict:
     policies trained on demos all use it, so they see bitwise the same float32 arrays)."""
     kp = np.asarray(keypoints, dtype=np.float64).ravel()
     return {
-        "observation": np.clip(np.concatenate([q, qd, kp, [phase]]).astype(np.float32),
-                               OBSERVATION_LOW, OBSERVATION_HIGH),
+        "observation": np.clip(
+            np.concatenate([q, qd, kp, [phase]]).astype(np.float32), OBSERVATION_LOW, OBSERVATION_HIGH
+        ),
         "achieved_goal": kp.astype(np.float32),
         "desired_goal": np.asarray(desired_keypoints, dtype=np.float64).ravel().astype(np.float32),
     }
@@ -161,8 +173,10 @@ def info_column(info, key: str, n: int) -> np.ndarray:
         if len(infos) != n or not all(isinstance(i, dict) for i in infos):
             raise ValueError(f"info must be one dict or {n} dicts (one per goal), got {type(info).__name__}")
     if not all(key in i for i in infos):
-        raise ValueError(f"this reward needs info[{key!r}] for every goal (one info dict, or one per goal); with "
-                         f"SB3's HerReplayBuffer pass replay_buffer_kwargs={{'copy_info_dict': True}}")
+        raise ValueError(
+            f"this reward needs info[{key!r}] for every goal (one info dict, or one per goal); with "
+            f"SB3's HerReplayBuffer pass replay_buffer_kwargs={{'copy_info_dict': True}}"
+        )
     values = np.stack([np.asarray(i[key]) for i in infos])
     return np.broadcast_to(values, (n, *values.shape[1:]))
 
@@ -170,6 +184,7 @@ def info_column(info, key: str, n: int) -> np.ndarray:
 def _make_backend(backend: str, compliance):
     if backend == "mujoco":  # imported only when asked for: robosuite and mujoco are an extra
         from tirl_envs.backends.mujoco_backend import MuJoCoBackend
+
         return MuJoCoBackend(compliance)
     return PyBulletBackend(compliance)
 
@@ -183,9 +198,18 @@ class TIRLEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": robot.CONTROL_HZ}
 
-    def __init__(self, task: Task, *, duration: float = 4.0, goal_offset=(0.0, 0.0),
-                 control_hz: float = robot.CONTROL_HZ, compliant: bool = True, reward_type: str = "dense",
-                 backend: str = "pybullet", render_mode: str | None = None) -> None:
+    def __init__(
+        self,
+        task: Task,
+        *,
+        duration: float = 4.0,
+        goal_offset=(0.0, 0.0),
+        control_hz: float = robot.CONTROL_HZ,
+        compliant: bool = True,
+        reward_type: str = "dense",
+        backend: str = "pybullet",
+        render_mode: str | None = None,
+    ) -> None:
         self.backend = robot.check_backend(backend)
         self.arm = robot.arm(backend)
         if reward_type not in REWARD_TYPES:
@@ -194,8 +218,10 @@ class TIRLEnv(gym.Env):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not isinstance(compliant, (bool, np.bool_)):
-            raise ValueError(f"compliant must be True (the compliant 5 N grasp, the default) or False (the stiff "
-                             f"30 N grasp of the first build), got {compliant!r}")
+            raise ValueError(
+                f"compliant must be True (the compliant 5 N grasp, the default) or False (the stiff "
+                f"30 N grasp of the first build), got {compliant!r}"
+            )
         self.compliant = bool(compliant)
         self.task = task
         self.render_mode = render_mode
@@ -204,17 +230,26 @@ class TIRLEnv(gym.Env):
         self.control_hz, self.substeps = check_control_hz(control_hz)
         horizon_for(self.duration, self.control_hz)  # refuse a 0-step episode before any work
         # copies and unpickled envs are rebuilt from these (see __reduce__)
-        self._init_kwargs = {"duration": self.duration, "goal_offset": tuple(self.goal_offset.tolist()),
-                             "control_hz": self.control_hz, "compliant": self.compliant, "reward_type": reward_type,
-                             "backend": backend, "render_mode": render_mode}
+        self._init_kwargs = {
+            "duration": self.duration,
+            "goal_offset": tuple(self.goal_offset.tolist()),
+            "control_hz": self.control_hz,
+            "compliant": self.compliant,
+            "reward_type": reward_type,
+            "backend": backend,
+            "render_mode": render_mode,
+        }
         self.metadata = {**self.metadata, "render_fps": self.control_hz}
         self.max_delta = MAX_JOINT_SPEED / self.control_hz
         self.action_space = spaces.Box(-self.max_delta, self.max_delta, shape=(robot.N_JOINTS,), dtype=np.float32)
         goal_box = spaces.Box(-3.0, 3.0, shape=(robot.KEYPOINT_DIM,), dtype=np.float32)
-        self.observation_space = spaces.Dict({
-            "observation": spaces.Box(OBSERVATION_LOW, OBSERVATION_HIGH, dtype=np.float32),
-            "achieved_goal": goal_box, "desired_goal": goal_box,
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "observation": spaces.Box(OBSERVATION_LOW, OBSERVATION_HIGH, dtype=np.float32),
+                "achieved_goal": goal_box,
+                "desired_goal": goal_box,
+            }
+        )
         self._backend = _make_backend(backend, COMPLIANT if self.compliant else STIFF)
         self._backend.build(task.fixtures(self.goal_offset), task.held_half_extents, task.held_rgba, task.held_shape)
         self._episode_duration = self.duration
@@ -317,8 +352,9 @@ class TIRLEnv(gym.Env):
     # -- internals ---------------------------------------------------------------------------------
     def _check_open(self, what: str) -> None:
         if self._backend.closed:
-            raise gym.error.ClosedEnvironmentError(f"{what}() called on a closed {type(self).__name__}; make a new "
-                                                   f"env with gym.make")
+            raise gym.error.ClosedEnvironmentError(
+                f"{what}() called on a closed {type(self).__name__}; make a new env with gym.make"
+            )
 
     def _observe(self):
         q, qd = self._backend.joint_state()

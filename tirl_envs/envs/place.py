@@ -1,4 +1,5 @@
 """TIRL-Place-v0: put a held box on a target inside a bin, going forward first and then down."""
+
 from __future__ import annotations
 
 from tirl_envs import robot
@@ -109,9 +110,24 @@ class PlaceEnv(TIRLEnv):
     * 0.1: initial version.
     """
 
-    def __init__(self, *, duration: float = 4.0, goal_offset=(0.0, 0.0), control_hz: float = robot.CONTROL_HZ,
-                 compliant: bool = True, reward_type: str = "dense", backend: str = "pybullet",
-                 render_mode: str | None = None) -> None:
-        super().__init__(place_task(), duration=duration, goal_offset=goal_offset, control_hz=control_hz,
-                         compliant=compliant, reward_type=reward_type, backend=backend,
-                         render_mode=render_mode)
+    def __init__(
+        self,
+        *,
+        duration: float = 4.0,
+        goal_offset=(0.0, 0.0),
+        control_hz: float = robot.CONTROL_HZ,
+        compliant: bool = True,
+        reward_type: str = "dense",
+        backend: str = "pybullet",
+        render_mode: str | None = None,
+    ) -> None:
+        super().__init__(
+            place_task(),
+            duration=duration,
+            goal_offset=goal_offset,
+            control_hz=control_hz,
+            compliant=compliant,
+            reward_type=reward_type,
+            backend=backend,
+            render_mode=render_mode,
+        )

@@ -6,6 +6,7 @@ paper's 150 protocol tasks (task seed 0) in PyBullet. Writes docs/bc_demos.md an
 
     python -m benchmarks.studies.bc_demos.run [--sizes 12,24,48] [--out docs]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,6 +34,7 @@ def score(env: str, method: str, train: list, tasks: list) -> dict:
     from tirl_irl.bc import fit_bc
     from tirl_irl.evaluate import evaluate, execute_policies
     from tirl_irl.fit import fit
+
     t0 = time.perf_counter()
     if method == "bc":
         results = execute_policies(env, tasks, fit_bc(train, seed=0).for_duration)
@@ -42,24 +44,32 @@ def score(env: str, method: str, train: list, tasks: list) -> dict:
     by_duration = {}
     for d in sorted({t.duration for t in tasks}):
         rs = [r for r in results if r.task.duration == d]
-        by_duration[f"{d:g}"] = {"final_distance_cm": 100 * float(np.mean([r.final_distance for r in rs])),
-                                 "success_rate": float(np.mean([r.success for r in rs]))}
-    return {"final_distance_cm": 100 * float(np.mean([r.final_distance for r in results])),
-            "success_rate": float(np.mean([r.success for r in results])),
-            "speed_error_cm2": 1e4 * float(np.mean([r.speed_error for r in results])),
-            "by_duration": by_duration, "wall_s": time.perf_counter() - t0}
+        by_duration[f"{d:g}"] = {
+            "final_distance_cm": 100 * float(np.mean([r.final_distance for r in rs])),
+            "success_rate": float(np.mean([r.success for r in rs])),
+        }
+    return {
+        "final_distance_cm": 100 * float(np.mean([r.final_distance for r in results])),
+        "success_rate": float(np.mean([r.success for r in results])),
+        "speed_error_cm2": 1e4 * float(np.mean([r.speed_error for r in results])),
+        "by_duration": by_duration,
+        "wall_s": time.perf_counter() - t0,
+    }
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", default="12,24,48", help="comma-separated demo counts (multiples of 12)")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"), help="directory for bc_demos.md/.json")
+    ap.add_argument(
+        "--out", default=str(Path(__file__).resolve().parent / "results"), help="directory for bc_demos.md/.json"
+    )
     args = ap.parse_args(argv)
     sizes = [int(v) for v in args.sizes.split(",")]
     for n in sizes:
         if n < 12 or n % 12:
             ap.error(f"--sizes must be multiples of 12, got {n}")
     import torch
+
     torch.set_num_threads(1)
     out: dict = {"sizes": sizes, "envs": {}}
     for env in ENVS:
@@ -72,17 +82,27 @@ def main(argv=None) -> int:
     path = Path(args.out)
     atomic_write_bytes(path / "bc_demos.json", json.dumps(out, indent=1).encode())
     durs = list(next(iter(next(iter(out["envs"].values())).values()))[str(sizes[0])]["by_duration"])
-    L = ["# BC against λ-RBF by number of demos", "",
-         "Context-c demos of seeds 0..n/12-1, each method at its default settings, seed 0; the paper's 150 "
-         "protocol tasks in PyBullet. Place: final distance cm; PegHole: success %. Training durations are "
-         "2.8-5.2 s, so 2 s and 6 s are durations neither method saw.", ""]
+    L = [
+        "# BC against λ-RBF by number of demos",
+        "",
+        "Context-c demos of seeds 0..n/12-1, each method at its default settings, seed 0; the paper's 150 "
+        "protocol tasks in PyBullet. Place: final distance cm; PegHole: success %. Training durations are "
+        "2.8-5.2 s, so 2 s and 6 s are durations neither method saw.",
+        "",
+    ]
     for env, by_method in out["envs"].items():
         peg = "PegHole" in env
-        L += [f"**{env}**", "", "| method | demos | all | " + " | ".join(f"{d} s" for d in durs) + " |",
-              "|---|---|---|" + "---|" * len(durs)]
+        L += [
+            f"**{env}**",
+            "",
+            "| method | demos | all | " + " | ".join(f"{d} s" for d in durs) + " |",
+            "|---|---|---|" + "---|" * len(durs),
+        ]
         for m, by_n in by_method.items():
             for n, r in by_n.items():
-                val = (lambda s: f"{100 * s['success_rate']:.1f}") if peg else (lambda s: f"{s['final_distance_cm']:.2f}")
+                val = (
+                    (lambda s: f"{100 * s['success_rate']:.1f}") if peg else (lambda s: f"{s['final_distance_cm']:.2f}")
+                )
                 L.append(f"| {m} | {n} | {val(r)} | " + " | ".join(val(r["by_duration"][d]) for d in durs) + " |")
         L.append("")
     atomic_write_bytes(path / "bc_demos.md", "\n".join(L).encode())

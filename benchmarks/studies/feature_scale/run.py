@@ -11,6 +11,7 @@ loss at most 2x the control's; of those that pass, the lowest geometric mean ove
 (candidate / control rotated median) is chosen. The plans' test distances (kinematic model) are reported,
 never used. Writes ``feature_scale[_mlp][_paper].md`` and ``.json`` into ``--out``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -18,7 +19,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-
 import torch
 
 from tirl_bench.pool import job_map
@@ -60,15 +60,27 @@ def one_run(env_id: str, seed: int, feature_scale: float, cost_name: str = "lamb
     batch = from_demos(demos)
     rotated, _ = rotated_copies(batch, MAX_GOAL_OFFSET)
     cost, hist = fit(cost_name, demos, rules.settings_for(cost_name, inner, feature_scale=feature_scale), seed=seed)
-    val = evaluate_loss(cost, KinematicModel(dtype=batch.keypoints.dtype), rules.solver_for(cost.training_info),
-                        rotated)
+    val = evaluate_loss(
+        cost, KinematicModel(dtype=batch.keypoints.dtype), rules.solver_for(cost.training_info), rotated
+    )
     tasks = protocol.test_tasks(env_id, 0)
     dist = planned_distances(cost, env_id, tasks)
-    by_bin = {f"{b:g}": 100 * float(np.mean([d for d, t in zip(dist, tasks) if t.bin_cm == b]))
-              for b in sorted({t.bin_cm for t in tasks})}
-    return {"env": env_id, "cost": cost_name, "inner": inner, "feature_scale": cost.feature_scale, "seed": seed,
-            "train_loss": hist.train_loss[-1], "rotated_loss": val, "planned_cm": 100 * float(np.mean(dist)),
-            "planned_cm_by_bin": by_bin}
+    by_bin = {
+        f"{b:g}": 100 * float(np.mean([d for d, t in zip(dist, tasks) if t.bin_cm == b]))
+        for b in sorted({t.bin_cm for t in tasks})
+    }
+    return {
+        "env": env_id,
+        "cost": cost_name,
+        "inner": inner,
+        "feature_scale": cost.feature_scale,
+        "seed": seed,
+        "train_loss": hist.train_loss[-1],
+        "rotated_loss": val,
+        "planned_cm": 100 * float(np.mean(dist)),
+        "planned_cm_by_bin": by_bin,
+    }
+
 
 ENV_IDS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
 TRAIN_LOSS_FACTOR = 2.0
@@ -100,18 +112,24 @@ def rule_outcome(runs: list[dict], control: float, candidates, envs=ENV_IDS) -> 
 
 def report(runs: list[dict], outcome: dict, cost: str, inner: str = "gn") -> str:
     setting = "gn/tuned" if inner == "gn" else "the paper rule and the paper settings"
-    L = [f"# {cost}: the scale on squared errors against what the training demos can see", "",
-         f"Context c, init 0, {setting} otherwise. Rotated: the IRL loss on 4 copies of the training demos "
-         "turned about joint 1 (the validation the tuned profile chooses its epoch on). Planned: the plan's own "
-         "final distance on the 150 test tasks in the kinematic model, reported and not used. Written by "
-         "`python -m benchmarks.studies.feature_scale.run`.", "",
-         "| env | scale | seed | training loss cm² | rotated-copies loss cm² | planned cm | 1 / 3 / 5 cm bins |",
-         "|---|---|---|---|---|---|---|"]
+    L = [
+        f"# {cost}: the scale on squared errors against what the training demos can see",
+        "",
+        f"Context c, init 0, {setting} otherwise. Rotated: the IRL loss on 4 copies of the training demos "
+        "turned about joint 1 (the validation the tuned profile chooses its epoch on). Planned: the plan's own "
+        "final distance on the 150 test tasks in the kinematic model, reported and not used. Written by "
+        "`python -m benchmarks.studies.feature_scale.run`.",
+        "",
+        "| env | scale | seed | training loss cm² | rotated-copies loss cm² | planned cm | 1 / 3 / 5 cm bins |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in runs:
         b = r["planned_cm_by_bin"]
-        L.append(f"| {r['env']} | {r['feature_scale']:g} | {r['seed']} | {r['train_loss']:.3f} | "
-                 f"{r['rotated_loss']:.3f} | {r['planned_cm']:.2f} | "
-                 f"{' / '.join(f'{v:.2f}' for v in b.values())} |")
+        L.append(
+            f"| {r['env']} | {r['feature_scale']:g} | {r['seed']} | {r['train_loss']:.3f} | "
+            f"{r['rotated_loss']:.3f} | {r['planned_cm']:.2f} | "
+            f"{' / '.join(f'{v:.2f}' for v in b.values())} |"
+        )
     L += ["", "| env | scale | median training loss | median rotated loss | mean planned cm |", "|---|---|---|---|---|"]
     for env in dict.fromkeys(r["env"] for r in runs):
         for s in dict.fromkeys(r["feature_scale"] for r in runs):
@@ -126,13 +144,21 @@ def report(runs: list[dict], outcome: dict, cost: str, inner: str = "gn") -> str
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cost", default="lambda-mlp", choices=("lambda-mlp", "mlp"))
-    ap.add_argument("--inner", default="gn", choices=("gn", "paper"),
-                    help="the inner rule, with its default settings profile (default %(default)s)")
+    ap.add_argument(
+        "--inner",
+        default="gn",
+        choices=("gn", "paper"),
+        help="the inner rule, with its default settings profile (default %(default)s)",
+    )
     ap.add_argument("--scales", default="1e-3,3e-4,1e-4", help="control first, then candidates (default %(default)s)")
     ap.add_argument("--seeds", default="0,1,2", help="comma-separated demo seeds (default %(default)s)")
     ap.add_argument("--envs", default=",".join(ENV_IDS), help="comma-separated env ids (default: both)")
     ap.add_argument("--workers", type=int, default=1, help="processes, 1 torch thread each (default %(default)s)")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"), help="directory for feature_scale*.md/.json (default %(default)s)")
+    ap.add_argument(
+        "--out",
+        default=str(Path(__file__).resolve().parent / "results"),
+        help="directory for feature_scale*.md/.json (default %(default)s)",
+    )
     args = ap.parse_args(argv)
     try:
         scales = [check_feature_scale(float(s)) for s in args.scales.split(",")]
@@ -146,8 +172,7 @@ def main(argv=None) -> None:
     if args.workers < 1:
         ap.error(f"--workers must be >= 1, got {args.workers}")
     seeds = [int(s) for s in args.seeds.split(",")]
-    jobs = [(env, seed, s, args.cost, args.inner)
-            for env in envs for s in scales for seed in seeds]
+    jobs = [(env, seed, s, args.cost, args.inner) for env in envs for s in scales for seed in seeds]
     runs = []
     with job_map(args.workers) as mapper:
         for run in mapper(one_run, *zip(*jobs)):
@@ -156,8 +181,11 @@ def main(argv=None) -> None:
     outcome = rule_outcome(runs, scales[0], scales[1:], envs)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    name = ("feature_scale" + ("" if args.cost == "lambda-mlp" else f"_{args.cost}")
-            + ("" if args.inner == "gn" else f"_{args.inner}"))
+    name = (
+        "feature_scale"
+        + ("" if args.cost == "lambda-mlp" else f"_{args.cost}")
+        + ("" if args.inner == "gn" else f"_{args.inner}")
+    )
     record = {"cost": args.cost, "inner": args.inner, "outcome": outcome, "runs": runs}
     atomic_write_bytes(out / f"{name}.json", json.dumps(record, indent=1).encode())
     text = report(runs, outcome, args.cost, args.inner)

@@ -17,6 +17,7 @@ the members' means, so the planner takes it as any cost. For each member and for
 The members' checkpoints stay in ``--work``, so a rerun trains nothing twice (delete it after a code change).
 Writes ``lambda_mlp_ensemble.md`` and ``.json`` into ``--out``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,12 +34,12 @@ from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.envs.base import MAX_GOAL_OFFSET
 from tirl_envs.protocol import test_tasks
 from tirl_irl import checkpoint, rules
-from tirl_irl.rotations import rotated_copies
 from tirl_irl.costs import Cost
 from tirl_irl.data import from_demos
 from tirl_irl.dynamics import KinematicModel
 from tirl_irl.evaluate import evaluate
 from tirl_irl.fit import fit
+from tirl_irl.rotations import rotated_copies
 from tirl_irl.train import evaluate_loss
 
 ENVS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
@@ -60,8 +61,9 @@ class MeanCost(Cost):
         return sum(m(phase, z, goal, mask) for m in self.members) / len(self.members)
 
     def total_grad(self, phase, z, goal, mask, *, create_graph: bool = False):
-        return sum(m.total_grad(phase, z, goal, mask, create_graph=create_graph)
-                   for m in self.members) / len(self.members)
+        return sum(m.total_grad(phase, z, goal, mask, create_graph=create_graph) for m in self.members) / len(
+            self.members
+        )
 
 
 def member_dir(work: Path, env_id: str, seed: int, k: int) -> Path:
@@ -88,36 +90,58 @@ def score_seed(env_id: str, seed: int, members: int, work: str) -> list[dict]:
     for which, cost in [*enumerate(costs), ("mean", MeanCost(costs))]:
         solver = rules.solver_for(cost.training_info)
         results = evaluate(cost, env_id, tasks)
-        rows.append({"env": env_id, "seed": seed, "which": which,
-                     "train_loss": evaluate_loss(cost, model, solver, batch),
-                     "rotated_loss": evaluate_loss(cost, model, solver, rotated),
-                     "final_cm": 100 * float(np.mean([r.final_distance for r in results])),
-                     "success_pct": 100 * float(np.mean([r.success for r in results])),
-                     "planned_cm": 100 * float(np.mean([r.planned_distance for r in results]))})
+        rows.append(
+            {
+                "env": env_id,
+                "seed": seed,
+                "which": which,
+                "train_loss": evaluate_loss(cost, model, solver, batch),
+                "rotated_loss": evaluate_loss(cost, model, solver, rotated),
+                "final_cm": 100 * float(np.mean([r.final_distance for r in results])),
+                "success_pct": 100 * float(np.mean([r.success for r in results])),
+                "planned_cm": 100 * float(np.mean([r.planned_distance for r in results])),
+            }
+        )
     return rows
 
 
 def report(rows: list[dict], members: int) -> str:
-    L = ["# λ-MLP: K independently trained costs and their mean", "",
-         f"Context c, gn/tuned, K = {members}, member k trained with fit seed = seed + 1000·k (member 0 is the "
-         "paper preset's cell). Losses are the IRL loss in cm² on the training demos and on their rotated copies; "
-         "the test columns are the 150 protocol tasks executed in physics, reported only. Written by "
-         "`python -m benchmarks.studies.lambda_mlp_ensemble.run`.", "",
-         "| env | seed | cost | training loss | rotated loss | final cm | success % | planned cm |",
-         "|---|---|---|---|---|---|---|---|"]
+    L = [
+        "# λ-MLP: K independently trained costs and their mean",
+        "",
+        f"Context c, gn/tuned, K = {members}, member k trained with fit seed = seed + 1000·k (member 0 is the "
+        "paper preset's cell). Losses are the IRL loss in cm² on the training demos and on their rotated copies; "
+        "the test columns are the 150 protocol tasks executed in physics, reported only. Written by "
+        "`python -m benchmarks.studies.lambda_mlp_ensemble.run`.",
+        "",
+        "| env | seed | cost | training loss | rotated loss | final cm | success % | planned cm |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         name = "**mean**" if r["which"] == "mean" else f"member {r['which']}"
-        L.append(f"| {r['env']} | {r['seed']} | {name} | {r['train_loss']:.3f} | {r['rotated_loss']:.3f} | "
-                 f"{r['final_cm']:.2f} | {r['success_pct']:.1f} | {r['planned_cm']:.2f} |")
-    L += ["", "Means over seeds:", "", "| env | cost | training loss | rotated loss | final cm | success % |",
-          "|---|---|---|---|---|---|"]
+        L.append(
+            f"| {r['env']} | {r['seed']} | {name} | {r['train_loss']:.3f} | {r['rotated_loss']:.3f} | "
+            f"{r['final_cm']:.2f} | {r['success_pct']:.1f} | {r['planned_cm']:.2f} |"
+        )
+    L += [
+        "",
+        "Means over seeds:",
+        "",
+        "| env | cost | training loss | rotated loss | final cm | success % |",
+        "|---|---|---|---|---|---|",
+    ]
     for env in dict.fromkeys(r["env"] for r in rows):
         for which in [*range(members), "mean"]:
             rs = [r for r in rows if r["env"] == env and r["which"] == which]
             name = "**mean**" if which == "mean" else f"member {which}"
-            L.append(f"| {env} | {name} | " + " | ".join(
-                f"{np.mean([r[k] for r in rs]):.{p}f}" for k, p in
-                (("train_loss", 3), ("rotated_loss", 3), ("final_cm", 2), ("success_pct", 1))) + " |")
+            L.append(
+                f"| {env} | {name} | "
+                + " | ".join(
+                    f"{np.mean([r[k] for r in rs]):.{p}f}"
+                    for k, p in (("train_loss", 3), ("rotated_loss", 3), ("final_cm", 2), ("success_pct", 1))
+                )
+                + " |"
+            )
     return "\n".join(L) + "\n"
 
 
@@ -128,7 +152,11 @@ def main(argv=None) -> int:
     ap.add_argument("--members", type=int, default=3, help="costs averaged per seed (default %(default)s)")
     ap.add_argument("--workers", type=int, default=2, help="processes, 1 torch thread each (default %(default)s)")
     ap.add_argument("--work", default="results/lambda_mlp_ensemble", help="the members' checkpoints")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"), help="directory for lambda_mlp_ensemble.md/.json")
+    ap.add_argument(
+        "--out",
+        default=str(Path(__file__).resolve().parent / "results"),
+        help="directory for lambda_mlp_ensemble.md/.json",
+    )
     args = ap.parse_args(argv)
     envs = args.envs.split(",")
     if unknown := [e for e in envs if e not in ENVS]:
@@ -145,8 +173,9 @@ def main(argv=None) -> int:
         rows = [row for seed_rows in mapper(score_seed, *zip(*scores)) for row in seed_rows]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out / "lambda_mlp_ensemble.json",
-                       json.dumps({"members": args.members, "rows": rows}, indent=1).encode())
+    atomic_write_bytes(
+        out / "lambda_mlp_ensemble.json", json.dumps({"members": args.members, "rows": rows}, indent=1).encode()
+    )
     text = report(rows, args.members)
     atomic_write_bytes(out / "lambda_mlp_ensemble.md", text.encode())
     print(text)

@@ -7,6 +7,7 @@ env's centre forward (+x, away from the base), back, left and right, at 2, 4 and
 cut at each of ``--steps`` (the trained number is marked). Prints the mean keypoint distance of the plan's
 last state, in cm. A diagnosis for reading, not a choice of anything: the goals are those of the test bins.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,17 +33,30 @@ def reach_table(cost, steps: list[int]) -> dict:
         for cm in DISTANCES_CM:
             offset = np.array([dx, dy]) * cm / 100
             goal = task.desired_keypoints(offset)[None]
-            out[name, cm] = {n: float(np.mean([100 * keypoint_distance(
-                plan(cost, goal=goal, duration=d, steps=n).keypoints[0, -1], goal[0])
-                for d in DURATIONS])) for n in steps}
+            out[name, cm] = {
+                n: float(
+                    np.mean(
+                        [
+                            100
+                            * keypoint_distance(plan(cost, goal=goal, duration=d, steps=n).keypoints[0, -1], goal[0])
+                            for d in DURATIONS
+                        ]
+                    )
+                )
+                for n in steps
+            }
     return out
 
 
 def report(path: Path, cost, table: dict, steps: list[int]) -> list[str]:
     trained = int(cost.training_info["inner_steps"])
     head = " | ".join(f"{n} steps{' (trained)' if n == trained else ''}" for n in steps)
-    L = [f"**{path}** ({cost.name} on {cost.env_id}, trained with {trained} inner steps)", "",
-         f"| goal | {head} |", "|---|" + "---|" * len(steps)]
+    L = [
+        f"**{path}** ({cost.name} on {cost.env_id}, trained with {trained} inner steps)",
+        "",
+        f"| goal | {head} |",
+        "|---|" + "---|" * len(steps),
+    ]
     for (name, cm), row in table.items():
         L.append(f"| {name} {cm:g} cm | " + " | ".join(f"{row[n]:.2f}" for n in steps) + " |")
     return L + [""]
@@ -61,9 +75,14 @@ def main(argv=None) -> None:
     if not steps or min(steps) < 1:
         raise SystemExit(f"--steps must be comma-separated positive integers, got {args.steps!r}")
     import torch
+
     torch.set_num_threads(1)
-    L = ["# The plan's own final distance (cm, model only) by goal direction and inner steps", "",
-         "Mean over 2, 4 and 6 s. Forward is +x, away from the arm's base.", ""]
+    L = [
+        "# The plan's own final distance (cm, model only) by goal direction and inner steps",
+        "",
+        "Mean over 2, 4 and 6 s. Forward is +x, away from the arm's base.",
+        "",
+    ]
     for path in args.costs:
         cost = load_cost(path)
         L += report(path, cost, reach_table(cost, steps), steps)

@@ -7,6 +7,7 @@ For each agent (``tirl_bench.rl_agents``) and evaluation duration it replays the
 the first step without it the step, the tip's height above its target (cm; negative: deeper) and its
 horizontal distance from it, and the same at the end. Writes <out>.md when ``--out`` is given.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -14,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tirl_bench.rl_score import scored_tasks
 from tirl_bench.rl_agents import load_agent
+from tirl_bench.rl_score import scored_tasks
 from tirl_envs.demos import atomic_write_bytes
 
 
@@ -40,30 +41,46 @@ def episodes(agent, duration: float, goals: int) -> list[dict]:
                 step, done = step + 1, terminated or truncated
                 if lost is None and not info["grasp_intact"]:
                     lost = (step, *_tip_offset(obs, target_tip))
-            rows.append({"success": bool(info["is_success"]), "held": bool(info["grasp_intact"]),
-                         "horizon": env.unwrapped.horizon, "lost": lost, "end": _tip_offset(obs, target_tip)})
+            rows.append(
+                {
+                    "success": bool(info["is_success"]),
+                    "held": bool(info["grasp_intact"]),
+                    "horizon": env.unwrapped.horizon,
+                    "lost": lost,
+                    "end": _tip_offset(obs, target_tip),
+                }
+            )
     finally:
         env.close()
     return rows
 
 
 def report(agent_dirs, durations, goals: int) -> str:
-    lines = ["# Where the grasp is lost", "",
-             "Each agent's scored episodes replayed (`python -m benchmarks.studies.rl_grasp_loss.run`). Tip: the held "
-             "object's last keypoint, height above its target (cm, negative: deeper) / horizontal distance from "
-             "it (cm).", ""]
+    lines = [
+        "# Where the grasp is lost",
+        "",
+        "Each agent's scored episodes replayed (`python -m benchmarks.studies.rl_grasp_loss.run`). Tip: the held "
+        "object's last keypoint, height above its target (cm, negative: deeper) / horizontal distance from "
+        "it (cm).",
+        "",
+    ]
     for d in agent_dirs:
         agent = load_agent(d)
-        lines += [f"**{Path(d).name}** ({agent.env_id})", "",
-                  "| duration | success | held | grasp lost at step / T | tip at the loss | tip at the end |",
-                  "|---|---|---|---|---|---|"]
+        lines += [
+            f"**{Path(d).name}** ({agent.env_id})",
+            "",
+            "| duration | success | held | grasp lost at step / T | tip at the loss | tip at the end |",
+            "|---|---|---|---|---|---|",
+        ]
         for duration in durations:
             for r in episodes(agent, duration, goals):
                 lost = "–" if r["lost"] is None else f"{r['lost'][0]} / {r['horizon']}"
                 at = "–" if r["lost"] is None else f"{r['lost'][1]:+.2f} / {r['lost'][2]:.2f}"
-                lines.append(f"| {duration:.1f} s | {'yes' if r['success'] else 'no'} | "
-                             f"{'yes' if r['held'] else 'no'} | {lost} | {at} | "
-                             f"{r['end'][0]:+.2f} / {r['end'][1]:.2f} |")
+                lines.append(
+                    f"| {duration:.1f} s | {'yes' if r['success'] else 'no'} | "
+                    f"{'yes' if r['held'] else 'no'} | {lost} | {at} | "
+                    f"{r['end'][0]:+.2f} / {r['end'][1]:.2f} |"
+                )
         lines.append("")
     return "\n".join(lines)
 

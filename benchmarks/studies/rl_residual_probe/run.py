@@ -7,6 +7,7 @@ burn-in) pair, and prints SB3's training success (the last 100 training episodes
 2k-step block beside the last policy's score. Settings are chosen on the training numbers only.
 See docs/rl_residual_probe.md.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,8 +25,15 @@ def probe(env: str, timesteps: int, std, burn_in: int, out: Path) -> dict:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     from tirl_bench.rl import RL_PRESETS, train_agent
-    preset = replace(RL_PRESETS["full"], env=env, timesteps=timesteps, eval_every=10**9,
-                     residual_init_std=std, critic_burn_in=burn_in).validate()
+
+    preset = replace(
+        RL_PRESETS["full"],
+        env=env,
+        timesteps=timesteps,
+        eval_every=10**9,
+        residual_init_std=std,
+        critic_burn_in=burn_in,
+    ).validate()
     out.mkdir(parents=True, exist_ok=True)
     r = train_agent(preset, "lambda-rbf/potential+plan", 0, out)
     ea = EventAccumulator(glob.glob(str(out / "tensorboard" / "*"))[0])
@@ -34,8 +42,12 @@ def probe(env: str, timesteps: int, std, burn_in: int, out: Path) -> dict:
     for e in ea.Scalars("rollout/success_rate"):
         blocks[(e.step // 2000 + 1) * 2000] = float(e.value)
     last = r["last_policy"] or r["eval"]
-    return {"init_std": std, "critic_burn_in": burn_in, "training_success_by_block": blocks,
-            "last_policy_held": {k: v["success_with_grasp_rate"] for k, v in last.items()}}
+    return {
+        "init_std": std,
+        "critic_burn_in": burn_in,
+        "training_success_by_block": blocks,
+        "last_policy_held": {k: v["success_with_grasp_rate"] for k, v in last.items()},
+    }
 
 
 def main(argv=None) -> int:
@@ -46,8 +58,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     with process_pool(2) as pool:
-        rows = list(pool.map(probe, *zip(*[(args.env, args.timesteps, s, b, out / f"std{s}_burn{b}")
-                                           for s, b in SETTINGS])))
+        rows = list(
+            pool.map(probe, *zip(*[(args.env, args.timesteps, s, b, out / f"std{s}_burn{b}") for s, b in SETTINGS]))
+        )
     for row in rows:
         print(json.dumps(row))
     (out / "probe.json").write_text(json.dumps(rows, indent=2))
