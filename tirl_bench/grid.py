@@ -43,7 +43,7 @@ from tirl_irl.evaluate import summarise
 from tirl_irl.names import BASELINE_NAMES
 
 RESULTS_FORMAT = "tirl-bench"
-RESULTS_FORMAT_VERSION = 1
+RESULTS_FORMAT_VERSION = 2  # 2: tirl 1.0's cells (methods, provenance); 1: tirl 0.x
 
 
 @dataclass(frozen=True)

@@ -38,8 +38,8 @@ def _planned(rows) -> float:
 
 
 def _held(rows) -> float:
-    """Success % with the grasp still held at the end (NaN for rows from before ``grasp_intact`` was kept)."""
-    if not rows or any("grasp_intact" not in r for r in rows):
+    """Success % with the grasp still held at the end."""
+    if not rows:
         return float("nan")
     return 100.0 * float(np.mean([bool(r["success"]) and bool(r["grasp_intact"]) for r in rows]))
 
@@ -56,8 +56,8 @@ def _num(x: float) -> str:
 
 
 def method_of(row: dict) -> str:
-    """The row's method name (rows from before variants existed are the cost alone)."""
-    return row.get("method", row["cost"])
+    """The row's method name: the cost (or baseline, or mover) and its variant."""
+    return row["method"]
 
 
 class Table:
@@ -192,8 +192,8 @@ def build(rows: list[dict], records: list[dict]) -> dict:
 
 
 def where_run(row: dict) -> str:
-    """Where a row was executed: "<backend> <hz> Hz" (rows from before backends existed: PyBullet at 5 Hz)."""
-    return f"{row.get('backend', 'pybullet')} {row.get('control_hz', 5.0):g} Hz"
+    """Where a row was executed: "<backend> <hz> Hz"."""
+    return f"{row['backend']} {row['control_hz']:g} Hz"
 
 
 def _transfer(t: Table, env: str, headline: str, transfer_rows: list[dict]) -> dict:

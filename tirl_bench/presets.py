@@ -10,7 +10,6 @@ from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_control_hz, check_duratio
 from tirl_envs.robot import BACKENDS
 from tirl_envs.spec import CONTEXTS, PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN
 from tirl_irl.names import BASELINE_NAMES, COST_NAMES, INNER_RULES, SETTINGS_PROFILES
-from tirl_irl.rules import default_profile, settings_for
 from tirl_irl.settings import TrainSettings
 
 
@@ -56,6 +55,8 @@ class Variant:
 
 def variant_for(rule: str) -> Variant:
     """A rule with its default settings profile, in the compliant env: ``gn`` -> gn/tuned, ``paper`` -> paper/paper."""
+    from tirl_irl.rules import default_profile  # torch: imported when used, so `tirl --help` stays light
+
     return Variant(rule, default_profile(rule), True).validate()
 
 
@@ -146,6 +147,8 @@ class Preset:
 
     def train_settings(self, cost: str, inner: str, profile: str) -> TrainSettings:
         """The variant's settings for ``cost`` with the preset's changes where they apply."""
+        from tirl_irl.rules import settings_for
+
         base = settings_for(cost, inner, profile)
         kind = "mlp" if "mlp" in cost else "structured"
         changes = {k: v for k, v in self.train_changes if "." not in k}
@@ -180,7 +183,7 @@ PRESETS: dict[str, Preset] = {
         Preset(
             name="paper",
             about="the paper's protocol: 5 costs x 2 inner rules (gn/tuned, paper/paper), BC and the "
-            "naive floor, contexts a/b/c, 3 seeds, 150 test tasks; 210 cells, ~50 min on 2 cores",
+            "naive floor, contexts a/b/c, 3 seeds, 150 test tasks; 210 cells, 49.5 min on 2 cores (2026-12-18)",
         ),
         Preset(
             name="paper-tuned",
@@ -188,7 +191,7 @@ PRESETS: dict[str, Preset] = {
             variants=(Variant("paper", "tuned", True),),
             baselines=(),
             naive=False,
-            about="the paper's rule with tuned settings, every cost, context c, 3 seeds; 30 cells, ~12 min on 2 cores",
+            about="the paper's rule with tuned settings, every cost, context c, 3 seeds; 30 cells, 11.4 min on 2 cores (2026-12-18)",
         ),
         Preset(
             name="ablation",
@@ -198,7 +201,7 @@ PRESETS: dict[str, Preset] = {
             variants=ABLATION_VARIANTS,
             baselines=(),
             about="the lambda costs under inner rule x settings x compliance, context c, seed 0; 40 cells, "
-            "~10 min on 2 cores",
+            "9.4 min on 2 cores (2026-12-18)",
         ),
         Preset(
             name="transfer",
@@ -209,7 +212,7 @@ PRESETS: dict[str, Preset] = {
             backends=("pybullet", "mujoco"),
             transfer=(("other", 5.0), ("home", 10.0), ("home", 20.0)),
             about="every cost trained in each simulator, executed in the other and at 10 and 20 Hz (needs the "
-            "mujoco extra); 24 cells, ~25 min on 2 cores",
+            "mujoco extra); 28 cells (34.2 min for 3 seeds on 2026-12-16)",
         ),
         Preset(
             name="micro",

@@ -23,7 +23,7 @@ from tirl_irl.costs import Cost
 from tirl_irl.rules import check_settings
 
 FORMAT = "tirl-cost"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: tirl 1.0's training record (TrainSettings); 1: tirl 0.x
 WEIGHTS = "weights.safetensors"
 META = "cost.json"
 
@@ -64,8 +64,13 @@ def load_cost(directory: str | os.PathLike, *, env_id: str | None = None) -> Cos
             f"{d}: not a tirl cost checkpoint (format {meta.get('format') if isinstance(meta, dict) else None!r})"
         )
     if meta.get("format_version") != FORMAT_VERSION:
+        hint = (
+            ": it was written by tirl 0.x, whose training record 1.0 does not read; retrain it"
+            if meta.get("format_version") == 1
+            else ""
+        )
         raise ValueError(
-            f"{d}: checkpoint format version {meta.get('format_version')!r}; this tirl reads {FORMAT_VERSION}"
+            f"{d}: checkpoint format version {meta.get('format_version')!r}; this tirl reads {FORMAT_VERSION}{hint}"
         )
     if env_id is not None and meta.get("env_id") not in (None, env_id):
         raise ValueError(f"{d}: this cost was trained on {meta['env_id']!r}, not {env_id!r}")

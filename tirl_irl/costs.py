@@ -21,8 +21,7 @@ from torch import nn
 
 from tirl_irl.names import COST_NAMES  # noqa: F401  (re-exported)
 
-#: the MLP costs' scale on the squared errors (cm^2) when nothing else is said; checkpoints written before the
-#: scale was a hyperparameter load with it
+#: the MLP costs' scale on the squared errors (cm^2) when nothing else is said (the paper profile's, and MLP's)
 DEFAULT_FEATURE_SCALE = 1e-3
 
 

@@ -144,7 +144,7 @@ def planning_settings(
     info = dict(cost.training_info or {})
     if "inner_lr" not in info:
         raise ValueError("this cost has no recorded training settings (it was never trained); train it with fit()")
-    trained = info.get("inner_rule", "paper")  # checkpoints from before the rules existed used the paper's step
+    trained = rules.check_rule(info.get("inner_rule"))
     if inner is not None and rules.check_rule(inner) != trained:
         if not force_inner:
             raise ValueError(

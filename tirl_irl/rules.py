@@ -160,7 +160,7 @@ def _damped_pinv(q_ref: tuple, damping: float, backend: str) -> torch.Tensor:
 
 def check_settings(settings: dict, *, where: str = "training settings") -> None:
     """Refuse settings a planner could not rebuild a solver from, with a message naming the field."""
-    rule = settings.get("inner_rule", "paper")
+    rule = settings.get("inner_rule")
     if rule not in INNER_RULES:
         raise ValueError(f"{where}: unknown inner rule {rule!r}; known: {', '.join(INNER_RULES)}")
     for key in ("inner_steps", "inner_lr"):
@@ -191,7 +191,7 @@ def solver_for(settings: dict, *, backend: str | None = None):
     """The inner solver described by a settings dict (``cost.training_info``), for the arm of ``backend``
     (default: the one the cost was trained on, ``settings["backend"]``). For another arm, the Gauss-Newton
     reference pose is carried over by ``carry_pose`` (the same flange pose, that arm's joints)."""
-    rule = check_rule(settings.get("inner_rule", "paper"))
+    rule = check_rule(settings.get("inner_rule"))
     steps, lr = int(settings["inner_steps"]), float(settings["inner_lr"])
     if rule == "paper":
         return inner.make(settings.get("inner_optimizer", "sgd"), steps=steps, lr=lr)

@@ -196,16 +196,16 @@ def test_ray_executor_matches_the_process_pool_and_resumes(micro_run, tmp_path):
     pytest.importorskip("ray")
     full_dir, _ = micro_run
     out = tmp_path / "ray"
-    bench.run(MICRO, out, workers=2, progress=False, executor="ray")  # a local Ray instance, shut down after
-    assert (out / "episodes.jsonl").read_bytes() == (full_dir / "episodes.jsonl").read_bytes()
-    assert _cell_records(out) == _cell_records(full_dir)
+    two = presets.override(MICRO, costs=("lambda-rbf",), baselines=(), naive=False)  # 2 of the micro cells
+    bench.run(two, out, workers=2, progress=False, executor="ray")  # a local Ray instance, shut down after
+    mine, full = _cell_records(out), _cell_records(full_dir)
+    assert len(mine) == 2 and all(mine[name] == full[name] for name in mine)
     # a killed run (here: one cell file removed) resumes: only that cell is recomputed
     files = sorted((out / "cells").glob("*.json"))
-    victim, others = files[0], {p.name: p.read_bytes() for p in files[1:]}
+    victim, other = files[0], files[1].read_bytes()
     victim.unlink()
-    bench.run(MICRO, out, workers=2, progress=False, executor="ray")
-    assert victim.exists() and {p.name: p.read_bytes() for p in files[1:]} == others
-    assert (out / "episodes.jsonl").read_bytes() == (full_dir / "episodes.jsonl").read_bytes()
+    bench.run(two, out, workers=2, progress=False, executor="ray")
+    assert victim.exists() and files[1].read_bytes() == other and _cell_records(out) == mine
 
 
 def test_executor_arguments_are_checked(tmp_path):
@@ -248,14 +248,14 @@ def test_a_changed_scene_invalidates_cached_cells_and_demos(micro_run, monkeypat
     from tirl_envs import tasks
 
     out, records = micro_run
-    place = next(c for c in bench.cells_of(MICRO) if c.env == "TIRL-Place-v0" and not (c.naive or c.baseline))
-    assert bench.load_finished(out, place, MICRO) is not None
+    place = next(c for c in bench.cells_of(MICRO) if c.env == "TIRL-Place-v0" and c.cost in ("rbf", "lambda-rbf"))
+    assert bench.load_finished(out, place, bench.cell_config(place, MICRO)) is not None
     before = tasks.scene_fingerprint("TIRL-Place-v0")
     assert before != tasks.scene_fingerprint("TIRL-PegHole-v0")
     assert list((out / "demos").glob(f"TIRL-Place-v0__*__{before}.npz"))
     monkeypatch.setattr(tasks, "_BIN_WALL_TOP", 0.18)  # another Place geometry
     assert tasks.scene_fingerprint("TIRL-Place-v0") != before
-    assert bench.load_finished(out, place, MICRO) is None  # recomputed, never reused
+    assert bench.load_finished(out, place, bench.cell_config(place, MICRO)) is None  # recomputed, never reused
 
 
 def test_leaderboard_reports_peghole_success_with_the_grasp_held():

@@ -344,11 +344,13 @@ def test_bad_cli_arguments_are_refused_before_any_work(argv, match, capsys):
 def test_unusable_output_paths_are_refused_before_any_work(tmp_path, capsys):
     a_file = tmp_path / "file"
     a_file.write_text("x")
+    (tmp_path / "ck").mkdir()
+    (tmp_path / "ck" / "cost.json").write_text("{}")  # a checkpoint path that passes the existence check
     for argv in (
         ["train", "--out", str(a_file)],
         ["demos", "--out", str(a_file / "d.npz")],
         ["bench", "--preset", "micro", "--out", str(a_file)],
-        ["eval", "--checkpoint", "x", "--json", str(tmp_path)],
+        ["eval", "--checkpoint", str(tmp_path / "ck"), "--json", str(tmp_path)],
     ):
         assert main(argv) == 2
         err = capsys.readouterr().err

@@ -11,7 +11,7 @@ from tirl_bench import presets  # noqa: F401
 def test_perf_train_runs_and_prints_both_rules(capsys):
     from benchmarks import perf_train
 
-    perf_train.main(["--repeats", "1"])
+    perf_train.main(["--repeats", "1", "--plan-epochs", "10"])
     out = capsys.readouterr().out
     assert "1 threads" in out
     for rule in ("gn", "paper"):

@@ -477,3 +477,36 @@ def test_seeded_tasks_and_rollouts_are_identical_across_processes(env_id, backen
     a, b, c = run(3), run(3), run(4)
     assert a == b and len(a) > 100
     assert a != c
+
+
+@pytest.mark.parametrize("env_id", list(tirl_envs.ENVS))
+def test_every_env_card_has_a_version_history_whose_latest_entry_is_the_ids_version(env_id):
+    import importlib
+    import re
+
+    module, cls = tirl_envs.ENVS[env_id].split(":")
+    card = getattr(importlib.import_module(module), cls).__doc__
+    assert "## Version History" in card, env_id
+    history = card.split("## Version History", 1)[1]
+    entries = re.findall(r"^\s*\* (v\d+) \(tirl (\d+\.\d+\.\d+)", history, flags=re.M)
+    assert entries, env_id
+    latest, release = entries[0]
+    assert env_id.endswith(f"-{latest}") and release == tirl_envs.__version__.split("+")[0]
+    assert "bumps the id" in history  # the rule for the next change that moves results
+
+
+def test_a_fresh_interpreter_makes_the_envs_by_module_prefix_without_importing_tirl_envs():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, gymnasium as gym\n"
+        "assert 'tirl_envs' not in sys.modules\n"
+        "env = gym.make('tirl_envs:TIRL-PegHole-v0', duration=2.0)\n"
+        "obs, info = env.reset(seed=0)\n"
+        "env.close()\n"
+        "print(env.spec.id, info['horizon'])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-2:] == ["TIRL-PegHole-v0", "10"]

@@ -319,7 +319,7 @@ def test_epoch_selection_defaults_and_bad_input():
 
 def test_end_to_end_lambda_rbf_at_heldout_duration_reaches_goal():
     train_demos = demos_mod.collect(ENV, "c", seed=0)  # durations ~3 s and ~5 s only
-    cost, _ = fit("lambda-rbf", train_demos)
+    cost, _ = fit("lambda-rbf", train_demos, settings_for("lambda-rbf", epochs=1000))  # 1000 of the tuned 9000
     task = protocol.Task(4.0, (0.004, -0.003), 0.5)  # 4 s was never demonstrated
     p = plan(cost, goal=task_for(ENV).desired_keypoints(task.goal_offset)[None], duration=task.duration)
     res = protocol.execute(ENV, task, p.joint_positions[0])
@@ -419,14 +419,16 @@ def test_feature_scale_is_a_recorded_hyperparameter_and_only_for_the_mlp_costs(t
             fit("mlp", batch, settings_for("mlp", epochs=2, feature_scale=bad))
 
 
-def test_a_checkpoint_without_a_feature_scale_loads_with_the_old_one(tmp_path):
-    cost = make_cost("lambda-mlp", kinematic_batch(dtype=torch.float32), dtype=torch.float32)
+def test_a_checkpoint_of_tirl_0x_is_refused_with_a_hint(tmp_path):
+    cost, _ = fit("lambda-mlp", kinematic_batch(dtype=torch.float32), settings_for("lambda-mlp", epochs=1))
     save_cost(cost, tmp_path / "c")
     meta_path = tmp_path / "c" / "cost.json"
     meta = json.loads(meta_path.read_text())
-    del meta["hyperparameters"]["feature_scale"]  # as written before the scale was a hyperparameter
+    assert meta["format_version"] == 2
+    meta["format_version"] = 1
     meta_path.write_text(json.dumps(meta))
-    assert load_cost(tmp_path / "c").feature_scale == costs.DEFAULT_FEATURE_SCALE == 1e-3
+    with pytest.raises(ValueError, match="written by tirl 0.x.*retrain it"):
+        load_cost(tmp_path / "c")
 
 
 @pytest.mark.parametrize("name", ["mlp", "lambda-mlp"])
