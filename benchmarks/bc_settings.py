@@ -90,7 +90,7 @@ def choose(results: dict, grid: Grid) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default="docs", help="directory for bc_settings.md/.json")
+    ap.add_argument("--out", default="docs/results", help="directory for bc_settings.md/.json")
     args = ap.parse_args(argv)
     import torch
 

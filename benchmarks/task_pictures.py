@@ -41,7 +41,7 @@ def frames(env_id: str, duration: float = 4.0, backend: str = "pybullet") -> lis
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", default="docs", help="output directory (default %(default)s)")
+    ap.add_argument("--out", default="docs/images", help="output directory (default %(default)s)")
     args = ap.parse_args(argv)
     import matplotlib
 

@@ -403,6 +403,7 @@ def _examples(*lines: str) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     from tirl_bench.presets import PRESETS  # light: dataclasses and names
+    from tirl_bench.rl_presets import RL_PRESETS
 
     fmt = HelpFormatter
     ap = argparse.ArgumentParser(
@@ -624,7 +625,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=fmt,
         epilog=_examples("tirl rl --preset quick", "tirl rl --preset full --seeds 0,1,2"),
     )
-    r.add_argument("--preset", default="quick", choices=("quick", "full"), help="quick (smoke) or full")
+    r.add_argument("--preset", default="quick", choices=tuple(RL_PRESETS), help="quick (smoke) or full")
     r.add_argument("--env", default=None, choices=ENV_IDS, help="env id (unset: the preset's, TIRL-Place-v0)")
     r.add_argument("--algo", default=None, choices=["sac", "ppo"], help="unset: the preset's (sac)")
     r.add_argument("--timesteps", type=positive_int, default=None, help="env steps per agent (unset: the preset's)")

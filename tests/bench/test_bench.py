@@ -286,10 +286,9 @@ def test_leaderboard_reports_peghole_success_with_the_grasp_held():
     assert e["test"]["lambda-rbf [gn/tuned]"][0] == 75.0
     assert e["test_held_success"]["lambda-rbf [gn/tuned]"][0] == 25.0  # seeds: 50% and 0% held
     assert "| lambda-rbf [gn/tuned] | 75.00 (35.36) | 25.00 (35.36) |" in leaderboard.to_markdown(lb)
-    old = [{k: v for k, v in r.items() if k != "grasp_intact"} for r in rows]  # rows from before the field
-    assert np.isnan(
-        leaderboard.build(old, [])["envs"]["TIRL-PegHole-v0"]["test_held_success"]["lambda-rbf [gn/tuned]"][0]
-    )
+    old = [{k: v for k, v in r.items() if k != "grasp_intact"} for r in rows]  # 0.x rows lacked the field
+    with pytest.raises(KeyError, match="grasp_intact"):
+        leaderboard.build(old, [])
 
 
 def _cost_cells(preset):

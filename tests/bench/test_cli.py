@@ -483,6 +483,10 @@ def test_bench_cli_presets_are_the_librarys_presets():
     bench = build_parser()._subparsers._group_actions[0].choices["bench"]
     choices = {a.dest: tuple(a.choices) for a in bench._actions if a.choices}
     assert set(choices["preset"]) == set(PRESETS)
+    from tirl_bench.rl_presets import RL_PRESETS
+
+    rl = build_parser()._subparsers._group_actions[0].choices["rl"]
+    assert set(next(a.choices for a in rl._actions if a.dest == "preset")) == set(RL_PRESETS)
 
 
 def test_rl_env_agent_names_pick_the_envs_reward_type():
