@@ -3,7 +3,7 @@
 For each env, the context-c demos of seed 0 are split into 4 folds by demo; each candidate trains on 3 folds
 and is scored by the mean squared error of dq/ds on the held-out fold, every 100 epochs. A candidate's
 score is its held-out error relative to the env's best, averaged over envs; the winner's epoch count is
-the minimum of its mean held-out curve. No test task is run. Writes docs/bc_settings.md and .json.
+the minimum of its mean held-out curve. No test task is run. Writes docs/results/bc_settings.md (and .json).
 
     python -m benchmarks.bc_settings [--out docs]
 """

@@ -140,9 +140,9 @@ RL_PRESETS = {
     # training episodes end as terminated at the horizon since 2026-12-17: on PegHole (λ-MLP + plan, seeds 0-2)
     # truncated episodes' training success collapsed (seed 2: 0.74 at 10k steps, 0.00 from 25k) and terminated
     # ones rose to 0.88-0.99 by 10k steps and stayed (chosen on training episodes' success;
-    # docs/rl_end_at_horizon_peghole.md)
+    # benchmarks/studies/rl_learned_rewards/results/rl_end_at_horizon_peghole.md)
     # env+rlpd (2026-12-17): the env reward with the demos in half of every batch, the first env-reward agent
-    # that succeeds (100% at 4 s on seeds 0-2; docs/rl_env_rlpd.md); RLPD's published settings, none tuned here
+    # that succeeds (100% at 4 s on seeds 0-2; benchmarks/studies/rl_learned_rewards/results/rl_env_rlpd.md); RLPD's published settings, none tuned here
     "full": RLPreset(
         name="full",
         timesteps=30000,

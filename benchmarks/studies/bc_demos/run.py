@@ -2,7 +2,7 @@
 
 n demos = the context-c demos of seeds 0 .. n/12 - 1 (12 each: two duration groups, goals within 1 cm). Each
 method keeps its default settings (chosen at 12 demos from training data only). Every model is run on the
-paper's 150 protocol tasks (task seed 0) in PyBullet. Writes docs/bc_demos.md and .json.
+paper's 150 protocol tasks (task seed 0) in PyBullet. Writes results/bc_demos.md and .json beside this script.
 
     python -m benchmarks.studies.bc_demos.run [--sizes 12,24,48] [--out docs]
 """

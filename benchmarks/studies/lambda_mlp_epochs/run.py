@@ -2,9 +2,9 @@
 
     python -m benchmarks.studies.lambda_mlp_epochs.run [--env TIRL-Place-v0] [--seeds 0,1,2] [--epochs 9000] [--out docs]
 
-At the 9000-epoch budget the training-loss rule chose (docs/train_curves_lambda_mlp.md), λ-MLP fits its
+At the 9000-epoch budget the training-loss rule chose (docs/results/train_curves_lambda_mlp.md), λ-MLP fits its
 training tasks better and its plans fail at goals beyond the training demos' 1 cm range
-(docs/leaderboard_mlp9000.md). Here λ-MLP (gn/tuned) is trained on the context-c demos of each seed, and
+(benchmarks/studies/lambda_mlp_epochs/results/leaderboard_mlp9000.md). Here λ-MLP (gn/tuned) is trained on the context-c demos of each seed, and
 every 10 epochs the IRL loss is measured on the training demos turned about joint 1 (``tirl_irl.rotations``:
 the 4 copies that span the env's goal range, never trained on). No test task is used. Writes
 ``lambda_mlp_epochs.md`` and ``.json`` into ``--out``.

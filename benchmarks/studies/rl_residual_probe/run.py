@@ -5,7 +5,7 @@
 Trains ``lambda-rbf/potential+plan`` with the full RL preset's settings, once per (initial std, critic
 burn-in) pair, and prints SB3's training success (the last 100 training episodes) at the end of every
 2k-step block beside the last policy's score. Settings are chosen on the training numbers only.
-See docs/rl_residual_probe.md.
+See results/rl_residual_probe.md beside this script.
 """
 
 from __future__ import annotations
