@@ -354,6 +354,8 @@ def run(
         raise ValueError(f"unknown executor {executor!r}; known: {', '.join(EXECUTORS)}")
     if address is not None and executor != "ray":
         raise ValueError("address joins a Ray cluster; it needs executor='ray'")
+    if address is not None:
+        check_ray_address(address)
     results = Path(results)
     results.mkdir(parents=True, exist_ok=True)
     check_manifest(results, preset)
@@ -396,6 +398,29 @@ def run(
     done = [records[c.key] for c in cells if records[c.key] is not None]
     write_outputs(results, done)
     return done
+
+
+def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
+    """Refuse a Ray address whose head cannot be reached, within ``timeout_s``, before any work (Ray itself
+    retries for half a minute). ``auto`` and ``local`` are Ray's to resolve."""
+    import socket
+    from urllib.parse import urlsplit
+
+    if address in ("auto", "local"):
+        return
+    parts = urlsplit(address if "://" in address else f"ray://{address}")
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        host = port = None
+    if not host or port is None:
+        raise ValueError(f"Ray address {address!r} is not host:port, ray://host:port, auto or local")
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except OSError as e:
+        raise ValueError(
+            f"cannot reach the Ray cluster at {address!r} ({e.strerror or e}); is its head running?"
+        ) from None
 
 
 def _run_on_ray(todo: list[Cell], preset: Preset, results: Path, *, workers: int, address: str | None):

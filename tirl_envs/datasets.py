@@ -145,6 +145,16 @@ def check_new_dataset_id(dataset_id: str) -> Path:
         raise ValueError(
             f"dataset id {dataset_id!r} is not a Minari id '(namespace/)(env_name/)dataset_name-v<version>': {e}"
         ) from None
+    root = os.environ.get("MINARI_DATASETS_PATH", "Minari's default")  # named in the error below
+    try:  # the datasets root must take a new dataset: found before any physics runs
+        root = Path(get_dataset_path())  # Minari makes the root here
+        root.mkdir(parents=True, exist_ok=True)
+        os.rmdir(tempfile.mkdtemp(dir=root, prefix=".tirl-write-probe-"))
+    except OSError as e:
+        raise ValueError(
+            f"the Minari datasets root {str(root)!r} (MINARI_DATASETS_PATH) is not writable "
+            f"({e.strerror or e}); set MINARI_DATASETS_PATH to a directory you can write"
+        ) from None
     final = Path(get_dataset_path(dataset_id))
     if final.exists():
         raise ValueError(
@@ -260,6 +270,11 @@ def from_minari(dataset_id: str) -> list[Demo]:
         env_id = json.loads(meta["env_spec"])["id"] if isinstance(meta, dict) and "env_spec" in meta else None
     except (ValueError, OSError, KeyError, TypeError) as e:
         raise ValueError(f"Minari dataset {dataset_id!r} has corrupt metadata ({type(e).__name__}: {e})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(
+            f"{data_path / 'metadata.json'}: Minari dataset {dataset_id!r} has corrupt metadata (a JSON "
+            f"{type(meta).__name__}, not the object of fields Minari and tirl write)"
+        )
     if meta.get(f"{_META_PREFIX}_format") != DATASET_FORMAT:
         raise ValueError(
             f"Minari dataset {dataset_id!r} was not written by tirl_envs.datasets.to_minari (its "

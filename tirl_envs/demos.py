@@ -234,6 +234,9 @@ def load(path: str | os.PathLike) -> list[Demo]:
         raise
     except Exception as e:  # zip, npy or pickle-refusal errors all mean "not our file"
         raise ValueError(f"{path}: not a readable tirl demos file ({type(e).__name__}: {e})") from None
+    foreign = sorted(name for name, v in files.items() if not isinstance(v, np.ndarray))
+    if foreign:  # np.load hands back a member that is not an .npy file as raw bytes
+        raise ValueError(f"{path}: members {foreign} are not .npy arrays; a tirl demos file holds .npy members only")
     if "__meta__" not in files:
         raise ValueError(f"{path}: not a tirl demos file (no __meta__ entry)")
     try:

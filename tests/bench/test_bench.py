@@ -351,3 +351,20 @@ def test_single_seed_leaderboards_show_no_std_or_interval(micro_run):
     md = (out / "leaderboard.md").read_text()
     assert "(0.00)" not in md and "Robust statistics" not in md and "cell-minutes" in md
     assert "CPU-minutes" not in md
+
+
+def test_an_unreachable_ray_address_is_refused_at_once_in_one_line(tmp_path, capsys):
+    import socket
+    import time
+
+    with socket.socket() as s:  # a loopback port with nothing listening
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.perf_counter()
+    argv = ["bench", "--preset", "micro", "--executor", "ray", "--address", f"127.0.0.1:{port}", "--out", str(tmp_path)]
+    assert cli_main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert time.perf_counter() - t0 < 10 and len(err.splitlines()) == 1 and "cannot reach the Ray cluster" in err
+    assert not (tmp_path / "cells").exists()  # refused before any cell
+    with pytest.raises(ValueError, match="is not host:port"):
+        bench.check_ray_address("nowhere")

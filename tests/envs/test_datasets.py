@@ -206,3 +206,24 @@ def test_minari_show_prints_the_dataset_card(context_c, root):
     assert out.exit_code == 0, out.output
     text = " ".join(out.output.split())
     assert "TIRL-Place-v0" in text and "context 'c'" in text and "12 episodes" in text and "durations (s)" in text
+
+
+def test_metadata_that_is_not_an_object_is_refused_naming_the_file(context_c, root):
+    datasets.to_minari(context_c[:1], "tirl/Place/list-v0")
+    meta_path = root / "tirl" / "Place" / "list-v0" / "data" / "metadata.json"
+    meta_path.write_text("[1, 2]")
+    with pytest.raises(ValueError, match=r"metadata\.json: Minari dataset 'tirl/Place/list-v0' has corrupt metadata"):
+        datasets.from_minari("tirl/Place/list-v0")
+
+
+def test_an_unwritable_datasets_root_is_refused_before_any_physics(tmp_path, monkeypatch, capsys):
+    from tirl_bench.cli import main
+    from tirl_envs import demos as demos_mod
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(blocker / "minari"))  # cannot be made: its parent is a file
+    collected = []
+    monkeypatch.setattr(demos_mod, "collect", lambda *a, **k: collected.append(a) or [])
+    assert main(["demos", "--context", "b", "--minari", "tirl/Place/ro-v0"]) == 2
+    assert "is not writable" in capsys.readouterr().err and collected == []

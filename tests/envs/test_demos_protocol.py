@@ -411,3 +411,20 @@ def test_task_held_shape_is_checked_and_the_grasp_is_firmer_along_the_axis_only_
     assert COMPLIANT.torque == pytest.approx(0.2) and STIFF.torque == STIFF.grasp_max_force
     with pytest.raises(ValueError, match="grasp_max_torque must be a positive finite number"):
         dataclasses.replace(COMPLIANT, grasp_max_torque=float("nan"))
+
+
+def test_a_demos_file_with_a_member_that_is_not_npy_is_refused_by_name(tmp_path, capsys):
+    import zipfile
+
+    from tirl_bench.cli import main
+
+    path, bad = tmp_path / "d.npz", tmp_path / "bad.npz"
+    demos.save(demos.collect("TIRL-Place-v0", "b", seed=0)[:1], path)
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(bad, "w") as dst:
+        for name in src.namelist():  # the header stored as plain JSON text, not as an .npy array
+            header = np.load(path)["__meta__"].tobytes() if name == "__meta__.npy" else None
+            dst.writestr("__meta__" if header else name, header or src.read(name))
+    with pytest.raises(ValueError, match=r"members \['__meta__'\] are not .npy arrays"):
+        demos.load(bad)
+    assert main(["train", "--demos", str(bad), "--epochs", "1", "--out", str(tmp_path / "ck")]) == 2
+    assert "are not .npy arrays" in capsys.readouterr().err
