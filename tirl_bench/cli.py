@@ -288,7 +288,10 @@ def _demo_source(args) -> dict:
     if args.dataset:
         return {"dataset": args.dataset}
     if args.demos:
-        return {"file": str(args.demos)}
+        import hashlib
+
+        digest = hashlib.sha256(Path(args.demos).read_bytes()).hexdigest()
+        return {"file": str(args.demos), "sha256": digest}
     return {"collected": {"context": args.context, "seed": args.seed, "backend": args.backend or "pybullet"}}
 
 

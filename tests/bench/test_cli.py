@@ -37,6 +37,14 @@ def test_demos_train_eval_roundtrip(tmp_path, capsys):
     )
     metrics = json.loads((run / "metrics.json").read_text())
     assert len(metrics["train_loss"]) == 20 and metrics["final_train_loss"] < metrics["train_loss"][0]
+    import hashlib
+
+    # where the demos came from, as facts: the file and its digest; no flag default (--context) stands in
+    assert metrics["training"]["demos"] == {
+        "file": str(demos),
+        "sha256": hashlib.sha256(demos.read_bytes()).hexdigest(),
+    }
+    assert "context" not in metrics["training"]
     assert (run / "weights.safetensors").exists() and (run / "cost.json").exists()
     out = tmp_path / "eval.json"
     assert (
