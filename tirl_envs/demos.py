@@ -324,3 +324,20 @@ def validate(demo: Demo, where: str = "demo") -> None:
             raise ValueError(f"{where}: {name} has shape {a.shape}, expected {shape}")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{where}: {name} contains NaN or inf")
+    _check_goal_evidence(demo, where)
+
+
+def _check_goal_evidence(demo: Demo, where: str) -> None:
+    """A demo carries its own evidence of its env: its goal keypoints are that env's target for the goal
+    offset it records (Place's bin and PegHole's hole lie at other places), so a relabelled env id is refused."""
+    from tirl_envs.tasks import task_for
+
+    offset = demo.env_kwargs.get("goal_offset") if isinstance(demo.env_kwargs, dict) else None
+    if offset is None or np.shape(offset) != (2,):
+        raise ValueError(f"{where}: env_kwargs records no goal_offset (two numbers, m); got {offset!r}")
+    want = task_for(demo.env_id).desired_keypoints(tuple(float(v) for v in offset))
+    if np.shape(demo.goal) != np.shape(want) or not np.allclose(demo.goal, want, atol=1e-6):
+        raise ValueError(
+            f"{where}: its goal keypoints {np.round(demo.goal, 4).tolist()} are not {demo.env_id}'s target for its "
+            f"goal_offset {list(offset)} ({np.round(want, 4).tolist()}): the demo does not come from {demo.env_id}"
+        )

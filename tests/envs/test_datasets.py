@@ -227,3 +227,17 @@ def test_an_unwritable_datasets_root_is_refused_before_any_physics(tmp_path, mon
     monkeypatch.setattr(demos_mod, "collect", lambda *a, **k: collected.append(a) or [])
     assert main(["demos", "--context", "b", "--minari", "tirl/Place/ro-v0"]) == 2
     assert "is not writable" in capsys.readouterr().err and collected == []
+
+
+def test_a_dataset_whose_env_spec_is_edited_to_the_other_env_is_refused(context_c, root):
+    datasets.to_minari(context_c[:2], "tirl/Place/edited-v0")
+    meta_path = root / "tirl" / "Place" / "edited-v0" / "data" / "metadata.json"
+    meta = json.loads(meta_path.read_text())
+    meta["env_spec"] = (
+        meta["env_spec"]
+        .replace("TIRL-Place-v0", "TIRL-PegHole-v0")
+        .replace("tirl_envs.envs.place:PlaceEnv", "tirl_envs.envs.peg_hole:PegHoleEnv")
+    )
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="does not come from TIRL-PegHole-v0"):
+        datasets.from_minari("tirl/Place/edited-v0")

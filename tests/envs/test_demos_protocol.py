@@ -428,3 +428,17 @@ def test_a_demos_file_with_a_member_that_is_not_npy_is_refused_by_name(tmp_path,
         demos.load(bad)
     assert main(["train", "--demos", str(bad), "--epochs", "1", "--out", str(tmp_path / "ck")]) == 2
     assert "are not .npy arrays" in capsys.readouterr().err
+
+
+def test_a_demos_file_relabelled_to_the_other_env_is_refused_by_its_goal_keypoints(tmp_path, capsys):
+    from tirl_bench.cli import main
+
+    good, bad = tmp_path / "place.npz", tmp_path / "relabelled.npz"
+    demos.save(demos.collect("TIRL-Place-v0", "b", seed=0)[:2], good)
+    _rewrite_demos(good, bad, header=lambda text: text.replace('"TIRL-Place-v0"', '"TIRL-PegHole-v0"'))
+    assert '"TIRL-PegHole-v0"' in np.load(bad)["__meta__"].tobytes().decode()  # every label says PegHole
+    with pytest.raises(ValueError, match="are not TIRL-PegHole-v0's target .* does not come from TIRL-PegHole-v0"):
+        demos.load(bad)
+    assert main(["train", "--demos", str(bad), "--epochs", "1", "--out", str(tmp_path / "ck")]) == 2
+    assert "does not come from TIRL-PegHole-v0" in capsys.readouterr().err
+    assert len(demos.load(good)) == 2  # the true label passes the same check
