@@ -25,8 +25,25 @@ FORMAT_VERSION = 1
 from tirl_envs.spec import CONTEXTS  # noqa: E402,F401
 
 _ARRAYS = ("joint_positions", "joint_velocities", "keypoints", "actions", "goal")
-#: The metadata keys of one demo in a demos file: exactly these.
-_META_FIELDS = ("env_id", "env_kwargs", "seed", "duration", "control_hz", "success", "warp", "final_distance")
+
+
+def _real(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+#: The metadata schema of one demo, in demos files and datasets alike: field -> (what it must be, test).
+#: A demos file's metadata keys are exactly these.
+_SCHEMA = {
+    "env_id": (f"one of {sorted(ENVS)}", lambda v: isinstance(v, str) and v in ENVS),
+    "env_kwargs": ("an object of env arguments", lambda v: isinstance(v, dict) and all(isinstance(k, str) for k in v)),
+    "seed": ("a whole number >= 0", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0),
+    "duration": ("a finite number of seconds > 0", lambda v: _real(v) and np.isfinite(v) and v > 0),
+    "control_hz": ("a finite rate > 0 (Hz)", lambda v: _real(v) and np.isfinite(v) and v > 0),
+    "success": ("true or false", lambda v: isinstance(v, (bool, np.bool_))),
+    "warp": ("a string", lambda v: isinstance(v, str)),
+    "final_distance": ("a number (m)", lambda v: _real(v)),
+}
+_META_FIELDS = tuple(_SCHEMA)
 
 
 @dataclass
@@ -306,7 +323,9 @@ def _unique_keys(pairs):
 
 
 def validate(demo: Demo, where: str = "demo") -> None:
-    """Check shapes and values; raises ValueError naming what is wrong."""
+    """Check the metadata's fields (one schema for demo files and datasets), shapes and values, and the demo's
+    evidence of its env; raises ValueError naming what is wrong."""
+    _check_metadata(demo, where)
     T = len(demo.actions)
     k = demo.goal.shape[0] if demo.goal.ndim == 2 else -1
     expected = {
@@ -325,6 +344,13 @@ def validate(demo: Demo, where: str = "demo") -> None:
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{where}: {name} contains NaN or inf")
     _check_goal_evidence(demo, where)
+
+
+def _check_metadata(demo: Demo, where: str) -> None:
+    for name, (what, ok) in _SCHEMA.items():
+        value = getattr(demo, name)
+        if not ok(value):
+            raise ValueError(f"{where}: metadata field {name!r} must be {what}, got {value!r}")
 
 
 def _check_goal_evidence(demo: Demo, where: str) -> None:

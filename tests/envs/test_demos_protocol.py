@@ -442,3 +442,33 @@ def test_a_demos_file_relabelled_to_the_other_env_is_refused_by_its_goal_keypoin
     assert main(["train", "--demos", str(bad), "--epochs", "1", "--out", str(tmp_path / "ck")]) == 2
     assert "does not come from TIRL-PegHole-v0" in capsys.readouterr().err
     assert len(demos.load(good)) == 2  # the true label passes the same check
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("env_kwargs", [1]),
+        ("seed", "x"),
+        ("seed", -1),
+        ("seed", True),
+        ("duration", "2"),
+        ("control_hz", None),
+        ("success", "yes"),
+        ("warp", 3),
+        ("final_distance", "far"),
+    ],
+)
+def test_wrongly_typed_demo_metadata_is_refused_naming_the_field(field, value, tmp_path):
+    import json
+
+    good, bad = tmp_path / "d.npz", tmp_path / "bad.npz"
+    demos.save(demos.collect("TIRL-Place-v0", "b", seed=0)[:1], good)
+
+    def edit(text):
+        header = json.loads(text)
+        header["demos"][0][field] = value
+        return json.dumps(header)
+
+    _rewrite_demos(good, bad, header=edit)
+    with pytest.raises(ValueError, match=f"demo 0: .*{field}"):
+        demos.load(bad)
