@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load as st_load
+from safetensors import safe_open
 from safetensors.torch import save as st_save
 from tqdm.auto import tqdm
 
@@ -111,11 +111,10 @@ class Snapshots:
         """(epoch, tensors, values) of the saved state, or None when there is none."""
         if not os.path.exists(self.path):
             return None
-        blob = Path(self.path).read_bytes()
         try:
-            tensors = st_load(blob)
-            header_len = int.from_bytes(blob[:8], "little")
-            values = json.loads(json.loads(blob[8 : 8 + header_len])["__metadata__"]["tirl"])
+            with safe_open(self.path, framework="pt") as f:
+                values = json.loads(f.metadata()["tirl"])
+                tensors = {k: f.get_tensor(k) for k in f.keys()}
         except Exception as e:  # a damaged snapshot is refused, not silently restarted
             raise ValueError(f"{self.path}: not a readable training snapshot ({type(e).__name__}: {e})") from None
         if values.get("run_id") != self.run_id:

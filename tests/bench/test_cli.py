@@ -509,3 +509,15 @@ def test_rl_env_agent_names_pick_the_envs_reward_type():
         env.close()
     with pytest.raises(ValueError, match="takes a reward type from"):
         RLPreset(name="t", extra=("env/shaped",)).validate()
+
+
+def test_a_damaged_snapshot_is_refused_not_silently_restarted(tmp_path, capsys):
+    demos = tmp_path / "d.npz"
+    assert main(["demos", "--context", "b", "--out", str(demos)]) == 0
+    out = tmp_path / "ck"
+    out.mkdir()
+    (out / "snapshot.safetensors").write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00not a header")
+    argv = ["train", "--cost", "lambda-rbf", "--demos", str(demos), "--epochs", "5", "--out", str(out), "--resume"]
+    assert main(argv) == 2
+    assert "not a readable training snapshot" in capsys.readouterr().err
+    assert not (out / "cost.json").exists()
