@@ -10,7 +10,8 @@ from gymnasium.envs.registration import register, registry
 
 from tirl_envs.version import __version__  # noqa: F401  (the one definition)
 
-#: id -> entry point. The envs truncate themselves at their horizon; no registry max_episode_steps.
+#: id -> entry point. The envs truncate themselves at their horizon and enforce reset-before-step themselves, so
+#: ``gym.make`` adds no wrappers: it returns the env itself (see "Wrappers" in the env cards for why).
 ENVS: dict[str, str] = {
     "TIRL-Place-v0": "tirl_envs.envs.place:PlaceEnv",
     "TIRL-PegHole-v0": "tirl_envs.envs.peg_hole:PegHoleEnv",
@@ -21,7 +22,7 @@ def register_envs() -> None:
     """Register every id of ``ENVS`` with Gymnasium (idempotent); runs on import."""
     for env_id, entry_point in ENVS.items():
         if env_id not in registry:
-            register(id=env_id, entry_point=entry_point)
+            register(id=env_id, entry_point=entry_point, order_enforce=False, disable_env_checker=True)
 
 
 register_envs()

@@ -12,7 +12,7 @@ import os
 import subprocess
 from pathlib import Path
 
-__version__ = "1.0.0"
+__version__ = "1.1.0.dev0"
 RESULTS_VERSION = 1
 
 

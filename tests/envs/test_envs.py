@@ -354,25 +354,56 @@ def test_unclosed_envs_free_their_physics_clients_when_collected():
     assert not any(p.isConnected(physicsClientId=c) for c in clients)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("how", ["copy", "deepcopy", "pickle"])
-def test_copies_are_independent_envs(how):
+def test_copies_of_what_gym_make_returns_are_independent_envs(how, backend):
     import copy
     import pickle
 
-    env = gym.make("TIRL-Place-v0", duration=2.0, goal_offset=(0.01, 0.0))
+    env = gym.make("TIRL-Place-v0", duration=2.0, goal_offset=(0.01, 0.0), backend=backend)
     env.reset(seed=0)
     before = env.unwrapped._backend.joint_state()[0]
-    other = {"copy": copy.copy, "deepcopy": copy.deepcopy, "pickle": lambda e: pickle.loads(pickle.dumps(e))}[how](
-        env.unwrapped
-    )
-    assert other._backend._client != env.unwrapped._backend._client
-    assert other.duration == 2.0 and tuple(other.goal_offset) == (0.01, 0.0)
+    other = {"copy": copy.copy, "deepcopy": copy.deepcopy, "pickle": lambda e: pickle.loads(pickle.dumps(e))}[how](env)
+    assert other.unwrapped._backend is not env.unwrapped._backend
+    assert other.duration == 2.0 and tuple(other.goal_offset) == (0.01, 0.0) and other.backend == backend
+    assert other.spec is not None and other.spec.id == "TIRL-Place-v0"
     other.reset(seed=0)
     other.step(np.full(7, 0.2))
     other.close()
     np.testing.assert_array_equal(env.unwrapped._backend.joint_state()[0], before)  # untouched by the copy
-    env.step(np.zeros(7))  # and still connected
+    env.step(np.zeros(7))  # and still open: closing the copy did not close it
     env.close()
+
+
+def test_step_before_reset_and_after_the_horizon_needs_a_reset():
+    env = gym.make("TIRL-Place-v0", duration=1.0)
+    with pytest.raises(gym.error.ResetNeeded, match="before reset"):
+        env.step(np.zeros(7))
+    env.reset(seed=0)
+    for _ in range(env.unwrapped.horizon):
+        *_, truncated, _ = env.step(np.zeros(7))
+    assert truncated
+    with pytest.raises(gym.error.ResetNeeded, match="episode ended"):
+        env.step(np.zeros(7))
+    env.close()
+
+
+def test_a_refused_reset_then_a_good_one_steps_under_gym_make():
+    """gymnasium 1.4's PassiveEnvChecker breaks here (see the Wrappers section of the env card); gym.make adds
+    none, so the default path works, and the explicit checker still shows the upstream failure."""
+    env = gym.make("TIRL-Place-v0")
+    with pytest.raises(ValueError, match="duration"):
+        env.reset(options={"duration": -1})
+    env.reset(seed=0)
+    env.step(np.zeros(7))
+    env.close()
+    checked = gym.make("TIRL-Place-v0", disable_env_checker=False)
+    with pytest.raises(ValueError, match="duration"):
+        checked.reset(options={"duration": -1})
+    checked.reset(seed=0)
+    with pytest.raises(TypeError, match="cannot unpack non-iterable NoneType"):  # upstream: fails once fixed there
+        checked.step(np.zeros(7))
+    checked.close()
 
 
 @pytest.mark.parametrize(
@@ -430,7 +461,7 @@ def test_sb3_env_checker_and_exact_compute_reward(env_id, backend):
 
     env = gym.make(env_id, backend=backend)
     with pytest.warns(UserWarning):  # SB3 recommends a [-1, 1] action box; ours is in rad per step
-        sb3_check_env(env.unwrapped)
+        sb3_check_env(env)  # what gym.make returns: no wrapper hides compute_reward
     obs, info = env.reset()
     ach, des, rew = [], [], []
     for _ in range(4):
@@ -490,8 +521,11 @@ def test_every_env_card_has_a_version_history_whose_latest_entry_is_the_ids_vers
     history = card.split("## Version History", 1)[1]
     entries = re.findall(r"^\s*\* (v\d+) \(tirl (\d+\.\d+\.\d+)", history, flags=re.M)
     assert entries, env_id
+    from packaging.version import Version
+
     latest, release = entries[0]
-    assert env_id.endswith(f"-{latest}") and release == tirl_envs.__version__.split("+")[0]
+    assert env_id.endswith(f"-{latest}"), env_id
+    assert Version(release) <= Version(tirl_envs.__version__)  # an id's version names the release that made it
     assert "bumps the id" in history  # the rule for the next change that moves results
 
 

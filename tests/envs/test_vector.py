@@ -74,7 +74,7 @@ def test_hybrid_vec_env_attributes_follow_the_indices():
         assert venv.get_attr("tag") == ["a", "b", "a"]
         assert venv.get_attr("tag", indices=[2, 1]) == ["a", "b"]
         assert venv.env_method("get_wrapper_attr", "tag", indices=[1, 0]) == ["b", "a"]
-        assert venv.env_is_wrapped(gym.Wrapper) == [True] * 3
+        assert venv.env_is_wrapped(gym.Wrapper) == [False] * 3  # gym.make adds no wrappers (env card)
         with pytest.raises(IndexError, match="out of range"):
             venv.get_attr("tag", indices=[3])
         with pytest.raises(ValueError, match="actions for 3 envs"):

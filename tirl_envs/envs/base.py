@@ -189,8 +189,10 @@ def _make_backend(backend: str, compliance):
     return PyBulletBackend(compliance)
 
 
-def _rebuild(cls, kwargs):
-    return cls(**kwargs)
+def _rebuild(cls, kwargs, spec=None):
+    env = cls(**kwargs)
+    env.spec = spec
+    return env
 
 
 class TIRLEnv(gym.Env):
@@ -255,6 +257,7 @@ class TIRLEnv(gym.Env):
         self._episode_duration = self.duration
         self._episode_offset = self.goal_offset
         self._t = 0
+        self._needs_reset = True  # reset() before step(), as Gymnasium's OrderEnforcing would enforce
         self._q_cmd = self.arm.start_q.copy()
         self._desired = task.desired_keypoints(self.goal_offset)
 
@@ -300,13 +303,16 @@ class TIRLEnv(gym.Env):
         self._t = 0
         self._q_cmd = self.arm.start_q.copy()
         self._backend.reset(self._q_cmd, self.task.fixtures(self._episode_offset))
+        self._needs_reset = False
         return self._observe()
 
     def step(self, action):
         self._check_open("step")
         a = check_action(action)
+        if self._needs_reset:
+            raise gym.error.ResetNeeded("Cannot call step() before reset(); call env.reset() first")
         if self._t >= self.horizon:
-            raise RuntimeError("step() called after the episode ended; call reset()")
+            raise gym.error.ResetNeeded("step() called after the episode ended (truncated); call env.reset()")
         # Out-of-range deltas are clipped to the action box, like a joint speed limit.
         a = np.clip(a, -self.max_delta, self.max_delta)
         self._q_cmd = self.arm.clamp(self._q_cmd + a)
@@ -346,8 +352,9 @@ class TIRLEnv(gym.Env):
 
     def __reduce__(self):
         """``copy``, ``deepcopy`` and ``pickle`` give a *new* env built from the same constructor arguments, with
-        its own physics client (call ``reset`` on it); they never share or copy a physics world."""
-        return _rebuild, (type(self), dict(self._init_kwargs))
+        its own physics client (call ``reset`` on it); they never share or copy a physics world. ``gym.make``
+        returns the env itself (no wrappers), so ``copy.copy(gym.make(id))`` is such a new env too."""
+        return _rebuild, (type(self), dict(self._init_kwargs), self.spec)
 
     # -- internals ---------------------------------------------------------------------------------
     def _check_open(self, what: str) -> None:

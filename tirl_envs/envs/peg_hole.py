@@ -73,6 +73,10 @@ class PegHoleEnv(TIRLEnv):
     with at least one step per episode, ``compliant``, ``render_mode`` None or ``"rgb_array"``; reset options
     ``duration`` and ``goal_offset``.
 
+    ## Wrappers
+    As TIRL-Place-v0's card (``tirl_envs/envs/place.py``): ``gym.make`` returns the env itself, which enforces
+    reset-before-step with ``gymnasium.error.ResetNeeded``; ``copy.copy`` of it is an independent env.
+
     ## Version History
     * v0 (tirl 1.0.0, the first release): the env as described above. From 1.0 on, any change that can move
       a result (geometry, grasp, expert, reward, tasks) bumps the id to ``-v1`` (Gymnasium's rule), and the

@@ -86,10 +86,35 @@ class PlaceEnv(TIRLEnv):
     physics client (reset it). The physics client is freed by ``close()`` or, failing that, when the env is
     garbage-collected.
 
+    ## Wrappers
+    ``gym.make`` returns the env itself, with no wrappers (registered with ``order_enforce=False,
+    disable_env_checker=True``): the env refuses ``step()`` before ``reset()`` and after its horizon with
+    ``gymnasium.error.ResetNeeded`` itself, and truncates itself at its horizon. So ``copy.copy(gym.make(id))`` is
+    an independent env (a shallow copy of a Gymnasium wrapper shares the env inside it, and closing the copy
+    closed the original), and SB3's ``check_env(gym.make(id))`` finds ``compute_reward``. The tests run
+    Gymnasium's and SB3's full ``check_env`` on every id and backend. Passing ``disable_env_checker=False``
+    to ``gym.make`` adds Gymnasium's ``PassiveEnvChecker``, which in gymnasium 1.4.0 breaks after a refused
+    reset: its first ``reset`` sets its checked flag before calling the env, so when that reset raises, the next
+    good reset is not recorded and the first ``step`` fails with ``TypeError: cannot unpack non-iterable
+    NoneType``. This is upstream; the smallest reproduction needs no tirl::
+
+        class Toy(gym.Env):
+            observation_space = action_space = gym.spaces.Discrete(2)
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                if options: raise ValueError("bad option")
+                return 0, {}
+            def step(self, a): return 0, 0.0, False, False, {}
+        env = gymnasium.wrappers.PassiveEnvChecker(Toy())
+        try: env.reset(options={"bad": 1})
+        except ValueError: pass
+        env.reset(); env.step(0)  # TypeError inside env_data_reuse_passive_checker
+
     ## Version History
     * v0 (tirl 1.0.0, the first release): the env as described above. From 1.0 on, any change that can move
       a result (geometry, grasp, expert, reward, tasks) bumps the id to ``-v1`` (Gymnasium's rule), and the
       old id stays registered with its old behaviour where that is cheap.
+      Since 1.1.0, ``gym.make`` adds no wrappers (see Wrappers); results do not move, so the id stays ``-v0``.
 
     During development (tirl 0.1-0.2) the id stayed ``-v0`` through these changes, each of which moved
     results; results made before 1.0 are therefore not comparable with 1.0's (see CHANGELOG.md):
