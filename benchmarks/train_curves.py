@@ -204,7 +204,7 @@ def main(argv=None) -> int:
     for env in args.envs.split(","):
         path = out / f"demos_{env}_c_s0_{scene_fingerprint(env)}.npz"  # never demos of another scene
         if not path.exists():
-            demos_mod.save(demos_mod.collect(env, "c", 0), path)
+            demos_mod.save(demos_mod.collect(env, "c", 0), path, context="c", seed=0)
         for cost in args.costs.split(","):
             kind = "structured" if is_structured(cost) else "mlp"
             jobs += [

@@ -177,7 +177,7 @@ def cmd_demos(args) -> int:
             f"{i:3d} {d.duration:10.2f} {d.horizon:5d} {d.warp:>14} {str(d.success):>7} {100 * d.final_distance:13.3f}"
         )
     if args.out:
-        demos.save(ds, args.out)
+        demos.save(ds, args.out, context=args.context, seed=args.seed)
         print(f"wrote {len(ds)} demos to {args.out}")
     if args.minari:
         from tirl_envs.datasets import to_minari
@@ -284,14 +284,17 @@ def cmd_train(args) -> int:
 
 
 def _demo_source(args) -> dict:
-    """Where the training demos came from, as facts: the file or dataset given, or the collection made."""
+    """Where the training demos came from, as facts the demos themselves record: the file (its SHA-256, and
+    the context and seed written in it, null when it records none) or the dataset (its id, context and seed),
+    or the collection this command made. No flag default stands in for them."""
     if args.dataset:
-        return {"dataset": args.dataset}
-    if args.demos:
-        import hashlib
+        from tirl_envs.datasets import dataset_info
 
-        digest = hashlib.sha256(Path(args.demos).read_bytes()).hexdigest()
-        return {"file": str(args.demos), "sha256": digest}
+        return dataset_info(args.dataset)
+    if args.demos:
+        from tirl_envs.demos import file_info
+
+        return file_info(args.demos)
     return {"collected": {"context": args.context, "seed": args.seed, "backend": args.backend or "pybullet"}}
 
 

@@ -185,7 +185,7 @@ def training_demos(
             except ValueError:
                 pass  # a damaged cache is rebuilt
         ds = demos_mod.collect(env, context, seed, env_kwargs={"compliant": compliant}, backend=backend)
-        demos_mod.save(ds, path)
+        demos_mod.save(ds, path, context=context, seed=seed)
         return ds
 
 

@@ -32,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 
 from tirl_envs import ENVS, MissingExtraError, __version__, robot
-from tirl_envs.demos import Demo, validate
+from tirl_envs.demos import Demo, check_digests, digests, validate
 from tirl_envs.demos import observations as demo_observations
 from tirl_envs.version import git_commit
 
@@ -40,7 +40,7 @@ from tirl_envs.version import git_commit
 EXTRA = 'pip install "tirl[datasets]"  (minari[hdf5] 0.5.x)'
 INFO_KEYS = ("joint_positions", "joint_velocities", "keypoints", "phase", "horizon")
 DATASET_FORMAT = "tirl-demos-minari"
-DATASET_FORMAT_VERSION = 1
+DATASET_FORMAT_VERSION = 2  # 2: per-episode content digests (version 1 datasets still load)
 _META_PREFIX = "tirl"
 
 
@@ -97,6 +97,7 @@ def _episode_metadata(demo: Demo) -> dict:
         f"{p}/success": bool(demo.success),
         f"{p}/warp": demo.warp,
         f"{p}/final_distance": float(demo.final_distance),
+        f"{p}/digests": json.dumps(digests(demo), sort_keys=True),
     }
 
 
@@ -248,10 +249,18 @@ def to_minari(
     return minari.load_dataset(dataset_id)
 
 
-def from_minari(dataset_id: str) -> list[Demo]:
-    """The ``Demo`` objects of a dataset written by ``to_minari``, bitwise. Raises ValueError for a missing,
-    corrupt or foreign dataset. Never unpickles: Minari's metadata is JSON and its data HDF5."""
-    minari = _minari()
+def dataset_info(dataset_id: str) -> dict:
+    """What a tirl dataset says of itself, from its metadata alone: its id, env and the training context
+    and seed it was collected for (None when it does not record them)."""
+    _minari()
+    _, meta, env_id = _checked_metadata(dataset_id)
+    p = _META_PREFIX
+    return {"dataset": dataset_id, "env_id": env_id, "context": meta.get(f"{p}_context"), "seed": meta.get(f"{p}_seed")}
+
+
+def _checked_metadata(dataset_id: str):
+    """The dataset's data path, metadata and env id, checked before Minari reads anything: a foreign
+    dataset could name an env whose entry point Minari would import."""
     from minari.dataset.minari_storage import MinariStorage
     from minari.storage.datasets_root_dir import get_dataset_path
 
@@ -263,8 +272,6 @@ def from_minari(dataset_id: str) -> list[Demo]:
             f"no local Minari dataset {dataset_id!r} under {get_dataset_path()} (set "
             f"MINARI_DATASETS_PATH, or write one with `tirl demos ... --minari ID`)"
         )
-    # check our own metadata before Minari reads anything: a foreign dataset could name an env whose entry
-    # point Minari would import
     try:
         meta = MinariStorage.read_raw_metadata(data_path)
         env_id = json.loads(meta["env_spec"])["id"] if isinstance(meta, dict) and "env_spec" in meta else None
@@ -280,10 +287,10 @@ def from_minari(dataset_id: str) -> list[Demo]:
             f"Minari dataset {dataset_id!r} was not written by tirl_envs.datasets.to_minari (its "
             f"metadata has no {_META_PREFIX}_format={DATASET_FORMAT!r}); tirl reads only its own demos"
         )
-    if meta.get(f"{_META_PREFIX}_format_version") != DATASET_FORMAT_VERSION:
+    if meta.get(f"{_META_PREFIX}_format_version") not in (1, DATASET_FORMAT_VERSION):
         raise ValueError(
             f"Minari dataset {dataset_id!r} has tirl format version "
-            f"{meta.get(f'{_META_PREFIX}_format_version')!r}; this tirl reads {DATASET_FORMAT_VERSION}"
+            f"{meta.get(f'{_META_PREFIX}_format_version')!r}; this tirl reads 1 and {DATASET_FORMAT_VERSION}"
         )
     offsets = meta.get(f"{_META_PREFIX}_keypoint_offsets")
     if (
@@ -296,6 +303,17 @@ def from_minari(dataset_id: str) -> list[Demo]:
         )
     if env_id not in ENVS:
         raise ValueError(f"Minari dataset {dataset_id!r} is for env {env_id!r}; tirl knows {sorted(ENVS)}")
+    return data_path, meta, env_id
+
+
+def from_minari(dataset_id: str) -> list[Demo]:
+    """The ``Demo`` objects of a dataset written by ``to_minari``, bitwise. Raises ValueError for a missing,
+    corrupt, foreign or changed dataset: each episode's metadata is checked against the demo schema, its
+    fields against the digests written at export, and its observations against its recorded state. Never
+    unpickles: Minari's metadata is JSON and its data HDF5."""
+    minari = _minari()
+    _, meta, env_id = _checked_metadata(dataset_id)
+    with_digests = meta[f"{_META_PREFIX}_format_version"] >= 2
     try:
         ds = minari.load_dataset(dataset_id)
     except Exception as e:
@@ -304,14 +322,14 @@ def from_minari(dataset_id: str) -> list[Demo]:
         episodes = list(ds.storage.get_episodes(range(ds.total_episodes)))
         metas = list(ds.storage.get_episode_metadata(range(ds.total_episodes)))
         return [
-            _demo_of(env_id, ep, m, where=f"{dataset_id!r} episode {i}")
+            _demo_of(env_id, ep, m, where=f"{dataset_id!r} episode {i}", with_digests=with_digests)
             for i, (ep, m) in enumerate(zip(episodes, metas))
         ]
     except (KeyError, TypeError, json.JSONDecodeError, OSError) as e:
         raise ValueError(f"Minari dataset {dataset_id!r} is corrupt ({type(e).__name__}: {e})") from None
 
 
-def _demo_of(env_id: str, episode: dict, meta: dict, *, where: str) -> Demo:
+def _demo_of(env_id: str, episode: dict, meta: dict, *, where: str, with_digests: bool) -> Demo:
     p = meta.get(_META_PREFIX)
     infos = episode.get("infos") or {}
     if not isinstance(p, dict) or not all(k in infos for k in INFO_KEYS):
@@ -331,10 +349,31 @@ def _demo_of(env_id: str, episode: dict, meta: dict, *, where: str) -> Demo:
         warp=str(p["warp"]),
         final_distance=float(p["final_distance"]),
     )
+    if with_digests:
+        check_digests(demo, json.loads(str(p.get("digests", "null"))), where)
     validate(demo, where=where)
+    _check_observations(demo, episode.get("observations"), where)
     if demo.horizon != int(p["horizon"]) or round(demo.duration * demo.control_hz) != demo.horizon:
         raise ValueError(
             f"{where}: {demo.horizon} actions, but metadata horizon {p['horizon']} and duration "
             f"{demo.duration} s at {demo.control_hz} Hz"
         )
     return demo
+
+
+def _check_observations(demo: Demo, observations, where: str) -> None:
+    """The dataset's observations are what the env emits for the demo's recorded state (other Minari users
+    read them, tirl reads the state): they must agree, key by key and step by step."""
+    want = demo_observations(demo)
+    if not isinstance(observations, dict) or set(observations) != set(want):
+        raise ValueError(f"{where}: observations must be a dict with keys {sorted(want)}")
+    for key, w in want.items():
+        got = np.asarray(observations[key])
+        if got.shape != w.shape:
+            raise ValueError(f"{where}: observations[{key!r}] has shape {got.shape}, expected {w.shape}")
+        bad = np.flatnonzero(~np.all(np.isclose(got, w, rtol=0, atol=1e-6), axis=-1))
+        if bad.size:
+            raise ValueError(
+                f"{where}: observations[{key!r}] at step {int(bad[0])} disagree with the episode's recorded joint "
+                "and keypoint infos: the dataset was changed after export"
+            )

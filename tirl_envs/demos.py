@@ -5,6 +5,7 @@ Units are SI throughout: metres, seconds, radians.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -21,7 +22,7 @@ from tirl_envs.rollout import PlanFollower, run_episode
 from tirl_envs.tasks import goal_in_disc
 
 FORMAT = "tirl-demos"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: per-demo content digests and the file's context and seed (version 1 files still load)
 from tirl_envs.spec import CONTEXTS  # noqa: E402,F401
 
 _ARRAYS = ("joint_positions", "joint_velocities", "keypoints", "actions", "goal")
@@ -221,11 +222,18 @@ def _umask() -> int:
     return mask
 
 
-def save(demos: list[Demo], path: str | os.PathLike) -> None:
+def save(demos: list[Demo], path: str | os.PathLike, *, context: str | None = None, seed: int | None = None) -> None:
+    """Write ``demos`` atomically, with a content digest per demo and, when given, the training ``context``
+    and ``seed`` they were collected for (a checkpoint trained on the file records both)."""
     if not demos:
         raise ValueError("save() needs at least one demo")
+    if context is not None and context not in CONTEXTS:
+        raise ValueError(f"context must be one of {list(CONTEXTS)} or None, got {context!r}")
+    if seed is not None and not _SCHEMA["seed"][1](seed):
+        raise ValueError(f"seed must be {_SCHEMA['seed'][0]} or None, got {seed!r}")
     arrays, meta = {}, []
     for i, d in enumerate(demos):
+        validate(d, where=f"demo {i}")
         for name in _ARRAYS:
             arrays[f"{i}/{name}"] = np.asarray(getattr(d, name), dtype=np.float64)
         meta.append({k: getattr(d, k) for k in _META_FIELDS})
@@ -233,7 +241,10 @@ def save(demos: list[Demo], path: str | os.PathLike) -> None:
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "tirl_version": __version__,
+        "context": context,
+        "seed": seed,
         "demos": meta,
+        "digests": [digests(d) for d in demos],
         "keypoint_offsets": robot.KEYPOINT_OFFSETS.tolist(),
     }
     arrays["__meta__"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
@@ -242,10 +253,53 @@ def save(demos: list[Demo], path: str | os.PathLike) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def load(path: str | os.PathLike) -> list[Demo]:
-    """Load demos written by ``save``. Raises ValueError for a corrupt or foreign file."""
+def digests(demo: Demo) -> dict[str, str]:
+    """SHA-256 of each field of ``demo``: metadata fields in a canonical text, arrays as float64 bytes with their
+    shape. Written at export, checked at import, so a changed field is found and named."""
+
+    def text(name, value) -> bytes:
+        if name in ("duration", "control_hz", "final_distance"):
+            return float(value).hex().encode()
+        return json.dumps(value, sort_keys=True).encode()
+
+    out = {name: hashlib.sha256(text(name, getattr(demo, name))).hexdigest() for name in _META_FIELDS}
+    for name in _ARRAYS:
+        a = np.ascontiguousarray(getattr(demo, name), dtype=np.float64)
+        out[name] = hashlib.sha256(repr(a.shape).encode() + a.tobytes()).hexdigest()
+    return out
+
+
+def check_digests(demo: Demo, recorded, where: str) -> None:
+    """Refuse ``demo`` if a field differs from the digest ``recorded`` at export, naming the field."""
+    want = digests(demo)
+    if not isinstance(recorded, dict) or set(recorded) != set(want):
+        raise ValueError(f"{where}: its content digests are missing or corrupt (need one per field: {sorted(want)})")
+    for name, value in want.items():
+        if recorded[name] != value:
+            raise ValueError(
+                f"{where}: field {name!r} differs from the content digest written at export "
+                f"({str(recorded[name])[:12]}..., the content now gives {value[:12]}...): it was changed after export"
+            )
+
+
+def file_info(path: str | os.PathLike) -> dict:
+    """What a demos file says of itself, without loading its arrays: its SHA-256 and the context and seed
+    it was collected for (None when it does not record them)."""
+    with open(os.fspath(path), "rb") as f:
+        data = f.read()
+    header = _header(_members(io.BytesIO(data), path), path)
+    return {
+        "file": os.fspath(path),
+        "sha256": hashlib.sha256(data).hexdigest(),
+        "context": header.get("context"),
+        "seed": header.get("seed"),
+    }
+
+
+def _members(source, path) -> dict:
+    """Every member of an npz file, as arrays; anything else is refused as not a tirl demos file."""
     try:
-        with np.load(os.fspath(path), allow_pickle=False) as z:
+        with np.load(source, allow_pickle=False) as z:
             files = dict(z.items())
     except FileNotFoundError:
         raise
@@ -254,18 +308,41 @@ def load(path: str | os.PathLike) -> list[Demo]:
     foreign = sorted(name for name, v in files.items() if not isinstance(v, np.ndarray))
     if foreign:  # np.load hands back a member that is not an .npy file as raw bytes
         raise ValueError(f"{path}: members {foreign} are not .npy arrays; a tirl demos file holds .npy members only")
+    return files
+
+
+def _header(files: dict, path) -> dict:
     if "__meta__" not in files:
         raise ValueError(f"{path}: not a tirl demos file (no __meta__ entry)")
+    raw = files["__meta__"]
     try:
-        header = json.loads(files.pop("__meta__").tobytes().decode(), object_pairs_hook=_unique_keys)
+        header = json.loads(raw.tobytes().decode(), object_pairs_hook=_unique_keys)
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"{path}: corrupt metadata ({e})") from None
     if not isinstance(header, dict):
         raise ValueError(f"{path}: corrupt metadata (the header is a {type(header).__name__}, not an object)")
     if header.get("format") != FORMAT:
         raise ValueError(f"{path}: format is {header.get('format')!r}, expected {FORMAT!r}")
-    if header.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: format version {header.get('format_version')!r}; this tirl reads {FORMAT_VERSION}")
+    if header.get("format_version") not in (1, FORMAT_VERSION):
+        raise ValueError(
+            f"{path}: format version {header.get('format_version')!r}; this tirl reads 1 and {FORMAT_VERSION}"
+        )
+    checks = {
+        "context": (f"one of {list(CONTEXTS)}", lambda v: v in CONTEXTS),
+        "seed": _SCHEMA["seed"],
+    }
+    for key, (what, ok) in checks.items():
+        value = header.get(key)
+        if value is not None and not ok(value):
+            raise ValueError(f"{path}: header field {key!r} must be null or {what}, got {value!r}")
+    return header
+
+
+def load(path: str | os.PathLike) -> list[Demo]:
+    """Load demos written by ``save``. Raises ValueError for a corrupt or foreign file."""
+    files = _members(os.fspath(path), path)
+    header = _header(files, path)
+    files.pop("__meta__")
     offsets = header.get("keypoint_offsets")
     if (
         offsets is None
@@ -279,6 +356,9 @@ def load(path: str | os.PathLike) -> list[Demo]:
     metas = header.get("demos")
     if not isinstance(metas, list) or not metas:
         raise ValueError(f"{path}: corrupt metadata ('demos' must be a non-empty list, got {type(metas).__name__})")
+    recorded = header.get("digests") if header["format_version"] >= 2 else None
+    if header["format_version"] >= 2 and (not isinstance(recorded, list) or len(recorded) != len(metas)):
+        raise ValueError(f"{path}: corrupt metadata ('digests' must list one entry per demo)")
     expected = {n for n in _META_FIELDS}
     extra = {k for k in files if not any(k == f"{i}/{n}" for i in range(len(metas)) for n in _ARRAYS)}
     if extra:
@@ -310,6 +390,9 @@ def load(path: str | os.PathLike) -> list[Demo]:
                 f"match its {len(arr['actions'])} actions"
             )
         demo = Demo(**m, **arr)
+        _check_metadata(demo, where)  # the schema first, then the digests, then the content's evidence
+        if recorded is not None:
+            check_digests(demo, recorded[i], where)
         validate(demo, where=where)
         demos.append(demo)
     return demos
@@ -344,6 +427,7 @@ def validate(demo: Demo, where: str = "demo") -> None:
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{where}: {name} contains NaN or inf")
     _check_goal_evidence(demo, where)
+    _check_kinematic_evidence(demo, where)
 
 
 def _check_metadata(demo: Demo, where: str) -> None:
@@ -366,4 +450,37 @@ def _check_goal_evidence(demo: Demo, where: str) -> None:
         raise ValueError(
             f"{where}: its goal keypoints {np.round(demo.goal, 4).tolist()} are not {demo.env_id}'s target for its "
             f"goal_offset {list(offset)} ({np.round(want, 4).tolist()}): the demo does not come from {demo.env_id}"
+        )
+
+
+#: How far a demo's recorded keypoints may lie from the kinematic model's keypoints of its recorded joints (m).
+#: Measured on expert demos: <= 0.002 mm in PyBullet, <= 0.1 mm in MuJoCo (the grasp's give).
+KEYPOINT_EVIDENCE_TOLERANCE = 0.005
+#: How far its first joint positions may lie from the arm's start configuration (rad); measured: exactly 0.
+START_EVIDENCE_TOLERANCE = 1e-3
+
+
+def _check_kinematic_evidence(demo: Demo, where: str) -> None:
+    """Its first joints are the start configuration of its backend's arm, and its keypoints are that arm's
+    keypoints of its joints: keypoints or joints from elsewhere, or a relabelled backend, are refused."""
+    from tirl_envs import kinematics
+
+    try:
+        arm = robot.arm(demo.backend)
+    except ValueError as e:
+        raise ValueError(f"{where}: env_kwargs['backend']: {e}") from None
+    start_gap = float(np.abs(demo.joint_positions[0] - arm.start_q).max())
+    if start_gap > START_EVIDENCE_TOLERANCE:
+        raise ValueError(
+            f"{where}: joint_positions[0] is {start_gap:.4f} rad from the {demo.backend} arm's start configuration "
+            f"(allowed {START_EVIDENCE_TOLERANCE}): it does not start where {demo.env_id} starts"
+        )
+    model = kinematics.keypoints_np(demo.joint_positions, demo.backend)
+    gap = np.linalg.norm(model - demo.keypoints, axis=-1).max(axis=-1)
+    step = int(np.argmax(gap))
+    if gap[step] > KEYPOINT_EVIDENCE_TOLERANCE:
+        raise ValueError(
+            f"{where}: keypoints at step {step} lie {gap[step] * 100:.2f} cm from the {demo.backend} arm's keypoints "
+            f"of its joint_positions (allowed {KEYPOINT_EVIDENCE_TOLERANCE * 100:g} cm): the keypoints and joints "
+            "do not come from one execution of this arm"
         )

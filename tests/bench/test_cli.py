@@ -39,10 +39,13 @@ def test_demos_train_eval_roundtrip(tmp_path, capsys):
     assert len(metrics["train_loss"]) == 20 and metrics["final_train_loss"] < metrics["train_loss"][0]
     import hashlib
 
-    # where the demos came from, as facts: the file and its digest; no flag default (--context) stands in
+    # where the demos came from, as facts the file records: its digest, and the context and seed `tirl demos`
+    # wrote into it (b, 0), not --context's default (c)
     assert metrics["training"]["demos"] == {
         "file": str(demos),
         "sha256": hashlib.sha256(demos.read_bytes()).hexdigest(),
+        "context": "b",
+        "seed": 0,
     }
     assert "context" not in metrics["training"]
     assert (run / "weights.safetensors").exists() and (run / "cost.json").exists()

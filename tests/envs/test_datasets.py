@@ -170,7 +170,7 @@ def test_cli_writes_and_trains_from_a_dataset(root, tmp_path, capsys):
     out = tmp_path / "ck"
     assert main(["train", "--dataset", "tirl/Place/cli-b-v0", "--cost", "rbf", "--epochs", "2", "--out", str(out)]) == 0
     info = json.loads((out / "metrics.json").read_text())["training"]
-    assert info["demos"] == {"dataset": "tirl/Place/cli-b-v0"}
+    assert info["demos"] == {"dataset": "tirl/Place/cli-b-v0", "env_id": "TIRL-Place-v0", "context": "b", "seed": 0}
     assert (
         main(["train", "--dataset", "tirl/Place/cli-b-v0", "--env", "TIRL-PegHole-v0", "--out", str(tmp_path / "ck2")])
         == 2
@@ -239,5 +239,36 @@ def test_a_dataset_whose_env_spec_is_edited_to_the_other_env_is_refused(context_
         .replace("tirl_envs.envs.place:PlaceEnv", "tirl_envs.envs.peg_hole:PegHoleEnv")
     )
     meta_path.write_text(json.dumps(meta))
-    with pytest.raises(ValueError, match="does not come from TIRL-PegHole-v0"):
+    with pytest.raises(ValueError, match="episode 0: field 'env_id' differs from the content digest written at export"):
         datasets.from_minari("tirl/Place/edited-v0")
+    # a forger who also rewrites the episodes' digests through Minari's own API meets the content's evidence
+    import dataclasses
+
+    import minari
+
+    forged = [dataclasses.replace(d, env_id="TIRL-PegHole-v0") for d in context_c[:2]]
+    storage = minari.load_dataset("tirl/Place/edited-v0").storage
+    storage.update_episode_metadata([{"tirl/digests": json.dumps(datasets.digests(d))} for d in forged])
+    with pytest.raises(ValueError, match="episode 0: its goal keypoints .* does not come from TIRL-PegHole-v0"):
+        datasets.from_minari("tirl/Place/edited-v0")
+
+
+@pytest.mark.parametrize(
+    "member, message",
+    [
+        ("infos/keypoints", "episode 0: field 'keypoints' differs from the content digest written at export"),
+        ("actions", "episode 0: field 'actions' differs from the content digest written at export"),
+        ("observations/achieved_goal", r"episode 0: observations\['achieved_goal'\] at step 3 disagree"),
+    ],
+)
+def test_a_dataset_whose_data_is_changed_after_export_is_refused_naming_the_field(context_c, root, member, message):
+    import h5py
+
+    datasets.to_minari(context_c[:1], "tirl/Place/changed-v0")
+    with h5py.File(root / "tirl" / "Place" / "changed-v0" / "data" / "main_data.hdf5", "r+") as f:
+        data = f[f"episode_0/{member}"]
+        values = data[...]
+        values[3] += 0.01
+        data[...] = values
+    with pytest.raises(ValueError, match=message):
+        datasets.from_minari("tirl/Place/changed-v0")

@@ -430,18 +430,96 @@ def test_a_demos_file_with_a_member_that_is_not_npy_is_refused_by_name(tmp_path,
     assert "are not .npy arrays" in capsys.readouterr().err
 
 
-def test_a_demos_file_relabelled_to_the_other_env_is_refused_by_its_goal_keypoints(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def place_b():
+    return demos.collect("TIRL-Place-v0", "b", seed=0)[:2]
+
+
+def _relabel(demo_list, **changes):
+    """A header edit that changes fields of every demo and, with them, the digests: a deliberate relabel that
+    leaves the file self-consistent, so only the content's own evidence can refuse it."""
+    import dataclasses
+
+    def edit(h):
+        for i, d in enumerate(demo_list):
+            new = dataclasses.replace(d, **changes)
+            h["demos"][i].update({k: getattr(new, k) for k in h["demos"][i]})
+            h["digests"][i] = demos.digests(new)
+
+    return _edit(edit)
+
+
+def test_a_demos_file_relabelled_to_the_other_env_is_refused_by_digest_and_by_its_goal_keypoints(
+    place_b, tmp_path, capsys
+):
     from tirl_bench.cli import main
 
-    good, bad = tmp_path / "place.npz", tmp_path / "relabelled.npz"
-    demos.save(demos.collect("TIRL-Place-v0", "b", seed=0)[:2], good)
+    good, bad, forged = tmp_path / "place.npz", tmp_path / "relabelled.npz", tmp_path / "forged.npz"
+    demos.save(place_b, good)
     _rewrite_demos(good, bad, header=lambda text: text.replace('"TIRL-Place-v0"', '"TIRL-PegHole-v0"'))
     assert '"TIRL-PegHole-v0"' in np.load(bad)["__meta__"].tobytes().decode()  # every label says PegHole
-    with pytest.raises(ValueError, match="are not TIRL-PegHole-v0's target .* does not come from TIRL-PegHole-v0"):
+    with pytest.raises(ValueError, match="demo 0: field 'env_id' differs from the content digest written at export"):
         demos.load(bad)
-    assert main(["train", "--demos", str(bad), "--epochs", "1", "--out", str(tmp_path / "ck")]) == 2
-    assert "does not come from TIRL-PegHole-v0" in capsys.readouterr().err
-    assert len(demos.load(good)) == 2  # the true label passes the same check
+    _rewrite_demos(good, forged, header=_relabel(place_b, env_id="TIRL-PegHole-v0"))
+    with pytest.raises(ValueError, match="are not TIRL-PegHole-v0's target .* does not come from TIRL-PegHole-v0"):
+        demos.load(forged)
+    for path, message in ((bad, "differs from the content digest"), (forged, "does not come from TIRL-PegHole-v0")):
+        assert main(["train", "--demos", str(path), "--epochs", "1", "--out", str(tmp_path / "ck")]) == 2
+        assert message in capsys.readouterr().err
+    assert len(demos.load(good)) == 2  # the true label passes the same checks
+
+
+def test_changed_arrays_are_refused_by_digest_and_by_the_kinematic_model(place_b, tmp_path):
+    good, bad, forged = tmp_path / "d.npz", tmp_path / "bad.npz", tmp_path / "forged.npz"
+    demos.save(place_b, good)
+    keypoints = place_b[1].keypoints.copy()
+    keypoints[7, :, 0] += 0.01  # 1 cm along x at one step
+
+    def shift(arrays):
+        arrays["1/keypoints"] = keypoints
+
+    _rewrite_demos(good, bad, files=shift)
+    with pytest.raises(ValueError, match="demo 1: field 'keypoints' differs from the content digest"):
+        demos.load(bad)
+    # the same change with its digest recomputed: the kinematic model of the arm refuses it, naming the step
+    import dataclasses
+
+    moved = [place_b[0], dataclasses.replace(place_b[1], keypoints=keypoints)]
+    _rewrite_demos(
+        good, forged, files=shift, header=_edit(lambda h: h.update(digests=[demos.digests(d) for d in moved]))
+    )
+    with pytest.raises(ValueError, match=r"demo 1: keypoints at step 7 lie 1\.00 cm from the pybullet arm's"):
+        demos.load(forged)
+
+
+def test_a_backend_relabel_is_refused_by_the_start_configuration(place_b, tmp_path):
+    good, forged = tmp_path / "d.npz", tmp_path / "forged.npz"
+    demos.save(place_b, good)
+    kwargs = {**place_b[0].env_kwargs, "backend": "mujoco"}
+    _rewrite_demos(good, forged, header=_relabel(place_b, env_kwargs=kwargs))
+    with pytest.raises(
+        ValueError, match=r"demo 0: joint_positions\[0\] is .* from the mujoco arm's start configuration"
+    ):
+        demos.load(forged)
+
+
+def test_a_version_1_file_without_digests_still_loads_and_is_checked(place_b, tmp_path):
+    good, old, old_bad = tmp_path / "d.npz", tmp_path / "v1.npz", tmp_path / "v1bad.npz"
+    demos.save(place_b, good, context="b", seed=0)
+
+    def v1(h):
+        h.update(format_version=1)
+        for key in ("digests", "context", "seed"):
+            h.pop(key)
+
+    _rewrite_demos(good, old, header=_edit(v1))
+    assert [d.env_id for d in demos.load(old)] == ["TIRL-Place-v0"] * 2
+    assert demos.file_info(old)["context"] is None and demos.file_info(good)["context"] == "b"
+    _rewrite_demos(old, old_bad, header=lambda text: text.replace('"TIRL-Place-v0"', '"TIRL-PegHole-v0"'))
+    with pytest.raises(ValueError, match="does not come from TIRL-PegHole-v0"):  # no digest: the evidence still holds
+        demos.load(old_bad)
+    with pytest.raises(ValueError, match="context must be one of"):
+        demos.save(place_b, good, context="z")
 
 
 @pytest.mark.parametrize(
@@ -472,3 +550,16 @@ def test_wrongly_typed_demo_metadata_is_refused_naming_the_field(field, value, t
     _rewrite_demos(good, bad, header=edit)
     with pytest.raises(ValueError, match=f"demo 0: .*{field}"):
         demos.load(bad)
+
+
+def test_mujoco_demos_carry_the_same_evidence(tmp_path):
+    ds = demos.collect("TIRL-Place-v0", "b", seed=0, backend="mujoco")[:1]
+    good, forged = tmp_path / "m.npz", tmp_path / "forged.npz"
+    demos.save(ds, good, context="b", seed=0)
+    assert demos.load(good)[0].backend == "mujoco"  # the mujoco arm's keypoints of its joints hold
+    _rewrite_demos(good, forged, header=_relabel(ds, env_id="TIRL-PegHole-v0"))
+    with pytest.raises(ValueError, match="does not come from TIRL-PegHole-v0"):
+        demos.load(forged)
+    _rewrite_demos(good, forged, header=_relabel(ds, env_kwargs={**ds[0].env_kwargs, "backend": "pybullet"}))
+    with pytest.raises(ValueError, match="from the pybullet arm's start configuration"):
+        demos.load(forged)
