@@ -401,14 +401,18 @@ def run(
 
 
 def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
-    """Refuse a Ray address whose head cannot be reached, within ``timeout_s``, before any work (Ray itself
-    retries for half a minute). ``auto`` and ``local`` are Ray's to resolve."""
+    """Refuse a Ray address where no Ray head answers, within ``timeout_s``, before any work (Ray itself
+    retries for half a minute). A TCP connection is not enough: proxies accept any, and some speak HTTP/2, so
+    one Ray RPC is sent (the GCS's ``GetClusterId`` for host:port, the client server's ``ClusterInfo`` for
+    ray://host:port); a Ray head answers it, even when it then asks for its auth token. ``auto`` and
+    ``local`` are Ray's to resolve."""
     import socket
     from urllib.parse import urlsplit
 
     if address in ("auto", "local"):
         return
-    parts = urlsplit(address if "://" in address else f"ray://{address}")
+    client = "://" in address
+    parts = urlsplit(address if client else f"ray://{address}")
     try:
         host, port = parts.hostname, parts.port
     except ValueError:
@@ -421,6 +425,35 @@ def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
         raise ValueError(
             f"cannot reach the Ray cluster at {address!r} ({e.strerror or e}); is its head running?"
         ) from None
+    code, details = _ray_rpc_status(f"{host}:{port}", client, timeout_s)
+    if code not in ("OK", "UNAUTHENTICATED", "PERMISSION_DENIED"):
+        raise ValueError(
+            f"no Ray head answers at {address!r}: the port is open, but a Ray RPC got {code} ({details[:80]}); "
+            "is this the head's address (GCS port 6379, or ray://host:10001 for Ray Client)?"
+        )
+
+
+def _ray_rpc_status(target: str, client: bool, timeout_s: float) -> tuple[str, str]:
+    import grpc
+
+    channel = grpc.insecure_channel(target)
+    try:
+        if client:
+            from ray.core.generated import ray_client_pb2 as pb
+            from ray.core.generated import ray_client_pb2_grpc as rpc
+
+            request = pb.ClusterInfoRequest(type=pb.ClusterInfoType.PING)
+            rpc.RayletDriverStub(channel).ClusterInfo(request, timeout=timeout_s)
+        else:
+            from ray.core.generated import gcs_service_pb2 as pb
+            from ray.core.generated import gcs_service_pb2_grpc as rpc
+
+            rpc.NodeInfoGcsServiceStub(channel).GetClusterId(pb.GetClusterIdRequest(), timeout=timeout_s)
+        return "OK", ""
+    except grpc.RpcError as e:
+        return e.code().name, str(e.details() or "")
+    finally:
+        channel.close()
 
 
 def _run_on_ray(todo: list[Cell], preset: Preset, results: Path, *, workers: int, address: str | None):

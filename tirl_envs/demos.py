@@ -435,6 +435,13 @@ def _check_metadata(demo: Demo, where: str) -> None:
         value = getattr(demo, name)
         if not ok(value):
             raise ValueError(f"{where}: metadata field {name!r} must be {what}, got {value!r}")
+    # the fields that say one fact twice must agree: the env ran at the rate its kwargs gave it
+    rate = demo.env_kwargs.get("control_hz", robot.CONTROL_HZ)
+    if not _real(rate) or float(rate) != float(demo.control_hz):
+        raise ValueError(
+            f"{where}: metadata field 'control_hz' is {demo.control_hz!r}, but its env_kwargs ran the env at "
+            f"{rate!r} Hz (the default {robot.CONTROL_HZ:g} Hz when they name none)"
+        )
 
 
 def _check_goal_evidence(demo: Demo, where: str) -> None:

@@ -368,3 +368,21 @@ def test_an_unreachable_ray_address_is_refused_at_once_in_one_line(tmp_path, cap
     assert not (tmp_path / "cells").exists()  # refused before any cell
     with pytest.raises(ValueError, match="is not host:port"):
         bench.check_ray_address("nowhere")
+
+
+@pytest.mark.parametrize("scheme", ["", "ray://"])
+def test_an_open_port_where_no_ray_head_answers_is_refused(scheme):
+    """Proxies accept any TCP connection (and some speak HTTP/2): a gRPC server that knows no Ray service
+    stands in for one."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import grpc
+
+    server = grpc.server(ThreadPoolExecutor(max_workers=1))
+    port = server.add_insecure_port("127.0.0.1:0")
+    server.start()
+    try:
+        with pytest.raises(ValueError, match="no Ray head answers .* got UNIMPLEMENTED"):
+            bench.check_ray_address(f"{scheme}127.0.0.1:{port}", timeout_s=5)
+    finally:
+        server.stop(0)

@@ -563,3 +563,11 @@ def test_mujoco_demos_carry_the_same_evidence(tmp_path):
     _rewrite_demos(good, forged, header=_relabel(ds, env_kwargs={**ds[0].env_kwargs, "backend": "pybullet"}))
     with pytest.raises(ValueError, match="from the pybullet arm's start configuration"):
         demos.load(forged)
+
+
+def test_a_control_rate_that_disagrees_with_the_env_kwargs_is_refused(place_b):
+    import dataclasses
+
+    forged = dataclasses.replace(place_b[0], control_hz=10.0, duration=place_b[0].horizon / 10.0)
+    with pytest.raises(ValueError, match="'control_hz' is 10.0, but its env_kwargs ran the env at 5.0 Hz"):
+        demos.validate(forged)

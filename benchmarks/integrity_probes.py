@@ -1,0 +1,250 @@
+"""Damaged and mislabelled inputs, tried as a new user would: each probe prepares its input, runs the ``tirl``
+command in a fresh process, and checks that it is refused in one line (rc 2) naming what is wrong, in time.
+
+    python -m benchmarks.integrity_probes            # every probe (~3 min on 2 cores)
+    python -m benchmarks.integrity_probes -k minari  # the probes whose name holds "minari"
+
+The probes are variations of the cases the unit tests cover (other fields, other damage, other envs), so a
+check that only matches the tests' exact edits shows up here. Prints one row per probe and exits 1 if any fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import io
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+
+def _train(folder: Path, *source: str) -> list[str]:
+    return ["train", "--epochs", "1", "--cost", "rbf", *source, "--out", str(folder / "run")]
+
+
+@dataclasses.dataclass(frozen=True)
+class Probe:
+    name: str
+    prepare: Callable[[Path], list[str]]  # makes the input under a folder, returns the tirl arguments
+    expect: str  # a substring of the one-line error
+    limit_s: float = 60.0
+
+
+def _tirl(args: list[str], env: dict) -> tuple[int, str, float]:
+    t0 = time.perf_counter()
+    run = subprocess.run(
+        [sys.executable, "-m", "tirl_bench.cli", *args], capture_output=True, text=True, env=env, timeout=300
+    )
+    return run.returncode, run.stderr.strip(), time.perf_counter() - t0
+
+
+_CACHE: dict[str, list] = {}
+
+
+def _demos(env_id="TIRL-Place-v0", backend="pybullet"):
+    from tirl_envs import demos
+
+    key = f"{env_id}/{backend}"
+    if key not in _CACHE:
+        _CACHE[key] = demos.collect(env_id, "b", 1, backend=backend)[:3]
+    return _CACHE[key]
+
+
+def _npz(folder: Path, header_edit=None, array_edit=None, env_id="TIRL-Place-v0", backend="pybullet") -> Path:
+    """A demos file of ``env_id`` with its JSON header and arrays edited in place (digests left as written)."""
+    from tirl_envs import demos
+
+    good = folder / "good.npz"
+    demos.save(_demos(env_id, backend), good, context="b", seed=1)
+    with np.load(good) as z:
+        arrays = dict(z.items())
+    header = json.loads(arrays.pop("__meta__").tobytes().decode())
+    if header_edit:
+        header_edit(header)
+    if array_edit:
+        array_edit(arrays)
+    arrays["__meta__"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    bad = folder / "bad.npz"
+    bad.write_bytes(buf.getvalue())
+    return bad
+
+
+def _forge(header: dict, index: int, **changes) -> None:
+    """Change demo ``index``'s metadata and recompute its digests: a self-consistent forgery."""
+    from tirl_envs import demos
+
+    d = dataclasses.replace(_demos()[index], **changes)
+    header["demos"][index].update({k: getattr(d, k) for k in header["demos"][index]})
+    header["digests"][index] = demos.digests(d)
+
+
+def _dataset(folder: Path, dataset_id="tirl/Place/probe-v0") -> Path:
+    from tirl_envs import datasets
+
+    datasets.to_minari(_demos(), dataset_id)
+    return folder / "minari" / dataset_id / "data"
+
+
+def _probes() -> list[Probe]:
+    def one_demo_relabelled(f):  # only demo 2 of 3 says PegHole, with its digest forged to match
+        return _train(f, "--demos", str(_npz(f, header_edit=lambda h: _forge(h, 2, env_id="TIRL-PegHole-v0"))))
+
+    def seed_edited(f):  # a plausible seed, digest untouched
+        return _train(f, "--demos", str(_npz(f, header_edit=lambda h: h["demos"][1].update(seed=7))))
+
+    def duration_forged(f):  # a duration that still fits the action count at 10 Hz, control_hz forged too
+        def edit(h):
+            _forge(h, 0, control_hz=10.0, duration=_demos()[0].horizon / 10.0)
+
+        return _train(f, "--demos", str(_npz(f, header_edit=edit)))
+
+    def joints_shifted(f):  # joints moved by 0.05 rad after the start, keypoints and digests left
+        def edit(a):
+            a["0/joint_positions"][5:, 0] += 0.05
+
+        return _train(f, "--demos", str(_npz(f, array_edit=edit)))
+
+    def truncated(f):
+        good = _npz(f)
+        good.write_bytes(good.read_bytes()[:-200])
+        return _train(f, "--demos", str(good))
+
+    def extra_member(f):
+        return _train(f, "--demos", str(_npz(f, array_edit=lambda a: a.update({"9/actions": np.zeros((3, 7))}))))
+
+    def unknown_backend(f):  # forged with its digest, so only the backend check can refuse it
+        kwargs = {**_demos()[0].env_kwargs, "backend": "gpu"}
+        return _train(f, "--demos", str(_npz(f, header_edit=lambda h: _forge(h, 0, env_kwargs=kwargs))))
+
+    def header_context_bogus(f):
+        return _train(f, "--demos", str(_npz(f, header_edit=lambda h: h.update(context="z"))))
+
+    def peghole_relabelled_place(f):  # the other direction: PegHole demos that say Place
+        edit = lambda h: [d.update(env_id="TIRL-Place-v0") for d in h["demos"]]  # noqa: E731
+        return _train(f, "--demos", str(_npz(f, env_id="TIRL-PegHole-v0", header_edit=edit)))
+
+    def minari_episode_seed(f):
+        import minari
+
+        _dataset(f)
+        storage = minari.load_dataset("tirl/Place/probe-v0").storage
+        storage.update_episode_metadata([{"tirl/warp": "none"}], episode_indices=[1])  # episode 1's warp label edited
+        return _train(f, "--dataset", "tirl/Place/probe-v0")
+
+    def minari_metadata_missing(f):
+        (_dataset(f) / "metadata.json").unlink()
+        return _train(f, "--dataset", "tirl/Place/probe-v0")
+
+    def minari_metadata_string(f):
+        (_dataset(f) / "metadata.json").write_text('"hello"')
+        return _train(f, "--dataset", "tirl/Place/probe-v0")
+
+    def minari_observation(f):
+        import h5py
+
+        with h5py.File(_dataset(f) / "main_data.hdf5", "r+") as h:
+            h["episode_2/observations/desired_goal"][4] += 0.02
+        return _train(f, "--dataset", "tirl/Place/probe-v0")
+
+    def minari_root_is_a_file(f):
+        (f / "minari").rmdir()
+        (f / "minari").write_text("not a folder")
+        return ["demos", "--context", "b", "--minari", "tirl/Place/new-v0"]
+
+    def out_under_a_file(f):  # (a read-only folder would not do: root writes anywhere)
+        (f / "file").write_text("")
+        return ["train", "--epochs", "1", "--out", str(f / "file" / "run")]
+
+    def ray_malformed(f):
+        return [
+            "bench",
+            "--preset",
+            "micro",
+            "--executor",
+            "ray",
+            "--address",
+            "ray://nohost",
+            "--out",
+            str(f / "r"),
+        ]
+
+    def ray_unroutable(f):
+        return [
+            "bench",
+            "--preset",
+            "micro",
+            "--executor",
+            "ray",
+            "--address",
+            "10.255.255.1:6379",
+            "--out",
+            str(f),
+        ]
+
+    def eval_checkpoint_is_demos(f):
+        return ["eval", "--checkpoint", str(_npz(f))]
+
+    return [
+        Probe(
+            "npz: one demo of three relabelled, digest forged",
+            one_demo_relabelled,
+            "does not come from TIRL-PegHole-v0",
+        ),
+        Probe(
+            "npz: PegHole demos relabelled Place",
+            peghole_relabelled_place,
+            "field 'env_id' differs from the content digest",
+        ),
+        Probe("npz: a seed edited", seed_edited, "demo 1: field 'seed' differs from the content digest"),
+        Probe("npz: control_hz and duration forged", duration_forged, "demo 0: metadata field 'control_hz' is 10.0"),
+        Probe("npz: joints shifted", joints_shifted, "field 'joint_positions' differs from the content digest"),
+        Probe("npz: truncated", truncated, "not a readable tirl demos file"),
+        Probe("npz: an extra member", extra_member, "belong to no demo"),
+        Probe("npz: unknown backend", unknown_backend, "backend"),
+        Probe("npz: header context bogus", header_context_bogus, "header field 'context'"),
+        Probe("minari: episode label edited", minari_episode_seed, "field 'warp' differs from the content digest"),
+        Probe("minari: metadata.json missing", minari_metadata_missing, "probe-v0"),
+        Probe("minari: metadata.json a string", minari_metadata_string, "metadata.json"),
+        Probe("minari: an observation edited", minari_observation, "episode 2: observations['desired_goal'] at step 4"),
+        Probe("minari: datasets root is a file", minari_root_is_a_file, "not writable", limit_s=15),
+        Probe("train: --out under a file", out_under_a_file, "is not writable", limit_s=15),
+        Probe("ray: address without a port", ray_malformed, "not host:port", limit_s=15),
+        Probe("ray: unroutable address", ray_unroutable, "10.255.255.1:6379", limit_s=15),
+        Probe("eval: --checkpoint is a demos file", eval_checkpoint_is_demos, "checkpoint", limit_s=15),
+    ]
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("-k", default="", help="run the probes whose name holds this text")
+    args = parser.parse_args(argv)
+    failed = 0
+    print(f"{'probe':52} {'rc':>3} {'s':>5}  verdict: first line of the error")
+    for probe in (p for p in _probes() if args.k in p.name):
+        with tempfile.TemporaryDirectory() as tmp:
+            folder = Path(tmp)
+            (folder / "minari").mkdir()
+            env = {**os.environ, "MINARI_DATASETS_PATH": str(folder / "minari"), "TORCH_NUM_THREADS": "1"}
+            os.environ["MINARI_DATASETS_PATH"] = env["MINARI_DATASETS_PATH"]  # the preparation writes there too
+            argv_ = probe.prepare(folder)
+            rc, err, seconds = _tirl(argv_, env)
+            last = err.splitlines()[-1] if err else ""  # libraries may print banners before it
+            one_line = last.startswith("tirl") and "Traceback" not in err
+            ok = rc == 2 and one_line and probe.expect in last and seconds <= probe.limit_s
+            failed += not ok
+            print(f"{probe.name:52} {rc:3d} {seconds:5.1f}  {'pass' if ok else 'FAIL'}: {last[:150]}")
+    print(f"{failed} of {len(_probes())} probes failed" if failed else "every probe passed")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
