@@ -193,7 +193,65 @@ def _probes() -> list[Probe]:
     def eval_checkpoint_is_demos(f):
         return ["eval", "--checkpoint", str(_npz(f))]
 
+    def flags(*argv):
+        return lambda f: [a.replace("{f}", str(f)) for a in argv]
+
+    def checkpoint(f, edit) -> list[str]:  # a tiny trained checkpoint, then damaged by edit(folder)
+        from tirl_envs import demos
+
+        path = f / "d.npz"
+        demos.save(_demos(), path, context="b", seed=1)
+        ck = f / "ck"
+        subprocess.run(
+            [sys.executable, "-m", "tirl_bench.cli", *_train(f, "--demos", str(path))[:-1], str(ck)],
+            capture_output=True,
+            check=True,
+        )
+        edit(ck)
+        return ["eval", "--checkpoint", str(ck), "--durations", "2", "--bins", "1", "--goals-per-bin", "1"]
+
+    def training_list(ck):
+        meta = json.loads((ck / "cost.json").read_text())
+        meta["training"] = [1]
+        (ck / "cost.json").write_text(json.dumps(meta))
+
+    def foreign_weights(ck):  # another model's safetensors file, with the SHA-256 in cost.json recomputed
+        import hashlib
+
+        from safetensors.numpy import save
+
+        data = save({"encoder.weight": np.zeros((4, 3), np.float32)})
+        (ck / "weights.safetensors").write_bytes(data)
+        meta = json.loads((ck / "cost.json").read_text())
+        meta["weights_sha256"] = hashlib.sha256(data).hexdigest()
+        (ck / "cost.json").write_text(json.dumps(meta))
+
     return [
+        Probe("earlier: train --epochs 0", flags("train", "--epochs", "0", "--out", "{f}/r"), "epochs", 15),
+        Probe("earlier: train --outer-lr inf", flags("train", "--outer-lr", "inf", "--out", "{f}/r"), "outer", 15),
+        Probe(
+            "earlier: train --demos missing", flags("train", "--demos", "{f}/none.npz", "--out", "{f}/r"), "none.npz"
+        ),
+        Probe(
+            "earlier: bench --durations ''",
+            flags("bench", "--preset", "micro", "--durations", "", "--out", "{f}"),
+            "durations",
+            15,
+        ),
+        Probe(
+            "earlier: bench --durations 0",
+            flags("bench", "--preset", "micro", "--durations", "0", "--out", "{f}"),
+            "duration",
+            15,
+        ),
+        Probe(
+            "earlier: bench --bins 50", flags("bench", "--preset", "micro", "--bins", "50", "--out", "{f}"), "bins", 15
+        ),
+        Probe(
+            "earlier: bench --bins -1", flags("bench", "--preset", "micro", "--bins", "-1", "--out", "{f}"), "bins", 15
+        ),
+        Probe("earlier: eval, training is a list", lambda f: checkpoint(f, training_list), "training"),
+        Probe("earlier: eval, foreign weights", lambda f: checkpoint(f, foreign_weights), "weights"),
         Probe(
             "npz: one demo of three relabelled, digest forged",
             one_demo_relabelled,
@@ -223,6 +281,69 @@ def _probes() -> list[Probe]:
     ]
 
 
+#: In-process cases of the earlier hardening, each a script that prints OK when the library behaves.
+SNIPPETS = {
+    "env: a 0-step horizon is refused at make": """
+import gymnasium as gym, tirl_envs
+try: gym.make("TIRL-PegHole-v0", duration=1.0, control_hz=0.4)
+except ValueError as e: print("OK" if "0 control steps" in str(e) else e)
+""",
+    "env: a refused reset changes nothing": """
+import gymnasium as gym, numpy as np, tirl_envs
+env = gym.make("TIRL-PegHole-v0"); env.reset(seed=0)
+try: env.reset(options={"duration": 2.5, "goal_offset": (0.5, 0.5)})
+except ValueError: print("OK" if env.unwrapped.episode_duration == 4.0 else "changed")
+""",
+    "env: complex, string and NaN actions are refused": """
+import gymnasium as gym, numpy as np, tirl_envs
+env = gym.make("TIRL-PegHole-v0", backend="mujoco"); env.reset(seed=0); bad = 0
+for a in (np.full(7, 1j), "left", np.full(7, np.nan), {"a": 1}):
+    try: env.step(a)
+    except ValueError: bad += 1
+print("OK" if bad == 4 else bad)
+""",
+    "env: step after close names the closed env": """
+import gymnasium as gym, numpy as np, tirl_envs
+env = gym.make("TIRL-PegHole-v0", backend="mujoco"); env.reset(); env.close()
+try: env.step(np.zeros(7))
+except gym.error.ClosedEnvironmentError as e: print("OK" if "closed PegHoleEnv" in str(e) else e)
+""",
+    "env: 20 unclosed envs are freed by gc": """
+import gc, gymnasium as gym, pybullet as p, tirl_envs
+ids = []
+for _ in range(20):
+    env = gym.make("TIRL-PegHole-v0"); ids.append(env.unwrapped._backend._client); del env
+gc.collect(); print("OK" if not any(p.isConnected(physicsClientId=c) for c in ids) else "leak")
+""",
+    "env: copy.copy of a PegHole env in MuJoCo is independent": """
+import copy, gymnasium as gym, numpy as np, tirl_envs
+env = gym.make("TIRL-PegHole-v0", backend="mujoco"); env.reset(seed=0); other = copy.copy(env); other.close()
+env.step(np.zeros(7)); print("OK")
+""",
+    "files: demos get the umask's mode": """
+import os, tempfile, tirl_envs.demos as d
+path = os.path.join(tempfile.mkdtemp(), "x.bin"); os.umask(0o022); d.atomic_write_bytes(path, b"1")
+print("OK" if (os.stat(path).st_mode & 0o777) == 0o644 else oct(os.stat(path).st_mode))
+""",
+}
+
+
+def _run_snippets(names_with: str) -> int:
+    failed = 0
+    for name, code in SNIPPETS.items():
+        if names_with not in name:
+            continue
+        t0 = time.perf_counter()
+        run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+        out = run.stdout.strip().splitlines()[-1:] or [run.stderr.strip()[-150:]]
+        ok = run.returncode == 0 and out == ["OK"]
+        failed += not ok
+        print(
+            f"{name:52} {run.returncode:3d} {time.perf_counter() - t0:5.1f}  {'pass' if ok else 'FAIL'}: {out[0][:150]}"
+        )
+    return failed
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("-k", default="", help="run the probes whose name holds this text")
@@ -242,7 +363,9 @@ def main(argv=None) -> int:
             ok = rc == 2 and one_line and probe.expect in last and seconds <= probe.limit_s
             failed += not ok
             print(f"{probe.name:52} {rc:3d} {seconds:5.1f}  {'pass' if ok else 'FAIL'}: {last[:150]}")
-    print(f"{failed} of {len(_probes())} probes failed" if failed else "every probe passed")
+    failed += _run_snippets(args.k)
+    total = len([p for p in _probes() if args.k in p.name]) + len([n for n in SNIPPETS if args.k in n])
+    print(f"{failed} of {total} probes failed" if failed else f"all {total} probes passed")
     return 1 if failed else 0
 
 

@@ -95,9 +95,13 @@ def load_cost(directory: str | os.PathLike, *, env_id: str | None = None) -> Cos
             base_horizon=float(meta["base_horizon"]),
             **meta.get("hyperparameters", {}),
         )
+        want = cost.state_dict()
+        if set(state) != set(want):
+            raise ValueError(f"{d / WEIGHTS} holds tensors {sorted(state)}; a {meta['cost']} cost has {sorted(want)}")
         cost.load_state_dict(state, strict=True)
     except (KeyError, TypeError, RuntimeError, ValueError) as e:
-        raise ValueError(f"{d}: checkpoint does not match its cost type ({type(e).__name__}: {e})") from None
+        text = " ".join(str(e).split())  # torch's message spans lines; the CLI's error is one
+        raise ValueError(f"{d}: checkpoint does not match its cost type ({type(e).__name__}: {text})") from None
     bad = [k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
     if bad:
         raise ValueError(f"{d / WEIGHTS}: weights {bad} contain NaN or inf; the cost cannot be used")

@@ -179,3 +179,11 @@ def test_feature_scale_script_trains_each_scale_and_writes_its_table(tmp_path, m
     for bad in ("1e-3", "1e-3,1e-3", "1e-3,-1"):
         with pytest.raises(SystemExit):
             feature_scale.main(["--scales", bad, "--out", str(tmp_path)])
+
+
+def test_integrity_probes_run_and_pass(capsys):
+    from benchmarks import integrity_probes
+
+    assert integrity_probes.main(["-k", "bench --bins"]) == 0
+    out = capsys.readouterr().out
+    assert out.count(" pass: ") == 2 and "all 2 probes passed" in out
