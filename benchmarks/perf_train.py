@@ -6,14 +6,17 @@
    with each rule's default settings): the batched trainer (one padded batch, one outer step) against a
    per-demo Python loop in the style of the earlier code (inner loop and outer step for one demo at a time).
    Both do the same inner steps per demo.
-2. The reference's work (the earlier public model-based IRL code of Das et al., 2020, which the paper builds on): RBF, T = 10 (2 s at 5 Hz), 3 demos,
-   1 inner step; time per (outer step x demo), against the reference's 320 ms measured on this machine.
+2. The reference's work (the earlier public model-based IRL code of Das et al., 2020, which the paper builds
+   on): RBF, T = 10 (2 s at 5 Hz), 3 demos, 1 inner step; time per (outer step x demo) on both schedules,
+   batched and one outer step per demo (the earlier code's), against ``REFERENCE_MS_PER_DEMO_STEP``, a
+   measurement of that code (see there), not re-measured here.
 3. Latency of one plan with T = 30 (6 s at 5 Hz) and 5 inner steps, for one task and for 30 tasks at once,
    under each rule, with a lambda-MLP trained for ``--plan-epochs`` epochs first (an untrained cost drives
    the arm into its joint limits, which takes the slower clamped path).
 
-Times are the median of ``--repeats`` runs after one warm-up, with ``--threads`` torch threads (default 1,
-the library's policy; see ``tirl_irl.threads``).
+Times are the median of ``--repeats`` runs after one warm-up, wall time with the process's CPU time beside it
+(CPU well below wall means the machine was busy), with ``--threads`` torch threads (default 1, the library's
+policy; see ``tirl_irl.threads``).
 """
 
 from __future__ import annotations
@@ -36,21 +39,28 @@ from tirl_irl.plan import held_start, plan
 from tirl_irl.train import outer_loss
 
 ENV = "TIRL-Place-v0"
-#: The reference's time per (outer step x demo) on this work, measured side by side on this machine.
-REFERENCE_MS_PER_DEMO_STEP = 320.0
+#: The earlier code's time per (outer step x demo) on the reference's work, a measurement, not a constant of
+#: nature: made by the tirl developers on 2026-12-18 on the project's 2-core x86-64 CI machine (1 torch
+#: thread, CPU only), running the earlier public code's own training loop on RBF, T = 10, 3 demos, 1 inner
+#: step, one outer step per demo; the medians of repeated runs ranged over these bounds (ms). Our side is
+#: re-measured by every run; this side is not, so the printed ratios carry the load of two different days.
+REFERENCE_MS_PER_DEMO_STEP = (347.0, 460.0)
 
 
-def _median_time(fn, repeats: int) -> float:
+def _median_time(fn, repeats: int, *, with_cpu: bool = False):
+    """Median wall seconds of ``repeats`` calls after a warm-up (and the median CPU seconds, ``with_cpu``)."""
     fn()
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return (statistics.median(wall), statistics.median(cpu)) if with_cpu else statistics.median(wall)
 
 
-def epoch_times(batch, name: str, rule: str, repeats: int, **overrides) -> tuple[float, float]:
+def epoch_times(batch, name: str, rule: str, repeats: int, **overrides):
+    """((wall, cpu) of one batched outer epoch, (wall, cpu) of the per-demo loop), seconds."""
     model = KinematicModel()
     torch.manual_seed(0)
     cost = costs.make(name, keypoint_dim=batch.keypoint_dim, base_horizon=base_horizon(batch))
@@ -73,15 +83,17 @@ def epoch_times(batch, name: str, rule: str, repeats: int, **overrides) -> tuple
             outer_loss(cost, model, solver, one, start=one_start).backward()
             opt.step()
 
-    return _median_time(batched, repeats), _median_time(looped, repeats)
+    return _median_time(batched, repeats, with_cpu=True), _median_time(looped, repeats, with_cpu=True)
 
 
-def reference_work_times(rule: str, repeats: int) -> float:
-    """ms per (outer step x demo) for RBF on 3 demos of 2 s (T = 10) with 1 inner step, batched."""
+def reference_work_times(rule: str, repeats: int) -> dict[str, tuple[float, float]]:
+    """(wall, cpu) ms per (outer step x demo) for RBF on 3 demos of 2 s (T = 10) with 1 inner step, on both
+    schedules: ``batched`` (one outer step for all 3) and ``per demo`` (the earlier code's)."""
     ds = [demos_mod.expert_demo(ENV, 2.0, offset) for offset in ((0.0, 0.0), (0.005, 0.0), (0.0, -0.005))]
     batch = from_demos(ds)
-    batched, _ = epoch_times(batch, "rbf", rule, repeats, inner_steps=1)
-    return 1e3 * batched / len(batch)
+    batched, looped = epoch_times(batch, "rbf", rule, repeats, inner_steps=1)
+    per_step = lambda t: tuple(1e3 * v / len(batch) for v in t)  # noqa: E731
+    return {"batched": per_step(batched), "per demo": per_step(looped)}
 
 
 def main(argv=None) -> None:
@@ -97,24 +109,31 @@ def main(argv=None) -> None:
     batch = from_demos(demos_mod.collect(ENV, "c", seed=0))
     print(f"\nouter epoch on context c ({len(batch)} demos, horizons {sorted(batch.horizons.tolist())})")
     print(
-        f"{'cost':>11} | {'rule':>5} | {'inner steps':>11} | {'batched ms':>10} | {'per-demo loop ms':>16} | "
-        f"{'speed-up':>8}"
+        f"{'cost':>11} | {'rule':>5} | {'inner steps':>11} | {'batched ms (cpu)':>16} | "
+        f"{'per-demo loop ms (cpu)':>22} | {'speed-up':>8}"
     )
     for rule in rules.INNER_RULES:
         for name in costs.COST_NAMES:
             if name == "dtw-rbf":
                 continue  # the same computation as rbf once the demos are aligned
-            b, l_ = epoch_times(batch, name, rule, args.repeats)
+            (b, bc), (lw, lc) = epoch_times(batch, name, rule, args.repeats)
             steps = rules.settings_for(name, rule).inner_steps
-            print(f"{name:>11} | {rule:>5} | {steps:11d} | {1e3 * b:10.1f} | {1e3 * l_:16.1f} | {l_ / b:7.1f}x")
+            print(
+                f"{name:>11} | {rule:>5} | {steps:11d} | {1e3 * b:8.1f} ({1e3 * bc:5.1f}) | "
+                f"{1e3 * lw:14.1f} ({1e3 * lc:5.1f}) | {lw / b:7.1f}x"
+            )
 
-    print("\nthe reference's work: rbf, T = 10, 3 demos, 1 inner step (batched)")
+    lo, hi = REFERENCE_MS_PER_DEMO_STEP
+    print(
+        f"\nthe reference's work: rbf, T = 10, 3 demos, 1 inner step; the earlier code measured {lo:.0f}-{hi:.0f} ms "
+        "per (outer step x demo) on 2026-12-18 (REFERENCE_MS_PER_DEMO_STEP)"
+    )
     for rule in rules.INNER_RULES:
-        ms = reference_work_times(rule, args.repeats * 4)
-        print(
-            f"  {rule:>5}: {ms:.3f} ms per (outer step x demo); reference {REFERENCE_MS_PER_DEMO_STEP:.0f} ms: "
-            f"{REFERENCE_MS_PER_DEMO_STEP / ms:.0f}x (target >= 1000x, <= 0.32 ms)"
-        )
+        for schedule, (wall, cpu) in reference_work_times(rule, args.repeats * 4).items():
+            print(
+                f"  {rule:>5}, {schedule:>8}: {wall:.3f} ms wall ({cpu:.3f} ms CPU) per (outer step x demo): "
+                f"{lo / wall:.0f}-{hi / wall:.0f}x the earlier code"
+            )
 
     task = task_for(ENV)
     goal1 = task.desired_keypoints((0.01, 0.005))[None]
@@ -127,7 +146,7 @@ def main(argv=None) -> None:
         many = _median_time(lambda: plan(cost, goal=goals30, duration=6.0, threads=args.threads), args.repeats)
         print(
             f"plan ({rule}), T = 30 steps, 5 inner steps (lambda-mlp, {args.plan_epochs} epochs): {1e3 * one:.1f} ms "
-            f"for 1 task (target <= 2 ms), {1e3 * many:.1f} ms for 30 tasks ({1e3 * many / 30:.2f} ms per task); "
+            f"for 1 task, {1e3 * many:.1f} ms for 30 tasks ({1e3 * many / 30:.2f} ms per task); "
             f"control period at 5 Hz: 200 ms"
         )
 

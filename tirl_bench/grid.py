@@ -282,7 +282,13 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
             "train_loss": list(getattr(method, "train_loss", [])),
             "test": summarise([r for r in rows if r["split"] == "test"]),
             "train": summarise([r for r in rows if r["split"] == "train"]),
-            "wall_time_s": {"demos": t_demos, "train": t_train, "eval": t_eval, "total": time.perf_counter() - t0},
+            "wall_time_s": {
+                "demos": t_demos,
+                "train": t_train,
+                "eval": t_eval,
+                **getattr(method, "timings", {}),  # eval's plan and physics parts, where the method splits them
+                "total": time.perf_counter() - t0,
+            },
             "rows": rows,
         }
         write_json(results / "cells" / f"{cell.key}.json", record)

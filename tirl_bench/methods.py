@@ -26,6 +26,8 @@ class LearnedCost:
     needs_demos = True
     cost: object = field(default=None, repr=False)
     train_loss: list = field(default_factory=list, repr=False)
+    #: wall seconds of ``act`` spent planning and in physics (the speed reports read them)
+    timings: dict = field(default_factory=dict, repr=False)
 
     def config(self) -> dict:
         return {"method": "learned-cost", "cost": self.cost_name, "settings": self.settings.to_dict()}
@@ -40,7 +42,7 @@ class LearnedCost:
     def act(self, env_id, tasks, env_kwargs):
         from tirl_irl.evaluate import evaluate
 
-        return evaluate(self.cost, env_id, tasks, env_kwargs=env_kwargs)
+        return evaluate(self.cost, env_id, tasks, env_kwargs=env_kwargs, timings=self.timings)
 
     def save(self, directory) -> None:
         from tirl_irl import save_cost

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections import defaultdict
 from typing import Callable, Sequence
 
@@ -74,8 +75,12 @@ def evaluate(
     inner: str | None = None,
     force_inner: bool = False,
     env_kwargs: dict | None = None,
+    timings: dict | None = None,
 ) -> list[protocol.EpisodeResult]:
     """Plan every task (batched per duration) and execute each plan in one env instance.
+
+    ``timings`` (optional dict): the wall seconds spent planning and in physics are added to its ``"plan"``
+    and ``"physics"`` entries, for the speed reports.
 
     ``inner``/``force_inner``/``steps``/``lr`` go to ``plan``; ``env_kwargs`` (e.g. ``{"compliant": False}``)
     to ``gym.make``. ``env_kwargs["backend"]`` (default: the backend the cost was trained on) picks the simulator
@@ -93,6 +98,7 @@ def evaluate(
     for i, t in enumerate(tasks):
         by_duration[t.duration].append(i)
     plans: dict[int, np.ndarray] = {}
+    t0 = time.perf_counter()
     for duration, idx in by_duration.items():
         goals = np.stack([task.desired_keypoints(tasks[i].goal_offset) for i in idx])
         p = plan(
@@ -107,7 +113,12 @@ def evaluate(
             backend=backend,
         )
         plans.update({i: p.joint_positions[j] for j, i in enumerate(idx)})
-    return execute_plans(env_id, tasks, [plans[i] for i in range(len(tasks))], env_kwargs=env_kwargs)
+    t1 = time.perf_counter()
+    results = execute_plans(env_id, tasks, [plans[i] for i in range(len(tasks))], env_kwargs=env_kwargs)
+    if timings is not None:
+        timings["plan"] = timings.get("plan", 0.0) + t1 - t0
+        timings["physics"] = timings.get("physics", 0.0) + time.perf_counter() - t1
+    return results
 
 
 def execute_plans(

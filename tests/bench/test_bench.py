@@ -386,3 +386,10 @@ def test_an_open_port_where_no_ray_head_answers_is_refused(scheme):
             bench.check_ray_address(f"{scheme}127.0.0.1:{port}", timeout_s=5)
     finally:
         server.stop(0)
+
+
+def test_learned_cost_cells_split_their_evaluation_into_planning_and_physics(micro_run):
+    out, _ = micro_run
+    for p in (out / "cells").glob("*lambda-rbf*.json"):
+        t = json.loads(p.read_text())["wall_time_s"]
+        assert 0 < t["plan"] and 0 < t["physics"] and t["plan"] + t["physics"] <= t["eval"]

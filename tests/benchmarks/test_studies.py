@@ -187,3 +187,27 @@ def test_integrity_probes_run_and_pass(capsys):
     assert integrity_probes.main(["-k", "bench --bins"]) == 0
     out = capsys.readouterr().out
     assert out.count(" pass: ") == 2 and "all 2 probes passed" in out
+
+
+def test_perf_cells_reports_train_plan_and_physics_shares(tmp_path, capsys):
+    from benchmarks import perf_cells
+
+    cells = tmp_path / "cells"
+    cells.mkdir()
+    learned = {
+        "method": {"method": "learned-cost", "cost": "lambda-rbf", "settings": {"inner_rule": "gn", "profile": "tuned"}}
+    }
+    records = [
+        {
+            "cost": "lambda-rbf",
+            "config": learned,
+            "wall_time_s": {"demos": 1, "train": 6, "eval": 3, "plan": 1, "physics": 2},
+        },
+        {"cost": "bc", "config": {"method": {"method": "bc"}}, "wall_time_s": {"demos": 0, "train": 4, "eval": 6}},
+    ]
+    for i, r in enumerate(records):
+        (cells / f"{i}.json").write_text(json.dumps(r))
+    assert perf_cells.main([str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "| lambda-rbf | gn/tuned | 1 | 6.0 | 6.0 |" in out and "| bc | - | 1 | 4.0 | 4.0 |" in out
+    assert "| train | 0.17 | 50.0% |" in out and "| physics | 0.03 | 10.0% |" in out and "eval, not split" in out
