@@ -18,6 +18,7 @@ from pathlib import Path
 
 from tirl_envs import ENVS
 from tirl_envs.envs.base import DURATION_RANGE, MAX_GOAL_OFFSET
+from tirl_envs.perturbations import NAMES as PERTURBATIONS
 from tirl_envs.robot import BACKENDS
 from tirl_envs.spec import CONTEXTS, PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN
 from tirl_envs.version import __version__
@@ -325,6 +326,9 @@ def cmd_eval(args) -> int:
             inner=args.inner,
             force_inner=args.force_inner,
             env_kwargs=kwargs,
+            controller=args.controller,
+            replan_every=args.replan_every,
+            perturbations=tuple(args.perturb),
         )
     )
     from tirl_envs.version import provenance
@@ -337,6 +341,9 @@ def cmd_eval(args) -> int:
             "seed": args.seed,
             "backend": args.backend or cost.training_info.get("backend", "pybullet"),
             "control_hz": args.control_hz or 5.0,
+            "controller": args.controller,
+            "replan_every": args.replan_every if args.controller == "replan" else None,
+            "perturbations": list(args.perturb),
             **provenance(),
         }
     )
@@ -344,10 +351,11 @@ def cmd_eval(args) -> int:
     print()
     print(format_table("goal bin", rep["by_bin"], " cm"))
     s = rep["summary"]
+    planned = s["planned_distance_cm_mean"]
     print(
-        f"\nall {s['n']} tasks: {s['final_distance_cm_mean']:.2f} cm executed "
-        f"({s['planned_distance_cm_mean']:.2f} cm planned, in the model), {100 * s['success_rate']:.1f}% success "
-        f"({100 * s['success_with_grasp_rate']:.1f}% with the grasp still held)"
+        f"\nall {s['n']} tasks: {s['final_distance_cm_mean']:.2f} cm executed"
+        + ("" if math.isnan(planned) else f" ({planned:.2f} cm planned, in the model)")
+        + f", {100 * s['success_rate']:.1f}% success ({100 * s['success_with_grasp_rate']:.1f}% with the grasp still held)"
     )
     if args.json:
         atomic_write_bytes(args.json, json.dumps(rep, indent=2).encode())
@@ -522,6 +530,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=_examples(
             "tirl eval --checkpoint ckpt --json report.json",
             "tirl eval --checkpoint results/quick/cells/<cell> --backend mujoco",
+            "tirl eval --checkpoint ckpt --controller replan --perturb goal-shift --perturb noise",
         ),
     )
     e.add_argument(
@@ -557,6 +566,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument("--steps", type=positive_int, default=None, help="inner steps at test time (unset: as trained)")
     e.add_argument("--lr", type=positive_float, default=None, help="inner step size at test time (unset: as trained)")
+    e.add_argument(
+        "--controller",
+        default="open-loop",
+        choices=("open-loop", "replan"),
+        help="open-loop: plan once and execute blind (the paper's); replan: plan again from what the env shows",
+    )
+    e.add_argument(
+        "--replan-every", type=positive_int, default=1, help="with --controller replan: replan every K control steps"
+    )
+    e.add_argument(
+        "--perturb",
+        action="append",
+        default=[],
+        choices=tuple(PERTURBATIONS),
+        help="a perturbation on every episode (repeatable; drawn from the task's index as seed)",
+    )
     e.add_argument("--json", default=None, help="also write the report (summary, tables, episodes) to this file")
     e.set_defaults(func=cmd_eval)
 

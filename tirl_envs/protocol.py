@@ -88,8 +88,14 @@ def execute(
     env=None,
     env_kwargs: dict | None = None,
     backend: str | None = None,
+    perturbations=None,
+    seed: int | None = None,
 ) -> EpisodeResult:
     """Execute a joint plan (T+1, 7) for the backend's arm, or a policy obs -> action, on one task in physics.
+
+    ``perturbations`` (``tirl_envs.perturbations`` objects or names) act on the episode, drawn from ``seed``.
+    The speed error is measured against the expert at the env's own phase, so after a speed change it is
+    the error against the new schedule.
 
     ``env`` reuses an env instance; otherwise one is made with ``env_kwargs`` (e.g. ``{"compliant": False}``).
     ``backend`` (default: the env's, else ``env_kwargs``', else ``"pybullet"``) must agree with both."""
@@ -104,6 +110,8 @@ def execute(
     )
     try:
         options = {"duration": task.duration, "goal_offset": task.goal_offset}
+        if perturbations:
+            options["perturbations"] = perturbations
         if joint_plan is not None:
             horizon = horizon_for(task.duration, env.unwrapped.control_hz)
             plan = np.asarray(joint_plan, dtype=np.float64)
@@ -112,12 +120,18 @@ def execute(
                     f"joint plan for a {task.duration} s task must have shape ({horizon + 1}, 7), got {plan.shape}"
                 )
             policy = PlanFollower(plan, env.unwrapped.max_delta, backend=backend)
-        traj = run_episode(env, policy, options=options)
+        traj = run_episode(env, policy, seed=seed, options=options)
     finally:
         if own:
             env.close()
     ref = expert_keypoints(env_id, task, control_hz=env.unwrapped.control_hz, backend=backend)
-    speed_error = float(np.mean((traj.keypoints - ref) ** 2))
+    if len(ref) == len(traj.keypoints) and np.array_equal(traj.phases, np.arange(len(ref)) / (len(ref) - 1)):
+        speed_error = float(np.mean((traj.keypoints - ref) ** 2))
+    else:  # another schedule (a speed change): the expert at the env's phase
+        at = traj.phases * (len(ref) - 1)
+        flat = ref.reshape(len(ref), -1)
+        resampled = np.stack([np.interp(at, np.arange(len(ref)), flat[:, i]) for i in range(flat.shape[1])], axis=1)
+        speed_error = float(np.mean((traj.keypoints - resampled.reshape(traj.keypoints.shape)) ** 2))
     info = traj.final_info
     planned = float("nan")
     if joint_plan is not None:

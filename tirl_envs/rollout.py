@@ -19,6 +19,7 @@ class Trajectory:
     keypoints: np.ndarray  # (T+1, K, 3) m, from the simulated object
     actions: np.ndarray  # (T, 7) the policy's actions after clipping: rad, as applied, for the plain env
     final_info: dict
+    phases: np.ndarray | None = None  # (T+1,) the env's phase at each state
 
 
 class PlanFollower:
@@ -56,13 +57,18 @@ class PlanFollower:
 
 
 def run_episode(env, policy: Policy, *, seed: int | None = None, options: dict | None = None) -> Trajectory:
+    """Reset ``env`` and run ``policy`` to the end. A policy with ``begin(env, obs, info)`` (a closed-loop
+    controller) is told of the episode first."""
     obs, info = env.reset(seed=seed, options=options)
+    if hasattr(policy, "begin"):
+        policy.begin(env, obs, info)
     # actions are clipped to the joint-speed limit, or to a wrapper's own action space (e.g. a residual one)
     if env.action_space == env.unwrapped.action_space:
         low, high = -env.unwrapped.max_delta, env.unwrapped.max_delta
     else:
         low, high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
     qs, qds, kps, acts = [info["joint_positions"]], [info["joint_velocities"]], [info["keypoints"]], []
+    phases = [info["phase"]]
     done = False
     while not done:
         a = np.clip(np.asarray(policy(obs), dtype=np.float64), low, high)
@@ -72,4 +78,5 @@ def run_episode(env, policy: Policy, *, seed: int | None = None, options: dict |
         qs.append(info["joint_positions"])
         qds.append(info["joint_velocities"])
         kps.append(info["keypoints"])
-    return Trajectory(np.array(qs), np.array(qds), np.array(kps), np.array(acts), info)
+        phases.append(info["phase"])
+    return Trajectory(np.array(qs), np.array(qds), np.array(kps), np.array(acts), info, np.array(phases))

@@ -103,3 +103,19 @@ class EndOnGraspLoss(gym.Wrapper, gym.utils.RecordConstructorArgs):
             terminated, truncated = True, False
             info = {**info, "ended_on_grasp_loss": True}
         return obs, reward, terminated, truncated, info
+
+
+class Perturbed(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Every reset gets these perturbations (``tirl_envs.perturbations`` objects or names), unless its
+    options name their own; drawn from the reset's seed, so the same seed gives the same perturbation."""
+
+    def __init__(self, env: gym.Env, perturbations):
+        from tirl_envs.perturbations import parse
+
+        gym.utils.RecordConstructorArgs.__init__(self, perturbations=perturbations)
+        super().__init__(env)
+        self.perturbations = parse(perturbations)
+
+    def reset(self, *, seed=None, options=None):
+        options = {"perturbations": self.perturbations, **(options or {})}
+        return self.env.reset(seed=seed, options=options)

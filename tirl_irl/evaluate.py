@@ -11,6 +11,7 @@ import numpy as np
 
 from tirl_envs import protocol, robot
 from tirl_envs.envs.base import with_backend
+from tirl_envs.perturbations import parse as parse_perturbations
 from tirl_envs.tasks import task_for
 from tirl_irl.costs import Cost
 from tirl_irl.plan import plan
@@ -76,8 +77,15 @@ def evaluate(
     force_inner: bool = False,
     env_kwargs: dict | None = None,
     timings: dict | None = None,
+    controller: str = "open-loop",
+    replan_every: int = 1,
+    perturbations=(),
 ) -> list[protocol.EpisodeResult]:
     """Plan every task (batched per duration) and execute each plan in one env instance.
+
+    ``controller``: ``"open-loop"`` (the paper's: plan once, execute blind) or ``"replan"``
+    (``tirl_irl.closed_loop.Replanner``, replanning every ``replan_every`` steps). ``perturbations``
+    (``tirl_envs.perturbations`` names or objects) act on every episode, task i's drawn from seed i.
 
     ``timings`` (optional dict): the wall seconds spent planning and in physics are added to its ``"plan"``
     and ``"physics"`` entries, for the speed reports.
@@ -93,6 +101,18 @@ def evaluate(
     env_kwargs = with_backend(env_kwargs, None if (env_kwargs or {}).get("backend") else trained_on)
     backend = env_kwargs.get("backend", "pybullet")
     hz = env_kwargs.get("control_hz", robot.CONTROL_HZ)
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+    perturbations = parse_perturbations(perturbations)
+    if controller == "replan":
+        from tirl_irl.closed_loop import Replanner
+
+        policy = Replanner(cost, every=replan_every, inner=inner, force_inner=force_inner)
+        t0 = time.perf_counter()
+        results = execute_policies(env_id, tasks, lambda d: policy, env_kwargs=env_kwargs, perturbations=perturbations)
+        if timings is not None:
+            timings["closed loop"] = timings.get("closed loop", 0.0) + time.perf_counter() - t0
+        return results
     task = task_for(env_id)
     by_duration: dict[float, list[int]] = defaultdict(list)
     for i, t in enumerate(tasks):
@@ -114,7 +134,9 @@ def evaluate(
         )
         plans.update({i: p.joint_positions[j] for j, i in enumerate(idx)})
     t1 = time.perf_counter()
-    results = execute_plans(env_id, tasks, [plans[i] for i in range(len(tasks))], env_kwargs=env_kwargs)
+    results = execute_plans(
+        env_id, tasks, [plans[i] for i in range(len(tasks))], env_kwargs=env_kwargs, perturbations=perturbations
+    )
     if timings is not None:
         timings["plan"] = timings.get("plan", 0.0) + t1 - t0
         timings["physics"] = timings.get("physics", 0.0) + time.perf_counter() - t1
@@ -122,14 +144,23 @@ def evaluate(
 
 
 def execute_plans(
-    env_id: str, tasks: Sequence[protocol.Task], plans: Sequence[np.ndarray], *, env_kwargs: dict | None = None
+    env_id: str,
+    tasks: Sequence[protocol.Task],
+    plans: Sequence[np.ndarray],
+    *,
+    env_kwargs: dict | None = None,
+    perturbations=(),
 ) -> list[protocol.EpisodeResult]:
-    """Execute one joint plan per task in physics, in one env instance."""
+    """Execute one joint plan per task in physics, in one env instance (``perturbations``: task i's drawn
+    from seed i)."""
     if len(plans) != len(tasks):
         raise ValueError(f"got {len(plans)} plans for {len(tasks)} tasks; give one plan per task")
     env = gym.make(env_id, **(env_kwargs or {}))
     try:
-        return [protocol.execute(env_id, t, p, env=env) for t, p in zip(tasks, plans)]
+        return [
+            protocol.execute(env_id, t, p, env=env, **_perturbed(perturbations, i))
+            for i, (t, p) in enumerate(zip(tasks, plans))
+        ]
     finally:
         env.close()
 
@@ -140,14 +171,26 @@ def execute_policies(
     policy_for: Callable[[float], Callable],
     *,
     env_kwargs: dict | None = None,
+    perturbations=(),
 ) -> list[protocol.EpisodeResult]:
     """Run a closed-loop policy on every task in one env instance; ``policy_for(duration)`` gives the
     obs -> action callable for an episode of that duration (e.g. ``BCPolicy.for_duration``)."""
     env = gym.make(env_id, **(env_kwargs or {}))
     try:
-        return [protocol.execute(env_id, t, policy=policy_for(t.duration), env=env) for t in tasks]
+        return [
+            protocol.execute(env_id, t, policy=policy_for(t.duration), env=env, **_perturbed(perturbations, i))
+            for i, t in enumerate(tasks)
+        ]
     finally:
         env.close()
+
+
+CONTROLLERS = ("open-loop", "replan")
+
+
+def _perturbed(perturbations, index: int) -> dict:
+    """The execute() arguments of task ``index``: its perturbations drawn from seed ``index``, or none."""
+    return {"perturbations": perturbations, "seed": index} if perturbations else {}
 
 
 def report(results: Sequence[protocol.EpisodeResult]) -> dict:

@@ -90,6 +90,16 @@ class Backend(Protocol):
     def reset(self, q: np.ndarray, fixtures: Sequence[Box]) -> None:
         """Set the joints to q (7,), move the fixtures to the given boxes, re-attach the held object."""
 
+    def move_fixtures(self, fixtures: Sequence[Box]) -> None:
+        """Move the fixtures to the given boxes mid-episode (a goal shift)."""
+
+    def push(self, force: np.ndarray, substeps: int, on: str) -> None:
+        """A world-frame force (3,) N on the held object (``on="object"``) or the flange (``"effector"``) for
+        the next ``substeps`` physics ticks."""
+
+    def scale_held_dynamics(self, mass: float, friction: float) -> None:
+        """The held object's mass and friction times these factors; (1, 1) restores them."""
+
     def set_joint_targets(self, q_target: np.ndarray) -> None:
         """Position-control targets (7,) for the joints."""
 

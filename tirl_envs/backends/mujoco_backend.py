@@ -213,6 +213,13 @@ class MuJoCoBackend:
         }
         self._fixture_bodies = [m.body(f"fixture{i}_main").id for i in range(len(fixtures))]
         self._held_body = m.body(held_body.get("name")).id
+        # the geoms whose friction rules the held object's contacts: its own and the fixtures' (see the module
+        # docstring), with their built values, which scale_held_dynamics multiplies
+        bodies = set(self._fixture_bodies) | {self._held_body}
+        self._friction_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in bodies])
+        self._built_friction = m.geom_friction[self._friction_geoms, 0].copy()
+        self._built_mass = float(m.body_mass[self._held_body])
+        self._push = None
         self._flange_body = m.body(f"robot0_{robot.arm('mujoco').ee_link}").id
         self._intact = True
 
@@ -222,6 +229,7 @@ class MuJoCoBackend:
             m.body_pos[body] = box.centre
             m.body_quat[body] = np.array(_quat(box.rpy).split(), dtype=np.float64)
         mj.mj_resetData(m, d)
+        self._push = None
         d.qpos[self._arm_qpos] = q
         d.qpos[self._grasp_qpos] = 0.0
         self.set_joint_targets(q)
@@ -230,12 +238,43 @@ class MuJoCoBackend:
         self._intact = True
         mj.mj_forward(m, d)
 
+    def move_fixtures(self, fixtures: Sequence[Box]) -> None:
+        """Move the fixtures mid-episode (a goal shift): they are static bodies, placed by the model."""
+        m = self.model
+        for body, box in zip(self._fixture_bodies, fixtures, strict=True):
+            m.body_pos[body] = box.centre
+            m.body_quat[body] = np.array(_quat(box.rpy).split(), dtype=np.float64)
+        self._mj.mj_forward(m, self.data)
+
+    def push(self, force: np.ndarray, substeps: int, on: str) -> None:
+        """A world-frame force (N) on the held object or the flange for the next ``substeps`` ticks."""
+        self._push = (
+            np.asarray(force, dtype=np.float64),
+            int(substeps),
+            self._held_body if on == "object" else self._flange_body,
+        )
+
+    def scale_held_dynamics(self, mass: float, friction: float) -> None:
+        """The held object's mass and friction times these factors (1, 1: as built)."""
+        m = self.model
+        m.body_mass[self._held_body] = self._built_mass * mass
+        m.geom_friction[self._friction_geoms, 0] = self._built_friction * friction
+
     # -- control -----------------------------------------------------------------------------------
     def set_joint_targets(self, q_target: np.ndarray) -> None:
         self.data.ctrl[self._arm_act] = q_target  # the grasp servos' targets stay 0 (their rest)
 
     def step(self, n_substeps: int) -> None:
-        self._mj.mj_step(self.model, self.data, nstep=n_substeps * SUBSTEPS_PER_TICK)
+        if self._push is not None:  # the push's ticks with the force on, then the rest without
+            force, ticks, body = self._push
+            pushed = min(ticks, n_substeps)
+            self.data.xfrc_applied[body, :3] = force
+            self._mj.mj_step(self.model, self.data, nstep=pushed * SUBSTEPS_PER_TICK)
+            self.data.xfrc_applied[body, :3] = 0.0
+            self._push = None if ticks <= n_substeps else (force, ticks - n_substeps, body)
+            n_substeps -= pushed
+        if n_substeps:
+            self._mj.mj_step(self.model, self.data, nstep=n_substeps * SUBSTEPS_PER_TICK)
         if self._intact and self._slip() > self.compliance.grasp_slip_limit:
             for k in self._grasp_servo:  # let go: six unforced joints, a free body
                 getattr(self.model, k)[self._grasp_act] = 0.0

@@ -64,6 +64,7 @@ class PyBulletBackend:
         self._axial_k = self._axial_extra / AXIAL_HOLD_TRAVEL
         self._axial_c = 2.0 * np.sqrt(self._axial_k * HELD_MASS)  # critically damped on the held mass
         self._axial_prev = 0.0
+        self._push = None  # [force (3,), substeps left, body, link] while a push acts
 
     # -- scene -------------------------------------------------------------------------------------
     def build(self, fixtures: Sequence[Box], held_half_extents, held_rgba, held_shape: str = "box") -> None:
@@ -93,6 +94,7 @@ class PyBulletBackend:
         for j in self._joints:
             p.resetJointState(self.robot_id, j, float(q[j]), 0.0, **self._c)
         self.set_joint_targets(q)
+        self._push = None
         self._release()
         ls = p.getLinkState(self.robot_id, robot.EE_LINK_INDEX, computeForwardKinematics=True, **self._c)
         pos, orn = p.multiplyTransforms(ls[4], ls[5], self._grasp_pos, (0, 0, 0, 1))
@@ -129,6 +131,20 @@ class PyBulletBackend:
                 p.removeConstraint(uid, **self._c)
         self._grasp = self._grasp_extra = -1
 
+    def move_fixtures(self, fixtures: Sequence[Box]) -> None:
+        """Move the fixtures mid-episode (a goal shift); they are static, so they are placed, not driven."""
+        for body, box in zip(self._fixture_ids, fixtures, strict=True):
+            p.resetBasePositionAndOrientation(body, box.centre, p.getQuaternionFromEuler(box.rpy), **self._c)
+
+    def push(self, force: np.ndarray, substeps: int, on: str) -> None:
+        """A world-frame force (N) on the held object's centre or the flange for the next ``substeps`` ticks."""
+        body, link = (self.held_id, -1) if on == "object" else (self.robot_id, robot.EE_LINK_INDEX)
+        self._push = [tuple(float(v) for v in force), int(substeps), body, link]
+
+    def scale_held_dynamics(self, mass: float, friction: float) -> None:
+        """The held object's mass and friction times these factors (1, 1: as built)."""
+        p.changeDynamics(self.held_id, -1, mass=HELD_MASS * mass, lateralFriction=0.6 * friction, **self._c)
+
     # -- control -----------------------------------------------------------------------------------
     def set_joint_targets(self, q_target: np.ndarray) -> None:
         p.setJointMotorControlArray(
@@ -145,9 +161,21 @@ class PyBulletBackend:
         for _ in range(n_substeps):
             if self._axial_extra and self._grasp >= 0:
                 self._hold_axially()
+            if self._push is not None:
+                self._apply_push()
             p.stepSimulation(**self._c)
         if self._grasp >= 0 and self._slip() > self.compliance.grasp_slip_limit:
             self._release()
+
+    def _apply_push(self) -> None:
+        force, left, body, link = self._push
+        at = (
+            p.getBasePositionAndOrientation(body, **self._c)[0]
+            if link < 0
+            else p.getLinkState(body, link, **self._c)[4]
+        )
+        p.applyExternalForce(body, link, force, at, p.WORLD_FRAME, **self._c)  # lasts one stepSimulation
+        self._push = None if left <= 1 else [force, left - 1, body, link]
 
     def _hold_axially(self) -> None:
         """The axial spring-damper for the next tick (external forces last one ``stepSimulation``). Plain floats:

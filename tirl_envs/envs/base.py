@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections import deque
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from tirl_envs import perturbations as perturbations_mod
 from tirl_envs import robot
 from tirl_envs.backends import COMPLIANT, STIFF, PyBulletBackend
 from tirl_envs.tasks import Task, keypoint_distance
@@ -256,6 +258,10 @@ class TIRLEnv(gym.Env):
         self._backend.build(task.fixtures(self.goal_offset), task.held_half_extents, task.held_rgba, task.held_shape)
         self._episode_duration = self.duration
         self._episode_offset = self.goal_offset
+        self._schedule = perturbations_mod.Schedule()
+        self._set_clock(horizon_for(self.duration, self.control_hz))
+        self._pending: deque = deque()  # actions waiting out a latency
+        self._scaled = False
         self._t = 0
         self._needs_reset = True  # reset() before step(), as Gymnasium's OrderEnforcing would enforce
         self._q_cmd = self.arm.start_q.copy()
@@ -264,8 +270,17 @@ class TIRLEnv(gym.Env):
     # -- episode parameters ------------------------------------------------------------------------
     @property
     def horizon(self) -> int:
-        """Control steps in the current episode: ``round(duration * control_hz)``."""
-        return horizon_for(self._episode_duration, self.control_hz)
+        """Control steps in the current episode: ``round(duration * control_hz)``, or after a speed change the
+        steps until the new end."""
+        return self._horizon
+
+    def _set_clock(self, horizon: int, at_step: int = 0, phase: float = 0.0) -> None:
+        """From step ``at_step`` the phase runs linearly from ``phase`` to 1 at step ``horizon``."""
+        self._horizon, self._clock_step, self._clock_phase = int(horizon), int(at_step), float(phase)
+
+    def _phase(self, t: int) -> float:
+        k, p0 = self._clock_step, self._clock_phase
+        return p0 + (1.0 - p0) * (t - k) / (self._horizon - k)
 
     @property
     def elapsed_steps(self) -> int:
@@ -274,7 +289,22 @@ class TIRLEnv(gym.Env):
 
     @property
     def episode_duration(self) -> float:
+        """The duration the episode was reset with (s); after a speed change it ends at ``end_time``."""
         return self._episode_duration
+
+    @property
+    def end_time(self) -> float:
+        """When the episode ends (s): ``horizon / control_hz``."""
+        return self.horizon / self.control_hz
+
+    @property
+    def phase(self) -> float:
+        """The episode's phase now, in [0, 1]: t / horizon, continuous through a speed change."""
+        return self._phase(self._t)
+
+    def measured_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The measured joint positions (7,) rad and the held object's keypoints (K, 3) m, now."""
+        return self._backend.joint_state()[0], self._backend.held_keypoints()
 
     @property
     def episode_goal_offset(self) -> np.ndarray:
@@ -291,20 +321,34 @@ class TIRLEnv(gym.Env):
         if options is not None and not isinstance(options, dict):
             raise ValueError(f"options must be a dict with keys 'duration' and/or 'goal_offset', got {options!r}")
         options = dict(options or {})
-        unknown = set(options) - {"goal_offset", "duration"}
+        unknown = set(options) - {"goal_offset", "duration", "perturbations"}
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: 'goal_offset', 'duration'")
+            raise ValueError(
+                f"unknown reset options {sorted(unknown)}; allowed: 'goal_offset', 'duration', 'perturbations'"
+            )
         # validate everything first, then apply: a refused reset leaves the env as it was
         duration = check_duration(options.get("duration", self.duration))
-        horizon_for(duration, self.control_hz)
+        horizon = horizon_for(duration, self.control_hz)
         offset = check_goal_offset(options.get("goal_offset", self.goal_offset))
+        chosen = perturbations_mod.parse(options.get("perturbations"))
+        schedule = perturbations_mod.draw(chosen, self.np_random, horizon, robot.PHYSICS_HZ)
+        if schedule.goal_shift is not None:
+            check_goal_offset(np.clip(offset + schedule.goal_shift[1], -0.08, 0.08))
         self._episode_duration, self._episode_offset = duration, offset
+        self._schedule = schedule
+        self._set_clock(horizon)
+        self._pending = deque(np.zeros(robot.N_JOINTS) for _ in range(schedule.latency))
         self._desired = self.task.desired_keypoints(self._episode_offset)
         self._t = 0
         self._q_cmd = self.arm.start_q.copy()
         self._backend.reset(self._q_cmd, self.task.fixtures(self._episode_offset))
+        if self._scaled or (schedule.mass_scale, schedule.friction_scale) != (1.0, 1.0):
+            self._backend.scale_held_dynamics(schedule.mass_scale, schedule.friction_scale)
+            self._scaled = (schedule.mass_scale, schedule.friction_scale) != (1.0, 1.0)
         self._needs_reset = False
-        return self._observe()
+        obs, info = self._observe()
+        info["perturbations"] = schedule.describe()
+        return obs, info
 
     def step(self, action):
         self._check_open("step")
@@ -313,6 +357,12 @@ class TIRLEnv(gym.Env):
             raise gym.error.ResetNeeded("Cannot call step() before reset(); call env.reset() first")
         if self._t >= self.horizon:
             raise gym.error.ResetNeeded("step() called after the episode ended (truncated); call env.reset()")
+        self._perturb_before_step()
+        if self._pending or self._schedule.latency:  # the action waits; an older one is applied
+            self._pending.append(a)
+            a = self._pending.popleft()
+        if self._schedule.noise_std:
+            a = a + self.np_random.normal(0.0, self._schedule.noise_std, robot.N_JOINTS)
         # Out-of-range deltas are clipped to the action box, like a joint speed limit.
         a = np.clip(a, -self.max_delta, self.max_delta)
         self._q_cmd = self.arm.clamp(self._q_cmd + a)
@@ -323,6 +373,21 @@ class TIRLEnv(gym.Env):
         # from the float32 observation, so that compute_reward on it gives exactly this reward (HER relies on it)
         reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
         return obs, reward, False, self._t >= self.horizon, info
+
+    def _perturb_before_step(self) -> None:
+        """The schedule's events due before step ``_t``: a goal shift, a push, a speed change."""
+        s, t = self._schedule, self._t
+        if s.goal_shift is not None and s.goal_shift[0] == t:
+            self._episode_offset = np.clip(self._episode_offset + s.goal_shift[1], -0.08, 0.08)
+            self._desired = self.task.desired_keypoints(self._episode_offset)
+            self._backend.move_fixtures(self.task.fixtures(self._episode_offset))
+        if s.push is not None and s.push[0] == t:
+            self._backend.push(s.push[1], s.push[2], s.push[3])
+        if s.speed_change is not None and s.speed_change[0] == t:
+            # the rest of the motion at the pace of a motion of the new duration; the phase runs on from here
+            phase = self._phase(t)
+            remaining = max(1, round((1.0 - phase) * s.speed_change[1] * self.control_hz))
+            self._set_clock(t + remaining, t, phase)
 
     def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
         """The ``reward_type``'s reward, vectorised over leading dimensions of (…, K*3) goals; ``info`` is one
@@ -366,7 +431,7 @@ class TIRLEnv(gym.Env):
     def _observe(self):
         q, qd = self._backend.joint_state()
         kp = self._backend.held_keypoints()
-        phase = self._t / self.horizon
+        phase = self._phase(self._t)
         obs = make_observation(q, qd, kp, phase, self._desired)
         info = self.task.evaluate(kp, self._episode_offset, self._backend.grasp_intact)
         info["phase"] = phase
