@@ -524,3 +524,31 @@ def test_a_damaged_snapshot_is_refused_not_silently_restarted(tmp_path, capsys):
     assert main(argv) == 2
     assert "not a readable training snapshot" in capsys.readouterr().err
     assert not (out / "cost.json").exists()
+
+
+def test_eval_replans_under_perturbations_and_writes_the_same_summary(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--context", "b", "--epochs", "20", "--out", str(run)]) == 0
+    common = ["eval", "--checkpoint", str(run), "--durations", "2", "--bins", "1", "--goals-per-bin", "2"]
+    for controller in ("open-loop", "replan"):
+        out = tmp_path / f"{controller}.json"
+        argv = [
+            *common,
+            "--controller",
+            controller,
+            "--perturb",
+            "speed-change",
+            "--perturb",
+            "noise",
+            "--json",
+            str(out),
+        ]
+        assert main(argv) == 0
+        rep = json.loads(out.read_text())
+        assert rep["controller"] == controller and rep["perturbations"] == ["speed-change", "noise"]
+        assert rep["summary"]["n"] == 2 and set(rep["summary"]) >= {"final_distance_cm_mean", "success_rate"}
+        assert (rep["replan_every"] == 1) == (controller == "replan")
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main([*common, "--perturb", "wind"])
+    assert e.value.code == 2 and "invalid choice: 'wind'" in capsys.readouterr().err
