@@ -119,6 +119,12 @@ def cells_of(preset: Preset) -> list[Cell]:
                     for x in preset.contexts
                     for m in NAIVE_MOVERS
                 ]
+        if preset.expert:
+            cells += [
+                Cell(e, "expert", x, preset.seeds[0], Variant("none", "expert", True), be)
+                for e in preset.envs
+                for x in preset.contexts
+            ]
     return cells
 
 
@@ -128,6 +134,8 @@ def method_for(cell: Cell, preset: Preset):
 
     if cell.cost in NAIVE_MOVERS:
         return methods.NaiveMover(cell.cost)
+    if cell.cost == "expert":
+        return methods.Expert()
     if cell.cost in BASELINE_NAMES:
         from tirl_irl.bc import DEFAULT_SETTINGS
 
@@ -152,7 +160,16 @@ def cell_config(cell: Cell, preset: Preset, method=None) -> dict:
         "results_version": RESULTS_VERSION,
         "scene": scene_fingerprint(cell.env),
         **({"transfer": cell.targets(preset)} if preset.transfer and method.transfers else {}),
+        **({"robust": robust_runs(preset, method)} if preset.perturbations else {}),
     }
+
+
+def robust_runs(preset: Preset, method) -> list[list[str]]:
+    """The (controller, perturbation) pairs a robust preset runs a method under, beyond its home test:
+    every perturbation under each of its controllers the preset names, and unperturbed replanning."""
+    controllers = [c for c in method.controllers if c in preset.controllers] or [method.controllers[0]]
+    runs = [[c, p] for c in controllers for p in preset.perturbations]
+    return [[c, "none"] for c in controllers if c != "open-loop" and c != "policy"] + runs
 
 
 def config_hash(cfg: dict) -> str:
@@ -267,6 +284,18 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
             for backend, hz in cell.targets(preset):  # the same test tasks in another simulator or at another rate
                 kwargs = {"compliant": cell.variant.compliant, "backend": backend, "control_hz": hz}
                 rows += _rows(cell, "transfer", method.act(cell.env, tasks, kwargs), backend, hz)
+        for controller, perturbation in robust_runs(preset, method) if preset.perturbations else []:
+            results_ = method.act(
+                cell.env,
+                tasks,
+                env_kwargs,
+                perturbations=() if perturbation == "none" else (perturbation,),
+                controller=controller,
+            )
+            rows += [
+                {**row, "controller": controller, "perturbation": perturbation}
+                for row in _rows(cell, "perturbed", results_)
+            ]
         t_eval = time.perf_counter() - t0 - t_demos - t_train
         cfg = cell_config(cell, preset, method)
         record = {
@@ -497,6 +526,9 @@ def write_outputs(results: Path, records: list[dict], *, plots: bool = True) -> 
     if not records:
         return
     lb = leaderboard.write(results, rows, records)
+    from tirl_bench import robust
+
+    robust.write(results, rows)
     if plots:
         from tirl_bench import plots as plots_mod
 

@@ -4,9 +4,12 @@ A method is an object with
 * ``needs_demos``: whether ``train`` reads the training demos (the naive movers do not);
 * ``config()``: everything that determines its result (a JSON-able dict, part of the cell's hash);
 * ``train(demos, seed) -> dict``: the training record (settings and facts of the run);
-* ``act(env_id, tasks, env_kwargs) -> list[EpisodeResult]``: execute the tasks in physics.
+* ``act(env_id, tasks, env_kwargs, perturbations=(), controller=None) -> list[EpisodeResult]``: execute
+  the tasks in physics, under ``tirl_envs.perturbations`` (task i's drawn from seed i);
+* ``controllers``: the ways it can be run (``act``'s ``controller``): a learned cost open loop or replanning
+  (``tirl_irl.closed_loop``); the others have one, their own.
 A learned cost also has ``save(directory)``, its ``train_loss``, and ``transfers``: it can be planned for
-another backend or control rate. A new method, such as a closed-loop controller, is a new class here.
+another backend or control rate.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ class LearnedCost:
     settings: TrainSettings
     transfers = True
     needs_demos = True
+    controllers = ("open-loop", "replan")
     cost: object = field(default=None, repr=False)
     train_loss: list = field(default_factory=list, repr=False)
     #: wall seconds of ``act`` spent planning and in physics (the speed reports read them)
@@ -39,10 +43,18 @@ class LearnedCost:
         self.train_loss = hist.train_loss
         return self.cost.training_info
 
-    def act(self, env_id, tasks, env_kwargs):
+    def act(self, env_id, tasks, env_kwargs, perturbations=(), controller=None):
         from tirl_irl.evaluate import evaluate
 
-        return evaluate(self.cost, env_id, tasks, env_kwargs=env_kwargs, timings=self.timings)
+        return evaluate(
+            self.cost,
+            env_id,
+            tasks,
+            env_kwargs=env_kwargs,
+            timings=self.timings,
+            controller=controller or "open-loop",
+            perturbations=perturbations,
+        )
 
     def save(self, directory) -> None:
         from tirl_irl import save_cost
@@ -68,10 +80,14 @@ class BehaviourCloning:
         self.policy = fit_bc(demos, settings=self.settings, seed=seed)
         return {"baseline": "bc", "settings": self.policy.settings, "train_loss": self.policy.train_loss}
 
-    def act(self, env_id, tasks, env_kwargs):
+    controllers = ("policy",)
+
+    def act(self, env_id, tasks, env_kwargs, perturbations=(), controller=None):
         from tirl_irl.evaluate import execute_policies
 
-        return execute_policies(env_id, tasks, self.policy.for_duration, env_kwargs=env_kwargs)
+        return execute_policies(
+            env_id, tasks, self.policy.for_duration, env_kwargs=env_kwargs, perturbations=perturbations
+        )
 
 
 @dataclass
@@ -81,6 +97,7 @@ class NaiveMover:
     mover: str
     transfers = False
     needs_demos = False
+    controllers = ("open-loop",)
 
     def config(self) -> dict:
         return {"method": "naive", "mover": self.mover}
@@ -88,10 +105,34 @@ class NaiveMover:
     def train(self, demos, seed: int) -> dict:
         return {}
 
-    def act(self, env_id, tasks, env_kwargs):
+    def act(self, env_id, tasks, env_kwargs, perturbations=(), controller=None):
         from tirl_envs.naive import naive_plan
         from tirl_irl.evaluate import execute_plans
 
         backend = env_kwargs.get("backend", "pybullet")
         plans = [naive_plan(env_id, self.mover, t.duration, t.goal_offset, backend=backend) for t in tasks]
-        return execute_plans(env_id, tasks, plans, env_kwargs=env_kwargs)
+        return execute_plans(env_id, tasks, plans, env_kwargs=env_kwargs, perturbations=perturbations)
+
+
+@dataclass
+class Expert:
+    """The scripted IK expert that made the demos (``tirl_envs.expert``), planned per task and executed open
+    loop: the ceiling of the open-loop rows."""
+
+    transfers = False
+    needs_demos = False
+    controllers = ("open-loop",)
+
+    def config(self) -> dict:
+        return {"method": "expert"}
+
+    def train(self, demos, seed: int) -> dict:
+        return {}
+
+    def act(self, env_id, tasks, env_kwargs, perturbations=(), controller=None):
+        from tirl_envs.expert import expert_plan
+        from tirl_irl.evaluate import execute_plans
+
+        hz, backend = env_kwargs.get("control_hz", 5.0), env_kwargs.get("backend", "pybullet")
+        plans = [expert_plan(env_id, t.duration, t.goal_offset, control_hz=hz, backend=backend)[0] for t in tasks]
+        return execute_plans(env_id, tasks, plans, env_kwargs=env_kwargs, perturbations=perturbations)

@@ -27,7 +27,7 @@ class Variant:
     @property
     def label(self) -> str:
         if self.inner == "none":
-            base = "naive" if self.settings == "none" else self.settings
+            base = {"none": "naive", "expert": "scripted"}.get(self.settings, self.settings)
         else:
             base = f"{self.inner}/{self.settings}"
         return base + ("" if self.compliant else "/stiff")
@@ -41,9 +41,9 @@ class Variant:
 
     def validate(self) -> "Variant":
         if self.inner == "none":
-            if self.settings not in ("none", "baseline"):
+            if self.settings not in ("none", "baseline", "expert"):
                 raise ValueError(
-                    f"a variant without an inner rule is 'none' (naive) or 'baseline', got {self.settings!r}"
+                    f"a variant without an inner rule is 'none' (naive), 'baseline' or 'expert', got {self.settings!r}"
                 )
         else:
             if self.inner not in INNER_RULES:
@@ -91,6 +91,12 @@ class Preset:
     #: Extra evaluations of every cost cell on the same test tasks: (where, control_hz), where "home" is the
     #: training simulator and "other" the other backend, planned with that backend's arm (the transfer tables).
     transfer: tuple[tuple[str, float], ...] = ()
+    #: The robustness tables: every cell is also run under each of these perturbations
+    #: (``tirl_envs.perturbations.NAMES``), once per controller it has, learned costs under each of
+    #: ``controllers`` (and replanning without a perturbation too); ``expert`` adds the expert's rows.
+    perturbations: tuple[str, ...] = ()
+    controllers: tuple[str, ...] = ("open-loop",)
+    expert: bool = False
     #: One line for ``tirl bench --help``: what the preset is, its size and its run time.
     about: str = ""
 
@@ -140,6 +146,15 @@ class Preset:
             for v in self.variants:
                 if v.inner != "none":
                     self.train_settings(cost, v.inner, v.settings)
+        from tirl_envs.perturbations import NAMES
+
+        unknown = [p for p in self.perturbations if p not in NAMES]
+        if unknown:
+            raise ValueError(f"unknown perturbations {unknown}; known: {', '.join(NAMES)}")
+        if not self.controllers or any(c not in ("open-loop", "replan") for c in self.controllers):
+            raise ValueError(
+                f"controllers must be a non-empty subset of ('open-loop', 'replan'), got {self.controllers!r}"
+            )
         for v in (self.bc_epochs,):
             if v is not None and v < 1:
                 raise ValueError(f"epochs must be >= 1, got {v}")
@@ -213,6 +228,21 @@ PRESETS: dict[str, Preset] = {
             transfer=(("other", 5.0), ("home", 10.0), ("home", 20.0)),
             about="every cost trained in each simulator, executed in the other and at 10 and 20 Hz (needs the "
             "mujoco extra); 28 cells (34.2 min for 3 seeds on 2026-12-16)",
+        ),
+        Preset(
+            name="robust",
+            costs=("lambda-rbf", "lambda-mlp"),
+            contexts=("c",),
+            variants=GN_TUNED,
+            durations=(2.0, 4.0, 6.0),
+            goals_per_bin=2,
+            train_changes=QUICK_CHANGES,
+            eval_train=False,
+            perturbations=("goal-shift", "push", "speed-change", "noise", "latency", "mass-friction"),
+            controllers=("open-loop", "replan"),
+            expert=True,
+            about="open loop against replanning: the lambda costs (gn/tuned, quick training), BC, the naive floor "
+            "and the expert under each perturbation, both envs, context c, 3 seeds, 18 test tasks; 21 cells",
         ),
         Preset(
             name="micro",

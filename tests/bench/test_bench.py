@@ -393,3 +393,32 @@ def test_learned_cost_cells_split_their_evaluation_into_planning_and_physics(mic
     for p in (out / "cells").glob("*lambda-rbf*.json"):
         t = json.loads(p.read_text())["wall_time_s"]
         assert 0 < t["plan"] and 0 < t["physics"] and t["plan"] + t["physics"] <= t["eval"]
+
+
+def test_a_robust_grid_runs_each_controller_under_each_perturbation_and_writes_its_table(tmp_path):
+    robust = presets.override(
+        MICRO,
+        costs=("lambda-rbf",),
+        variants=(presets.Variant("gn", "tuned", True),),
+        baselines=(),
+        naive=False,
+        durations=(2.0,),
+        perturbations=("speed-change",),
+        controllers=("open-loop", "replan"),
+        expert=True,
+    )
+    records = bench.run(robust, tmp_path, workers=1, progress=False)
+    assert sorted(r["cost"] for r in records) == ["expert", "lambda-rbf"]
+    rows = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    runs = {(r["method"], r.get("controller"), r.get("perturbation")) for r in rows if r["split"] == "perturbed"}
+    assert runs == {
+        ("lambda-rbf [gn/tuned]", "open-loop", "speed-change"),
+        ("lambda-rbf [gn/tuned]", "replan", "speed-change"),
+        ("lambda-rbf [gn/tuned]", "replan", "none"),
+        ("expert [scripted]", "open-loop", "speed-change"),
+    }
+    md = (tmp_path / "robust.md").read_text()
+    assert "| lambda-rbf [gn/tuned] | replan |" in md and "| expert [scripted] | open-loop |" in md
+    assert "### speed change" in md
+    with pytest.raises(ValueError, match="unknown perturbations \\['wind'\\]"):
+        presets.override(MICRO, perturbations=("wind",))

@@ -1,0 +1,93 @@
+"""The robustness leaderboard (``robust.md``): each method and controller under each perturbation.
+
+Rows come from a robust preset's cells: the home test rows (split ``test``) are the open-loop (or the
+method's own controller's) unperturbed column; the rows of split ``perturbed`` carry ``controller`` and
+``perturbation``. Place is scored by the mean final distance (cm), PegHole by success (%); each entry is the
+mean over seeds, with the spread over seeds in brackets when there are several.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from tirl_envs.demos import atomic_write_bytes
+
+
+def _key(row: dict) -> tuple[str, str, str]:
+    own = "open-loop" if row["variant"] != "baseline" else "policy"
+    if row["split"] == "test":
+        return row["method"], own, "none"
+    return row["method"], row["controller"], row["perturbation"]
+
+
+def _metric(env: str, rows: list[dict]) -> float:
+    if "PegHole" in env:
+        return 100 * float(np.mean([r["success"] for r in rows]))
+    return 100 * float(np.mean([r["final_distance"] for r in rows]))
+
+
+def table(rows: list[dict]) -> str:
+    rows = [r for r in rows if r["split"] in ("test", "perturbed")]
+    perturbations = ["none"] + sorted({r["perturbation"] for r in rows if r["split"] == "perturbed"} - {"none"})
+    by = defaultdict(lambda: defaultdict(list))  # (env, method, controller, perturbation) -> seed -> rows
+    for r in rows:
+        by[(r["env"], *_key(r))][r["seed"]].append(r)
+    lines = []
+    for env in sorted({r["env"] for r in rows}):
+        unit = "success %" if "PegHole" in env else "final distance cm"
+        lines += [f"### {env}: {unit}", "", "| method | controller | " + " | ".join(perturbations) + " |"]
+        lines.append("|---|---|" + "---|" * len(perturbations))
+        for method, controller in sorted({(k[1], k[2]) for k in by if k[0] == env}):
+            cells = []
+            for p in perturbations:
+                seeds = by.get((env, method, controller, p), {})
+                values = [_metric(env, rs) for rs in seeds.values()]
+                if not values:
+                    cells.append("–")
+                elif len(values) == 1:
+                    cells.append(f"{values[0]:.2f}" if "Place" in env else f"{values[0]:.1f}")
+                else:
+                    fmt = "{:.2f} ({:.2f})" if "Place" in env else "{:.1f} ({:.1f})"
+                    cells.append(fmt.format(np.mean(values), np.std(values, ddof=1)))
+            lines.append(f"| {method} | {controller} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += speed_change_table(rows)
+    return "\n".join(lines)
+
+
+def speed_change_table(rows: list[dict]) -> list[str]:
+    """Under the speed change, against the same method unperturbed: success and the speed error measured
+    against the new schedule (the expert at the env's phase)."""
+    groups = defaultdict(list)
+    for r in rows:
+        method, controller, p = _key(r)
+        if p in ("none", "speed-change"):
+            groups[(r["env"], method, controller, p)].append(r)
+    out = [
+        "### speed change (at 40%, the rest at the pace of a 2 s motion): against unperturbed",
+        "",
+        "| env | method | controller | success % unperturbed / changed | speed error cm² unperturbed / changed |",
+        "|---|---|---|---|---|",
+    ]
+    for env, method, controller, p in sorted(groups):
+        if p != "speed-change" or (env, method, controller, "none") not in groups:
+            continue
+        a, b = groups[(env, method, controller, "none")], groups[(env, method, controller, p)]
+        sa, sb = (100 * np.mean([r["success"] for r in g]) for g in (a, b))
+        ea, eb = (1e4 * np.mean([r["speed_error"] for r in g]) for g in (a, b))
+        out.append(f"| {env.split('-')[1]} | {method} | {controller} | {sa:.1f} / {sb:.1f} | {ea:.2f} / {eb:.2f} |")
+    return out + [""]
+
+
+def write(results: Path, rows: list[dict]) -> Path | None:
+    if not any(r["split"] == "perturbed" for r in rows):
+        return None
+    path = results / "robust.md"
+    atomic_write_bytes(
+        path,
+        ("# Robustness: open loop against closed loop\n\n" + __doc__.split("\n\n", 1)[1] + "\n" + table(rows)).encode(),
+    )
+    return path
