@@ -107,15 +107,22 @@ class EndOnGraspLoss(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
 class Perturbed(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Every reset gets these perturbations (``tirl_envs.perturbations`` objects or names), unless its
-    options name their own; drawn from the reset's seed, so the same seed gives the same perturbation."""
+    options name their own; drawn from the reset's seed, so the same seed gives the same perturbation.
+    ``one_of=True``: each reset gets one of them, or none, chosen uniformly (for training under a mix)."""
 
-    def __init__(self, env: gym.Env, perturbations):
+    def __init__(self, env: gym.Env, perturbations, *, one_of: bool = False):
         from tirl_envs.perturbations import parse
 
-        gym.utils.RecordConstructorArgs.__init__(self, perturbations=perturbations)
+        gym.utils.RecordConstructorArgs.__init__(self, perturbations=perturbations, one_of=one_of)
         super().__init__(env)
-        self.perturbations = parse(perturbations)
+        self.perturbations, self.one_of = parse(perturbations), bool(one_of)
+        self._choice = np.random.default_rng()
 
     def reset(self, *, seed=None, options=None):
-        options = {"perturbations": self.perturbations, **(options or {})}
-        return self.env.reset(seed=seed, options=options)
+        if seed is not None:
+            self._choice = np.random.default_rng([seed, 17])
+        chosen = self.perturbations
+        if self.one_of:
+            k = int(self._choice.integers(len(chosen) + 1))
+            chosen = chosen[k : k + 1]  # k == len: none
+        return self.env.reset(seed=seed, options={"perturbations": chosen, **(options or {})})
