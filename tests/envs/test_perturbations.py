@@ -141,3 +141,11 @@ def test_bad_perturbation_specs_are_refused_at_reset_leaving_the_env_as_it_was(s
 def test_bad_perturbation_parameters_are_refused_naming_the_field(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+def test_one_of_draws_one_perturbation_or_none_per_reset_by_seed():
+    env = Perturbed(gym.make("TIRL-Place-v0"), ["noise", "latency"], one_of=True)
+    drawn = [tuple(env.reset(seed=s)[1]["perturbations"]) for s in range(12)]
+    assert set(drawn) == {("noise",), ("latency",), ()}
+    assert drawn == [tuple(env.reset(seed=s)[1]["perturbations"]) for s in range(12)]
+    env.close()
