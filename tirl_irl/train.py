@@ -188,7 +188,7 @@ def train(
         range(first, epochs),
         desc=f"train {cost.name}",
         disable=not progress,
-        leave=False,
+        leave=True,  # the last line stays: epochs, the final loss and the time taken
         mininterval=0.5,
         initial=first,
         total=epochs,
@@ -216,7 +216,7 @@ def train(
             if select_best and val < best[0]:  # a NaN never wins, so a diverged epoch is never kept
                 best = (val, {k: v.detach().clone() for k, v in cost.state_dict().items()})
                 hist.selected_epochs = epoch + 1
-        bar.set_postfix(loss=f"{hist.train_loss[-1]:.3f}", refresh=False)
+        bar.set_postfix(loss=f"{hist.train_loss[-1]:.3f}", refresh=epoch + 1 == epochs)
         if snapshots is not None and (epoch + 1) % snapshots.every == 0 and epoch + 1 < epochs:
             snapshots.save(epoch + 1, cost, opt, hist, best)
     bar.close()

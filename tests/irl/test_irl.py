@@ -554,3 +554,14 @@ def test_base_rotations_are_exact_for_the_kinematic_model_and_span_the_goal_rang
     both = with_base_rotations(batch, angles)
     n = len(batch)
     assert len(both) == 5 * n and torch.equal(both.keypoints[2 * n : 3 * n], batch.keypoints)  # angle 0: the demos
+
+
+def test_fit_with_progress_prints_epochs_loss_and_time_left(capsys):
+    from tirl_envs import demos
+    from tirl_irl.fit import fit
+    from tirl_irl.rules import settings_for
+
+    fit("lambda-rbf", demos.collect("TIRL-Place-v0", "b", 0)[:2], settings_for("lambda-rbf", epochs=30), progress=True)
+    err = capsys.readouterr().err
+    last = err.strip().split("\r")[-1]  # the line left standing
+    assert "train lambda-rbf" in last and "30/30" in last and "loss=" in last and "<" in last
