@@ -236,13 +236,12 @@ PRESETS: dict[str, Preset] = {
             variants=GN_TUNED,
             durations=(2.0, 4.0, 6.0),
             goals_per_bin=2,
-            train_changes=QUICK_CHANGES,
             eval_train=False,
             perturbations=("goal-shift", "push", "speed-change", "noise", "latency", "mass-friction"),
             controllers=("open-loop", "replan"),
             expert=True,
-            about="open loop against replanning: the lambda costs (gn/tuned, quick training), BC, the naive floor "
-            "and the expert under each perturbation, both envs, context c, 3 seeds, 18 test tasks; 21 cells",
+            about="open loop against replanning: the lambda costs (gn/tuned, fully trained), BC, the naive floor "
+            "and the expert under each perturbation, both envs, context c, 3 seeds, 18 test tasks; 24 cells",
         ),
         Preset(
             name="micro",
