@@ -59,7 +59,8 @@ def main(argv=None) -> int:
     tasks = protocol.test_tasks(args.env, 0, durations=(2.0, 4.0, 6.0), goals_per_bin=2)
     score_env = residual_env(False)
     plain = gym.make(args.env)
-    rows = []
+    rows, success = [], {}
+    residual_size = {c: [] for c in ("none", *PERTURBATIONS)}
     for condition in ("none", *PERTURBATIONS):
         pert = None if condition == "none" else [condition]
         out = {"open loop": [], "replanning": [], "SAC residual": []}
@@ -73,12 +74,15 @@ def main(argv=None) -> int:
             obs, info = score_env.reset(seed=i, options=options)
             done = False
             while not done:
-                obs, _, terminated, truncated, info = score_env.step(agent.predict(obs, deterministic=True)[0])
+                action = agent.predict(obs, deterministic=True)[0]
+                residual_size[condition].append(float(np.abs(action).mean()))
+                obs, _, terminated, truncated, info = score_env.step(action)
                 done = terminated or truncated
             out["SAC residual"].append(info)
         for name, results in out.items():
             dist = [r["distance"] if isinstance(r, dict) else r.final_distance for r in results]
             succ = [r["is_success"] if isinstance(r, dict) else r.success for r in results]
+            success[condition, name] = 100 * np.mean(succ)
             rows.append(f"| {condition} | {name} | {100 * np.mean(dist):.2f} | {100 * np.mean(succ):.1f} |")
     text = "\n".join(
         [
@@ -89,12 +93,44 @@ def main(argv=None) -> int:
             "|---|---|---|---|",
             *rows,
             "",
+            "The residual's mean |action| (a fraction of its 0.25 x joint-speed range; 0 follows the plan): "
+            + ", ".join(f"{c} {np.mean(v):.3f}" for c, v in residual_size.items()),
+            "",
         ]
     )
     out_dir = Path(__file__).parent / "results"
+    _figure(success, out_dir / f"success_{args.env.split('-')[1].lower()}.png", args.env)
     atomic_write_bytes(out_dir / f"scores_{args.env.split('-')[1].lower()}.md", text.encode())
     print(text)
     return 0
+
+
+def _figure(success: dict, path: Path, env_id: str) -> None:
+    """Success per perturbation for each controller, as grouped bars."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from tirl_envs.demos import atomic_write_bytes
+
+    conditions = list(dict.fromkeys(c for c, _ in success))
+    names = list(dict.fromkeys(n for _, n in success))
+    fig, ax = plt.subplots(figsize=(6, 3))
+    for k, name in enumerate(names):
+        x = np.arange(len(conditions)) + (k - 1) * 0.27
+        ax.bar(x, [success[c, name] for c in conditions], width=0.27, label=name)
+    ax.set_xticks(np.arange(len(conditions)), conditions)
+    ax.set_ylabel("success %")
+    ax.set_title(f"{env_id}: 18 test tasks per perturbation")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 if __name__ == "__main__":
