@@ -149,6 +149,48 @@ def main(argv=None) -> None:
             f"for 1 task, {1e3 * many:.1f} ms for 30 tasks ({1e3 * many / 30:.2f} ms per task); "
             f"control period at 5 Hz: 200 ms"
         )
+    replan_times(batch, args)
+
+
+def replan_times(batch, args) -> None:
+    """The closed loop's cost: every plan a ``Replanner`` makes in 6 s episodes (T = 30) whose goal drifts
+    (actuation noise and a goal shift, so the problem changes and it replans), λ-RBF under gn/tuned."""
+    import gymnasium as gym
+
+    from tirl_envs import protocol
+    from tirl_irl.closed_loop import Replanner
+
+    cost, _ = fit("lambda-rbf", batch, rules.settings_for("lambda-rbf", "gn", epochs=args.plan_epochs))
+
+    class Timed:  # the controller, with the wall time of each of its steps
+        def __init__(self, policy):
+            self.policy, self.steps = policy, []
+
+        def begin(self, env, obs, info):
+            t0 = time.perf_counter()
+            self.policy.begin(env, obs, info)
+            self.steps.append(time.perf_counter() - t0)
+
+        def __call__(self, obs):
+            t0 = time.perf_counter()
+            action = self.policy(obs)
+            self.steps.append(time.perf_counter() - t0)
+            return action
+
+    env = gym.make(ENV)
+    plans, steps = [], []
+    for i, task in enumerate(protocol.test_tasks(ENV, 0, durations=(6.0,), goals_per_bin=3)):
+        timed = Timed(Replanner(cost))
+        protocol.execute(ENV, task, policy=timed, env=env, perturbations=["goal-shift", "speed-change"], seed=i)
+        plans += timed.policy.replan_times
+        steps += timed.steps
+    env.close()
+    for what, seconds in (("plans", plans), ("control steps", steps)):
+        ms = 1e3 * np.array(seconds)
+        print(
+            f"replanning (lambda-rbf gn, 6 s tasks with a goal shift and a speed change): {len(ms)} {what}, median "
+            f"{np.median(ms):.2f} ms, 99th percentile {np.percentile(ms, 99):.2f} ms (target <= 5 ms)"
+        )
 
 
 if __name__ == "__main__":

@@ -16,8 +16,13 @@ ENV = "TIRL-Place-v0"
 
 
 @pytest.fixture(scope="module")
-def cost():
-    trained, _ = fit("lambda-rbf", demos.collect(ENV, "b", 0), settings_for("lambda-rbf", epochs=200))
+def context_b():
+    return demos.collect(ENV, "b", 0)
+
+
+@pytest.fixture(scope="module")
+def cost(context_b):
+    trained, _ = fit("lambda-rbf", context_b, settings_for("lambda-rbf", epochs=200))
     return trained
 
 
@@ -79,3 +84,18 @@ def test_bad_controller_settings_are_refused(cost):
         Replanner(cost, inner="paper")
     with pytest.raises(RuntimeError, match="begin"):
         Replanner(cost)({})
+
+
+@pytest.mark.parametrize("rule", ["gn", "paper"])
+@pytest.mark.parametrize("name", ["rbf", "dtw-rbf", "lambda-rbf", "mlp", "lambda-mlp"])
+def test_every_cost_and_rule_replans_and_reproduces_its_open_loop_plan(name, rule, context_b):
+    trained, _ = fit(name, context_b[:2], settings_for(name, rule, epochs=3))
+    task = protocol.Task(3.0, (0.0, 0.01), 1.0)
+    env = gym.make(ENV)
+    obs, info = env.reset(options={"duration": task.duration, "goal_offset": task.goal_offset})
+    policy = Replanner(trained)
+    policy.begin(env, obs, info)
+    np.testing.assert_array_equal(policy._joints, _open_loop(trained, task))
+    result = protocol.execute(ENV, task, policy=policy, env=env, perturbations=["goal-shift"], seed=0)
+    assert len(result.keypoints) == 16 and len(policy.replan_times) == 2 and np.isfinite(result.final_distance)
+    env.close()
