@@ -3,7 +3,7 @@
 Each is a frozen dataclass; ``TIRLEnv.reset(options={"perturbations": [...]})`` (or the ``Perturbed``
 wrapper, or the names of ``NAMES``) applies them to that episode. Random parameters are drawn from the env's
 ``np_random`` at reset, so the same reset seed gives the same perturbation; the drawn values are in
-``info["perturbations"]``.
+``env.unwrapped.perturbations`` (not in ``info``, whose keys stay the same at every step).
 
 * ``GoalShift``: at a fraction of the horizon drawn from ``at``, the goal (the bin or the hole, and the
   observation's ``desired_goal``) moves by a distance drawn from ``distance`` (m), in a random direction.

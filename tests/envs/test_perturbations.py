@@ -34,11 +34,9 @@ def test_no_perturbation_is_the_plain_env_bit_for_bit(env):
 
 
 def test_a_goal_shift_moves_the_goal_and_its_fixture_at_its_step_deterministically(env):
-    obs, info = env.reset(seed=3, options={"perturbations": ["goal-shift"]})
-    step, change = (
-        info["perturbations"]["goal-shift"]["step"],
-        np.array(info["perturbations"]["goal-shift"]["offset_change_m"]),
-    )
+    obs, _ = env.reset(seed=3, options={"perturbations": ["goal-shift"]})
+    drawn = env.unwrapped.perturbations
+    step, change = drawn["goal-shift"]["step"], np.array(drawn["goal-shift"]["offset_change_m"])
     assert 6 <= step <= 12 and 0.01 <= np.linalg.norm(change) <= 0.03  # 30-60% of 20 steps; 1-3 cm
     before = obs["desired_goal"].copy()
     for t in range(step + 1):
@@ -48,10 +46,10 @@ def test_a_goal_shift_moves_the_goal_and_its_fixture_at_its_step_deterministical
     moved = (obs["desired_goal"] - before).reshape(-1, 3)
     np.testing.assert_allclose(moved[:, :2], np.broadcast_to(change, moved[:, :2].shape), atol=1e-6)
     np.testing.assert_allclose(env.unwrapped.episode_goal_offset, change, atol=1e-12)
-    _, again = env.reset(seed=3, options={"perturbations": ["goal-shift"]})
-    assert again["perturbations"] == info["perturbations"]
-    _, other = env.reset(seed=4, options={"perturbations": ["goal-shift"]})
-    assert other["perturbations"] != info["perturbations"]
+    env.reset(seed=3, options={"perturbations": ["goal-shift"]})
+    assert env.unwrapped.perturbations == drawn
+    env.reset(seed=4, options={"perturbations": ["goal-shift"]})
+    assert env.unwrapped.perturbations != drawn
 
 
 @pytest.mark.parametrize("new, horizon", [(2.0, 14), (6.0, 26)])
@@ -84,8 +82,8 @@ def test_a_push_moves_the_held_object_and_mass_friction_scales_it_then_resets(en
     assert pushed.final_info["grasp_intact"]  # 8 N: the compliant grasp springs back
     dropped = _run(env, [P.Push(force=40.0, at=0.5)])
     assert not dropped.final_info["grasp_intact"]
-    _, info = env.reset(seed=0, options={"perturbations": ["mass-friction"]})
-    scale = info["perturbations"]["mass-friction"]["mass_scale"]
+    env.reset(seed=0, options={"perturbations": ["mass-friction"]})
+    scale = env.unwrapped.perturbations["mass-friction"]["mass_scale"]
     backend = env.unwrapped._backend
     assert 0.5 <= scale <= 2.0
     assert _held_mass(backend) == pytest.approx(0.1 * scale)
@@ -103,10 +101,10 @@ def _held_mass(backend) -> float:
 
 def test_the_wrapper_perturbs_every_reset_unless_the_options_say_otherwise():
     env = Perturbed(gym.make("TIRL-PegHole-v0"), ["latency", P.ActuationNoise(std=0.02)])
-    _, info = env.reset(seed=0)
-    assert info["perturbations"] == {"noise": {"std_rad": 0.02}, "latency": {"steps": 1}}
-    _, info = env.reset(seed=0, options={"perturbations": None})
-    assert info["perturbations"] == {}
+    env.reset(seed=0)
+    assert env.unwrapped.perturbations == {"noise": {"std_rad": 0.02}, "latency": {"steps": 1}}
+    env.reset(seed=0, options={"perturbations": None})
+    assert env.unwrapped.perturbations == {}
     env.close()
 
 
@@ -145,7 +143,11 @@ def test_bad_perturbation_parameters_are_refused_naming_the_field(make, match):
 
 def test_one_of_draws_one_perturbation_or_none_per_reset_by_seed():
     env = Perturbed(gym.make("TIRL-Place-v0"), ["noise", "latency"], one_of=True)
-    drawn = [tuple(env.reset(seed=s)[1]["perturbations"]) for s in range(12)]
+
+    def draws():
+        return [tuple(env.reset(seed=s) and env.unwrapped.perturbations) for s in range(12)]
+
+    drawn = draws()
     assert set(drawn) == {("noise",), ("latency",), ()}
-    assert drawn == [tuple(env.reset(seed=s)[1]["perturbations"]) for s in range(12)]
+    assert drawn == draws()
     env.close()

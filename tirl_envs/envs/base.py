@@ -298,6 +298,11 @@ class TIRLEnv(gym.Env):
         return self.horizon / self.control_hz
 
     @property
+    def perturbations(self) -> dict:
+        """The current episode's perturbations as drawn at reset (name -> its drawn values; {} for none)."""
+        return self._schedule.describe()
+
+    @property
     def phase(self) -> float:
         """The episode's phase now, in [0, 1]: t / horizon, continuous through a speed change."""
         return self._phase(self._t)
@@ -346,9 +351,7 @@ class TIRLEnv(gym.Env):
             self._backend.scale_held_dynamics(schedule.mass_scale, schedule.friction_scale)
             self._scaled = (schedule.mass_scale, schedule.friction_scale) != (1.0, 1.0)
         self._needs_reset = False
-        obs, info = self._observe()
-        info["perturbations"] = schedule.describe()
-        return obs, info
+        return self._observe()
 
     def step(self, action):
         self._check_open("step")

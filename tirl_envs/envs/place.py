@@ -89,7 +89,7 @@ class PlaceEnv(TIRLEnv):
     ## Perturbations
     ``reset(options={"perturbations": [...]})`` (or ``tirl_envs.wrappers.Perturbed``) perturbs one episode;
     each is a dataclass of ``tirl_envs.perturbations`` (see there for parameters), drawn from the reset's seed
-    and listed in the reset's ``info["perturbations"]``; both backends. ``goal-shift``: the bin moves 1-3 cm at
+    and listed in ``env.unwrapped.perturbations``; both backends. ``goal-shift``: the bin moves 1-3 cm at
     30-60% of the horizon, and ``desired_goal``, the reward and success follow it. ``push``: 8 N for 0.05 s on
     the held object (the grasp springs back below about 10 N and lets go above). ``speed-change``: at 40% the
     rest of the motion takes the pace of a 2 s motion: the horizon becomes the step it happened at plus the
