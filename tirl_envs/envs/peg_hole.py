@@ -74,16 +74,9 @@ class PegHoleEnv(TIRLEnv):
     ``duration`` and ``goal_offset``.
 
     ## Perturbations
-    ``reset(options={"perturbations": [...]})`` (or ``tirl_envs.wrappers.Perturbed``) perturbs one episode;
-    each is a dataclass of ``tirl_envs.perturbations`` (see there for parameters), drawn from the reset's seed
-    and listed in ``env.unwrapped.perturbations``; both backends. ``goal-shift``: the hole moves 1-3 cm at
-    30-60% of the horizon, and ``desired_goal``, the reward and success follow it. ``push``: 8 N for 0.05 s on
-    the held object (the grasp springs back below about 10 N and lets go above). ``speed-change``: at 40% the
-    rest of the motion takes the pace of a 2 s motion: the horizon becomes the step it happened at plus the
-    remaining share of the new duration's steps, ``info["phase"]`` runs on continuously to 1 at the new end,
-    and the episode is truncated there (``end_time``). ``noise``: N(0, 0.01 rad) on every applied delta.
-    ``latency``: each action acts one step late. ``mass-friction``: the held object's mass and friction
-    times factors in [0.5, 2]. Without perturbations the env is as before, bit for bit.
+    As TIRL-Place-v0's card (``tirl_envs/envs/place.py``), with the hole's block moving in a goal shift:
+    ``reset(options={"perturbations": [...]})`` or ``tirl_envs.wrappers.Perturbed``; both backends; without
+    perturbations the env is as before, bit for bit.
 
     ## Wrappers
     As TIRL-Place-v0's card (``tirl_envs/envs/place.py``): ``gym.make`` returns the env itself, which enforces
