@@ -164,31 +164,20 @@ def _probes() -> list[Probe]:
         (f / "file").write_text("")
         return ["train", "--epochs", "1", "--out", str(f / "file" / "run")]
 
-    def ray_malformed(f):
-        return [
+    def ray_bench(address):  # the micro grid on a Ray cluster at ``address``
+        return lambda f: [
             "bench",
             "--preset",
             "micro",
             "--executor",
             "ray",
             "--address",
-            "ray://nohost",
+            address,
             "--out",
             str(f / "r"),
         ]
 
-    def ray_unroutable(f):
-        return [
-            "bench",
-            "--preset",
-            "micro",
-            "--executor",
-            "ray",
-            "--address",
-            "10.255.255.1:6379",
-            "--out",
-            str(f),
-        ]
+    ray_malformed, ray_unroutable = ray_bench("ray://nohost"), ray_bench("10.255.255.1:6379")
 
     def eval_checkpoint_is_demos(f):
         return ["eval", "--checkpoint", str(_npz(f))]
