@@ -54,86 +54,66 @@ def tensor_cache(maxsize: int):
 
 
 @tensor_cache(maxsize=8)
-def _serial_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[str, torch.Tensor]:
+def _chain_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict:
     """The chain as 8 homogeneous factors A_j(θ_j) = F_j + sin θ_j P1_j + (1 - cos θ_j) P2_j: the 7 revolute
     joints (F_j the fixed transform before joint j, P1 = F K, P2 = F K² for the joint axis' skew matrix K,
-    Rodrigues' formula) and a fixed tail (P1 = P2 = 0). Products are formed in float64, then cast."""
+    Rodrigues' formula) and a fixed tail, laid out for ``_prefixes``. Products are formed in float64, then cast.
+
+    A transform's top three rows (its last row is 0 0 0 1) are kept as 12 rows of N configurations, (12, N),
+    row 4 i + c holding entry (i, c). Right-multiplying by a fixed 4x4 M is then the (12, 12) product with
+    kron(I_3, M^T), so a step of the chain, T_j = T_{j-1} A_j(θ_j), is one (12, 36) x (36, N) product of
+    [F_j' P1_j' P2_j'] with T_{j-1} stacked over (1, sin θ_j, 1 - cos θ_j): two large, contiguous operations
+    per joint, where N tiny 4x4 products would each pay a kernel's overhead.
+    """
     c = serial_chain(backend)
-    F = np.concatenate([c.fixed, c.tail[None]])
+    F = np.concatenate([c.fixed, c.tail[None]])  # (8, 4, 4)
     K = np.stack([_skew(a) for a in c.axes] + [np.zeros((4, 4))])
+    P1, P2 = F @ K, F @ K @ K
+    right = lambda m: np.kron(np.eye(3), m.T)  # T M in the (12, N) layout
     offsets = np.asarray(robot.KEYPOINT_OFFSETS, dtype=np.float64)
+    n_kp = len(offsets)
+    # keypoint k, coordinate i = sum_c flange[i, c] h[c, k] for the homogeneous offsets h (4, K): row i K + k
+    to_keypoints = np.kron(np.eye(3), np.concatenate([offsets, np.ones((n_kp, 1))], axis=1)) @ right(F[7])
+    rolled = [0, 1, 2, 0, 1]  # coordinates 0 1 2 0 1: rows 1..3 and 2..4 are the two rolls a cross product takes
     t = lambda x: torch.as_tensor(np.ascontiguousarray(x), dtype=dtype)
     return {
-        "F": t(F),
-        "P1": t(F @ K),
-        "P2": t(F @ K @ K),
-        "axes": t(c.axes),  # (7, 3) joint axes in their own frames (= in the frame after F_j)
-        # keypoints in homogeneous flange coordinates (4, K)
-        "offsets_h": t(np.concatenate([offsets.T, np.ones((1, len(offsets)))])),
+        # the first factor, from the identity: (12, 3) @ (1, sin θ_0, 1 - cos θ_0)
+        "first": t(np.stack([F[0, :3].ravel(), P1[0, :3].ravel(), P2[0, :3].ravel()], axis=1)),
+        "steps": [t(np.concatenate([right(F[j]), right(P1[j]), right(P2[j])], 1)) for j in range(1, robot.N_JOINTS)],
+        "tail": t(right(F[7])),  # (12, 12): the fixed transform to the end-effector link
+        "to_keypoints": t(to_keypoints),  # (3 K, 12): from the last joint's prefix to the keypoints
+        "to_keypoints_rolled": t(to_keypoints.reshape(3, n_kp, 12)[rolled].reshape(-1, 12)),  # (5 K, 12)
+        "axes": t(c.axes.T[None, :, :, None]),  # (1, 3, 7, 1): joint axes in their own frames (after F_j)
+        "rolled": rolled,
+        "n_keypoints": n_kp,
     }
 
 
-# Homogeneous transforms are kept in structure-of-arrays layout, (4, 4, ..., N) with the N configurations
-# last: a product of two is then one broadcast multiply and one sum over N-long rows. Batched 4x4 matmuls
-# (N, 4, 4) cost up to 2x more from a few hundred configurations on, since each tiny matrix pays the kernel's
-# per-matrix overhead, and the same for a single plan's ~30. The sums run in the matmul's order: keypoints,
-# Jacobians and IK are bitwise those of the (N, 4, 4) products (tests check the simulators' FK and autograd).
-
-
-@tensor_cache(maxsize=8)
-def _soa_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict[str, torch.Tensor]:
-    """``_serial_parameters`` in the layout of ``_compose``: F, P1, P2 (4, 4, 8, 1), joint axes (3, 7, 1) and
-    the homogeneous keypoint offsets (1, 4, K, 1)."""
-    p = _serial_parameters(dtype, backend)
-    soa = lambda m: m.permute(1, 2, 0)[..., None].contiguous()
-    return {
-        "F": soa(p["F"]),
-        "P1": soa(p["P1"]),
-        "P2": soa(p["P2"]),
-        "axes": p["axes"].T[:, :, None].contiguous(),
-        "offsets_h": p["offsets_h"][None, :, :, None].contiguous(),
-    }
-
-
-def _compose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Products a b of homogeneous transforms, each (4, 4, ...) (configurations last)."""
-    return (a[:, :, None] * b[None]).sum(1)
-
-
-def _factors(q: torch.Tensor, backend: str) -> torch.Tensor:
-    """The 8 factors A_j(q_j), (4, 4, 8, N), for joints q (..., 7)."""
-    prm = _soa_parameters(q.dtype, backend)
-    # (8, N), contiguous: a transposed view would leave every factor and product strided (~1.6x the FK's time)
-    angles = torch.nn.functional.pad(q.reshape(-1, robot.N_JOINTS), (0, 1)).T.contiguous()  # tail: θ = 0
-    return prm["F"] + torch.sin(angles) * prm["P1"] + (1 - torch.cos(angles)) * prm["P2"]
-
-
-def _flange_transform(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
-    """Flange transforms (4, 4, N) for joints q (..., 7): the product A_0 ... A_7, taken as a balanced tree
-    (3 products instead of 7 sequential ones)."""
-    a = _factors(q, backend)
-    while a.shape[2] > 1:
-        a = _compose(a[:, :, 0::2], a[:, :, 1::2])
-    return a[:, :, 0]
-
-
-def _prefix_transforms(q: torch.Tensor, backend: str) -> torch.Tensor:
-    """All prefix products A_0 ... A_i, i = 0..7, (4, 4, 8, N): a log-depth scan (3 products) that forms the
-    last one, the flange, in the same order as ``_flange_transform``."""
-    x = _factors(q, backend)
-    for shift in (1, 2, 4):
-        x = torch.cat([x[:, :, :shift], _compose(x[:, :, :-shift], x[:, :, shift:])], dim=2)
-    return x
-
-
-def _keypoints_of(flange: torch.Tensor, q: torch.Tensor, backend: str) -> torch.Tensor:
-    """Keypoints (3, K, N) of flange transforms (4, 4, N)."""
-    return (flange[:3, :, None] * _soa_parameters(q.dtype, backend)["offsets_h"]).sum(1)
+def _prefixes(q: torch.Tensor, backend: str) -> list[torch.Tensor]:
+    """The prefix products A_0 ... A_j, j = 0..6, each (12, N), for joints q (..., 7)."""
+    prm = _chain_parameters(q.dtype, backend)
+    angles = q.reshape(-1, robot.N_JOINTS).T  # (7, N)
+    weights = torch.stack([torch.ones_like(angles), torch.sin(angles), 1 - torch.cos(angles)], dim=1)  # (7, 3, N)
+    t = prm["first"] @ weights[0]
+    prefixes = [t]
+    for step, w in zip(prm["steps"], weights[1:].unbind(0)):
+        t = step @ (w[:, None] * t).view(36, -1)
+        prefixes.append(t)
+    return prefixes
 
 
 def _batch_first(kp: torch.Tensor, lead) -> torch.Tensor:
     """(3, K, N) -> (*lead, K, 3)."""
     return kp.permute(2, 1, 0).reshape(*lead, kp.shape[1], 3)
+
+
+def _joint_axes(prefixes: list[torch.Tensor], backend: str, rows=slice(None)) -> tuple[torch.Tensor, torch.Tensor]:
+    """World axes (3, 7, N) and origins (3, 7, N) of the revolute joints from the prefix transforms (their
+    coordinates ``rows``, e.g. the rolled ones). A_j = F_j R_j with R_j a rotation about the joint axis through
+    joint j's origin, so the prefix up to A_j has joint j's origin as its translation and maps its axis a_j
+    to the world axis."""
+    x = torch.stack(prefixes, dim=1).view(3, 4, robot.N_JOINTS, -1)[rows]  # (row, column, joint, N)
+    return (x[:, :3] * _chain_parameters(x.dtype, backend)["axes"]).sum(1), x[:, 3]
 
 
 def ee_pose(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
@@ -143,42 +123,41 @@ def ee_pose(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, t
     traversal) so that it is a few batched tensor operations, twice differentiable for bi-level training.
     Tests check it against the simulators' own forward kinematics.
     """
-    m = _flange_transform(q, backend)
-    return m[:3, 3].T.reshape(*q.shape[:-1], 3), m[:3, :3].permute(2, 0, 1).reshape(*q.shape[:-1], 3, 3)
+    m = (_chain_parameters(q.dtype, backend)["tail"] @ _prefixes(q, backend)[-1]).T.reshape(*q.shape[:-1], 3, 4)
+    return m[..., 3], m[..., :3]
 
 
 def keypoints(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
     """Held-object keypoints (..., K, 3) in metres for joints q (..., 7). Differentiable."""
-    return _batch_first(_keypoints_of(_flange_transform(q, backend), q, backend), q.shape[:-1])
-
-
-def _joint_axes(x: torch.Tensor, backend: str) -> tuple[torch.Tensor, torch.Tensor]:
-    """World axes (3, 7, N) and origins (3, 7, N) of the revolute joints from the prefix transforms.
-    A_j = F_j R_j with R_j a rotation about the joint axis through joint j's origin, so the prefix up to
-    A_j has joint j's origin as its translation and maps its axis a_j to the world axis."""
-    axes = (x[:3, :3, : robot.N_JOINTS] * _soa_parameters(x.dtype, backend)["axes"][None]).sum(1)
-    return axes, x[:3, 3, : robot.N_JOINTS]
+    prm = _chain_parameters(q.dtype, backend)
+    kp = (prm["to_keypoints"] @ _prefixes(q, backend)[-1]).view(3, prm["n_keypoints"], -1)
+    return _batch_first(kp, q.shape[:-1])
 
 
 def keypoints_and_jacobian(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
     """Keypoints (..., K, 3) in metres and their Jacobian d kp / d q (..., K, 3, 7), analytic:
     column j is axis_j x (kp - origin_j) for revolute joint j. Equal to autograd's Jacobian of ``keypoints``
     (tests check it), without a backward pass."""
-    x = _prefix_transforms(q, backend)
-    kp = _keypoints_of(x[:, :, -1], q, backend)  # (3, K, N)
-    axes, origins = _joint_axes(x, backend)
-    lever = kp[:, :, None] - origins[:, None]  # (3, K, 7, N)
-    jac = torch.linalg.cross(axes[:, None].expand_as(lever), lever, dim=0)  # (3, K, 7, N)
+    prm = _chain_parameters(q.dtype, backend)
+    prefixes = _prefixes(q, backend)
+    # every coordinate in the rolled order 0 1 2 0 1, so the cross product's two rolls are views
+    kp = (prm["to_keypoints_rolled"] @ prefixes[-1]).view(5, prm["n_keypoints"], 1, -1)
+    axes, origins = _joint_axes(prefixes, backend, prm["rolled"])
+    axes, lever = axes[:, None], kp - origins[:, None]  # (5, 1, 7, N), (5, K, 7, N)
+    jac = axes[1:4] * lever[2:5] - axes[2:5] * lever[1:4]  # axis_j x lever, (3, K, 7, N)
     lead = q.shape[:-1]
-    return _batch_first(kp, lead), jac.permute(3, 1, 0, 2).reshape(*lead, kp.shape[1], 3, robot.N_JOINTS)
+    return _batch_first(kp[:3, :, 0], lead), jac.permute(3, 1, 0, 2).reshape(*lead, kp.shape[1], 3, robot.N_JOINTS)
 
 
 def ee_jacobian(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
     """Geometric Jacobian of the flange (N, 6, 7) for joints q (N, 7): linear rows, then angular, base frame."""
-    x = _prefix_transforms(q, backend)
-    axes, origins = _joint_axes(x, backend)
-    linear = torch.linalg.cross(axes, x[:3, 3, -1, None] - origins, dim=0)
-    return torch.cat([linear, axes], dim=0).permute(2, 0, 1)
+    prm = _chain_parameters(q.dtype, backend)
+    prefixes = _prefixes(q, backend)
+    flange = (prm["tail"] @ prefixes[-1]).view(3, 4, -1)[prm["rolled"]]
+    axes, origins = _joint_axes(prefixes, backend, prm["rolled"])
+    lever = flange[:, 3, None] - origins  # (5, 7, N)
+    linear = axes[1:4] * lever[2:5] - axes[2:5] * lever[1:4]
+    return torch.cat([linear, axes[:3]], dim=0).permute(2, 0, 1)
 
 
 def keypoints_np(q: np.ndarray, backend: str = "pybullet") -> np.ndarray:

@@ -2,6 +2,8 @@
 
     cost(phase (B, T), z (B, T, D), goal (B, D), mask (B, T)) -> per-step cost (B, T)
     cost.total(...)  -> masked mean over t, (B,)
+    cost.bind(phase, goal, mask) -> .total(z), .total_grad(z): the same for one problem, whose constant
+                                    parts are computed once (the inner loop evaluates a cost ~10 times)
 
 ``z`` and ``goal`` are keypoints in cm (``tirl_irl.dynamics``). ``phase`` is the cost's time input,
 made by ``cost.phase(horizons, n_steps)`` for steps x = 1..T of each trajectory:
@@ -107,10 +109,88 @@ class Cost(nn.Module):
             (g,) = torch.autograd.grad(self.total(phase, z, goal, mask).sum(), z, create_graph=create_graph)
         return g
 
+    def bind(self, phase, goal, mask) -> "Bound":
+        """``total`` and ``total_grad`` for one problem (its phase, goals and mask), as functions of z only.
+        The built-in costs compute what does not depend on z once (at the current parameters, with their
+        graph: bind again after a parameter update). Equal to the unbound methods (tests check it)."""
+        return Bound(self, phase, goal, mask)
+
     @staticmethod
     def _step_weights_of_mean(mask) -> torch.Tensor:
         """mask / (number of steps), (B, T, 1): the masked mean's weight on each step."""
         return (mask / mask.sum(1, keepdim=True).clamp_min(1))[..., None]
+
+
+class Bound:
+    """A cost bound to one problem's phase (B, T), goals (B, D) and mask (B, T): ``total(z)`` (B,) and
+    ``total_grad(z, create_graph=False)`` (B, T, D) for keypoints z (B, T, D). This generic one calls the
+    cost's own methods."""
+
+    def __init__(self, cost: Cost, phase, goal, mask) -> None:
+        cost.check_inputs(phase, goal.new_zeros(*phase.shape, cost.keypoint_dim), goal, mask)
+        self.cost, self.phase, self.goal, self.mask = cost, phase, goal, mask
+        self.shape = (*phase.shape, cost.keypoint_dim)
+
+    def check(self, z) -> None:
+        if z.shape != self.shape:
+            raise ValueError(f"z must have shape {self.shape} (B, T, D), got {tuple(z.shape)}")
+
+    def total(self, z) -> torch.Tensor:
+        return self.cost.total(self.phase, z, self.goal, self.mask)
+
+    def total_grad(self, z, *, create_graph: bool = False) -> torch.Tensor:
+        return self.cost.total_grad(self.phase, z, self.goal, self.mask, create_graph=create_graph)
+
+
+class _BoundRBF(Bound):
+    # total_grad = 2 (K w) m (z - g): the factor 2 (K w) m is computed once
+    def __init__(self, cost: "RBFCost", phase, goal, mask) -> None:
+        super().__init__(cost, phase, goal, mask)
+        self.step_weights = cost.step_weights(phase)  # (B, T, D), with the weights' graph
+        self.mean_weights = mask / mask.sum(1, keepdim=True).clamp_min(1)  # (B, T)
+        self.slope = 2 * self.step_weights * self.mean_weights[..., None]
+        self.target = goal[:, None]
+
+    def total(self, z):
+        self.check(z)
+        return ((self.step_weights * (z - self.target) ** 2).sum(-1) * self.mean_weights).sum(1)
+
+    def total_grad(self, z, *, create_graph: bool = False):
+        self.check(z)
+        with torch.set_grad_enabled(create_graph):
+            return self.slope * (z - self.target)
+
+
+class _BoundMLP(Bound):
+    # the hidden layer's pre-activation is (s e^2) W_z^T + bias, where bias holds b1 and (for lambda-MLP) the
+    # phase's column, both fixed for the problem: computed once
+    def __init__(self, cost: "MLPCost", phase, goal, mask) -> None:
+        super().__init__(cost, phase, goal, mask)
+        first, _, last = cost.net
+        D = cost.keypoint_dim
+        self.target, self.scale = goal[:, None], cost.feature_scale
+        self.w_z, self.bias = first.weight[:, :D], first.bias
+        if cost.uses_lambda:
+            self.bias = self.bias + (phase[..., None] / cost.base_horizon) * first.weight[:, D]  # (B, T, H)
+        self.last = last
+        self.mean_weights = mask / mask.sum(1, keepdim=True).clamp_min(1)  # (B, T)
+        self.grad_factor = (2 * cost.feature_scale) * self.mean_weights[..., None]  # (B, T, 1)
+
+    def _hidden(self, err):
+        return torch.sigmoid(nn.functional.linear(self.scale * (err * err), self.w_z) + self.bias)
+
+    def total(self, z):
+        self.check(z)
+        per_step = nn.functional.linear(self._hidden(z - self.target), self.last.weight, self.last.bias)[..., 0]
+        return (per_step * self.mean_weights).sum(1)
+
+    def total_grad(self, z, *, create_graph: bool = False):
+        self.check(z)
+        with torch.set_grad_enabled(create_graph):
+            err = z - self.target
+            h = self._hidden(err)
+            d_features = ((h - h * h) * self.last.weight[0]) @ self.w_z  # (B, T, D)
+            return d_features * (err * self.grad_factor)
 
 
 class RBFCost(Cost):
@@ -122,6 +202,8 @@ class RBFCost(Cost):
     """
 
     name = "rbf"
+    #: dC/dz is linear in the weights, so a one-step plan is linear in them (``tirl_irl.linear_plan``)
+    gradient_linear_in_parameters = True
 
     def __init__(
         self, *, keypoint_dim: int, base_horizon: float, n_kernels: int = 10, init_weight: float = 0.01
@@ -148,6 +230,9 @@ class RBFCost(Cost):
     def forward(self, phase, z, goal, mask):
         self.check_inputs(phase, z, goal, mask)
         return (self.step_weights(phase) * (z - goal[:, None]) ** 2).sum(-1)
+
+    def bind(self, phase, goal, mask) -> Bound:
+        return _BoundRBF(self, phase, goal, mask)
 
     def total_grad(self, phase, z, goal, mask, *, create_graph: bool = False) -> torch.Tensor:
         self.check_inputs(phase, z, goal, mask)
@@ -227,6 +312,9 @@ class MLPCost(Cost):
         self.check_inputs(phase, z, goal, mask)
         last = self.net[2]
         return nn.functional.linear(self.hidden_layer(self.features(phase, z, goal)), last.weight, last.bias)[..., 0]
+
+    def bind(self, phase, goal, mask) -> Bound:
+        return _BoundMLP(self, phase, goal, mask)
 
     def total_grad(self, phase, z, goal, mask, *, create_graph: bool = False) -> torch.Tensor:
         self.check_inputs(phase, z, goal, mask)

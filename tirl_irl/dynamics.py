@@ -84,6 +84,14 @@ class KinematicModel:
             if not at_limits:
                 return None
             q = self._clamped_joints(q0, actions)
+        return self._linearised(q)
+
+    def linearise_joints(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Keypoints (..., D) in cm and their Jacobians (..., D, 7) at joints q (..., 7), or None if a joint
+        is at or beyond its limit (where a rollout would have clamped it)."""
+        return self._linearised(q) if self._within_limits(q) else None
+
+    def _linearised(self, q):
         kp, jac = kinematics.keypoints_and_jacobian(q, self.backend)
         return (
             UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1),

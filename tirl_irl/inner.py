@@ -114,6 +114,11 @@ class GradientDescent:
     def __post_init__(self):
         _check(self.steps, self.lr)
 
+    @property
+    def linear_in_cost_gradient(self) -> bool:
+        """One step from fixed actions moves them linearly in dC/dz (J at the fixed actions is constant)."""
+        return self.steps == 1
+
     def solve(
         self, problem: Problem, u0: torch.Tensor, step_scale: torch.Tensor, *, create_graph: bool
     ) -> torch.Tensor:
@@ -190,6 +195,11 @@ class GaussNewton:
         _check(self.steps, self.lr)
         if self.pinv.ndim != 2 or self.pinv.shape[0] != 7:
             raise ValueError(f"pinv must be (7, D), got {tuple(self.pinv.shape)}")
+
+    @property
+    def linear_in_cost_gradient(self) -> bool:
+        """One step with a fixed M and no line search is linear in dC/dz."""
+        return self.steps == 1 and not self.line_search
 
     def solve(
         self, problem: "Problem", u0: torch.Tensor, step_scale: torch.Tensor, *, create_graph: bool

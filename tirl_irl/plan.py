@@ -71,6 +71,7 @@ def optimise(
     phase = cost.phase(horizons, T).to(goals.dtype)
     step_scale = cost.step_scale(horizons).to(goals.dtype)  # lambda for lambda-costs, else 1
 
+    bound = cost.bind(phase, goals, mask)  # the cost's parts that are fixed for this problem, once
     linearise = getattr(model, "linearise", None)
     attach = getattr(model, "attach", None) if linearise is not None else None
     last = {}  # planning: the latest rollout, which is often the plan's own (a line search's accepted trial)
@@ -83,9 +84,9 @@ def optimise(
 
     problem = Problem(
         rollout=rollout,
-        cost=lambda z: cost.total(phase, z[:, 1:], goals, mask),
+        cost=lambda z: bound.total(z[:, 1:]),
         linearise=None if linearise is None else (lambda u: linearise(q0, u)),
-        cost_grad=lambda z, create_graph: cost.total_grad(phase, z[:, 1:], goals, mask, create_graph=create_graph),
+        cost_grad=lambda z, create_graph: bound.total_grad(z[:, 1:], create_graph=create_graph),
         start=start,
         attach=None if attach is None else (lambda u, lin: attach(q0, u, lin)),
         tangent=None if attach is None else (lambda u: linearise(q0, u, at_limits=True)),
@@ -102,11 +103,17 @@ def optimise(
             with torch.no_grad():
                 z, q = model.rollout(q0, u)
         return z, q, u
+    if attach is None:
+        z, q = model.rollout(q0, u)
+        return z, q, u
+    # the outer loss differentiates the final rollout once, so its keypoints can carry the actions' graph
+    # through their analytic Jacobians (``attach``): the same values and first derivatives as autograd
+    # through the FK, without the FK's backward pass
     u_lin = last.get("returned")
-    if u_lin is not None and u_lin[0].shape == u.shape and torch.equal(u_lin[0], u.detach()):
-        return attach(q0, u, u_lin[1]), model.joints(q0, u), u  # the solver's last trial is this rollout
-    z, q = model.rollout(q0, u)
-    return z, q, u
+    if u_lin is None or u_lin[0].shape != u.shape or not torch.equal(u_lin[0], u.detach()):
+        with torch.no_grad():
+            u_lin = (None, linearise(q0, u.detach(), at_limits=True))
+    return attach(q0, u, u_lin[1]), model.joints(q0, u), u
 
 
 def _grad_mode(cost: Cost, solver):

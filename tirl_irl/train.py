@@ -34,6 +34,7 @@ from tirl_irl.adam import Adam
 from tirl_irl.costs import Cost
 from tirl_irl.data import DemoBatch
 from tirl_irl.dynamics import DynamicsModel
+from tirl_irl.linear_plan import LinearPlan
 from tirl_irl.plan import held_start, optimise
 
 
@@ -173,6 +174,7 @@ def train(
     hist = History()
     best = (float("inf"), None)
     start = held_start(model, demos.q0, demos.n_steps)  # the same every epoch
+    closed_form = LinearPlan.build(cost, model, solver, demos, start=start)  # None: autograd every epoch
     first = 0
     saved = snapshots.load() if snapshots is not None else None
     if saved is not None:
@@ -196,10 +198,13 @@ def train(
     )
     for epoch in bar:
         opt.zero_grad(set_to_none=True)
-        loss = outer_loss(cost, model, solver, demos, start=start)
+        loss = None if closed_form is None else closed_form.loss_and_grad()
+        if loss is None:
+            loss = outer_loss(cost, model, solver, demos, start=start)
+            if torch.isfinite(loss):
+                loss.backward()
         if not torch.isfinite(loss):
             raise FloatingPointError(f"IRL loss became {loss.item()} at epoch {epoch}; lower the inner lr")
-        loss.backward()
         opt.step()
         cost.project_()
         if gamma != 1.0:

@@ -191,8 +191,7 @@ def test_caches_filled_while_planning_without_autograd_still_train():
     cost, _ = fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=2))
     goals = task_for(ENV).desired_keypoints((0.0, 0.0))[None]
     for cache in (
-        kinematics._serial_parameters,
-        kinematics._soa_parameters,
+        kinematics._chain_parameters,
         plan_mod._start_pose_linearisation,
         rules._damped_pinv,
     ):
