@@ -276,6 +276,7 @@ def cmd_train(args) -> int:
         + (f", held-out {hist.heldout_loss[-1]:.3f}" if hist.heldout_loss else "")
         + (
             f"; kept epoch {hist.selected_epochs} (rotated-copy loss {min(hist.validation_loss):.3f})"
+            + (f", stopped at epoch {hist.stopped_epochs}" if hist.stopped_epochs else "")
             if hist.selected_epochs
             else ""
         )

@@ -26,6 +26,13 @@ from tirl_irl.train import History, Snapshots, choose_dtw_reference, train
 EVAL_EVERY = 10  # epochs between the validation scores of select_epoch="rotated"
 
 
+def stop_after(epochs: int) -> int:
+    """select_epoch="rotated" ends a run once its rotated-copy loss has not reached a new low for a third of
+    its epoch budget (3000 of 9000): fixed from the training-demo curves of benchmarks/studies/lambda_mlp_epochs,
+    where that loss falls to its low by epoch 2060-5460 and then rises and stays above it to epoch 9000."""
+    return max(EVAL_EVERY, epochs // 3)
+
+
 def fit(
     cost_name: str,
     demos: Sequence,
@@ -79,6 +86,7 @@ class TrainingRun:
                 validation=self.validation,
                 select_best=self.validation is not None,
                 eval_every=EVAL_EVERY,
+                stop_after=None if self.validation is None else stop_after(s.epochs),
                 seed=self.seed,
                 progress=progress,
                 snapshots=snapshots,
@@ -88,6 +96,7 @@ class TrainingRun:
             info["selection"] = {
                 **info["selection"],
                 "epochs_trained": hist.selected_epochs,
+                "epochs_run": hist.stopped_epochs or s.epochs,
                 "rotated_loss": min(hist.validation_loss),
             }
         self.cost.training_info = info
@@ -149,6 +158,7 @@ def prepare(
                 "kind": "rotated",
                 "angles_rad": [float(a) for a in angles],
                 "eval_every": EVAL_EVERY,
+                "stop_after": stop_after(settings.epochs),
             }
         record = {**solver_settings(settings, batch), "seed": int(seed), "n_demos": len(batch), **record}
         solver = rules.solver_for(record)

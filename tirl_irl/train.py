@@ -12,8 +12,9 @@ The settings per cost and inner rule live in ``tirl_irl.rules.settings_for``. ``
 exponential schedule: the outer lr falls smoothly to ``lr_decay`` times its start over the epochs.
 
 ``validation`` (ours): a second batch scored every ``eval_every`` epochs; with ``select_best`` the cost
-ends with the parameters of its lowest validation loss (early stopping by selection: all epochs still run,
-so the result does not depend on a patience setting).
+ends with the parameters of its lowest validation loss, and ``stop_after`` ends the run once that loss has
+not reached a new low for that many epochs (a later epoch could only have replaced the returned parameters
+by beating the low).
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ class History:
     validation_loss: list[float] = field(default_factory=list)
     validation_epochs: list[int] = field(default_factory=list)  # outer steps taken before each evaluation
     selected_epochs: int | None = None  # outer steps behind the returned parameters (None: all of them)
+    stopped_epochs: int | None = None  # outer steps run when ``stop_after`` ended the run (None: all)
 
     def to_dict(self) -> dict:
         return {
@@ -76,6 +78,7 @@ class History:
             "validation_loss": self.validation_loss,
             "validation_epochs": self.validation_epochs,
             "selected_epochs": self.selected_epochs,
+            "stopped_epochs": self.stopped_epochs,
         }
 
 
@@ -146,6 +149,7 @@ def train(
     validation: DemoBatch | None = None,
     select_best: bool = False,
     eval_every: int = 10,
+    stop_after: int | None = None,
     seed: int = 0,
     progress: bool = False,
     snapshots: Snapshots | None = None,
@@ -153,7 +157,8 @@ def train(
     """Train ``cost`` in place on ``demos`` (already aligned for dtw-rbf; see ``fit``). Deterministic per seed.
 
     ``heldout`` and ``validation`` are both scored every ``eval_every`` epochs (and after the last);
-    ``select_best`` restores the parameters of the lowest validation loss at the end. ``snapshots``: save
+    ``select_best`` restores the parameters of the lowest validation loss at the end; ``stop_after`` (with
+    ``select_best``) stops once no new lowest validation loss came for that many epochs. ``snapshots``: save
     the state every few epochs, and resume from a saved one; the result is bitwise that of one run."""
     if epochs < 0:
         raise ValueError(f"epochs must be >= 0, got {epochs}")
@@ -163,6 +168,8 @@ def train(
         raise ValueError(f"eval_every must be a positive int, got {eval_every!r}")
     if select_best and (validation is None or epochs < 1):
         raise ValueError("select_best needs a validation batch and at least one epoch")
+    if stop_after is not None and not (select_best and isinstance(stop_after, int) and stop_after >= 1):
+        raise ValueError(f"stop_after needs select_best and a positive number of epochs, got {stop_after!r}")
     check_batch(cost, demos)
     if heldout is not None:
         check_batch(cost, heldout, "held-out demos")
@@ -221,6 +228,9 @@ def train(
             if select_best and val < best[0]:  # a NaN never wins, so a diverged epoch is never kept
                 best = (val, {k: v.detach().clone() for k, v in cost.state_dict().items()})
                 hist.selected_epochs = epoch + 1
+            if stop_after is not None and epoch + 1 - (hist.selected_epochs or 0) >= stop_after and epoch + 1 < epochs:
+                hist.stopped_epochs = epoch + 1
+                break
         bar.set_postfix(loss=f"{hist.train_loss[-1]:.3f}", refresh=epoch + 1 == epochs)
         if snapshots is not None and (epoch + 1) % snapshots.every == 0 and epoch + 1 < epochs:
             snapshots.save(epoch + 1, cost, opt, hist, best)

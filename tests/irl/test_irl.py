@@ -293,6 +293,38 @@ def test_select_best_keeps_an_early_epoch_when_the_validation_loss_rises():
         assert torch.equal(x, y)
 
 
+def test_stop_after_ends_the_run_with_the_parameters_the_full_run_returns():
+    """The stopping rule: no new lowest validation loss for ``stop_after`` epochs ends the run; the returned
+    parameters are the full run's (its low came first), the stop is recorded, and a rerun is bit-identical."""
+    train_batch, val = kinematic_batch(), kinematic_batch(durations=(3.0, 1.0), offsets=((0, 0), (0, 0)))
+    solver, model = inner.GradientDescent(steps=1, lr=1e-2), KinematicModel()
+    runs = []
+    for stop in (None, 6, 6):
+        cost = make_cost("lambda-rbf", train_batch)
+        kw = dict(epochs=30, outer_lr=0.1, validation=val, select_best=True, eval_every=3, stop_after=stop)
+        runs.append((cost, train(cost, model, solver, train_batch, **kw)))
+    (full, h_full), (stopped, h_stop), (again, h_again) = runs
+    assert h_full.stopped_epochs is None and len(h_full.train_loss) == 30
+    assert h_stop.selected_epochs == h_full.selected_epochs == 3 and h_stop.stopped_epochs == 9
+    assert len(h_stop.train_loss) == 9 and h_stop.to_dict() == h_again.to_dict()
+    for x, y, z in zip(full.state_dict().values(), stopped.state_dict().values(), again.state_dict().values()):
+        assert torch.equal(x, y) and torch.equal(y, z)
+    with pytest.raises(ValueError, match="stop_after needs select_best"):
+        train(make_cost("lambda-rbf", train_batch), model, solver, train_batch, epochs=3, stop_after=2)
+
+
+def test_the_stopping_rule_is_recorded_in_the_checkpoint(tmp_path):
+    from tirl_irl.fit import stop_after
+
+    batch = kinematic_batch(dtype=torch.float32)
+    cost, hist = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=60), seed=1)
+    save_cost(cost, tmp_path / "c.safetensors")
+    sel = load_cost(tmp_path / "c.safetensors").training_info["selection"]
+    assert sel["stop_after"] == stop_after(60) == 20 and stop_after(9000) == 3000
+    assert sel["epochs_run"] == (hist.stopped_epochs or 60) == len(hist.train_loss)
+    assert sel["epochs_trained"] == hist.selected_epochs <= sel["epochs_run"]
+
+
 def test_epoch_selection_defaults_and_bad_input():
     batch = kinematic_batch(dtype=torch.float32)
     assert (
