@@ -35,6 +35,7 @@ from tirl_irl.adam import Adam
 from tirl_irl.data import base_horizon, from_demos
 from tirl_irl.dynamics import KinematicModel
 from tirl_irl.fit import fit, solver_settings
+from tirl_irl.linear_plan import LinearPlan
 from tirl_irl.plan import held_start, plan
 from tirl_irl.train import outer_loss
 
@@ -68,20 +69,25 @@ def epoch_times(batch, name: str, rule: str, repeats: int, **overrides):
     solver = rules.solver_for(d)
     opt = Adam(cost.parameters(), lr=d["outer_lr"])  # the trainer's
     singles = [batch.select([i]) for i in range(len(batch))]
-    # as the trainer does: the rollout of the initial (zero) actions is computed once, not every epoch
+    # as the trainer does: the rollout of the initial (zero) actions is computed once, not every epoch, and
+    # so is the closed form of the structured costs' one-step plans (``tirl_irl.linear_plan``)
     start = held_start(model, batch.q0, batch.n_steps)
     starts = [held_start(model, one.q0, one.n_steps) for one in singles]
+    closed = LinearPlan.build(cost, model, solver, batch, start=start)
+    closed_singles = [LinearPlan.build(cost, model, solver, one, start=s) for one, s in zip(singles, starts)]
 
-    def batched():
+    def step(one, one_start, closed_form):
         opt.zero_grad()
-        outer_loss(cost, model, solver, batch, start=start).backward()
+        if closed_form is None or closed_form.loss_and_grad() is None:
+            outer_loss(cost, model, solver, one, start=one_start).backward()
         opt.step()
 
+    def batched():
+        step(batch, start, closed)
+
     def looped():
-        for one, one_start in zip(singles, starts):
-            opt.zero_grad()
-            outer_loss(cost, model, solver, one, start=one_start).backward()
-            opt.step()
+        for one, one_start, closed_form in zip(singles, starts, closed_singles):
+            step(one, one_start, closed_form)
 
     return _median_time(batched, repeats, with_cpu=True), _median_time(looped, repeats, with_cpu=True)
 

@@ -13,7 +13,7 @@ import subprocess
 from pathlib import Path
 
 __version__ = "1.1.0.dev0"
-RESULTS_VERSION = 1
+RESULTS_VERSION = 2
 
 
 @functools.lru_cache(maxsize=1)
