@@ -29,7 +29,7 @@ EVAL_EVERY = 10  # epochs between the validation scores of select_epoch="rotated
 def stop_after(epochs: int) -> int:
     """select_epoch="rotated" ends a run once its rotated-copy loss has not reached a new low for a third of
     its epoch budget (3000 of 9000): fixed from the training-demo curves of benchmarks/studies/lambda_mlp_epochs,
-    where that loss falls to its low by epoch 2060-5460 and then rises and stays above it to epoch 9000."""
+    where that loss falls to its low at epochs 2570-5460 (3 seeds) and then rises and stays above it to 9000."""
     return max(EVAL_EVERY, epochs // 3)
 
 
