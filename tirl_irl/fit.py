@@ -86,7 +86,7 @@ class TrainingRun:
                 validation=self.validation,
                 select_best=self.validation is not None,
                 eval_every=EVAL_EVERY,
-                stop_after=None if self.validation is None else stop_after(s.epochs),
+                stop_after=None if self.validation is None else self.record["selection"]["stop_after"],
                 seed=self.seed,
                 progress=progress,
                 snapshots=snapshots,
