@@ -649,6 +649,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--out", default=None, help="results directory (unset: results/<preset>)")
     b.add_argument("--no-progress", action="store_true", help="no progress lines")
+    b.add_argument("--no-plots", action="store_true", help="tables only, no figures (rerun without it to draw them)")
     b.set_defaults(func=cmd_bench)
 
     r = sub.add_parser(

@@ -376,13 +376,15 @@ def run(
     max_cells: int | None = None,
     executor: str = "process",
     address: str | None = None,
+    plots: bool = True,
 ) -> list[dict]:
     """Run (or resume) every cell of the preset; returns the cell records in grid order.
 
     ``executor="process"`` (the default) runs cells in a local process pool of ``workers``; ``"ray"`` runs
     each cell as one Ray task, on a local Ray instance with ``workers`` CPUs, or on the cluster at
     ``address``. Either way each cell writes its own atomic file under ``results``, so a killed run resumes
-    the same way. ``max_cells`` stops after computing that many new cells (used to test resuming)."""
+    the same way. ``max_cells`` stops after computing that many new cells (used to test resuming). ``plots=False`` writes the
+    tables without the figures (a few seconds per run); a later run over the finished cells draws them."""
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     if executor not in EXECUTORS:
@@ -431,7 +433,7 @@ def run(
             for f in as_completed(futures):
                 finished(futures[f].key, f.result())
     done = [records[c.key] for c in cells if records[c.key] is not None]
-    write_outputs(results, done)
+    write_outputs(results, done, plots=plots)
     return done
 
 
@@ -572,7 +574,15 @@ def main(args) -> int:
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     out = Path(args.out or f"results/{p.name}")
     t0 = time.perf_counter()
-    records = run(p, out, workers=workers, progress=not args.no_progress, executor=args.executor, address=args.address)
+    records = run(
+        p,
+        out,
+        workers=workers,
+        progress=not args.no_progress,
+        executor=args.executor,
+        address=args.address,
+        plots=not args.no_plots,
+    )
     wall = time.perf_counter() - t0
     cell_min = sum(r["wall_time_s"]["total"] for r in records) / 60
     print(leaderboard.summary((out / "leaderboard.json")))

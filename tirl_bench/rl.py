@@ -137,7 +137,10 @@ def make_agent(preset: RLPreset, env, logdir: Path, seed: int, residual: bool = 
                 model.actor.log_std.weight.zero_()
                 model.actor.log_std.bias.fill_(float(np.log(preset.residual_init_std)))
     else:
-        model = PPO("MultiInputPolicy", env, n_steps=512, batch_size=64, **common)
+        # rollouts of 512 steps in mini-batches of 64; a smaller budget is one rollout and one batch (SB3
+        # collects whole rollouts, so 512 would overrun it)
+        n_steps = max(2, min(512, preset.timesteps))
+        model = PPO("MultiInputPolicy", env, n_steps=n_steps, batch_size=64 if n_steps == 512 else n_steps, **common)
         mean = model.policy.action_net
     if residual and preset.warm_start:
         with torch.no_grad():

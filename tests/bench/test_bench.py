@@ -10,6 +10,9 @@ from tirl_bench import presets
 from tirl_bench.cli import main as cli_main
 from tirl_bench.stats import iqm, iqm_with_ci, mean_std, probability_of_improvement
 
+# the module's tests share one micro grid (``micro_run``): `make test` keeps them on one test worker
+pytestmark = pytest.mark.xdist_group("micro-grid")
+
 MICRO = presets.get("micro")
 OUTPUTS = [
     "manifest.json",
@@ -96,14 +99,14 @@ def test_micro_pipeline_writes_every_file(micro_run):
 def test_resume_skips_finished_cells_and_equals_uninterrupted_run(micro_run, tmp_path, monkeypatch):
     full_dir, _ = micro_run
     part = tmp_path / "part"
-    bench.run(MICRO, part, workers=1, progress=False, max_cells=1)  # "killed" after the first cell
+    bench.run(MICRO, part, workers=1, progress=False, plots=False, max_cells=1)  # "killed" after the first cell
     first = sorted((part / "cells").glob("*.json"))
     assert len(first) == 1
     before = first[0].read_bytes()
     computed = []
     real = bench.run_cell
     monkeypatch.setattr(bench, "run_cell", lambda cell, *a, **k: computed.append(cell.key) or real(cell, *a, **k))
-    bench.run(MICRO, part, workers=1, progress=False)
+    bench.run(MICRO, part, workers=1, progress=False, plots=False)
     assert len(computed) == 6 and all(c not in first[0].name for c in computed)
     assert first[0].read_bytes() == before
     assert (part / "episodes.jsonl").read_text() == (full_dir / "episodes.jsonl").read_text()
@@ -111,8 +114,14 @@ def test_resume_skips_finished_cells_and_equals_uninterrupted_run(micro_run, tmp
 
 def test_results_do_not_depend_on_worker_count(micro_run, tmp_path):
     full_dir, _ = micro_run
-    bench.run(MICRO, tmp_path, workers=2, progress=False)
+    assert (
+        cli_main(
+            ["bench", "--preset", "micro", "--workers", "2", "--out", str(tmp_path), "--no-progress", "--no-plots"]
+        )
+        == 0
+    )
     assert (tmp_path / "episodes.jsonl").read_text() == (full_dir / "episodes.jsonl").read_text()
+    assert (tmp_path / "leaderboard.md").exists() and not list(tmp_path.glob("*.png"))  # --no-plots: tables only
 
 
 def test_statistics_on_hand_made_numbers():
@@ -178,7 +187,7 @@ def test_damaged_demo_cache_and_cell_files_are_rebuilt(micro_run, tmp_path):
     np.savez(cache, **arrays)
     cell = next(p for p in (work / "cells").glob("*gn-tuned.json"))
     cell.write_text("[]")  # parses, but is not a cell record
-    bench.run(MICRO, work, workers=1, progress=False)
+    bench.run(MICRO, work, workers=1, progress=False, plots=False)
     assert (work / "episodes.jsonl").read_text() == (full_dir / "episodes.jsonl").read_text()
 
 
@@ -197,14 +206,14 @@ def test_ray_executor_matches_the_process_pool_and_resumes(micro_run, tmp_path):
     full_dir, _ = micro_run
     out = tmp_path / "ray"
     two = presets.override(MICRO, costs=("lambda-rbf",), baselines=(), naive=False)  # 2 of the micro cells
-    bench.run(two, out, workers=2, progress=False, executor="ray")  # a local Ray instance, shut down after
+    bench.run(two, out, workers=2, progress=False, plots=False, executor="ray")  # a local Ray instance, shut down after
     mine, full = _cell_records(out), _cell_records(full_dir)
     assert len(mine) == 2 and all(mine[name] == full[name] for name in mine)
     # a killed run (here: one cell file removed) resumes: only that cell is recomputed
     files = sorted((out / "cells").glob("*.json"))
     victim, other = files[0], files[1].read_bytes()
     victim.unlink()
-    bench.run(two, out, workers=2, progress=False, executor="ray")
+    bench.run(two, out, workers=2, progress=False, plots=False, executor="ray")
     assert victim.exists() and files[1].read_bytes() == other and _cell_records(out) == mine
 
 
@@ -324,10 +333,10 @@ def test_a_results_version_bump_recomputes_every_cell(micro_run, tmp_path, monke
     computed = []
     real = bench.run_cell
     monkeypatch.setattr(bench, "run_cell", lambda cell, *a, **k: computed.append(cell.key) or real(cell, *a, **k))
-    bench.run(MICRO, work, workers=1, progress=False)
+    bench.run(MICRO, work, workers=1, progress=False, plots=False)
     assert computed == []  # same code, same config: every cell reused
     monkeypatch.setattr(bench, "RESULTS_VERSION", bench.RESULTS_VERSION + 1)
-    bench.run(MICRO, work, workers=1, progress=False)
+    bench.run(MICRO, work, workers=1, progress=False, plots=False)
     assert len(computed) == 7
     rec = json.loads(next((work / "cells").glob("*.json")).read_text())
     assert rec["config"]["results_version"] == bench.RESULTS_VERSION
@@ -407,7 +416,7 @@ def test_a_robust_grid_runs_each_controller_under_each_perturbation_and_writes_i
         controllers=("open-loop", "replan"),
         expert=True,
     )
-    records = bench.run(robust, tmp_path, workers=1, progress=False)
+    records = bench.run(robust, tmp_path, workers=1, progress=False, plots=False)
     assert sorted(r["cost"] for r in records) == ["expert", "lambda-rbf"]
     rows = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     runs = {(r["method"], r.get("controller"), r.get("perturbation")) for r in rows if r["split"] == "perturbed"}

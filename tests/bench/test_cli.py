@@ -293,7 +293,7 @@ def test_rl_benchmark_smoke(tmp_path):
             eval_durations=(2.0,),
             eval_goals=1,
             costs=("lambda-rbf", "rbf"),
-            eval_every=256,
+            eval_every=32,
             curve_goals=1,
             gail=False,
             extra=("env+plan:lambda-rbf",),
@@ -314,7 +314,7 @@ def test_rl_benchmark_smoke(tmp_path):
             "speed_error_cm2",
         }
         assert by_duration["2.0"]["success_with_grasp_rate"] <= by_duration["2.0"]["success_rate"]
-    assert [p["steps"] for p in res["agents"][0]["learning_curve"]] == [0, 256, 512]  # PPO collects 512 at least
+    assert [p["steps"] for p in res["agents"][0]["learning_curve"]] == [0, 32, 64]  # the budget, not PPO's 512
     for name in ("results.md", "results.json", "learning_curves.png"):
         assert (tmp_path / name).stat().st_size > 0
     assert any((tmp_path / "tensorboard").rglob("events.out.tfevents*"))

@@ -150,7 +150,7 @@ def test_transfer_preset_cells_and_tables(tmp_path):
         backends=("pybullet", "mujoco"),
         transfer=(("other", 5.0), ("home", 10.0)),
     )
-    records = bench.run(p, tmp_path, workers=1, progress=False)
+    records = bench.run(p, tmp_path, workers=1, progress=False, plots=False)
     assert [r["key"] for r in records] == [
         "TIRL-Place-v0__lambda-rbf__b__s0__gn-tuned",
         "TIRL-Place-v0__lambda-rbf__b__s0__gn-tuned__mujoco",
