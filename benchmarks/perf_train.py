@@ -1,6 +1,6 @@
 """Trainer and planner speed, measured in one run.
 
-    python -m benchmarks.perf_train [--repeats 5] [--threads 1]
+    python -m benchmarks.perf_train [--repeats 5] [--threads 1] [--plan-epochs 300] [--costs rbf,lambda-mlp]
 
 1. Time per outer epoch on context c (12 demos of TIRL-Place-v0) for every cost and inner rule (gn, paper,
    with each rule's default settings): the batched trainer (one padded batch, one outer step) against a
@@ -109,7 +109,16 @@ def main(argv=None) -> None:
     ap.add_argument(
         "--plan-epochs", type=int, default=300, help="training epochs of the planned cost (default %(default)s)"
     )
+    ap.add_argument(
+        "--costs",
+        default=",".join(c for c in costs.COST_NAMES if c != "dtw-rbf"),  # dtw-rbf: rbf's computation once aligned
+        help="costs of the epoch table, comma-separated (default %(default)s)",
+    )
     args = ap.parse_args(argv)
+    names = args.costs.split(",")
+    unknown = sorted(set(names) - set(costs.COST_NAMES))
+    if unknown:
+        ap.error(f"unknown costs {', '.join(unknown)}; known: {', '.join(costs.COST_NAMES)}")
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     batch = from_demos(demos_mod.collect(ENV, "c", seed=0))
@@ -119,9 +128,7 @@ def main(argv=None) -> None:
         f"{'per-demo loop ms (cpu)':>22} | {'speed-up':>8}"
     )
     for rule in rules.INNER_RULES:
-        for name in costs.COST_NAMES:
-            if name == "dtw-rbf":
-                continue  # the same computation as rbf once the demos are aligned
+        for name in names:
             (b, bc), (lw, lc) = epoch_times(batch, name, rule, args.repeats)
             steps = rules.settings_for(name, rule).inner_steps
             print(

@@ -86,18 +86,21 @@ def _chain_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict:
         "axes": t(c.axes.T[None, :, :, None]),  # (1, 3, 7, 1): joint axes in their own frames (after F_j)
         "rolled": rolled,
         "n_keypoints": n_kp,
+        "one": t(1.0),  # 1 - cos θ with a tensor 1: the same arithmetic, without a Python scalar's wrapping
     }
 
 
 def _prefixes(q: torch.Tensor, backend: str) -> list[torch.Tensor]:
     """The prefix products A_0 ... A_j, j = 0..6, each (12, N), for joints q (..., 7)."""
     prm = _chain_parameters(q.dtype, backend)
-    angles = q.reshape(-1, robot.N_JOINTS).T  # (7, N)
-    weights = torch.stack([torch.ones_like(angles), torch.sin(angles), 1 - torch.cos(angles)], dim=1)  # (7, 3, N)
-    t = prm["first"] @ weights[0]
+    angles = q.reshape(-1, robot.N_JOINTS).t()  # (7, N)
+    ones, sines, versines = torch.ones_like(angles), torch.sin(angles), torch.sub(prm["one"], torch.cos(angles))
+    weights = torch.stack([ones, sines, versines], dim=1).unsqueeze(2)  # (7, 3, 1, N)
+    # torch.mm, not @: the same product without matmul's dispatch (the chain is many small calls)
+    t = torch.mm(prm["first"], weights[0, :, 0])
     prefixes = [t]
-    for step, w in zip(prm["steps"], weights[1:].unbind(0)):
-        t = step @ (w[:, None] * t).view(36, -1)
+    for j, step in enumerate(prm["steps"], start=1):
+        t = torch.mm(step, (weights[j] * t).view(36, -1))
         prefixes.append(t)
     return prefixes
 
@@ -107,12 +110,13 @@ def _batch_first(kp: torch.Tensor, lead) -> torch.Tensor:
     return kp.permute(2, 1, 0).reshape(*lead, kp.shape[1], 3)
 
 
-def _joint_axes(prefixes: list[torch.Tensor], backend: str, rows=slice(None)) -> tuple[torch.Tensor, torch.Tensor]:
-    """World axes (3, 7, N) and origins (3, 7, N) of the revolute joints from the prefix transforms (their
-    coordinates ``rows``, e.g. the rolled ones). A_j = F_j R_j with R_j a rotation about the joint axis through
-    joint j's origin, so the prefix up to A_j has joint j's origin as its translation and maps its axis a_j
-    to the world axis."""
-    x = torch.stack(prefixes, dim=1).view(3, 4, robot.N_JOINTS, -1)[rows]  # (row, column, joint, N)
+def _joint_axes(prefixes: list[torch.Tensor], backend: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """World axes (5, 7, N) and origins (5, 7, N) of the revolute joints from the prefix transforms, in the
+    rolled coordinate order 0 1 2 0 1 (a cross product's two rolls are then views). A_j = F_j R_j with R_j a
+    rotation about the joint axis through joint j's origin, so the prefix up to A_j has joint j's origin as
+    its translation and maps its axis a_j to the world axis."""
+    x = torch.stack(prefixes, dim=1).view(3, 4, robot.N_JOINTS, -1)  # (row, column, joint, N)
+    x = torch.cat([x, x[:2]])  # rows 0 1 2 0 1: a copy, as indexing would make, at less cost
     return (x[:, :3] * _chain_parameters(x.dtype, backend)["axes"]).sum(1), x[:, 3]
 
 
@@ -141,8 +145,8 @@ def keypoints_and_jacobian(q: torch.Tensor, backend: str = "pybullet") -> tuple[
     prm = _chain_parameters(q.dtype, backend)
     prefixes = _prefixes(q, backend)
     # every coordinate in the rolled order 0 1 2 0 1, so the cross product's two rolls are views
-    kp = (prm["to_keypoints_rolled"] @ prefixes[-1]).view(5, prm["n_keypoints"], 1, -1)
-    axes, origins = _joint_axes(prefixes, backend, prm["rolled"])
+    kp = torch.mm(prm["to_keypoints_rolled"], prefixes[-1]).view(5, prm["n_keypoints"], 1, -1)
+    axes, origins = _joint_axes(prefixes, backend)
     axes, lever = axes[:, None], kp - origins[:, None]  # (5, 1, 7, N), (5, K, 7, N)
     jac = axes[1:4] * lever[2:5] - axes[2:5] * lever[1:4]  # axis_j x lever, (3, K, 7, N)
     lead = q.shape[:-1]
@@ -154,7 +158,7 @@ def ee_jacobian(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
     prm = _chain_parameters(q.dtype, backend)
     prefixes = _prefixes(q, backend)
     flange = (prm["tail"] @ prefixes[-1]).view(3, 4, -1)[prm["rolled"]]
-    axes, origins = _joint_axes(prefixes, backend, prm["rolled"])
+    axes, origins = _joint_axes(prefixes, backend)
     lever = flange[:, 3, None] - origins  # (5, 7, N)
     linear = axes[1:4] * lever[2:5] - axes[2:5] * lever[1:4]
     return torch.cat([linear, axes[:3]], dim=0).permute(2, 0, 1)

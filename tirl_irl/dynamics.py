@@ -42,6 +42,7 @@ class KinematicModel:
         self.lower = torch.as_tensor(arm.joint_lower, dtype=dtype)
         self.upper = torch.as_tensor(arm.joint_upper, dtype=dtype)
         self._start_q = arm.start_q
+        self._units = torch.tensor(UNITS_PER_METRE, dtype=dtype)  # a tensor factor: no Python scalar to wrap
 
     def start(self, batch: int) -> torch.Tensor:
         """The env's start configuration, (B, 7)."""
@@ -93,10 +94,8 @@ class KinematicModel:
 
     def _linearised(self, q):
         kp, jac = kinematics.keypoints_and_jacobian(q, self.backend)
-        return (
-            UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1),
-            UNITS_PER_METRE * jac.reshape(*jac.shape[:-3], -1, jac.shape[-1]),
-        )
+        kp, jac = kp.reshape(*kp.shape[:-2], -1), jac.reshape(*jac.shape[:-3], -1, jac.shape[-1])
+        return kp * self._units, jac * self._units
 
     def attach(self, q0: torch.Tensor, actions: torch.Tensor, lin: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
         """Keypoints (B, T+1, D) equal to ``lin[0]``, the keypoints of ``linearise(q0, actions,

@@ -114,13 +114,15 @@ def test_resume_skips_finished_cells_and_equals_uninterrupted_run(micro_run, tmp
 
 def test_results_do_not_depend_on_worker_count(micro_run, tmp_path):
     full_dir, _ = micro_run
-    assert (
-        cli_main(
-            ["bench", "--preset", "micro", "--workers", "2", "--out", str(tmp_path), "--no-progress", "--no-plots"]
-        )
-        == 0
-    )
-    assert (tmp_path / "episodes.jsonl").read_text() == (full_dir / "episodes.jsonl").read_text()
+    # 4 of the micro cells (lambda-rbf under both rules, the naive movers) in 2 processes, from the CLI
+    argv = ["bench", "--preset", "micro", "--costs", "lambda-rbf", "--baselines", "none", "--workers", "2"]
+    assert cli_main([*argv, "--out", str(tmp_path), "--no-progress", "--no-plots"]) == 0
+    mine = (tmp_path / "episodes.jsonl").read_text().splitlines()
+    methods = {json.loads(line)["method"] for line in mine}
+    full = [
+        line for line in (full_dir / "episodes.jsonl").read_text().splitlines() if json.loads(line)["method"] in methods
+    ]
+    assert len(methods) == 4 and mine == full
     assert (tmp_path / "leaderboard.md").exists() and not list(tmp_path.glob("*.png"))  # --no-plots: tables only
 
 

@@ -11,11 +11,14 @@ from tirl_bench import presets  # noqa: F401
 def test_perf_train_runs_and_prints_both_rules(capsys):
     from benchmarks import perf_train
 
-    perf_train.main(["--repeats", "1", "--plan-epochs", "10"])
+    perf_train.main(["--repeats", "1", "--plan-epochs", "10", "--costs", "lambda-rbf"])
     out = capsys.readouterr().out
     assert "1 threads" in out
     for rule in ("gn", "paper"):
-        assert f"| {rule:>5} |" in out and f"plan ({rule})" in out
+        assert f" lambda-rbf | {rule:>5} |" in out and f"plan ({rule})" in out
+    assert " lambda-mlp | " not in out  # the epoch table has the costs asked for
+    with pytest.raises(SystemExit):
+        perf_train.main(["--costs", "gp"])
 
 
 def test_train_curves_choose_and_keep_only_curves_of_the_current_scene(tmp_path):
