@@ -359,9 +359,9 @@ def _edit(fn):
         ("stray array", {"files": lambda f: f.update({"9/actions": f["0/actions"]})}, "belong to no demo"),
     ],
 )
-def test_malformed_demo_files_raise_value_error(tmp_path, case, change, match):
+def test_malformed_demo_files_raise_value_error(tmp_path, place_b, case, change, match):
     good = tmp_path / "good.npz"
-    demos.save(demos.collect("TIRL-Place-v0", "b", seed=0)[:2], good)
+    demos.save(place_b, good)
     bad = tmp_path / "bad.npz"
     _rewrite_demos(good, bad, **change)
     with pytest.raises(ValueError, match=match):
@@ -536,11 +536,11 @@ def test_a_version_1_file_without_digests_still_loads_and_is_checked(place_b, tm
         ("final_distance", "far"),
     ],
 )
-def test_wrongly_typed_demo_metadata_is_refused_naming_the_field(field, value, tmp_path):
+def test_wrongly_typed_demo_metadata_is_refused_naming_the_field(field, value, tmp_path, place_b):
     import json
 
     good, bad = tmp_path / "d.npz", tmp_path / "bad.npz"
-    demos.save(demos.collect("TIRL-Place-v0", "b", seed=0)[:1], good)
+    demos.save(place_b[:1], good)
 
     def edit(text):
         header = json.loads(text)
