@@ -5,7 +5,9 @@
 
 Each cost trains on the env's expert demos of ``--context`` with the settings of its rule's default profile
 (gn/tuned, paper/paper: what ``tirl bench --preset paper`` trains), on 1 torch thread; one line per cell
-with the epochs run, wall and CPU seconds and the final training loss, and a JSON line for scripts.
+with the epochs run, wall and CPU seconds, the final training loss and how many epochs took the closed form
+(``tirl_irl.linear_plan``; the rest, e.g. where a plan reaches a joint limit, go through autograd, ~4x slower),
+and a JSON line for scripts.
 ``--epochs`` caps the budget (then the time is for that many epochs). It uses only ``fit`` and
 ``rules.settings_for``, so the same file times an older checkout: ``PYTHONPATH=<checkout> python
 benchmarks/perf_fit.py`` (what the speed notes compare, interleaved, with medians of repeated runs).
@@ -44,11 +46,14 @@ def main(argv=None) -> None:
             _, hist = fit(name, demos, settings, seed=args.seed)
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             run = len(hist.train_loss)
+            closed = getattr(hist, "closed_form_epochs", None)  # None: an older checkout's History
             print(
                 f"{name:>11} [{rule}/{settings.profile}]: {run} of {settings.epochs} epochs, {wall:7.1f} s wall "
                 f"({cpu:.1f} s CPU, {1e3 * wall / max(run, 1):.2f} ms per epoch), final loss {hist.train_loss[-1]:.6f}"
+                + ("" if closed is None else f"; {closed} epochs in closed form, {run - closed} through autograd")
             )
             record = {"cost": name, "rule": rule, "epochs_run": run, "wall_s": wall, "cpu_s": cpu}
+            record |= {} if closed is None else {"closed_form_epochs": closed}
             print(json.dumps({**record, "loss": hist.train_loss[-1]}))
 
 

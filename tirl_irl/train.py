@@ -69,6 +69,9 @@ class History:
     validation_epochs: list[int] = field(default_factory=list)  # outer steps taken before each evaluation
     selected_epochs: int | None = None  # outer steps behind the returned parameters (None: all of them)
     stopped_epochs: int | None = None  # outer steps run when ``stop_after`` ended the run (None: all)
+    #: outer steps whose loss and gradient came in closed form (``tirl_irl.linear_plan``); the others went
+    #: through autograd (every step of the MLP costs; a structured cost's steps whose plan reached a joint limit)
+    closed_form_epochs: int = 0
 
     def to_dict(self) -> dict:
         return {
@@ -79,6 +82,7 @@ class History:
             "validation_epochs": self.validation_epochs,
             "selected_epochs": self.selected_epochs,
             "stopped_epochs": self.stopped_epochs,
+            "closed_form_epochs": self.closed_form_epochs,
         }
 
 
@@ -206,7 +210,9 @@ def train(
     for epoch in bar:
         opt.zero_grad(set_to_none=True)
         loss = None if closed_form is None else closed_form.loss_and_grad()
-        if loss is None:
+        if loss is not None:
+            hist.closed_form_epochs += 1
+        else:
             loss = outer_loss(cost, model, solver, demos, start=start)
             if torch.isfinite(loss):
                 loss.backward()

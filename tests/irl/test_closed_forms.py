@@ -117,3 +117,11 @@ def test_structured_training_is_bit_identical_per_seed(name):
     batch = kinematic_batch(dtype=torch.float32)
     runs = [fit(name, batch, settings_for(name, epochs=25), seed=1)[1].train_loss for _ in range(2)]
     assert runs[0] == runs[1] and runs[0][-1] < runs[0][0]
+
+
+def test_the_history_counts_the_epochs_that_took_the_closed_form():
+    batch = kinematic_batch(dtype=torch.float32)
+    _, structured = fit("lambda-rbf", batch, settings_for("lambda-rbf", epochs=12), seed=0)
+    _, mlp = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=3, select_epoch="last"), seed=0)
+    assert structured.closed_form_epochs == 12 and mlp.closed_form_epochs == 0  # the MLP plan is not linear
+    assert structured.to_dict()["closed_form_epochs"] == 12
