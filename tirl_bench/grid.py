@@ -383,8 +383,9 @@ def run(
     ``executor="process"`` (the default) runs cells in a local process pool of ``workers``; ``"ray"`` runs
     each cell as one Ray task, on a local Ray instance with ``workers`` CPUs, or on the cluster at
     ``address``. Either way each cell writes its own atomic file under ``results``, so a killed run resumes
-    the same way. ``max_cells`` stops after computing that many new cells (used to test resuming). ``plots=False`` writes the
-    tables without the figures (a few seconds per run); a later run over the finished cells draws them."""
+    the same way. ``max_cells`` stops after computing that many new cells (used to test resuming).
+    ``plots=False`` writes the tables without the figures (a few seconds per run); a later run over the
+    finished cells draws them."""
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     if executor not in EXECUTORS:
