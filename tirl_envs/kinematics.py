@@ -84,7 +84,6 @@ def _chain_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict:
         "to_keypoints": t(to_keypoints),  # (3 K, 12): from the last joint's prefix to the keypoints
         "to_keypoints_rolled": t(to_keypoints.reshape(3, n_kp, 12)[rolled].reshape(-1, 12)),  # (5 K, 12)
         "axes": t(c.axes.T[None, :, :, None]),  # (1, 3, 7, 1): joint axes in their own frames (after F_j)
-        "rolled": rolled,
         "n_keypoints": n_kp,
         "one": t(1.0),  # 1 - cos θ with a tensor 1: the same arithmetic, without a Python scalar's wrapping
     }
@@ -157,7 +156,8 @@ def ee_jacobian(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
     """Geometric Jacobian of the flange (N, 6, 7) for joints q (N, 7): linear rows, then angular, base frame."""
     prm = _chain_parameters(q.dtype, backend)
     prefixes = _prefixes(q, backend)
-    flange = (prm["tail"] @ prefixes[-1]).view(3, 4, -1)[prm["rolled"]]
+    flange = torch.mm(prm["tail"], prefixes[-1]).view(3, 4, -1)
+    flange = torch.cat([flange, flange[:2]])  # rows 0 1 2 0 1, as in _joint_axes
     axes, origins = _joint_axes(prefixes, backend)
     lever = flange[:, 3, None] - origins  # (5, 7, N)
     linear = axes[1:4] * lever[2:5] - axes[2:5] * lever[1:4]
