@@ -13,7 +13,7 @@ import subprocess
 from pathlib import Path
 
 __version__ = "1.1.0.dev0"
-RESULTS_VERSION = 2
+RESULTS_VERSION = 3
 
 
 @functools.lru_cache(maxsize=1)

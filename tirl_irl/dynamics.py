@@ -67,6 +67,20 @@ class KinematicModel:
             qs.append(torch.clamp(qs[-1] + actions[:, t], self.lower, self.upper))
         return torch.stack(qs, dim=1)
 
+    def clamped_joints_and_passes(self, q0: torch.Tensor, actions: torch.Tensor):
+        """The clamped rollout's joints (B, T+1, 7), no graph, and where each step's clamp passes its input
+        through (B, T, 7), bool: dq_{t+1} = passes_t * (dq_t + du_t). A clamp passes its input where it
+        leaves it unchanged, the limits themselves included, as the gradient of ``torch.clamp`` does, so a
+        closed form through it equals autograd through ``joints``."""
+        self._check(actions)
+        with torch.no_grad():
+            qs, inputs = [q0], []
+            for t in range(actions.shape[1]):
+                inputs.append(qs[-1] + actions[:, t])
+                qs.append(torch.clamp(inputs[-1], self.lower, self.upper))
+            q = torch.stack(qs, dim=1)
+            return q, q[:, 1:] == torch.stack(inputs, dim=1)
+
     def keypoints(self, q: torch.Tensor) -> torch.Tensor:
         """Keypoints (..., D) in cm for joints (..., 7)."""
         kp = kinematics.keypoints(q, self.backend)
@@ -87,10 +101,10 @@ class KinematicModel:
             q = self._clamped_joints(q0, actions)
         return self._linearised(q)
 
-    def linearise_joints(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+    def linearise_joints(self, q: torch.Tensor, *, at_limits: bool = False) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Keypoints (..., D) in cm and their Jacobians (..., D, 7) at joints q (..., 7), or None if a joint
-        is at or beyond its limit (where a rollout would have clamped it)."""
-        return self._linearised(q) if self._within_limits(q) else None
+        is at or beyond its limit (where a rollout would have clamped it); with ``at_limits``, never None."""
+        return self._linearised(q) if at_limits or self._within_limits(q) else None
 
     def _linearised(self, q):
         kp, jac = kinematics.keypoints_and_jacobian(q, self.backend)

@@ -76,19 +76,22 @@ class Problem:
         return self.cost(self.rollout(u)[0])
 
     def action_gradient(self, u: torch.Tensor, *, create_graph: bool, at_start: bool = False) -> torch.Tensor | None:
-        """dC/du at actions u that do not depend on the cost's parameters, in closed form, or None.
+        """dC/du at actions u in closed form, or None.
 
-        q_t = q_0 + u_0 + ... + u_{t-1} (no limit reached), so dC/du_s = sum_{t > s} J(q_t)^T dC/dz_t: the
-        rollout needs no graph and no backward pass; dC/dz comes from ``grad_z`` (kept differentiable w.r.t.
-        the cost's parameters when ``create_graph``). Equal to autograd's dC/du (tests check it).
-        ``at_start``: u is the solver's initial actions, so ``start`` (if given) is their linearisation.
+        q_t = q_0 + u_0 + ... + u_{t-1} (no limit reached), so dC/du_s = sum_{t > s} J(q_t)^T dC/dz_t: no
+        backward pass through the rollout; dC/dz comes from ``grad_z`` (kept differentiable w.r.t. the
+        cost's parameters when ``create_graph``). Equal to autograd's dC/du (tests check it). Where u
+        depends on the cost's parameters (a later inner step while training), z and J keep u's graph (the
+        analytic Jacobian is differentiable), so the outer gradient goes through J's first derivative, the
+        same as autograd's double backward through the FK. ``at_start``: u is the solver's initial actions,
+        so ``start`` (if given) is their linearisation.
         """
-        if self.linearise is None or u.requires_grad:
+        if self.linearise is None or (u.requires_grad and not create_graph):
             return None
-        if at_start and self.start is not None:
+        if at_start and self.start is not None and not u.requires_grad:
             lin = self.start
         else:
-            with torch.no_grad():
+            with torch.set_grad_enabled(u.requires_grad):
                 lin = self.linearise(u)
         if lin is None:
             return None
@@ -105,8 +108,9 @@ def sum_over_later_steps(per_state: torch.Tensor) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class GradientDescent:
-    """Plain gradient descent on the actions: dC/du in closed form while the actions are constants
-    (``Problem.action_gradient``), else by ``torch.autograd.grad`` through the rollout."""
+    """Plain gradient descent on the actions: dC/du in closed form through the analytic Jacobians
+    (``Problem.action_gradient``; while training, its later steps keep the actions' graph), else, where a
+    joint limit is reached, by ``torch.autograd.grad`` through the rollout."""
 
     steps: int = 1
     lr: float = 0.01

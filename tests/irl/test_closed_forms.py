@@ -81,11 +81,48 @@ def test_the_closed_form_applies_only_where_the_plan_is_linear():
         assert LinearPlan.build(fd_cost("lambda-rbf", batch), model, solver, batch) is None, solver
 
 
-def test_the_closed_form_steps_aside_at_a_joint_limit():
-    """Weights that drive the plan past a joint limit: the closed form hands the epoch back to autograd."""
+@pytest.mark.parametrize("rule", ["gn", "paper"])
+def test_the_closed_form_through_a_joint_limit_equals_autograd(rule):
+    """Weights that drive the plan past joint limits: the closed form goes through the clamp, with the
+    loss and gradient of autograd through the clamped rollout (float64) and of finite differences."""
     batch = kinematic_batch()
-    cost, model = fd_cost("lambda-rbf", batch), KinematicModel(dtype=torch.float64)
+    cost, model = fd_cost("rbf", batch), KinematicModel(dtype=torch.float64)
+    solver = gn_solver(batch, lr=4.0) if rule == "gn" else inner.GradientDescent(steps=1, lr=1e-3)
+    with torch.no_grad():
+        cost.weights.copy_(torch.linspace(5.0, 60.0, cost.weights.numel()).view_as(cost.weights))
+        if rule == "paper":
+            cost.weights.mul_(400.0)  # the paper's step is ~1/1000 of the Gauss-Newton step
+    u = LinearPlan.build(cost, model, solver, batch)
+    assert u is not None
+    theta = u._theta()
+    _, passes = model.clamped_joints_and_passes(batch.q0, (u.actions_map @ theta).view(*u.real.shape, -1))
+    assert 0 < int((~passes).sum()) < passes.numel() // 2  # some steps clamp, most do not
+    (loss, fast), (slow_loss, slow) = closed_form_and_autograd(cost, model, solver, batch)
+    torch.testing.assert_close(loss, slow_loss.detach(), rtol=1e-12, atol=0)
+    assert float(slow[0].abs().max()) > 0
+    torch.testing.assert_close(fast[0], slow[0], rtol=1e-9, atol=1e-12)
+    eps = 1e-6
+    for idx in [(0, 0), (2, 3), (3, 5)]:
+        vals = []
+        for v in (eps, -eps):
+            with torch.no_grad():
+                cost.weights[idx] += v
+            vals.append(outer_loss(cost, model, solver, batch).item())
+            with torch.no_grad():
+                cost.weights[idx] -= v
+        assert fast[0][idx].item() == pytest.approx((vals[0] - vals[1]) / (2 * eps), rel=1e-5, abs=1e-8)
+
+
+def test_without_the_clamp_pass_through_the_closed_form_steps_aside_at_a_joint_limit():
+    """A model that gives no ``clamped_joints_and_passes`` hands the clamped epochs back to autograd."""
+
+    class NoPassThrough(KinematicModel):
+        clamped_joints_and_passes = None
+
+    batch = kinematic_batch()
+    cost, model = fd_cost("lambda-rbf", batch), NoPassThrough(dtype=torch.float64)
     plan = LinearPlan.build(cost, model, gn_solver(batch, lr=4.0), batch)
+    assert plan.actions_map is None
     with torch.no_grad():
         cost.weights.fill_(50.0)
     cost.weights.grad = None
@@ -125,3 +162,18 @@ def test_the_history_counts_the_epochs_that_took_the_closed_form():
     _, mlp = fit("lambda-mlp", batch, settings_for("lambda-mlp", epochs=3, select_epoch="last"), seed=0)
     assert structured.closed_form_epochs == 12 and mlp.closed_form_epochs == 0  # the MLP plan is not linear
     assert structured.to_dict()["closed_form_epochs"] == 12
+
+
+def test_the_pass_through_sums_equal_the_clamps_recursion():
+    """``_through_passes`` against the recursion du_t = m_t (g_t + du_{t+1}), blocks at the ends included."""
+    from tirl_irl.linear_plan import _through_passes
+
+    gen = torch.Generator().manual_seed(0)
+    g = torch.randn(3, 9, 7, generator=gen, dtype=torch.float64)
+    passes = torch.rand(3, 9, 7, generator=gen) > 0.3
+    passes[0, 0], passes[1, -1], passes[2] = False, False, True
+    want, later = torch.empty_like(g), torch.zeros(3, 7, dtype=torch.float64)
+    for t in range(8, -1, -1):
+        later = passes[:, t] * (g[:, t] + later)
+        want[:, t] = later
+    torch.testing.assert_close(_through_passes(g, passes), want, rtol=1e-12, atol=1e-12)
