@@ -56,8 +56,12 @@ def test_the_closed_form_gradient_matches_finite_differences():
     plan = LinearPlan.build(cost, model, solver, batch)
     cost.weights.grad = None
     plan.loss_and_grad()
-    grad, eps = cost.weights.grad.clone(), 1e-6
-    for idx in [(0, 0), (1, 3), (3, 5)]:
+    assert_matches_finite_differences(cost.weights.grad.clone(), cost, model, solver, batch, abs_=1e-9)
+
+
+def assert_matches_finite_differences(grad, cost, model, solver, batch, *, abs_, eps=1e-6):
+    """``grad`` of the RBF weights against central differences of ``outer_loss`` at three weights."""
+    for idx in [(0, 0), (2, 3), (3, 5)]:
         vals = []
         for v in (eps, -eps):
             with torch.no_grad():
@@ -65,7 +69,7 @@ def test_the_closed_form_gradient_matches_finite_differences():
             vals.append(outer_loss(cost, model, solver, batch).item())
             with torch.no_grad():
                 cost.weights[idx] -= v
-        assert grad[idx].item() == pytest.approx((vals[0] - vals[1]) / (2 * eps), rel=1e-5, abs=1e-9)
+        assert grad[idx].item() == pytest.approx((vals[0] - vals[1]) / (2 * eps), rel=1e-5, abs=abs_)
 
 
 def test_the_closed_form_applies_only_where_the_plan_is_linear():
@@ -101,16 +105,7 @@ def test_the_closed_form_through_a_joint_limit_equals_autograd(rule):
     torch.testing.assert_close(loss, slow_loss.detach(), rtol=1e-12, atol=0)
     assert float(slow[0].abs().max()) > 0
     torch.testing.assert_close(fast[0], slow[0], rtol=1e-9, atol=1e-12)
-    eps = 1e-6
-    for idx in [(0, 0), (2, 3), (3, 5)]:
-        vals = []
-        for v in (eps, -eps):
-            with torch.no_grad():
-                cost.weights[idx] += v
-            vals.append(outer_loss(cost, model, solver, batch).item())
-            with torch.no_grad():
-                cost.weights[idx] -= v
-        assert fast[0][idx].item() == pytest.approx((vals[0] - vals[1]) / (2 * eps), rel=1e-5, abs=1e-8)
+    assert_matches_finite_differences(fast[0], cost, model, solver, batch, abs_=1e-8)
 
 
 def test_without_the_clamp_pass_through_the_closed_form_steps_aside_at_a_joint_limit():
