@@ -1,0 +1,71 @@
+"""The README's result tables are the committed leaderboards' numbers: Table I is
+``docs/results/leaderboard_paper.json`` and the quick preset's table is ``results/quick/leaderboard.json``,
+to the two decimals printed (mean, and the std where a row shows one). ``results/`` is not committed, so the
+quick table is checked where ``make bench`` has run."""
+
+import json
+import math
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+README = (ROOT / "README.md").read_text()
+ENVS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
+
+
+def table_after(marker: str) -> list[list[str]]:
+    """The cells of the first Markdown table after ``marker``, without its header and separator rows."""
+    rest = README[README.index(marker) :]
+    lines = rest[rest.index("\n|") + 1 :].splitlines()
+    rows = []
+    for line in lines:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip() for cell in line.strip("|").split("|")])
+    return rows[2:]
+
+
+def numbers(cell: str) -> list[tuple[float, float | None]]:
+    """'0.50 (0.11)' -> [(0.50, 0.11)]; '20.73 / 32.04' -> [(20.73, None), (32.04, None)]; bold removed."""
+    out = []
+    for part in cell.replace("*", "").split(" / "):
+        m = re.fullmatch(r"(-?[\d.]+)(?: \(([\d.]+)\))?", part.strip())
+        assert m, f"not a number in the README's table: {part!r}"
+        out.append((float(m[1]), None if m[2] is None else float(m[2])))
+    return out
+
+
+def methods(cell: str) -> list[str]:
+    """'rbf / dtw-rbf [gn/tuned]' -> ['rbf [gn/tuned]', 'dtw-rbf [gn/tuned]']."""
+    names, variant = cell.rsplit(" [", 1)
+    return [f"{name.strip()} [{variant}" for name in names.split(" / ")]
+
+
+def check(rows, leaderboard: Path) -> int:
+    board = json.loads(leaderboard.read_text())
+    checked = 0
+    for row in rows:
+        names = methods(row[0])
+        for env, cell in zip(ENVS, row[1:3]):
+            shown = numbers(cell)
+            assert len(shown) == len(names), row
+            for name, (mean, std) in zip(names, shown):
+                want_mean, want_std = board["envs"][env]["test"][name]
+                assert mean == pytest.approx(round(want_mean, 2), abs=0.006), (env, name)
+                if std is not None:
+                    assert not math.isnan(want_std) and std == pytest.approx(round(want_std, 2), abs=0.006)
+                checked += 1
+    return checked
+
+
+def test_table_one_is_the_committed_paper_leaderboard():
+    assert check(table_after("**Table I, the paper's protocol**"), ROOT / "docs/results/leaderboard_paper.json") == 26
+
+
+def test_the_quick_table_is_the_quick_leaderboard():
+    board = ROOT / "results/quick/leaderboard.json"
+    if not board.exists():
+        pytest.skip("no results/quick: `make bench` writes it")
+    assert check(table_after("**The quick preset**"), board) == 16
