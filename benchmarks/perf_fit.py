@@ -6,8 +6,8 @@
 Each cost trains on the env's expert demos of ``--context`` with the settings of its rule's default profile
 (gn/tuned, paper/paper: what ``tirl bench --preset paper`` trains), on 1 torch thread; one line per cell
 with the epochs run, wall and CPU seconds, the final training loss and how many epochs took the closed form
-(``tirl_irl.linear_plan``; the rest, e.g. where a plan reaches a joint limit, go through autograd, ~4x slower),
-and a JSON line for scripts.
+(``tirl_irl.linear_plan``, which every structured epoch takes, joint limits included; the MLP costs' epochs
+go through autograd), and a JSON line for scripts.
 ``--epochs`` caps the budget (then the time is for that many epochs). It uses only ``fit`` and
 ``rules.settings_for``, so the same file times an older checkout: ``PYTHONPATH=<checkout> python
 benchmarks/perf_fit.py`` (what the speed notes compare, interleaved, with medians of repeated runs).

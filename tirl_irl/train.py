@@ -70,7 +70,8 @@ class History:
     selected_epochs: int | None = None  # outer steps behind the returned parameters (None: all of them)
     stopped_epochs: int | None = None  # outer steps run when ``stop_after`` ended the run (None: all)
     #: outer steps whose loss and gradient came in closed form (``tirl_irl.linear_plan``); the others went
-    #: through autograd (every step of the MLP costs; a structured cost's steps whose plan reached a joint limit)
+    #: through autograd (every step of the MLP costs; a structured cost's steps only where the model gives no
+    #: clamp pass-through and its plan reached a joint limit)
     closed_form_epochs: int = 0
 
     def to_dict(self) -> dict:
