@@ -59,6 +59,14 @@ def test_the_closed_form_gradient_matches_finite_differences():
     assert_matches_finite_differences(cost.weights.grad.clone(), cost, model, solver, batch, abs_=1e-9)
 
 
+def clamping_weights(cost, scale: float) -> None:
+    """RBF weights spread over 12x (``scale`` times 5 ... 60) that drive the test plans into some joint
+    limits at some steps, while the loss still depends on them (much larger ones clamp every joint that
+    matters, and the gradient vanishes)."""
+    with torch.no_grad():
+        cost.weights.copy_(scale * torch.linspace(5.0, 60.0, cost.weights.numel()).view_as(cost.weights))
+
+
 def assert_matches_finite_differences(grad, cost, model, solver, batch, *, abs_, eps=1e-6):
     """``grad`` of the RBF weights against central differences of ``outer_loss`` at three weights."""
     for idx in [(0, 0), (2, 3), (3, 5)]:
@@ -92,10 +100,7 @@ def test_the_closed_form_through_a_joint_limit_equals_autograd(rule):
     batch = kinematic_batch()
     cost, model = fd_cost("rbf", batch), KinematicModel(dtype=torch.float64)
     solver = gn_solver(batch, lr=4.0) if rule == "gn" else inner.GradientDescent(steps=1, lr=1e-3)
-    with torch.no_grad():
-        cost.weights.copy_(torch.linspace(5.0, 60.0, cost.weights.numel()).view_as(cost.weights))
-        if rule == "paper":
-            cost.weights.mul_(400.0)  # the paper's step is ~1/1000 of the Gauss-Newton step
+    clamping_weights(cost, 0.004 if rule == "gn" else 0.01)
     u = LinearPlan.build(cost, model, solver, batch)
     assert u is not None
     theta = u._theta()
@@ -103,7 +108,7 @@ def test_the_closed_form_through_a_joint_limit_equals_autograd(rule):
     assert 0 < int((~passes).sum()) < passes.numel() // 2  # some steps clamp, most do not
     (loss, fast), (slow_loss, slow) = closed_form_and_autograd(cost, model, solver, batch)
     torch.testing.assert_close(loss, slow_loss.detach(), rtol=1e-12, atol=0)
-    assert float(slow[0].abs().max()) > 0
+    assert float(slow[0].abs().max()) > 10  # the loss still depends on the weights where it clamps
     torch.testing.assert_close(fast[0], slow[0], rtol=1e-9, atol=1e-12)
     assert_matches_finite_differences(fast[0], cost, model, solver, batch, abs_=1e-8)
 
@@ -172,3 +177,23 @@ def test_the_pass_through_sums_equal_the_clamps_recursion():
         later = passes[:, t] * (g[:, t] + later)
         want[:, t] = later
     torch.testing.assert_close(_through_passes(g, passes), want, rtol=1e-12, atol=1e-12)
+
+
+def test_training_through_the_clamp_is_bit_identical_per_seed():
+    """Two runs from weights whose plans clamp: every epoch in closed form, and the same bits both times."""
+    from tirl_irl.train import train
+
+    batch = kinematic_batch(dtype=torch.float32)
+    runs = []
+    for _ in range(2):
+        cost = fd_cost("rbf", batch).float()
+        clamping_weights(cost, 0.004)
+        model, solver = KinematicModel(), gn_solver(batch, lr=4.0)
+        plan = LinearPlan.build(cost, model, solver, batch, start=held_start(model, batch.q0, batch.n_steps))
+        u = (plan.actions_map @ plan._theta()).view(*plan.real.shape, -1)
+        assert not bool(model.clamped_joints_and_passes(batch.q0, u)[1].all())  # the plans do clamp
+        hist = train(cost, model, solver, batch, epochs=6, outer_lr=1e-2, seed=3)
+        assert hist.closed_form_epochs == 6
+        runs.append((hist.train_loss, cost.weights.detach().clone()))
+    assert runs[0][0] == runs[1][0] and torch.equal(runs[0][1], runs[1][1])
+    assert runs[0][0][-1] < runs[0][0][0]
