@@ -62,10 +62,15 @@ class KinematicModel:
         return bool(((q > self.lower) & (q < self.upper)).all())
 
     def _clamped_joints(self, q0, actions):
-        qs = [q0]
+        return torch.stack(self._clamp_steps(q0, actions)[0], dim=1)
+
+    def _clamp_steps(self, q0, actions):
+        """The clamped recursion's joints q_0 .. q_T and each step's input q_t + u_t, as lists of (B, 7)."""
+        qs, inputs = [q0], []
         for t in range(actions.shape[1]):
-            qs.append(torch.clamp(qs[-1] + actions[:, t], self.lower, self.upper))
-        return torch.stack(qs, dim=1)
+            inputs.append(qs[-1] + actions[:, t])
+            qs.append(torch.clamp(inputs[-1], self.lower, self.upper))
+        return qs, inputs
 
     def clamped_joints_and_passes(self, q0: torch.Tensor, actions: torch.Tensor):
         """The clamped rollout's joints (B, T+1, 7), no graph, and where each step's clamp passes its input
@@ -74,10 +79,7 @@ class KinematicModel:
         closed form through it equals autograd through ``joints``."""
         self._check(actions)
         with torch.no_grad():
-            qs, inputs = [q0], []
-            for t in range(actions.shape[1]):
-                inputs.append(qs[-1] + actions[:, t])
-                qs.append(torch.clamp(inputs[-1], self.lower, self.upper))
+            qs, inputs = self._clamp_steps(q0, actions)
             q = torch.stack(qs, dim=1)
             return q, q[:, 1:] == torch.stack(inputs, dim=1)
 

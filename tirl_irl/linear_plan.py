@@ -17,7 +17,8 @@ solver's algebra is written twice.
 Where the plan reaches a joint limit the rollout clamps, q_{t+1} = clamp(q_t + u_t), and q is no longer
 linear in theta; the actions still are, u = U theta. Then dq_{t+1} = m_t (dq_t + du_t) with m_t the clamp's
 0/1 pass-through, and the backward pass is one recursion over the steps, dL/du_t = m_t (J_{t+1}^T dL/dz_{t+1}
-+ dL/du_{t+1}), then dL/dtheta = U^T dL/du: again no graph (the model's ``clamped_joints_and_passes``).
++ dL/du_{t+1}) (summed in closed form, ``_through_passes``), then dL/dtheta = U^T dL/du: again no graph (the
+model's ``clamped_joints_and_passes``).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import torch
 
 from tirl_irl.costs import Cost
 from tirl_irl.data import DemoBatch
+from tirl_irl.inner import sum_over_later_steps
 from tirl_irl.plan import optimise
 
 
@@ -144,7 +146,7 @@ def _through_passes(per_state: torch.Tensor, passes: torch.Tensor) -> torch.Tens
     (B, T, 7): du_t = passes_t (g_t + du_{t+1}), i.e. the sum of g over t..r-1, r the next step whose clamp
     blocks (or T). As a difference of reverse cumulative sums, with no loop over the steps."""
     B, T, n = per_state.shape
-    later = torch.flip(torch.cumsum(torch.flip(per_state, [1]), 1), [1])  # sum of g over t..T-1
+    later = sum_over_later_steps(per_state)  # sum of g over t..T-1
     later = torch.cat([later, later.new_zeros(B, 1, n)], 1)  # and 0 at T
     steps = torch.arange(T, device=passes.device)[None, :, None].expand(B, T, n)
     blocks = torch.where(passes, T, steps)  # the step where a clamp blocks, T elsewhere
