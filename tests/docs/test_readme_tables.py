@@ -1,7 +1,8 @@
 """The README's result tables are the committed leaderboards' numbers: Table I is
-``docs/results/leaderboard_paper.json`` and the quick preset's table is ``results/quick/leaderboard.json``,
-to the two decimals printed (mean, and the std where a row shows one). ``results/`` is not committed, so the
-quick table is checked where ``make bench`` has run."""
+``docs/results/leaderboard_paper.json`` and the quick preset's table is
+``benchmarks/expected/quick_leaderboard.json`` (a copy of what ``make bench`` wrote to
+``results/quick/leaderboard.json``), to the two decimals printed (mean, and the std where a row shows one).
+Both must come from the current ``RESULTS_VERSION``, so a bump without a rerun fails here."""
 
 import json
 import math
@@ -9,6 +10,8 @@ import re
 from pathlib import Path
 
 import pytest
+
+from tirl_envs.version import RESULTS_VERSION
 
 ROOT = Path(__file__).resolve().parents[2]
 README = (ROOT / "README.md").read_text()
@@ -45,6 +48,7 @@ def methods(cell: str) -> list[str]:
 
 def check(rows, leaderboard: Path) -> int:
     board = json.loads(leaderboard.read_text())
+    assert board["results_version"] == RESULTS_VERSION, f"{leaderboard} is from an earlier RESULTS_VERSION: rerun"
     checked = 0
     for row in rows:
         names = methods(row[0])
@@ -64,8 +68,6 @@ def test_table_one_is_the_committed_paper_leaderboard():
     assert check(table_after("**Table I, the paper's protocol**"), ROOT / "docs/results/leaderboard_paper.json") == 26
 
 
-def test_the_quick_table_is_the_quick_leaderboard():
-    board = ROOT / "results/quick/leaderboard.json"
-    if not board.exists():
-        pytest.skip("no results/quick: `make bench` writes it")
+def test_the_quick_table_is_the_expected_quick_leaderboard():
+    board = ROOT / "benchmarks/expected/quick_leaderboard.json"
     assert check(table_after("**The quick preset**"), board) == 16
