@@ -13,7 +13,7 @@ import subprocess
 from pathlib import Path
 
 __version__ = "1.1.0.dev0"
-RESULTS_VERSION = 3
+RESULTS_VERSION = 4
 
 
 @functools.lru_cache(maxsize=1)

@@ -85,7 +85,10 @@ _PAPER_MLP = {"epochs": 1000, "inner_steps": 5, "inner_lr": 0.3, "outer_lr": 1e-
 #: λ-MLP (ablation only) keeps 3000. Over 9000 epochs λ-MLP fits its 1 cm training range ever better and wider
 #: goals worse, which a loss on rotated copies of the training demos sees
 #: (benchmarks/studies/lambda_mlp_epochs); so the MLP costs under gn return the parameters of their lowest
-#: rotated-copy loss (``select_epoch="rotated"``).
+#: rotated-copy loss (``select_epoch="rotated"``). MLP under gn/tuned then takes a quarter of the budget, 2250
+#: epochs, at 4x its outer lr (0.12 for 3e-2): a rule fixed before the runs (benchmarks/studies/mlp_budget) found
+#: its median rotated-copy loss no worse on both envs (Place 12.34 against 13.45, PegHole 18.28 against 17.95,
+#: within the rule's 5%); λ-MLP failed the same rule (PegHole 2.29-2.65 against 1.47) and keeps 9000.
 TUNED_EPOCHS = {("paper", "structured"): 9000, ("gn", "structured"): 9000, ("paper", "mlp"): 3000, ("gn", "mlp"): 9000}
 
 
@@ -113,7 +116,13 @@ _SETTINGS = {
     ("gn", "tuned", "dtw-rbf"): _tuned("gn", _PAPER_STRUCTURED, inner_lr=4.0, **_GN),
     ("gn", "tuned", "lambda-rbf"): _tuned("gn", _PAPER_STRUCTURED, inner_lr=4.0, **_GN),
     ("gn", "tuned", "mlp"): _tuned(
-        "gn", _PAPER_MLP, inner_lr=3.0, outer_lr=3e-2, **{**_GN, "line_search": True}, select_epoch="rotated"
+        "gn",
+        _PAPER_MLP,
+        inner_lr=3.0,
+        outer_lr=0.12,
+        epochs=2250,
+        **{**_GN, "line_search": True},
+        select_epoch="rotated",
     ),
     ("gn", "tuned", "lambda-mlp"): _tuned(
         "gn",
