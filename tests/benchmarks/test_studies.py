@@ -214,3 +214,61 @@ def test_perf_cells_reports_train_plan_and_physics_shares(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "| lambda-rbf | gn/tuned | 1 | 6.0 | 6.0 |" in out and "| bc | - | 1 | 4.0 | 4.0 |" in out
     assert "| train | 0.17 | 50.0% |" in out and "| physics | 0.03 | 10.0% |" in out and "eval, not split" in out
+
+
+def _budget_run(env, factor, rotated, train, cost="mlp"):
+    return {"env": env, "cost": cost, "factor": factor, "rotated_loss": rotated, "train_loss": train}
+
+
+def test_mlp_budget_rule_allows_5_percent_on_both_envs_and_a_bounded_training_loss():
+    from benchmarks.studies.mlp_budget.run import rule_outcome
+
+    place, peg = "TIRL-Place-v0", "TIRL-PegHole-v0"
+    runs = [
+        _budget_run(place, None, 10.0, 5.0),
+        _budget_run(peg, None, 20.0, 8.0),
+        _budget_run(place, 4.0, 9.0, 6.0),
+        _budget_run(peg, 4.0, 20.9, 15.0),  # passes: 0.9 and 1.045
+        _budget_run(place, 8.0, 8.0, 5.0),
+        _budget_run(peg, 8.0, 21.1, 8.0),  # PegHole 1.055x: fails
+        _budget_run(place, 2.0, 9.0, 10.1),  # training loss above 2x on Place: fails
+        _budget_run(peg, 2.0, 10.0, 8.0),
+    ]
+    out = rule_outcome(runs, "mlp", (4.0, 8.0, 2.0))
+    assert list(out["passed"]) == [4.0] and out["chosen"] == 4.0
+    assert out["passed"][4.0] == pytest.approx((0.9 * 1.045) ** 0.5)
+    assert rule_outcome(runs, "mlp", (8.0, 2.0)) == {"passed": {}, "chosen": None}  # the control stays
+    with pytest.raises(ValueError, match="no runs of mlp at factor 3.0 on TIRL-Place-v0"):
+        rule_outcome(runs, "mlp", (3.0,))
+
+
+def test_mlp_budget_script_trains_candidates_and_reads_the_control_from_grid_cells(tmp_path):
+    from benchmarks.studies.mlp_budget import run as budget
+
+    cells = tmp_path / "cells"
+    cells.mkdir()
+    for env, rotated in (("TIRL-Place-v0", 1e6), ("TIRL-PegHole-v0", 1e6)):
+        selection = {"epochs_trained": 2, "epochs_run": 3, "rotated_loss": rotated}
+        cell = {
+            "training": {"epochs": 9000, "outer_lr": 3e-2, "selection": selection},
+            "train_loss": [900.0, 800.0, 700.0],
+            "wall_time_s": {"train": 100.0},
+            "git_commit": "0123456789",
+            "results_version": 4,
+        }
+        (cells / f"{env}__mlp__c__s0__gn-tuned.json").write_text(json.dumps(cell))
+    args = ["--costs", "mlp", "--factors", "4", "--epochs", "3", "--seeds", "0", "--workers", "1"]
+    budget.main([*args, "--control-cells", str(cells), "--out", str(tmp_path / "out")])
+    record = json.loads((tmp_path / "out" / "mlp_budget.json").read_text())
+    trained = [r for r in record["runs"] if r["factor"] == 4.0]
+    control = [r for r in record["runs"] if r["factor"] is None]
+    assert len(trained) == 2 and all(r["epochs"] == 3 and r["outer_lr"] == pytest.approx(0.12) for r in trained)
+    assert all(0 < r["rotated_loss"] < 1e6 and 1 <= r["epochs_trained"] <= 3 for r in trained)
+    assert [r["train_loss"] for r in control] == [800.0, 800.0]  # the loss at the kept epoch, not the last
+    assert record["outcomes"]["mlp"]["chosen"] == 4.0, record  # a control of 1e6 is beaten
+    assert "| mlp | TIRL-PegHole-v0 | 3 | 0.12 |" in (tmp_path / "out" / "mlp_budget.md").read_text()
+    with pytest.raises(FileNotFoundError, match="no control cell"):
+        budget.main([*args, "--control-cells", str(tmp_path), "--out", str(tmp_path / "out")])
+    for bad in (["--costs", "rbf"], ["--factors", "0"], ["--factors", "4,4"], ["--seeds", "a"], ["--epochs", "0"]):
+        with pytest.raises(SystemExit):
+            budget.main([*bad, "--out", str(tmp_path / "out")])

@@ -1,13 +1,15 @@
 """The MLP costs' epoch budget under gn/tuned: a quarter of the epochs at a larger outer lr (results/rule.txt).
 
     python -m benchmarks.studies.mlp_budget.run [--costs lambda-mlp,mlp] [--factors 4,8] [--epochs 2250]
-                                               [--seeds 0,1,2] [--workers 2] [--control-cells DIR]
+                                               [--seeds 0,1,2] [--workers 2] [--control-cells DIR] [--out DIR]
 
-Each (env, cost, lr factor, seed) trains once with the cost's gn/tuned profile, ``--epochs`` and the outer lr
-times the factor. The control is the profile itself: trained here, or read from the training records of a
+Each (env, cost, lr factor, seed) trains once with the cost's gn/tuned profile, ``--epochs`` and the control's
+outer lr times the factor. The control is the profile as the study found it (``CONTROL``: 9000 epochs at outer lr
+3e-2 for MLP, 1e-2 for λ-MLP): trained here, or read from the training records of a
 paper grid's cells (``--control-cells``, the ``cells`` directory of ``tirl bench --preset paper``), which train
 exactly these runs. Scores come from the training demos only: the rotated-copy loss of the returned
-parameters and the training loss at the selected epoch. Writes ``mlp_budget.md`` and ``.json`` into results/.
+parameters and the training loss at the selected epoch. Writes ``mlp_budget.md`` and ``.json`` into ``--out``
+(default: this study's results/).
 """
 
 from __future__ import annotations
@@ -29,6 +31,9 @@ from tirl_irl.fit import fit
 RESULTS = Path(__file__).resolve().parent / "results"
 ENV_IDS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
 ROTATED_FACTOR, TRAIN_LOSS_FACTOR = 1.05, 2.0
+#: the control: each cost's gn/tuned profile as the study found it (the candidates scale its outer lr), fixed
+#: here so that the study reproduces after the profile adopts its outcome
+CONTROL = {"mlp": {"epochs": 9000, "outer_lr": 3e-2}, "lambda-mlp": {"epochs": 9000, "outer_lr": 1e-2}}
 
 
 def scores(selection: dict, train_loss: list[float]) -> dict:
@@ -45,7 +50,7 @@ def scores(selection: dict, train_loss: list[float]) -> dict:
 def one_run(job: tuple) -> dict:
     env_id, cost_name, factor, epochs, seed = job
     torch.set_num_threads(1)
-    base = rules.settings_for(cost_name, "gn")
+    base = rules.settings_for(cost_name, "gn", **CONTROL[cost_name])
     settings = base if factor is None else base.replace(epochs=epochs, outer_lr=base.outer_lr * factor)
     demos = demos_mod.collect(env_id, "c", seed)
     t0 = time.perf_counter()
@@ -129,7 +134,8 @@ def report(runs: list[dict], outcomes: dict) -> str:
         factors = sorted({r["factor"] for r in runs if r["cost"] == cost}, key=lambda f: (f is not None, f or 0))
         for env in ENV_IDS:
             for f in factors:
-                mine = sorted((r for r in runs if (r["env"], r["cost"], r["factor"]) == (env, cost, f)), key=lambda r: r["seed"])
+                mine = [r for r in runs if (r["env"], r["cost"], r["factor"]) == (env, cost, f)]
+                mine.sort(key=lambda r: r["seed"])
                 L.append(
                     f"| {cost} | {env} | {mine[0]['epochs']} | {mine[0]['outer_lr']:g} | "
                     + " / ".join(f"{r['rotated_loss']:.3f}" for r in mine)
@@ -152,10 +158,21 @@ def main(argv=None) -> None:
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--control-cells", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
     costs = args.costs.split(",")
-    factors = [float(f) for f in args.factors.split(",")]
-    seeds = [int(s) for s in args.seeds.split(",")]
+    unknown = sorted(set(costs) - {"mlp", "lambda-mlp"})
+    if unknown:
+        ap.error(f"--costs takes mlp and lambda-mlp (the costs with select_epoch='rotated'), got {unknown}")
+    try:
+        factors = [float(f) for f in args.factors.split(",")]
+        seeds = [int(s) for s in args.seeds.split(",")]
+    except ValueError as e:
+        ap.error(f"--factors are numbers and --seeds integers, comma-separated: {e}")
+    if not all(np.isfinite(f) and f > 0 for f in factors) or len(set(factors)) != len(factors):
+        ap.error(f"--factors must be distinct positive numbers, got {args.factors!r}")
+    if args.epochs < 1 or args.workers < 1:
+        ap.error(f"--epochs and --workers must be >= 1, got {args.epochs} and {args.workers}")
     jobs = [(e, c, f, args.epochs, s) for c in costs for e in ENV_IDS for f in factors for s in seeds]
     if args.control_cells is None:
         jobs += [(e, c, None, None, s) for c in costs for e in ENV_IDS for s in seeds]
@@ -164,10 +181,11 @@ def main(argv=None) -> None:
     if args.control_cells is not None:
         runs += control_from_cells(args.control_cells, costs, seeds)
     outcomes = {c: rule_outcome(runs, c, factors) for c in costs}
-    RESULTS.mkdir(exist_ok=True)
-    atomic_write_bytes(RESULTS / "mlp_budget.json", json.dumps({"runs": runs, "outcomes": outcomes}, indent=1).encode())
+    args.out.mkdir(parents=True, exist_ok=True)
+    record = {"runs": runs, "outcomes": outcomes}
+    atomic_write_bytes(args.out / "mlp_budget.json", json.dumps(record, indent=1).encode())
     text = report(runs, outcomes)
-    atomic_write_bytes(RESULTS / "mlp_budget.md", text.encode())
+    atomic_write_bytes(args.out / "mlp_budget.md", text.encode())
     print(text)
 
 
