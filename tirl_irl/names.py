@@ -8,6 +8,8 @@ DEFAULT_RULE = "gn"
 SETTINGS_PROFILES = ("tuned", "paper")
 #: Non-IRL baselines trained on the same demos (``tirl_irl.bc``).
 BASELINE_NAMES = ("bc",)
+#: Movement primitives fitted to the same demos (``tirl_irl.primitives``, on ``movement-primitives``).
+PRIMITIVE_NAMES = ("dmp", "dmp-cartesian", "promp")
 #: How ``fit`` picks the parameters it returns: those of the last epoch, or (ours) those with the lowest IRL
 #: loss on rotated copies of the training demos (``tirl_irl.rotations``), scored along training.
 EPOCH_SELECTIONS = ("last", "rotated")

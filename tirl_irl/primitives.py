@@ -1,0 +1,387 @@
+"""Movement primitives fitted to the same demos: the baselines a roboticist reaches for first.
+
+Built on ``movement-primitives`` (the ``primitives`` extra): its ``DMP.imitate`` fits a DMP's forcing
+weights to one demo and its ``ForcingTerm`` evaluates them; its ``ProMP`` fits and conditions a ProMP.
+
+* ``dmp``: a joint-space DMP (Ijspeert et al. 2013). One DMP is imitated per demo, from the demo's commanded
+  joint targets; the forcing weights are averaged over the demos. Its goal is the IK of the task's target (the
+  expert's own final configuration) and its time constant tau the commanded duration.
+* ``dmp-cartesian``: a DMP of the held object's tip (3 numbers), IK each step with the flange held at
+  ``robot.EE_DOWN``, as the expert does. Its goal is the goal keypoints' tip: it is told what the λ planner
+  is told.
+* ``promp``: a joint-space ProMP (Paraschos et al. 2013) on normalised time, conditioned on the start and the
+  goal joints.
+
+The DMP is integrated here (semi-implicit Euler, ``int_dt`` substeps, as the library's ``euler`` step), on
+a phase that is *integrated* rather than a closed-form function of absolute time: the library's phase
+``exp(-alpha t / tau)`` jumps when tau changes mid-motion. Here the progress s (0 -> 1) runs at 1 / tau, the
+phase is ``z = exp(-alpha_z s)``, and with a constant tau the motion equals the library's own ``open_loop``
+(tested). Online (``PrimitiveController``) the goal follows the observation's ``desired_goal`` and a speed
+change sets tau so that the rest of s ends at the env's new end: the phase rate changes, the phase does not
+jump. Optional phase stopping (Ijspeert et al. 2013, Sec. 2.1.5) slows time by ``1 + gain * error^2`` under
+a tracking error.
+
+Their settings (basis functions, resampling rate) are chosen per training set by leave-one-demo-out on the
+training demos alone (``select_settings``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+from typing import Sequence
+
+import numpy as np
+
+from tirl_envs import kinematics, robot
+from tirl_envs.envs.base import check_control_hz, check_duration, horizon_for
+from tirl_irl.names import PRIMITIVE_NAMES
+
+#: The DMP's phase at the end of its execution time (the library's ``canonical_system_alpha(0.01, ...)``).
+FINAL_PHASE = 0.01
+#: The library's defaults for the transformation system and the basis functions' overlap.
+ALPHA_Y, BETA_Y, OVERLAP = 25.0, 6.25, 0.8
+#: The candidates of ``select_settings``: basis functions per dimension x the rate the 5 Hz demos are
+#: resampled to before imitation (their own rate, or 100 Hz by a clamped cubic spline).
+#: The ProMP's weight covariance is the demos' plus this times the identity (rad²): 12 demos cannot span its
+#: n_weights x 7 dimensions, and a goal outside their span needs some freedom to be conditioned on.
+PROMP_PRIOR = 1e-6
+CANDIDATES = {"n_weights": (10, 20, 30), "sample_hz": (5.0, 100.0)}
+
+
+def _library():
+    try:
+        import movement_primitives  # noqa: F401
+        import pytransform3d  # noqa: F401  (the library imports it without declaring it)
+    except ImportError:
+        from tirl_envs import MissingExtraError
+
+        raise MissingExtraError(
+            'the movement primitives need movement-primitives and pytransform3d: pip install -e ".[primitives]"'
+        ) from None
+    from movement_primitives.dmp import DMP
+    from movement_primitives.promp import ProMP
+
+    return DMP, ProMP
+
+
+@dataclass(frozen=True)
+class PrimitiveSettings:
+    """How a primitive is fitted and run. ``n_weights``: basis functions per dimension; ``sample_hz``: the
+    rate the demos are resampled to before imitation; ``int_dt``: the DMP's Euler substep (s); ``combine``:
+    how the demos are combined (DMPs: their forcing weights averaged; ProMP: its weight distribution);
+    ``phase_stop_gain``: online phase stopping, 0 = off (per rad² in joint space, per cm² for the tip)."""
+
+    n_weights: int = 20
+    sample_hz: float = 100.0
+    int_dt: float = 0.001
+    combine: str = "mean-weights"
+    phase_stop_gain: float = 0.0
+
+    def check(self) -> "PrimitiveSettings":
+        if isinstance(self.n_weights, bool) or not isinstance(self.n_weights, int) or self.n_weights < 2:
+            raise ValueError(f"n_weights must be a whole number >= 2, got {self.n_weights!r}")
+        if not (np.isfinite(self.sample_hz) and self.sample_hz > 0):
+            raise ValueError(f"sample_hz must be a rate > 0, got {self.sample_hz!r}")
+        if not (np.isfinite(self.int_dt) and 0 < self.int_dt <= 0.05):
+            raise ValueError(f"int_dt must be in (0, 0.05] s, got {self.int_dt!r}")
+        if self.combine not in ("mean-weights", "distribution"):
+            raise ValueError(f"combine must be 'mean-weights' or 'distribution', got {self.combine!r}")
+        if not (np.isfinite(self.phase_stop_gain) and self.phase_stop_gain >= 0):
+            raise ValueError(f"phase_stop_gain must be >= 0, got {self.phase_stop_gain!r}")
+        return self
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def check_kind(kind: str) -> str:
+    if kind not in PRIMITIVE_NAMES:
+        raise ValueError(f"unknown primitive {kind!r}; known: {', '.join(PRIMITIVE_NAMES)}")
+    return kind
+
+
+# -- the demos, as each primitive sees them ------------------------------------------------------------
+def _commanded(demo) -> np.ndarray:
+    """The joint targets the demo commanded (T+1, 7): its start plus the applied deltas."""
+    return demo.joint_positions[0] + np.concatenate([np.zeros((1, 7)), np.cumsum(demo.actions, axis=0)])
+
+
+def _tip(q: np.ndarray, backend: str) -> np.ndarray:
+    return kinematics.keypoints_np(q, backend)[..., -1, :]
+
+
+def _signal(kind: str, demo) -> np.ndarray:
+    """What the primitive imitates (T+1, n): commanded joints, or the tip of the commanded joints' keypoints."""
+    q = _commanded(demo)
+    return _tip(q, demo.backend) if kind == "dmp-cartesian" else q
+
+
+def _resample(y: np.ndarray, duration: float, hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Times and samples of a trajectory (T+1, n) over [0, duration] at ``hz``: as recorded when the rate is
+    the recording's, else by a cubic spline clamped to zero velocity at both ends (demos start and end at rest)."""
+    t = np.linspace(0.0, duration, len(y))
+    n = max(2, int(round(duration * hz)) + 1)
+    if n == len(y):
+        return t, y
+    from scipy.interpolate import CubicSpline
+
+    ts = np.linspace(0.0, duration, n)
+    return ts, CubicSpline(t, y, axis=0, bc_type="clamped")(ts)
+
+
+def _demo_time(demo) -> float:
+    return demo.horizon / demo.control_hz
+
+
+# -- the DMP, integrated on its own phase ------------------------------------------------------------
+class DMPState:
+    """One DMP execution: position y, scaled velocity v = tau * dy/dt, and progress s in [0, 1]
+    (phase z = FINAL_PHASE ** s). ``advance(dt, tau, goal)`` integrates ``dt`` seconds."""
+
+    def __init__(self, forcing, y0: np.ndarray, int_dt: float) -> None:
+        self.forcing, self.int_dt = forcing, int_dt
+        self.alpha_z = forcing.alpha_z
+        self.y = np.array(y0, dtype=np.float64)
+        self.v = np.zeros_like(self.y)
+        self.s = 0.0
+
+    def advance(self, dt: float, tau: float, goal: np.ndarray) -> np.ndarray:
+        n = max(1, int(math.ceil(dt / self.int_dt - 1e-9)))
+        h = dt / n
+        s = self.s + h / tau * np.arange(1, n + 1)  # the library evaluates the forcing term after each substep
+        f = self.forcing.forcing_term(np.exp(-self.alpha_z * s))  # (dims, n) in one call
+        y, v = self.y, self.v
+        for k in range(n):
+            v = v + h * (ALPHA_Y * (BETA_Y * (goal - y) - v) + f[:, k]) / tau
+            y = y + h * v / tau
+        self.y, self.v, self.s = y, v, float(s[-1])
+        return y
+
+
+@dataclass
+class Primitive:
+    """A fitted primitive. ``plan(goal, duration)`` gives an open-loop joint plan; ``controller()`` an online
+    policy. ``goal``: the env's goal keypoints (K, 3) or (K*3,), metres."""
+
+    kind: str
+    settings: PrimitiveSettings
+    backend: str
+    weights: np.ndarray  # DMPs: forcing weights (dims, n_weights); ProMP: weight mean
+    weight_cov: np.ndarray | None = None  # ProMP only
+    base_duration: float = 4.0  # the demos' mean duration (the ProMP's time is normalised; DMPs use tau)
+
+    # -- goals --------------------------------------------------------------------------------------
+    def goal_state(self, goal, backend: str, seed_q: np.ndarray | None = None) -> np.ndarray:
+        """The primitive's goal for goal keypoints: the tip (cartesian), or the IK of the tip's flange pose."""
+        tip = np.asarray(goal, dtype=np.float64).reshape(-1, 3)[-1]
+        if self.kind == "dmp-cartesian":
+            return tip
+        start = robot.arm(backend).start_q
+        return kinematics.solve_ik(_flange(tip)[None], robot.EE_DOWN, start if seed_q is None else seed_q, backend=backend)[0]
+
+    def start_state(self, backend: str) -> np.ndarray:
+        q = robot.arm(backend).start_q
+        return _tip(q, backend) if self.kind == "dmp-cartesian" else q.copy()
+
+    # -- the motion ---------------------------------------------------------------------------------
+    def forcing_term(self, tau: float):
+        DMP, _ = _library()
+        dmp = DMP(len(self.weights), execution_time=tau, n_weights_per_dim=self.settings.n_weights)
+        dmp.forcing_term.weights_ = self.weights.copy()
+        return dmp.forcing_term
+
+    def promp(self, start: np.ndarray, goal: np.ndarray):
+        """The ProMP conditioned on the start (t = 0) and the goal (t = 1)."""
+        _, ProMP = _library()
+        p = ProMP(robot.N_JOINTS, self.settings.n_weights)
+        p.from_weight_distribution(self.weights, self.weight_cov)
+        tiny = 1e-10 * np.eye(robot.N_JOINTS)  # exact conditioning, kept invertible
+        return p.condition_position(start, tiny, t=0.0).condition_position(goal, tiny, t=1.0)
+
+    def targets(self, goal, duration: float, control_hz: float = robot.CONTROL_HZ, backend: str | None = None):
+        """The primitive's states at the control steps (T+1, dims), open loop: its own space."""
+        backend = backend or self.backend
+        hz, _ = check_control_hz(control_hz)
+        T = horizon_for(check_duration(duration), hz)
+        g, y0 = self.goal_state(goal, backend), self.start_state(backend)
+        if self.kind == "promp":
+            return self.promp(y0, g).mean_trajectory(np.linspace(0.0, 1.0, T + 1))
+        state = DMPState(self.forcing_term(T / hz), y0, self.settings.int_dt)
+        return np.stack([y0] + [state.advance(1.0 / hz, T / hz, g).copy() for _ in range(T)])
+
+    def plan(self, goal, duration: float, control_hz: float = robot.CONTROL_HZ, backend: str | None = None):
+        """An open-loop joint plan (T+1, 7) for ``protocol.execute``."""
+        backend = backend or self.backend
+        y = self.targets(goal, duration, control_hz, backend)
+        q = to_joints(self.kind, y, backend)
+        q[0] = robot.arm(backend).start_q
+        return q
+
+    def controller(self, *, phase_stop_gain: float | None = None) -> "PrimitiveController":
+        gain = self.settings.phase_stop_gain if phase_stop_gain is None else phase_stop_gain
+        return PrimitiveController(self, phase_stop_gain=gain)
+
+
+def _flange(tip: np.ndarray) -> np.ndarray:
+    return np.asarray(tip) - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1]
+
+
+def to_joints(kind: str, y: np.ndarray, backend: str, seed_q: np.ndarray | None = None) -> np.ndarray:
+    """Joint configurations (N, 7) for primitive states (N, dims): IK of the tip's flange for the cartesian
+    DMP (seeded at the start configuration, as the expert), else the states themselves."""
+    if kind != "dmp-cartesian":
+        return np.array(y, dtype=np.float64)
+    seed = robot.arm(backend).start_q if seed_q is None else seed_q
+    return kinematics.solve_ik(_flange(y), robot.EE_DOWN, seed, backend=backend)
+
+
+# -- fitting -------------------------------------------------------------------------------------------
+def fit_primitive(kind: str, demos: Sequence, settings: PrimitiveSettings) -> Primitive:
+    """Fit a primitive of ``kind`` to the demos with fixed settings."""
+    check_kind(kind)
+    settings = settings.check()
+    if not demos:
+        raise ValueError("fit_primitive needs at least one demo")
+    backends = {d.backend for d in demos}
+    if len(backends) != 1:
+        raise ValueError(f"demos come from several backends {sorted(backends)}; fit one primitive per backend")
+    DMP, ProMP = _library()
+    samples = [_resample(_signal(kind, d), _demo_time(d), settings.sample_hz) for d in demos]
+    base = float(np.mean([_demo_time(d) for d in demos]))
+    if kind == "promp":
+        n = max(len(y) for _, y in samples)
+        u = np.linspace(0.0, 1.0, n)
+        ys = np.stack([np.stack([np.interp(u, t / t[-1], y[:, j]) for j in range(y.shape[1])], 1) for t, y in samples])
+        p = ProMP(robot.N_JOINTS, settings.n_weights)
+        # each demo's weights by the library's ridge regression, then their Gaussian (Paraschos et al. 2013);
+        # the library's EM ``imitate`` takes seconds per fit and the settings' rule fits 72 times
+        w = np.stack([p.weights(u.copy(), y) for y in ys])  # a copy: the library normalises times in place
+        cov = np.cov(w, rowvar=False) if len(w) > 1 else np.zeros((w.shape[1],) * 2)
+        cov += PROMP_PRIOR * np.eye(len(cov))
+        return Primitive(kind, replace(settings, combine="distribution"), backends.pop(), w.mean(0), cov, base)
+    weights = []
+    for t, y in samples:
+        dmp = DMP(y.shape[1], execution_time=t[-1], n_weights_per_dim=settings.n_weights, int_dt=settings.int_dt)
+        dmp.imitate(t, y)
+        weights.append(dmp.forcing_term.weights_.copy())
+    return Primitive(kind, settings, backends.pop(), np.mean(weights, axis=0), None, base)
+
+
+def loo_error(kind: str, demos: Sequence, settings: PrimitiveSettings) -> float:
+    """Leave-one-demo-out error: fit on all demos but one, generate the held-out demo's goal and duration,
+    and take the RMS distance to its commanded trajectory at its control steps (rad in joint space, m for
+    the tip); the mean over the folds."""
+    errs = []
+    for i, held in enumerate(demos):
+        rest = [d for j, d in enumerate(demos) if j != i]
+        p = fit_primitive(kind, rest, settings)
+        target = _signal(kind, held)
+        goal = kinematics.keypoints_np(_commanded(held)[-1], held.backend)
+        y = p.targets(goal, _demo_time(held), held.control_hz, held.backend)
+        errs.append(float(np.sqrt(np.mean(np.sum((y - target) ** 2, axis=-1)))))
+    return float(np.mean(errs))
+
+
+def select_settings(kind: str, demos: Sequence, candidates: dict = CANDIDATES) -> tuple[PrimitiveSettings, list]:
+    """The rule, fixed before any test task is read: the candidate (``CANDIDATES``) of the lowest
+    leave-one-demo-out error on the training demos (``loo_error``); ties go to fewer basis functions, then
+    the lower rate. Returns the settings and every candidate's score."""
+    check_kind(kind)
+    scores = []
+    for nw in sorted(candidates["n_weights"]):
+        for hz in sorted(candidates["sample_hz"]):
+            s = PrimitiveSettings(n_weights=nw, sample_hz=float(hz)).check()
+            scores.append({"n_weights": nw, "sample_hz": float(hz), "loo_error": loo_error(kind, demos, s)})
+    best = min(scores, key=lambda r: (r["loo_error"], r["n_weights"], r["sample_hz"]))
+    return PrimitiveSettings(n_weights=best["n_weights"], sample_hz=best["sample_hz"]), scores
+
+
+def _promp_at(promp, s: float) -> np.ndarray:
+    """The ProMP's mean at normalised time s: the library divides the times it is given by their maximum
+    (in place), so one time alone would always be read as the end."""
+    return promp.mean_trajectory(np.array([s, 1.0]))[0]
+
+
+# -- online ------------------------------------------------------------------------------------------
+class PrimitiveController:
+    """The textbook online execution: a policy obs -> joint delta with ``begin(env, obs, info)`` at reset.
+
+    Every step it reads the goal from ``desired_goal`` (a changed goal moves the DMP's attractor, or
+    re-conditions the ProMP at its present state and phase) and the time left from the env; tau is set so
+    that the rest of the progress s ends at the env's end, so a speed change changes the phase rate and
+    never the phase. With ``phase_stop_gain`` > 0, time runs slower by ``1 + gain * e^2`` for a tracking
+    error e between the measured state and the primitive's (Ijspeert et al. 2013). The arm is commanded
+    along the primitive's states, tracking the commanded target as ``PlanFollower`` does; unperturbed, the
+    targets are the open-loop plan's (tested).
+    """
+
+    def __init__(self, primitive: Primitive, *, phase_stop_gain: float = 0.0) -> None:
+        if not (np.isfinite(phase_stop_gain) and phase_stop_gain >= 0):
+            raise ValueError(f"phase_stop_gain must be >= 0, got {phase_stop_gain!r}")
+        self.primitive, self.phase_stop_gain = primitive, float(phase_stop_gain)
+        self._env = None
+        self.phases: list[float] = []  # s after each step, for tests and plots
+
+    def begin(self, env, obs, info) -> None:
+        p, self._env = self.primitive, env.unwrapped
+        backend = self._env.backend
+        self._backend, self._hz = backend, self._env.control_hz
+        self._cmd = robot.arm(backend).start_q.copy()
+        self._q_target = self._cmd.copy()
+        self._goal_key, self._goal = None, None
+        self._y0 = p.start_state(backend)
+        self._read_goal(obs)
+        tau = self._env.horizon / self._hz
+        if p.kind == "promp":
+            self._promp, self._s, self._y = p.promp(self._y0, self._goal), 0.0, self._y0.copy()
+        else:
+            self._state = DMPState(p.forcing_term(tau), self._y0, p.settings.int_dt)
+        self.phases = [0.0]
+
+    @property
+    def progress(self) -> float:
+        return self._s if self.primitive.kind == "promp" else self._state.s
+
+    def __call__(self, obs) -> np.ndarray:
+        if self._env is None:
+            raise RuntimeError("PrimitiveController.begin(env, obs, info) must run at reset (run_episode does it)")
+        env, p = self._env, self.primitive
+        self._read_goal(obs)
+        left = (env.horizon - env.elapsed_steps) / self._hz  # s of the episode left, after a speed change too
+        s = self.progress
+        if left > 0 and s < 1.0:
+            tau = left / (1.0 - s)
+            if self.phase_stop_gain > 0:
+                tau *= 1.0 + self.phase_stop_gain * self._tracking_error() ** 2
+            dt = min(1.0 / self._hz, tau * (1.0 - s))  # never past s = 1
+            if p.kind == "promp":
+                self._s = min(1.0, s + dt / tau)
+                y = _promp_at(self._promp, self._s)
+            else:
+                y = self._state.advance(dt, tau, self._goal)
+            self._q_target = to_joints(p.kind, y[None], self._backend, self._q_target)[0]
+        self.phases.append(self.progress)
+        a = np.clip(self._q_target - self._cmd, -env.max_delta, env.max_delta)
+        self._cmd = env.arm.clamp(self._cmd + a)
+        return a
+
+    def _tracking_error(self) -> float:
+        q, kp = self._env.measured_state()
+        if self.primitive.kind == "dmp-cartesian":
+            return 100.0 * float(np.linalg.norm(kp[-1] - _tip(self._q_target, self._backend)))  # cm
+        return float(np.linalg.norm(q - self._q_target))
+
+    def _read_goal(self, obs) -> None:
+        goal = np.asarray(obs["desired_goal"], dtype=np.float64)
+        key = goal.tobytes()
+        if key == self._goal_key:
+            return
+        first = self._goal_key is None
+        self._goal_key = key
+        self._goal = self.primitive.goal_state(goal, self._backend)
+        if self.primitive.kind == "promp" and not first:  # keep the present state at the present phase
+            tiny = 1e-10 * np.eye(robot.N_JOINTS)
+            base = self.primitive.promp(self._y0, self._goal)
+            y_now = _promp_at(self._promp, self._s)
+            self._promp = base if self._s <= 0 else base.condition_position(y_now, tiny, t=self._s)
