@@ -22,7 +22,7 @@ from tirl_envs.perturbations import NAMES as PERTURBATIONS
 from tirl_envs.robot import BACKENDS
 from tirl_envs.spec import CONTEXTS, PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN
 from tirl_envs.version import __version__
-from tirl_irl.names import BASELINE_NAMES, COST_NAMES, INNER_RULES
+from tirl_irl.names import BASELINE_NAMES, COST_NAMES, INNER_RULES, PRIMITIVE_NAMES
 from tirl_irl.settings import TrainSettings
 
 ENV_IDS = tuple(ENVS)
@@ -618,6 +618,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=names(BASELINE_NAMES + ("none",)),
         default=None,
         help="comma-separated baselines trained on the same demos, or 'none' (unset: the preset's)",
+    )
+    b.add_argument(
+        "--primitives",
+        type=names(PRIMITIVE_NAMES + ("none",)),
+        default=None,
+        help="comma-separated movement primitives fitted to the same demos, or 'none' (unset: the preset's)",
     )
     b.add_argument(
         "--contexts", type=names(CONTEXTS), default=None, help="comma-separated contexts (unset: the preset's)"

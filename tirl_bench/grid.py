@@ -40,7 +40,7 @@ from tirl_envs.naive import NAIVE_MOVERS
 from tirl_envs.tasks import scene_fingerprint
 from tirl_envs.version import RESULTS_VERSION, provenance
 from tirl_irl.evaluate import summarise
-from tirl_irl.names import BASELINE_NAMES
+from tirl_irl.names import BASELINE_NAMES, PRIMITIVE_NAMES
 
 RESULTS_FORMAT = "tirl-bench"
 RESULTS_FORMAT_VERSION = 2  # 2: tirl 1.0's cells (methods, provenance); 1: tirl 0.x
@@ -89,7 +89,8 @@ class Cell:
 
 
 def cells_of(preset: Preset) -> list[Cell]:
-    """Every cost under every variant; then the baselines (bc) per env, context, seed and compliance; then,
+    """Every cost under every variant; then the baselines (bc) and the movement primitives per env, context,
+    seed and compliance; then,
     when ``preset.naive``, the naive movers once per context and compliance (they use no demos and no seed,
     so the first seed stands for all)."""
     cells = []
@@ -110,6 +111,14 @@ def cells_of(preset: Preset) -> list[Cell]:
             for x in preset.contexts
             for s in preset.seeds
             for b in preset.baselines
+        ]
+        cells += [
+            Cell(e, k, x, s, Variant("none", "primitive", compliant), be)
+            for compliant in compliances
+            for e in preset.envs
+            for x in preset.contexts
+            for s in preset.seeds
+            for k in preset.primitives
         ]
         if preset.naive:
             for compliant in compliances:
@@ -136,13 +145,19 @@ def method_for(cell: Cell, preset: Preset):
         return methods.NaiveMover(cell.cost)
     if cell.cost == "expert":
         return methods.Expert()
+    if cell.cost in PRIMITIVE_NAMES:
+        return methods.MovementPrimitive(cell.cost)
     if cell.cost in BASELINE_NAMES:
         from tirl_irl.bc import DEFAULT_SETTINGS
 
         return methods.BehaviourCloning(
             {**DEFAULT_SETTINGS, **({} if preset.bc_epochs is None else {"epochs": preset.bc_epochs})}
         )
-    return methods.LearnedCost(cell.cost, preset.train_settings(cell.cost, cell.variant.inner, cell.variant.settings))
+    return methods.LearnedCost(
+        cell.cost,
+        preset.train_settings(cell.cost, cell.variant.inner, cell.variant.settings),
+        finish=cell.variant.finish,
+    )
 
 
 def cell_config(cell: Cell, preset: Preset, method=None) -> dict:
@@ -164,12 +179,29 @@ def cell_config(cell: Cell, preset: Preset, method=None) -> dict:
     }
 
 
+def trained_cache(results: Path, cell: Cell, method) -> Path:
+    """Where a learned cost's training is kept for the cells that plan the same training another way (the
+    goal-exact variant): keyed by everything that determines the training, and the results version."""
+    key = {
+        "env": cell.env,
+        "cost": cell.cost,
+        "context": cell.context,
+        "seed": cell.seed,
+        "compliant": cell.variant.compliant,
+        "backend": cell.backend,
+        "training": method.training_config(),
+        "results_version": RESULTS_VERSION,
+        "scene": scene_fingerprint(cell.env),
+    }
+    return results / "trained" / f"{cell.env}__{cell.cost}__{cell.context}__s{cell.seed}__{config_hash(key)}"
+
+
 def robust_runs(preset: Preset, method) -> list[list[str]]:
     """The (controller, perturbation) pairs a robust preset runs a method under, beyond its home test:
     every perturbation under each of its controllers the preset names, and unperturbed replanning."""
     controllers = [c for c in method.controllers if c in preset.controllers] or [method.controllers[0]]
     runs = [[c, p] for c in controllers for p in preset.perturbations]
-    return [[c, "none"] for c in controllers if c != "open-loop" and c != "policy"] + runs
+    return [[c, "none"] for c in controllers if c not in ("open-loop", "policy")] + runs
 
 
 def config_hash(cfg: dict) -> str:
@@ -274,7 +306,10 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
             else None
         )
         t_demos = time.perf_counter() - t0
-        training = method.train(demos, cell.seed)
+        if hasattr(method, "training_config"):  # a learned cost: trained once for every way it is planned
+            training = method.train(demos, cell.seed, cache=trained_cache(results, cell, method))
+        else:
+            training = method.train(demos, cell.seed)
         t_train = time.perf_counter() - t0 - t_demos
         if hasattr(method, "save"):
             training["context"] = cell.context
@@ -548,6 +583,7 @@ def main(args) -> int:
     p = presets.get(args.preset)
     variants = None if args.inner is None else tuple(presets.variant_for(r) for r in args.inner)
     baselines = None if args.baselines is None else tuple(b for b in args.baselines if b != "none")
+    primitives = None if args.primitives is None else tuple(b for b in args.primitives if b != "none")
     flagged = tuple(
         (f.name, getattr(args, f.name)) for f in dc.fields(TrainSettings) if getattr(args, f.name, None) is not None
     )
@@ -563,6 +599,7 @@ def main(args) -> int:
         envs=args.envs,
         costs=args.costs,
         baselines=baselines,
+        primitives=primitives,
         contexts=args.contexts,
         backends=args.backend,
         seeds=args.seeds,

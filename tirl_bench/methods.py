@@ -7,7 +7,8 @@ A method is an object with
 * ``act(env_id, tasks, env_kwargs, perturbations=(), controller=None) -> list[EpisodeResult]``: execute
   the tasks in physics, under ``tirl_envs.perturbations`` (task i's drawn from seed i);
 * ``controllers``: the ways it can be run (``act``'s ``controller``): a learned cost open loop or replanning
-  (``tirl_irl.closed_loop``); the others have one, their own.
+  (``tirl_irl.closed_loop``), a movement primitive open loop or online (``tirl_irl.primitives``); the others
+  have one, their own.
 A learned cost also has ``save(directory)``, its ``train_loss``, and ``transfers``: it can be planned for
 another backend or control rate.
 """
@@ -25,6 +26,8 @@ class LearnedCost:
 
     cost_name: str
     settings: TrainSettings
+    #: how its plans end: ``plain`` (the paper's) or ``goal-exact`` (ours, ``tirl_irl.goal_exact``)
+    finish: str = "plain"
     transfers = True
     needs_demos = True
     controllers = ("open-loop", "replan")
@@ -34,13 +37,33 @@ class LearnedCost:
     timings: dict = field(default_factory=dict, repr=False)
 
     def config(self) -> dict:
+        return {**self.training_config(), "finish": self.finish}
+
+    def training_config(self) -> dict:
         return {"method": "learned-cost", "cost": self.cost_name, "settings": self.settings.to_dict()}
 
-    def train(self, demos, seed: int) -> dict:
+    def train(self, demos, seed: int, cache=None) -> dict:
+        """Fit the cost; with ``cache`` (a folder), reuse the training kept there, or keep this one there."""
+        import json
+        from pathlib import Path
+
+        from tirl_envs.demos import atomic_write_bytes
+        from tirl_irl import load_cost, save_cost
         from tirl_irl.fit import fit
 
+        record = None if cache is None else Path(cache) / "training.json"
+        if record is not None and record.is_file():
+            try:
+                kept = json.loads(record.read_text())
+                self.cost, self.train_loss = load_cost(Path(cache) / "cost"), list(kept["train_loss"])
+                return self.cost.training_info
+            except (ValueError, KeyError, TypeError, OSError):
+                pass  # a damaged cache is trained again
         self.cost, hist = fit(self.cost_name, demos, self.settings, seed=seed)
         self.train_loss = hist.train_loss
+        if record is not None:
+            save_cost(self.cost, Path(cache) / "cost")
+            atomic_write_bytes(record, json.dumps({"train_loss": list(map(float, self.train_loss))}).encode())
         return self.cost.training_info
 
     def act(self, env_id, tasks, env_kwargs, perturbations=(), controller=None):
@@ -54,6 +77,7 @@ class LearnedCost:
             timings=self.timings,
             controller=controller or "open-loop",
             perturbations=perturbations,
+            finish=self.finish,
         )
 
     def save(self, directory) -> None:
@@ -88,6 +112,68 @@ class BehaviourCloning:
         return execute_policies(
             env_id, tasks, self.policy.for_duration, env_kwargs=env_kwargs, perturbations=perturbations
         )
+
+
+@dataclass
+class MovementPrimitive:
+    """A DMP (joint space or the held object's tip) or a ProMP fitted to the same demos
+    (``tirl_irl.primitives``), with its settings chosen on the training demos by leave-one-demo-out.
+
+    Controllers: ``open-loop`` (plan once, execute blind), ``online`` (the goal follows ``desired_goal``,
+    a speed change changes the phase rate) and ``online-stop`` (online with phase stopping, its gain set from
+    the training demos' own tracking error: ``tirl_irl.primitives.phase_stop_gain_from_demos``)."""
+
+    kind: str
+    transfers = True
+    needs_demos = True
+    controllers = ("open-loop", "online", "online-stop")
+    primitive: object = field(default=None, repr=False)
+    phase_stop_gain: float = field(default=0.0, repr=False)
+
+    def config(self) -> dict:
+        from tirl_irl import primitives
+
+        return {
+            "method": "primitive",
+            "kind": self.kind,
+            "rule": "leave-one-demo-out",
+            "candidates": {k: list(v) for k, v in primitives.CANDIDATES.items()},
+            "fixed": {k: v for k, v in primitives.PrimitiveSettings().to_dict().items() if k in ("int_dt", "combine")},
+            "phase_stop": primitives.PHASE_STOP_RULE,
+        }
+
+    def train(self, demos, seed: int) -> dict:
+        from tirl_irl import primitives
+
+        settings, scores = primitives.select_settings(self.kind, demos)
+        self.primitive = primitives.fit_primitive(self.kind, demos, settings)
+        self.phase_stop_gain = primitives.phase_stop_gain_from_demos(self.kind, demos)
+        return {
+            "baseline": self.kind,
+            "settings": self.primitive.settings.to_dict(),
+            "settings_sha256": self.primitive.settings.digest(),
+            "selection": scores,
+            "phase_stop_gain": self.phase_stop_gain,
+            "backend": self.primitive.backend,
+        }
+
+    def act(self, env_id, tasks, env_kwargs, perturbations=(), controller=None):
+        from tirl_irl.primitives import execute_primitive
+
+        return execute_primitive(
+            self.primitive,
+            env_id,
+            tasks,
+            env_kwargs=env_kwargs,
+            perturbations=perturbations,
+            controller=controller or "open-loop",
+            phase_stop_gain=self.phase_stop_gain,
+        )
+
+    def save(self, directory) -> None:
+        from tirl_irl.primitives import save_primitive
+
+        save_primitive(self.primitive, directory, phase_stop_gain=self.phase_stop_gain)
 
 
 @dataclass

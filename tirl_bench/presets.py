@@ -9,7 +9,7 @@ from tirl_envs import ENVS
 from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_control_hz, check_duration
 from tirl_envs.robot import BACKENDS
 from tirl_envs.spec import CONTEXTS, PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN
-from tirl_irl.names import BASELINE_NAMES, COST_NAMES, INNER_RULES, SETTINGS_PROFILES
+from tirl_irl.names import BASELINE_NAMES, COST_NAMES, INNER_RULES, PRIMITIVE_NAMES, SETTINGS_PROFILES
 from tirl_irl.settings import TrainSettings
 
 
@@ -17,19 +17,22 @@ from tirl_irl.settings import TrainSettings
 class Variant:
     """How a cell is trained and run: the inner rule, the settings profile and the env's compliance.
 
-    ``inner="none"`` marks the rows without a cost: the naive movers (``settings="none"``, label ``naive``)
-    and the baselines trained on the demos (``settings="baseline"``, label ``baseline``)."""
+    ``inner="none"`` marks the rows without a cost: the naive movers (``settings="none"``, label ``naive``),
+    the baselines trained on the demos (``settings="baseline"``, label ``baseline``) and the movement
+    primitives fitted to them (``settings="primitive"``, label ``primitive``)."""
 
     inner: str = "gn"
     settings: str = "tuned"
     compliant: bool = True
+    #: How a cost's plans end: ``plain`` (the paper's) or ``goal-exact`` (ours, ``tirl_irl.goal_exact``).
+    finish: str = "plain"
 
     @property
     def label(self) -> str:
         if self.inner == "none":
             base = {"none": "naive", "expert": "scripted"}.get(self.settings, self.settings)
         else:
-            base = f"{self.inner}/{self.settings}"
+            base = f"{self.inner}/{self.settings}" + ("/goal-exact" if self.finish == "goal-exact" else "")
         return base + ("" if self.compliant else "/stiff")
 
     def to_dict(self) -> dict:
@@ -40,10 +43,15 @@ class Variant:
         return self.label.replace("/", "-")
 
     def validate(self) -> "Variant":
+        if self.finish not in ("plain", "goal-exact"):
+            raise ValueError(f"finish must be 'plain' or 'goal-exact', got {self.finish!r}")
         if self.inner == "none":
-            if self.settings not in ("none", "baseline", "expert"):
+            if self.finish != "plain":
+                raise ValueError("only a cost's plans can be goal-exact; a variant without an inner rule is plain")
+            if self.settings not in ("none", "baseline", "primitive", "expert"):
                 raise ValueError(
-                    f"a variant without an inner rule is 'none' (naive), 'baseline' or 'expert', got {self.settings!r}"
+                    "a variant without an inner rule is 'none' (naive), 'baseline', 'primitive' or 'expert', "
+                    f"got {self.settings!r}"
                 )
         else:
             if self.inner not in INNER_RULES:
@@ -60,10 +68,18 @@ def variant_for(rule: str) -> Variant:
     return Variant(rule, default_profile(rule), True).validate()
 
 
-#: Ours and the paper's setting, side by side.
-MAIN_VARIANTS = (Variant("gn", "tuned", True), Variant("paper", "paper", True))
+#: Ours, the paper's setting, and ours with goal-exact plans (the same training as ours: the grid trains it once).
+MAIN_VARIANTS = (
+    Variant("gn", "tuned", True),
+    Variant("paper", "paper", True),
+    Variant("gn", "tuned", True, "goal-exact"),
+)
 #: Inner rule x training settings x compliance, every combination (ours first, the first build last).
 ABLATION_VARIANTS = tuple(Variant(i, s, c) for c in (True, False) for i in ("gn", "paper") for s in ("tuned", "paper"))
+
+
+#: The controllers a preset can run methods under (each method runs those of its own that the preset names).
+CONTROLLERS = ("open-loop", "replan", "online", "online-stop")
 
 
 @dataclass(frozen=True)
@@ -76,6 +92,8 @@ class Preset:
     variants: tuple[Variant, ...] = MAIN_VARIANTS
     naive: bool = True  # add the naive movers' floor rows
     baselines: tuple[str, ...] = BASELINE_NAMES  # rows trained on the same demos without IRL (bc)
+    #: Movement primitives fitted to the same demos (``tirl_irl.primitives``): DMPs and a ProMP.
+    primitives: tuple[str, ...] = PRIMITIVE_NAMES
     bc_epochs: int | None = None  # None: tirl_irl.bc.DEFAULT_SETTINGS
     #: Changes to the costs' training settings, as (field of ``TrainSettings``, value) pairs, applied where the
     #: field applies (e.g. ``feature_scale`` to the MLP costs only); a field named ``mlp.F`` or ``structured.F``
@@ -110,6 +128,9 @@ class Preset:
         for b in self.baselines:
             if b not in BASELINE_NAMES:
                 raise ValueError(f"unknown baseline {b!r}; known: {', '.join(BASELINE_NAMES)}")
+        for b in self.primitives:
+            if b not in PRIMITIVE_NAMES:
+                raise ValueError(f"unknown primitive {b!r}; known: {', '.join(PRIMITIVE_NAMES)}")
         if not self.variants:
             raise ValueError("a preset needs at least one variant")
         for v in self.variants:
@@ -151,10 +172,8 @@ class Preset:
         unknown = [p for p in self.perturbations if p not in NAMES]
         if unknown:
             raise ValueError(f"unknown perturbations {unknown}; known: {', '.join(NAMES)}")
-        if not self.controllers or any(c not in ("open-loop", "replan") for c in self.controllers):
-            raise ValueError(
-                f"controllers must be a non-empty subset of ('open-loop', 'replan'), got {self.controllers!r}"
-            )
+        if not self.controllers or any(c not in CONTROLLERS for c in self.controllers):
+            raise ValueError(f"controllers must be a non-empty subset of {CONTROLLERS}, got {self.controllers!r}")
         for v in (self.bc_epochs,):
             if v is not None and v < 1:
                 raise ValueError(f"epochs must be >= 1, got {v}")
@@ -178,7 +197,7 @@ class Preset:
 #: settings' budget). Chosen so that make bench runs in about 2 minutes on 2 cores.
 QUICK_CHANGES = (("epochs", 1000), ("mlp.epochs", 300))
 
-GN_TUNED = (Variant("gn", "tuned", True),)
+GN_TUNED = (Variant("gn", "tuned", True), Variant("gn", "tuned", True, "goal-exact"))
 
 PRESETS: dict[str, Preset] = {
     p.name: p
@@ -205,6 +224,7 @@ PRESETS: dict[str, Preset] = {
             contexts=("c",),
             variants=(Variant("paper", "tuned", True),),
             baselines=(),
+            primitives=(),
             naive=False,
             about="the paper's rule with tuned settings, every cost, context c, 3 seeds; 30 cells, 11.4 min on 2 cores (2026-12-18)",
         ),
@@ -215,6 +235,7 @@ PRESETS: dict[str, Preset] = {
             seeds=(0,),
             variants=ABLATION_VARIANTS,
             baselines=(),
+            primitives=(),
             about="the lambda costs under inner rule x settings x compliance, context c, seed 0; 40 cells, "
             "9.4 min on 2 cores (2026-12-18)",
         ),
@@ -238,7 +259,7 @@ PRESETS: dict[str, Preset] = {
             goals_per_bin=2,
             eval_train=False,
             perturbations=("goal-shift", "push", "speed-change", "noise", "latency", "mass-friction"),
-            controllers=("open-loop", "replan"),
+            controllers=("open-loop", "replan", "online", "online-stop"),
             expert=True,
             about="open loop against replanning: the lambda costs (gn/tuned, fully trained), BC, the naive floor "
             "and the expert under each perturbation, both envs, context c, 3 seeds, 18 test tasks; 24 cells",
@@ -251,6 +272,7 @@ PRESETS: dict[str, Preset] = {
             seeds=(0,),
             train_changes=(("epochs", 5),),
             bc_epochs=20,
+            primitives=("dmp",),
             durations=(2.0, 4.0),
             bins_cm=(1.0, 5.0),
             goals_per_bin=1,

@@ -7,7 +7,8 @@ again and plans for it, as ``plan`` does:
 * the schedule the env runs now: after a speed change the phase goes from its value p then to 1 in the m
   steps left, the pace of a whole motion of m / (1 - p) steps, which is the horizon planned for.
 
-A plan depends on these two only, so an unchanged problem keeps its plan (``replan_times`` holds the wall
+With ``finish="goal-exact"`` (ours) every plan ends on the goal the observation shows
+(``tirl_irl.goal_exact``). A plan depends on these two only, so an unchanged problem keeps its plan (``replan_times`` holds the wall
 seconds of the plans actually made).
 
 Each plan is a whole motion from the start pose, the one problem the cost was trained to solve (one inner
@@ -26,6 +27,7 @@ import time
 import numpy as np
 
 from tirl_irl.costs import Cost
+from tirl_irl.goal_exact import check_finish
 from tirl_irl.plan import plan, planning_settings
 from tirl_irl.threads import DEFAULT_THREADS
 
@@ -39,12 +41,18 @@ class Replanner:
         inner: str | None = None,
         force_inner: bool = False,
         threads: int = DEFAULT_THREADS,
+        finish: str = "plain",
     ) -> None:
         if not isinstance(every, int) or isinstance(every, bool) or every < 1:
             raise ValueError(f"every (replan every K control steps) must be a whole number >= 1, got {every!r}")
         planning_settings(cost, inner=inner, force_inner=force_inner)  # refuse a bad rule before any episode
         self.cost, self.every = cost, every
-        self._plan_kwargs = {"inner": inner, "force_inner": force_inner, "threads": threads}
+        self._plan_kwargs = {
+            "inner": inner,
+            "force_inner": force_inner,
+            "threads": threads,
+            "finish": check_finish(finish),
+        }
         self._env = None
         self.replan_times: list[float] = []
 

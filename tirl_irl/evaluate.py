@@ -80,12 +80,15 @@ def evaluate(
     controller: str = "open-loop",
     replan_every: int = 1,
     perturbations=(),
+    finish: str = "plain",
 ) -> list[protocol.EpisodeResult]:
     """Plan every task (batched per duration) and execute each plan in one env instance.
 
     ``controller``: ``"open-loop"`` (the paper's: plan once, execute blind) or ``"replan"``
     (``tirl_irl.closed_loop.Replanner``, replanning every ``replan_every`` steps). ``perturbations``
     (``tirl_envs.perturbations`` names or objects) act on every episode, task i's drawn from seed i.
+    ``finish``: ``"plain"`` (the paper's plans) or ``"goal-exact"`` (ours, ``tirl_irl.goal_exact``), for
+    either controller.
 
     ``timings`` (optional dict): the wall seconds spent planning and in physics are added to its ``"plan"``
     and ``"physics"`` entries, for the speed reports.
@@ -107,7 +110,7 @@ def evaluate(
     if controller == "replan":
         from tirl_irl.closed_loop import Replanner
 
-        policy = Replanner(cost, every=replan_every, inner=inner, force_inner=force_inner)
+        policy = Replanner(cost, every=replan_every, inner=inner, force_inner=force_inner, finish=finish)
         t0 = time.perf_counter()
         results = execute_policies(env_id, tasks, lambda d: policy, env_kwargs=env_kwargs, perturbations=perturbations)
         if timings is not None:
@@ -131,6 +134,7 @@ def evaluate(
             inner=inner,
             force_inner=force_inner,
             backend=backend,
+            finish=finish,
         )
         plans.update({i: p.joint_positions[j] for j, i in enumerate(idx)})
     t1 = time.perf_counter()

@@ -7,12 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from tirl_envs import robot
+from tirl_envs import kinematics, robot
 from tirl_envs.envs.base import check_control_hz, check_duration, horizon_for
 from tirl_envs.kinematics import tensor_cache
 from tirl_irl import rules
 from tirl_irl.costs import Cost
 from tirl_irl.dynamics import UNITS_PER_METRE, DynamicsModel, KinematicModel
+from tirl_irl.goal_exact import DEFAULT_WEIGHTING, check_finish, pin_to_goal
 from tirl_irl.inner import Problem
 from tirl_irl.threads import DEFAULT_THREADS, torch_threads
 
@@ -182,6 +183,8 @@ def plan(
     force_inner: bool = False,
     threads: int = DEFAULT_THREADS,
     backend: str | None = None,
+    finish: str = "plain",
+    weighting: str | None = None,
 ) -> Plan:
     """Plan joint trajectories for goals (B, K, 3) or (B, K*3) in metres (the env's ``desired_goal``).
 
@@ -189,8 +192,11 @@ def plan(
     pose carried to it by ``rules.carry_pose``); default the arm the cost was trained on. q0 (B, 7) or (7,)
     defaults to that arm's start configuration. The inner rule (``"gn"`` or ``"paper"``), ``steps`` and
     ``lr`` default to the training settings; see ``planning_settings``. ``threads``: torch threads while
-    planning (see ``tirl_irl.threads``).
+    planning (see ``tirl_irl.threads``). ``finish``: ``"plain"`` (the paper's plan) or ``"goal-exact"`` (ours:
+    the plan moved so that its last keypoints are the goal, ``tirl_irl.goal_exact``; ``weighting`` picks how
+    the correction is spread, default the study's choice).
     """
+    check_finish(finish)
     settings = planning_settings(cost, inner=inner, force_inner=force_inner, steps=steps, lr=lr)
     backend = robot.check_backend(backend or settings.get("backend", "pybullet"))
     solver = rules.solver_for(settings, backend=backend)
@@ -229,5 +235,10 @@ def plan(
             create_graph=False,
             start=held,
         )
+    joints = qs.detach().numpy().astype(np.float64)
+    if finish == "goal-exact":
+        joints = pin_to_goal(joints, g, backend, weighting or DEFAULT_WEIGHTING)
+        kp = kinematics.keypoints_np(joints, backend)
+        return Plan(joints, kp, np.diff(joints, axis=1).astype(u.detach().numpy().dtype))
     kp = z.detach().numpy().astype(np.float64) / UNITS_PER_METRE
-    return Plan(qs.detach().numpy().astype(np.float64), kp.reshape(B, T + 1, -1, 3), u.detach().numpy())
+    return Plan(joints, kp.reshape(B, T + 1, -1, 3), u.detach().numpy())

@@ -27,7 +27,10 @@ training demos alone (``select_settings``).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
 from dataclasses import asdict, dataclass, replace
 from typing import Sequence
 
@@ -94,6 +97,9 @@ class PrimitiveSettings:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
 
 def check_kind(kind: str) -> str:
     if kind not in PRIMITIVE_NAMES:
@@ -147,16 +153,27 @@ class DMPState:
         self.s = 0.0
 
     def advance(self, dt: float, tau: float, goal: np.ndarray) -> np.ndarray:
+        """The library's semi-implicit Euler substeps, v += h (alpha_y (beta_y (g - y) - v) + f) / tau, then
+        y += h v / tau, run as the second-order linear recurrence they are in e = y - g (one ``lfilter``
+        call instead of a Python loop over the substeps; equal to the loop up to rounding, tested)."""
+        from scipy.signal import lfilter
+
         n = max(1, int(math.ceil(dt / self.int_dt - 1e-9)))
         h = dt / n
         s = self.s + h / tau * np.arange(1, n + 1)  # the library evaluates the forcing term after each substep
-        f = self.forcing.forcing_term(np.exp(-self.alpha_z * s))  # (dims, n) in one call
-        y, v = self.y, self.v
-        for k in range(n):
-            v = v + h * (ALPHA_Y * (BETA_Y * (goal - y) - v) + f[:, k]) / tau
-            y = y + h * v / tau
-        self.y, self.v, self.s = y, v, float(s[-1])
-        return y
+        f = self.forcing.forcing_term(np.exp(-self.alpha_z * s))  # (dims, n)
+        c, d = h / tau, h * ALPHA_Y / tau  # e_{k+1} = (2 - d - c d beta) e_k - (1 - d) e_{k-1} + c^2 f_k
+        a = [1.0, -(2.0 - d - c * d * BETA_Y), 1.0 - d]
+        e0 = self.y - goal
+        e_prev = e0 - c * self.v  # the e_{-1} that gives v_0 = (e_0 - e_{-1}) / c
+        # the filter's state for the first output e_1 = a1' e_0 + a2' e_{-1} + c^2 f_0
+        zi = np.stack([-a[1] * e0 - a[2] * e_prev, -a[2] * e0], axis=-1)  # (dims, 2)
+        e, _ = lfilter([c * c], a, f, axis=-1, zi=zi)
+        e_last, e_before = e[:, -1], (e[:, -2] if n > 1 else e0)
+        self.v = (e_last - e_before) / c
+        self.y = e_last + goal
+        self.s = float(s[-1])
+        return self.y
 
 
 @dataclass
@@ -170,6 +187,7 @@ class Primitive:
     weights: np.ndarray  # DMPs: forcing weights (dims, n_weights); ProMP: weight mean
     weight_cov: np.ndarray | None = None  # ProMP only
     base_duration: float = 4.0  # the demos' mean duration (the ProMP's time is normalised; DMPs use tau)
+    env_id: str | None = None  # the env of the training demos
 
     # -- goals --------------------------------------------------------------------------------------
     def goal_state(self, goal, backend: str, seed_q: np.ndarray | None = None) -> np.ndarray:
@@ -178,7 +196,9 @@ class Primitive:
         if self.kind == "dmp-cartesian":
             return tip
         start = robot.arm(backend).start_q
-        return kinematics.solve_ik(_flange(tip)[None], robot.EE_DOWN, start if seed_q is None else seed_q, backend=backend)[0]
+        return kinematics.solve_ik(
+            _flange(tip)[None], robot.EE_DOWN, start if seed_q is None else seed_q, backend=backend
+        )[0]
 
     def start_state(self, backend: str) -> np.ndarray:
         q = robot.arm(backend).start_q
@@ -237,45 +257,66 @@ def to_joints(kind: str, y: np.ndarray, backend: str, seed_q: np.ndarray | None 
 
 
 # -- fitting -------------------------------------------------------------------------------------------
-def fit_primitive(kind: str, demos: Sequence, settings: PrimitiveSettings) -> Primitive:
-    """Fit a primitive of ``kind`` to the demos with fixed settings."""
+def demo_weights(kind: str, demos: Sequence, settings: PrimitiveSettings) -> np.ndarray:
+    """Each demo's own weights (n_demos, ...): a DMP imitated by the library per demo (its forcing weights),
+    or the library's ridge regression of the ProMP's basis functions on the demo in normalised time."""
     check_kind(kind)
     settings = settings.check()
     if not demos:
-        raise ValueError("fit_primitive needs at least one demo")
+        raise ValueError("fitting a primitive needs at least one demo")
     backends = {d.backend for d in demos}
     if len(backends) != 1:
         raise ValueError(f"demos come from several backends {sorted(backends)}; fit one primitive per backend")
     DMP, ProMP = _library()
     samples = [_resample(_signal(kind, d), _demo_time(d), settings.sample_hz) for d in demos]
-    base = float(np.mean([_demo_time(d) for d in demos]))
     if kind == "promp":
         n = max(len(y) for _, y in samples)
         u = np.linspace(0.0, 1.0, n)
-        ys = np.stack([np.stack([np.interp(u, t / t[-1], y[:, j]) for j in range(y.shape[1])], 1) for t, y in samples])
         p = ProMP(robot.N_JOINTS, settings.n_weights)
-        # each demo's weights by the library's ridge regression, then their Gaussian (Paraschos et al. 2013);
-        # the library's EM ``imitate`` takes seconds per fit and the settings' rule fits 72 times
-        w = np.stack([p.weights(u.copy(), y) for y in ys])  # a copy: the library normalises times in place
-        cov = np.cov(w, rowvar=False) if len(w) > 1 else np.zeros((w.shape[1],) * 2)
-        cov += PROMP_PRIOR * np.eye(len(cov))
-        return Primitive(kind, replace(settings, combine="distribution"), backends.pop(), w.mean(0), cov, base)
+        # a copy of u each time: the library normalises the times it is given in place
+        return np.stack(
+            [
+                p.weights(u.copy(), np.stack([np.interp(u, t / t[-1], y[:, j]) for j in range(y.shape[1])], 1))
+                for t, y in samples
+            ]
+        )
     weights = []
     for t, y in samples:
         dmp = DMP(y.shape[1], execution_time=t[-1], n_weights_per_dim=settings.n_weights, int_dt=settings.int_dt)
         dmp.imitate(t, y)
         weights.append(dmp.forcing_term.weights_.copy())
-    return Primitive(kind, settings, backends.pop(), np.mean(weights, axis=0), None, base)
+    return np.stack(weights)
+
+
+def combine(kind: str, weights: np.ndarray, demos: Sequence, settings: PrimitiveSettings) -> Primitive:
+    """The primitive of the demos from their own weights: the DMPs' mean forcing weights, or the ProMP's
+    Gaussian over the weights (Paraschos et al. 2013; the library's EM ``imitate`` takes seconds per fit,
+    and the settings' rule fits 72 times)."""
+    base = float(np.mean([_demo_time(d) for d in demos]))
+    env_id, backend = demos[0].env_id, demos[0].backend
+    if kind != "promp":
+        return Primitive(kind, settings, backend, weights.mean(0), None, base, env_id)
+    cov = np.cov(weights, rowvar=False) if len(weights) > 1 else np.zeros((weights.shape[1],) * 2)
+    cov = cov + PROMP_PRIOR * np.eye(len(cov))
+    return Primitive(kind, replace(settings, combine="distribution"), backend, weights.mean(0), cov, base, env_id)
+
+
+def fit_primitive(kind: str, demos: Sequence, settings: PrimitiveSettings) -> Primitive:
+    """Fit a primitive of ``kind`` to the demos with fixed settings."""
+    return combine(kind, demo_weights(kind, demos, settings), demos, settings)
 
 
 def loo_error(kind: str, demos: Sequence, settings: PrimitiveSettings) -> float:
     """Leave-one-demo-out error: fit on all demos but one, generate the held-out demo's goal and duration,
     and take the RMS distance to its commanded trajectory at its control steps (rad in joint space, m for
-    the tip); the mean over the folds."""
+    the tip); the mean over the folds. Each demo's weights are its own, so they are imitated once."""
+    if len(demos) < 2:
+        raise ValueError("leave-one-demo-out needs at least two demos")
+    weights = demo_weights(kind, demos, settings)
     errs = []
     for i, held in enumerate(demos):
-        rest = [d for j, d in enumerate(demos) if j != i]
-        p = fit_primitive(kind, rest, settings)
+        keep = [j for j in range(len(demos)) if j != i]
+        p = combine(kind, weights[keep], [demos[j] for j in keep], settings)
         target = _signal(kind, held)
         goal = kinematics.keypoints_np(_commanded(held)[-1], held.backend)
         y = p.targets(goal, _demo_time(held), held.control_hz, held.backend)
@@ -301,6 +342,25 @@ def _promp_at(promp, s: float) -> np.ndarray:
     """The ProMP's mean at normalised time s: the library divides the times it is given by their maximum
     (in place), so one time alone would always be read as the end."""
     return promp.mean_trajectory(np.array([s, 1.0]))[0]
+
+
+#: How ``online-stop`` sets its gain: phase stopping must leave the demos' own execution alone.
+PHASE_STOP_RULE = "time slows by at most 5% at the 95th percentile of the demos' own tracking error"
+
+
+def phase_stop_gain_from_demos(kind: str, demos: Sequence) -> float:
+    """The phase-stopping gain from the training demos alone (``PHASE_STOP_RULE``): the demos' tracking error
+    is the distance between what they measured and what they commanded at each step (rad in joint space, cm
+    for the tip), and the gain slows time by 5% at its 95th percentile."""
+    errs = []
+    for d in demos:
+        cmd = _commanded(d)
+        if kind == "dmp-cartesian":
+            errs.append(100.0 * np.linalg.norm(d.keypoints[:, -1] - _tip(cmd, d.backend), axis=-1))
+        else:
+            errs.append(np.linalg.norm(d.joint_positions - cmd, axis=-1))
+    e95 = float(np.percentile(np.concatenate(errs), 95))
+    return 0.05 / max(e95, 1e-9) ** 2
 
 
 # -- online ------------------------------------------------------------------------------------------
@@ -385,3 +445,127 @@ class PrimitiveController:
             base = self.primitive.promp(self._y0, self._goal)
             y_now = _promp_at(self._promp, self._s)
             self._promp = base if self._s <= 0 else base.condition_position(y_now, tiny, t=self._s)
+
+
+# -- execution on protocol tasks ---------------------------------------------------------------------------
+PRIMITIVE_CONTROLLERS = ("open-loop", "online", "online-stop")
+
+
+def execute_primitive(
+    primitive: Primitive,
+    env_id: str,
+    tasks,
+    *,
+    env_kwargs: dict | None = None,
+    perturbations=(),
+    controller: str = "open-loop",
+    phase_stop_gain: float = 0.0,
+):
+    """Run a primitive on protocol tasks in physics: ``open-loop`` plans (``Primitive.plan``) executed blind,
+    or ``online`` / ``online-stop`` (``PrimitiveController``, the latter with ``phase_stop_gain``). The plan
+    is for the arm of ``env_kwargs["backend"]`` (default: the demos') at ``env_kwargs["control_hz"]``."""
+    from tirl_envs.tasks import task_for
+    from tirl_irl.evaluate import execute_plans, execute_policies
+
+    if controller not in PRIMITIVE_CONTROLLERS:
+        raise ValueError(f"a primitive's controller is one of {PRIMITIVE_CONTROLLERS}, got {controller!r}")
+    if primitive.env_id is not None and primitive.env_id != env_id:
+        raise ValueError(f"this primitive was fitted on {primitive.env_id!r}; running it on {env_id!r} is refused")
+    env_kwargs = dict(env_kwargs or {})
+    env_kwargs.setdefault("backend", primitive.backend)
+    if env_kwargs["backend"] == "pybullet":
+        del env_kwargs["backend"]
+    if controller == "open-loop":
+        task, hz = task_for(env_id), env_kwargs.get("control_hz", robot.CONTROL_HZ)
+        backend = env_kwargs.get("backend", "pybullet")
+        plans = [primitive.plan(task.desired_keypoints(t.goal_offset), t.duration, hz, backend) for t in tasks]
+        return execute_plans(env_id, tasks, plans, env_kwargs=env_kwargs, perturbations=perturbations)
+    gain = phase_stop_gain if controller == "online-stop" else 0.0
+    return execute_policies(
+        env_id,
+        tasks,
+        lambda d: primitive.controller(phase_stop_gain=gain),
+        env_kwargs=env_kwargs,
+        perturbations=perturbations,
+    )
+
+
+# -- files: JSON metadata and safetensors arrays; loading never unpickles ---------------------------------
+FORMAT, FORMAT_VERSION = "tirl-primitive", 1
+ARRAYS, META = "primitive.safetensors", "primitive.json"
+
+
+def save_primitive(primitive: Primitive, directory, *, phase_stop_gain: float = 0.0):
+    """Write ``primitive.safetensors`` and then ``primitive.json`` (with the arrays' SHA-256), atomically."""
+    from pathlib import Path
+
+    from safetensors.numpy import save as st_save
+
+    from tirl_envs.demos import atomic_write_bytes
+    from tirl_envs.version import provenance
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    arrays = {"weights": np.ascontiguousarray(primitive.weights, dtype=np.float64)}
+    if primitive.weight_cov is not None:
+        arrays["weight_cov"] = np.ascontiguousarray(primitive.weight_cov, dtype=np.float64)
+    blob = st_save(arrays)
+    meta = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        **provenance(),
+        "kind": primitive.kind,
+        "settings": primitive.settings.to_dict(),
+        "backend": primitive.backend,
+        "base_duration": primitive.base_duration,
+        "env_id": primitive.env_id,
+        "phase_stop_gain": float(phase_stop_gain),
+        "arrays_sha256": hashlib.sha256(blob).hexdigest(),
+    }
+    atomic_write_bytes(d / ARRAYS, blob)
+    atomic_write_bytes(d / META, json.dumps(meta, indent=2).encode())
+    return d
+
+
+def is_primitive_dir(directory) -> bool:
+    return os.path.isfile(os.path.join(directory, META))
+
+
+def load_primitive(directory) -> tuple[Primitive, float]:
+    """A primitive saved by ``save_primitive`` and its phase-stopping gain; a damaged folder is refused."""
+    from pathlib import Path
+
+    from safetensors.numpy import load as st_load
+
+    d = Path(directory)
+    try:
+        meta = json.loads((d / META).read_text())
+        blob = (d / ARRAYS).read_bytes()
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{d}: not a readable primitive ({type(e).__name__}: {e})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{d / META}: not a {FORMAT} v{FORMAT_VERSION} file")
+    if hashlib.sha256(blob).hexdigest() != meta.get("arrays_sha256"):
+        raise ValueError(f"{d / ARRAYS}: its SHA-256 differs from the one {META} records (damaged or foreign)")
+    try:
+        arrays = st_load(blob)
+        settings = PrimitiveSettings(**meta["settings"]).check()
+        p = Primitive(
+            check_kind(meta["kind"]),
+            settings,
+            robot.check_backend(meta["backend"]),
+            arrays["weights"],
+            arrays.get("weight_cov"),
+            float(meta["base_duration"]),
+            meta.get("env_id"),
+        )
+        gain = float(meta.get("phase_stop_gain", 0.0))
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{d}: a damaged primitive ({e})") from None
+    dims = 3 if p.kind == "dmp-cartesian" else robot.N_JOINTS
+    want = (dims * settings.n_weights,) if p.kind == "promp" else (dims, settings.n_weights)
+    if p.weights.shape != want or not np.all(np.isfinite(p.weights)):
+        raise ValueError(f"{d}: weights must be finite with shape {want}, got {p.weights.shape}")
+    if p.kind == "promp" and (p.weight_cov is None or p.weight_cov.shape != want * 2):
+        raise ValueError(f"{d}: a ProMP needs a weight covariance of shape {want * 2}")
+    return p, gain
