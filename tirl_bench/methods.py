@@ -37,7 +37,11 @@ class LearnedCost:
     timings: dict = field(default_factory=dict, repr=False)
 
     def config(self) -> dict:
-        return {**self.training_config(), "finish": self.finish}
+        if self.finish == "plain":
+            return {**self.training_config(), "finish": "plain"}
+        from tirl_irl.goal_exact import DEFAULT_WEIGHTING
+
+        return {**self.training_config(), "finish": self.finish, "weighting": DEFAULT_WEIGHTING}
 
     def training_config(self) -> dict:
         return {"method": "learned-cost", "cost": self.cost_name, "settings": self.settings.to_dict()}
