@@ -144,20 +144,23 @@ def check_output_file(path: str | os.PathLike, flag: str) -> Path:
 
 
 def checkpoint_dir(text: str) -> Path:
-    """A cost checkpoint given as its folder, its cost.json, or a bench cell folder (``<cell>/cost/``)."""
+    """A checkpoint given as its folder, its cost.json (a learned cost) or primitive.json (a movement
+    primitive), or a bench cell folder (``<cell>/cost/``)."""
     p = Path(text)
     if not p.exists():
         raise ValueError(f"--checkpoint {text!r} does not exist")
     if p.is_file():
-        if p.name != "cost.json":
-            raise ValueError(f"--checkpoint {text!r} is a file but not a cost.json; give the checkpoint folder")
+        if p.name not in ("cost.json", "primitive.json"):
+            raise ValueError(
+                f"--checkpoint {text!r} is a file but not a cost.json or primitive.json; give the checkpoint folder"
+            )
         return p.parent
     for d in (p, p / "cost"):
-        if (d / "cost.json").is_file():
+        if (d / "cost.json").is_file() or (d / "primitive.json").is_file():
             return d
     raise ValueError(
-        f"--checkpoint {text!r} holds no cost checkpoint: no cost.json in it, nor in {str(p / 'cost')!r} "
-        "(a bench cell folder); give a folder written by tirl train"
+        f"--checkpoint {text!r} holds no checkpoint: no cost.json or primitive.json in it, nor in "
+        f"{str(p / 'cost')!r} (a bench cell folder); give a folder written by tirl train"
     )
 
 
@@ -231,8 +234,43 @@ def _run_id(cost_name: str, settings, train, seed: int) -> str:
     return h.hexdigest()[:16]
 
 
+def _train_primitive(args, out: Path) -> int:
+    """``tirl train --cost dmp|dmp-cartesian|promp``: settings by leave-one-demo-out on the demos, then the fit."""
+    unused = [
+        "--" + f.name.replace("_", "-")
+        for f in dataclasses.fields(TrainSettings)
+        if f.name not in ("inner_rule", "profile") and getattr(args, f.name, None) is not None
+    ]
+    unused += [flag for flag, on in (("--resume", args.resume), ("--heldout", args.heldout)) if on]
+    unused += ["--settings"] if args.settings is not None else []
+    if unused:
+        raise ValueError(
+            f"{', '.join(unused)} set the bi-level IRL training; {args.cost} is a movement primitive, whose "
+            "settings come from its demos (leave-one-demo-out); leave them out"
+        )
+    from tirl_envs.demos import atomic_write_bytes
+    from tirl_irl import primitives
+
+    train = _training_demos(args)
+    settings, scores = primitives.select_settings(args.cost, train)
+    prim = primitives.fit_primitive(args.cost, train, settings)
+    gain = primitives.phase_stop_gain_from_demos(args.cost, train)
+    primitives.save_primitive(prim, out, phase_stop_gain=gain)
+    metrics = {"primitive": args.cost, "env_id": prim.env_id, "settings": prim.settings.to_dict(), "selection": scores}
+    metrics["demos"] = _demo_source(args)
+    atomic_write_bytes(out / "metrics.json", json.dumps(metrics, indent=2).encode())
+    best = min(r["loo_error"] for r in scores)
+    print(
+        f"fitted {args.cost} on {len(train)} demos of {prim.env_id}: {settings.n_weights} basis functions per "
+        f"dimension, demos resampled to {settings.sample_hz:g} Hz (leave-one-demo-out error {best:.4g}); wrote {out}"
+    )
+    return 0
+
+
 def cmd_train(args) -> int:
     out = check_output_dir(args.out, "--out")
+    if args.cost in PRIMITIVE_NAMES:
+        return _train_primitive(args, out)
     snapshot = out / SNAPSHOT
     if args.resume and not snapshot.is_file():
         raise ValueError(f"--resume: {str(out)!r} holds no {SNAPSHOT} to resume from")
@@ -300,14 +338,90 @@ def _demo_source(args) -> dict:
     return {"collected": {"context": args.context, "seed": args.seed, "backend": args.backend or "pybullet"}}
 
 
+def _eval_primitive(args, ckpt: Path) -> int:
+    from tirl_envs import protocol
+    from tirl_envs.demos import atomic_write_bytes
+    from tirl_envs.version import provenance
+    from tirl_irl.evaluate import report
+    from tirl_irl.primitives import PRIMITIVE_CONTROLLERS, execute_primitive, load_primitive
+
+    unused = [
+        flag
+        for flag, on in (
+            ("--inner", args.inner is not None),
+            ("--force-inner", args.force_inner),
+            ("--steps", args.steps is not None),
+            ("--lr", args.lr is not None),
+            ("--replan-every", args.replan_every != 1),
+        )
+        if on
+    ]
+    if unused:
+        raise ValueError(f"{', '.join(unused)} set a learned cost's planner; {ckpt} holds a movement primitive")
+    if args.controller not in PRIMITIVE_CONTROLLERS:
+        raise ValueError(f"a movement primitive runs under --controller {' or '.join(PRIMITIVE_CONTROLLERS)}")
+    prim, gain = load_primitive(ckpt)
+    env_id = args.env or prim.env_id
+    tasks = protocol.test_tasks(
+        env_id, args.seed, durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin
+    )
+    kwargs = {k: v for k, v in (("backend", args.backend), ("control_hz", args.control_hz)) if v is not None}
+    results = execute_primitive(
+        prim,
+        env_id,
+        tasks,
+        env_kwargs=kwargs,
+        perturbations=tuple(args.perturb),
+        controller=args.controller,
+        phase_stop_gain=gain,
+    )
+    rep = report(results)
+    rep.update(
+        {
+            "checkpoint": str(ckpt),
+            "env_id": env_id,
+            "primitive": prim.kind,
+            "seed": args.seed,
+            "backend": args.backend or prim.backend,
+            "control_hz": args.control_hz or 5.0,
+            "controller": args.controller,
+            "perturbations": list(args.perturb),
+            **provenance(),
+        }
+    )
+    _print_report(rep)
+    if args.json:
+        atomic_write_bytes(args.json, json.dumps(rep, indent=2).encode())
+    return 0
+
+
+def _print_report(rep: dict) -> None:
+    from tirl_irl.evaluate import format_table
+
+    print(format_table("duration", rep["by_duration"], " s"))
+    print()
+    print(format_table("goal bin", rep["by_bin"], " cm"))
+    s = rep["summary"]
+    planned = s["planned_distance_cm_mean"]
+    print(
+        f"\nall {s['n']} tasks: {s['final_distance_cm_mean']:.2f} cm executed"
+        + ("" if math.isnan(planned) else f" ({planned:.2f} cm planned, in the model)")
+        + f", {100 * s['success_rate']:.1f}% success ({100 * s['success_with_grasp_rate']:.1f}% with the grasp still held)"
+    )
+
+
 def cmd_eval(args) -> int:
     ckpt = checkpoint_dir(args.checkpoint)  # before torch is imported
     if args.json:
         check_output_file(args.json, "--json")
+    if (ckpt / "primitive.json").is_file():
+        return _eval_primitive(args, ckpt)
+    if args.controller not in ("open-loop", "replan"):
+        raise ValueError(f"a learned cost runs under --controller open-loop or replan, got {args.controller!r}")
     from tirl_envs import protocol
     from tirl_envs.demos import atomic_write_bytes
     from tirl_irl import load_cost
-    from tirl_irl.evaluate import evaluate, format_table, report
+    from tirl_irl.evaluate import evaluate, report
 
     cost = load_cost(ckpt)
     env_id = args.env or cost.env_id
@@ -330,6 +444,7 @@ def cmd_eval(args) -> int:
             controller=args.controller,
             replan_every=args.replan_every,
             perturbations=tuple(args.perturb),
+            finish=args.finish,
         )
     )
     from tirl_envs.version import provenance
@@ -344,20 +459,12 @@ def cmd_eval(args) -> int:
             "control_hz": args.control_hz or 5.0,
             "controller": args.controller,
             "replan_every": args.replan_every if args.controller == "replan" else None,
+            "finish": args.finish,
             "perturbations": list(args.perturb),
             **provenance(),
         }
     )
-    print(format_table("duration", rep["by_duration"], " s"))
-    print()
-    print(format_table("goal bin", rep["by_bin"], " cm"))
-    s = rep["summary"]
-    planned = s["planned_distance_cm_mean"]
-    print(
-        f"\nall {s['n']} tasks: {s['final_distance_cm_mean']:.2f} cm executed"
-        + ("" if math.isnan(planned) else f" ({planned:.2f} cm planned, in the model)")
-        + f", {100 * s['success_rate']:.1f}% success ({100 * s['success_with_grasp_rate']:.1f}% with the grasp still held)"
-    )
+    _print_report(rep)
     if args.json:
         atomic_write_bytes(args.json, json.dumps(rep, indent=2).encode())
     return 0
@@ -467,6 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
             "tirl train --demos demos.npz --cost lambda-mlp --inner paper --out ckpt",
             "tirl train --dataset tirl/Place/b-v0 --out ckpt",
             "tirl train --cost lambda-mlp --out ckpt --resume   # after Ctrl-C",
+            "tirl train --cost dmp --demos demos.npz --out dmp   # a movement primitive, fitted to the demos",
         ),
     )
     t.add_argument(
@@ -475,7 +583,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=ENV_IDS,
         help=f"env id (unset: the env of --demos or --dataset, else {ENV_IDS[0]})",
     )
-    t.add_argument("--cost", default="lambda-rbf", choices=COST_NAMES, help="cost to learn")
+    t.add_argument(
+        "--cost",
+        default="lambda-rbf",
+        choices=COST_NAMES + PRIMITIVE_NAMES,
+        help="cost to learn, or a movement primitive to fit to the same demos (dmp, dmp-cartesian, promp)",
+    )
     t.add_argument("--context", default="c", choices=CONTEXTS, help="training context (when collecting)")
     t.add_argument("--seed", type=seed, default=0, help="seed of the demos and of training")
     t.add_argument("--demos", type=existing_file, default=None, help="train on this demos .npz instead of collecting")
@@ -532,6 +645,8 @@ def build_parser() -> argparse.ArgumentParser:
             "tirl eval --checkpoint ckpt --json report.json",
             "tirl eval --checkpoint results/quick/cells/<cell> --backend mujoco",
             "tirl eval --checkpoint ckpt --controller replan --perturb goal-shift --perturb noise",
+            "tirl eval --checkpoint ckpt --finish goal-exact",
+            "tirl eval --checkpoint dmp --controller online --perturb speed-change",
         ),
     )
     e.add_argument(
@@ -570,8 +685,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--controller",
         default="open-loop",
-        choices=("open-loop", "replan"),
-        help="open-loop: plan once and execute blind (the paper's); replan: plan again from what the env shows",
+        choices=("open-loop", "replan", "online", "online-stop"),
+        help="open-loop: plan once and execute blind (the paper's); replan (a learned cost): plan again from "
+        "what the env shows; online / online-stop (a movement primitive): the goal follows the observation, a "
+        "speed change changes the phase rate, -stop adds phase stopping",
+    )
+    e.add_argument(
+        "--finish",
+        default="plain",
+        choices=("plain", "goal-exact"),
+        help="a learned cost's plans: plain (the paper's) or goal-exact (ours: the last keypoints are the goal)",
     )
     e.add_argument(
         "--replan-every", type=positive_int, default=1, help="with --controller replan: replan every K control steps"
