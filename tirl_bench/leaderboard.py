@@ -252,7 +252,10 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
         "Methods are `cost [inner rule/settings]`: `gn/tuned` is ours (Gauss-Newton inner step, settings from "
         "training-loss curves), `paper/paper` the paper's setting; `[naive]` rows are the floor: plans with no "
         "strategy (`tirl_envs.naive`); `bc [baseline]` is behaviour cloning on the same training demos, run closed "
-        "loop (`tirl_irl.bc`); `/stiff` marks the stiff (non-compliant) env.",
+        "loop (`tirl_irl.bc`); `[primitive]` rows are movement primitives fitted to the same demos (`dmp` in joint "
+        "space, `dmp-cartesian` on the held object's tip, `promp`; `tirl_irl.primitives`), run open loop; "
+        "`/goal-exact` (ours) plans whose last keypoints are the goal (`tirl_irl.goal_exact`), from the same "
+        "trained cost as the row without it; `/stiff` marks the stiff (non-compliant) env.",
         "",
     ]
     L += ["## Test time (Table I)", ""] + _env_header(envs) + _method_rows(lb, "test", "test_planned_cm")
@@ -271,7 +274,16 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
             + " |"
             for meth in lb["methods"]
         ]
-    if len([v for v in lb["variants"] if not v.startswith(("naive", "baseline"))]) > 2:
+    if (
+        len(
+            [
+                v
+                for v in lb["variants"]
+                if not v.startswith(("naive", "baseline", "primitive")) and "goal-exact" not in v
+            ]
+        )
+        > 2
+    ):
         L += ["", "## By variant (the ablation)", ""]
         costs = list(dict.fromkeys(c for c in lb["cost_of"].values()))
         cols = [(env, c) for env in envs for c in costs]

@@ -24,6 +24,9 @@ COLOURS = {
     "mlp": "tab:green",
     "lambda-mlp": "tab:red",
     "bc": "tab:brown",
+    "dmp": "tab:pink",
+    "dmp-cartesian": "tab:olive",
+    "promp": "tab:cyan",
     "cartesian-line": "0.55",
     "joint-line": "0.3",
 }
@@ -31,9 +34,9 @@ STYLES = ("-", "--", ":", "-.", (0, (1, 3)))
 
 
 def _main_methods(t: Table) -> list[str]:
-    """The first variant's methods, the baselines and the naive floor rows (the compliant ones)."""
-    first = next((v for v in t.variants if not v.startswith(("naive", "baseline"))), None)
-    return [m for m in t.methods if t.variant_of[m] in (first, "naive", "baseline")]
+    """The first variant's methods, the baselines, the primitives and the naive floor rows (the compliant ones)."""
+    first = next((v for v in t.variants if not v.startswith(("naive", "baseline", "primitive"))), None)
+    return [m for m in t.methods if t.variant_of[m] in (first, "naive", "baseline", "primitive")]
 
 
 def _save(fig, path: Path) -> None:
@@ -215,7 +218,7 @@ def write_all(results: Path, rows: list[dict], records: list[dict], context: str
                 and rec["context"] == context
                 and rec["seed"] == seed
                 and rec.get("method", rec["cost"]) in main
-                and (results / "cells" / rec["key"] / "cost").exists()
+                and (results / "cells" / rec["key"] / "cost" / "cost.json").exists()  # a learned cost, not a primitive
             ):
                 loaded[rec["cost"]] = load_cost(results / "cells" / rec["key"] / "cost")
         short = env.split("-")[1].lower()

@@ -17,7 +17,7 @@ from tirl_envs.demos import atomic_write_bytes
 
 
 def _key(row: dict) -> tuple[str, str, str]:
-    own = "open-loop" if row["variant"] != "baseline" else "policy"
+    own = "open-loop" if row["variant"] != "baseline" else "policy"  # primitives' own test run is open loop too
     if row["split"] == "test":
         return row["method"], own, "none"
     return row["method"], row["controller"], row["perturbation"]
@@ -54,8 +54,52 @@ def table(rows: list[dict]) -> str:
                     cells.append(fmt.format(np.mean(values), np.std(values, ddof=1)))
             lines.append(f"| {method} | {controller} | " + " | ".join(cells) + " |")
         lines.append("")
+    lines += best_table(rows)
     lines += speed_change_table(rows)
     return "\n".join(lines)
+
+
+def _group(row: dict) -> str | None:
+    from tirl_irl.names import PRIMITIVE_NAMES
+
+    if row["cost"] in PRIMITIVE_NAMES:
+        return "primitive"
+    return "λ cost" if row["cost"].startswith("lambda-") else None
+
+
+def best_table(rows: list[dict]) -> list[str]:
+    """Per env and perturbation: the better of the λ costs (any variant) against the better of the primitives,
+    each under its best controller on these tasks (mean over seeds), and which wins."""
+    by = defaultdict(lambda: defaultdict(list))  # (env, group, perturbation) -> (method, controller) -> rows
+    for r in rows:
+        g = _group(r)
+        if g is not None:
+            method, controller, p = _key(r)
+            by[(r["env"], g, p)][(method, controller)].append(r)
+    out = [
+        "### The best λ cost against the best primitive, each under its best controller",
+        "",
+        "| env | perturbation | best λ cost | controller | score | best primitive | controller | score | better |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    perturbations = sorted({k[2] for k in by}, key=lambda p: (p != "none", p))
+    for env in sorted({k[0] for k in by}):
+        higher = "PegHole" in env
+        for p in perturbations:
+            best = {}
+            for g in ("λ cost", "primitive"):
+                scored = [(_metric(env, rs), m, c) for (m, c), rs in by.get((env, g, p), {}).items()]
+                if scored:
+                    best[g] = max(scored) if higher else min(scored)
+            if len(best) < 2:
+                continue
+            (a, am, ac), (b, bm, bc) = best["λ cost"], best["primitive"]
+            win = "tie" if abs(a - b) < 1e-9 else ("λ cost" if (a > b) == higher else "primitive")
+            fmt = "{:.1f}" if higher else "{:.2f}"
+            out.append(
+                f"| {env.split('-')[1]} | {p} | {am} | {ac} | {fmt.format(a)} | {bm} | {bc} | {fmt.format(b)} | {win} |"
+            )
+    return out + [""]
 
 
 def speed_change_table(rows: list[dict]) -> list[str]:

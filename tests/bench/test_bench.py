@@ -35,15 +35,41 @@ def micro_run(tmp_path_factory):
     return out, records
 
 
+def test_goal_exact_cells_reuse_their_plain_twins_training_and_land_on_the_goal(micro_run):
+    out, records = micro_run
+    by = {r["key"]: r for r in records}
+    for cost in ("rbf", "lambda-rbf"):
+        plain, exact = (
+            by[f"TIRL-Place-v0__{cost}__b__s0__gn-tuned"],
+            by[f"TIRL-Place-v0__{cost}__b__s0__gn-tuned-goal-exact"],
+        )
+        assert exact["train_loss"] == plain["train_loss"]  # the same training, kept once in trained/
+        assert exact["config_hash"] != plain["config_hash"]
+        planned = [r["planned_distance"] for r in exact["rows"] if r["split"] == "test"]
+        assert max(planned) < 1e-6
+    assert len(list((out / "trained").iterdir())) == 2 * 2  # rbf and lambda-rbf under gn/tuned and paper/paper
+
+
+def test_the_primitive_cell_records_its_chosen_settings(micro_run):
+    _, records = micro_run
+    rec = next(r for r in records if r["cost"] == "dmp")
+    t = rec["training"]
+    assert t["settings"]["n_weights"] in (10, 20, 30) and len(t["selection"]) == 6
+    best = min(t["selection"], key=lambda r: r["loo_error"])
+    assert (t["settings"]["n_weights"], t["settings"]["sample_hz"]) == (best["n_weights"], best["sample_hz"])
+    assert rec["config"]["method"]["rule"] == "leave-one-demo-out"
+    assert rec["test"]["final_distance_cm_mean"] < 0.1
+
+
 def test_micro_pipeline_writes_every_file(micro_run):
     out, records = micro_run
     for name in OUTPUTS:
         assert (out / name).stat().st_size > 0, name
-    # 2 costs x 2 variants (gn/tuned, paper/paper), the bc baseline, and the 2 naive movers
-    assert len(records) == 7
+    # 2 costs x 3 variants (gn/tuned, paper/paper, gn/tuned/goal-exact), bc, the dmp, and the 2 naive movers
+    assert len(records) == 10
     rows = [json.loads(l_) for l_ in (out / "episodes.jsonl").read_text().splitlines()]
     n_test = len(MICRO.durations) * len(MICRO.bins_cm) * MICRO.goals_per_bin
-    assert sum(r["split"] == "test" for r in rows) == 7 * n_test
+    assert sum(r["split"] == "test" for r in rows) == 10 * n_test
     assert {
         "env",
         "cost",
@@ -67,7 +93,10 @@ def test_micro_pipeline_writes_every_file(micro_run):
         "lambda-rbf [gn/tuned]",
         "rbf [paper/paper]",
         "lambda-rbf [paper/paper]",
+        "rbf [gn/tuned/goal-exact]",
+        "lambda-rbf [gn/tuned/goal-exact]",
         "bc [baseline]",
+        "dmp [primitive]",
         "cartesian-line [naive]",
         "joint-line [naive]",
     ]
@@ -107,14 +136,14 @@ def test_resume_skips_finished_cells_and_equals_uninterrupted_run(micro_run, tmp
     real = bench.run_cell
     monkeypatch.setattr(bench, "run_cell", lambda cell, *a, **k: computed.append(cell.key) or real(cell, *a, **k))
     bench.run(MICRO, part, workers=1, progress=False, plots=False)
-    assert len(computed) == 6 and all(c not in first[0].name for c in computed)
+    assert len(computed) == 9 and all(c not in first[0].name for c in computed)
     assert first[0].read_bytes() == before
     assert (part / "episodes.jsonl").read_text() == (full_dir / "episodes.jsonl").read_text()
 
 
 def test_results_do_not_depend_on_worker_count(micro_run, tmp_path):
     full_dir, _ = micro_run
-    # 4 of the micro cells (lambda-rbf under both rules, the naive movers) in 2 processes, from the CLI
+    # 6 of the micro cells (lambda-rbf under its 3 variants, the dmp, the naive movers) in 2 processes, from the CLI
     argv = ["bench", "--preset", "micro", "--costs", "lambda-rbf", "--baselines", "none", "--workers", "2"]
     assert cli_main([*argv, "--out", str(tmp_path), "--no-progress", "--no-plots"]) == 0
     mine = (tmp_path / "episodes.jsonl").read_text().splitlines()
@@ -122,7 +151,7 @@ def test_results_do_not_depend_on_worker_count(micro_run, tmp_path):
     full = [
         line for line in (full_dir / "episodes.jsonl").read_text().splitlines() if json.loads(line)["method"] in methods
     ]
-    assert len(methods) == 4 and mine == full
+    assert len(methods) == 6 and mine == full
     assert (tmp_path / "leaderboard.md").exists() and not list(tmp_path.glob("*.png"))  # --no-plots: tables only
 
 
@@ -207,10 +236,10 @@ def test_ray_executor_matches_the_process_pool_and_resumes(micro_run, tmp_path):
     pytest.importorskip("ray")
     full_dir, _ = micro_run
     out = tmp_path / "ray"
-    two = presets.override(MICRO, costs=("lambda-rbf",), baselines=(), naive=False)  # 2 of the micro cells
+    two = presets.override(MICRO, costs=("lambda-rbf",), baselines=(), primitives=(), naive=False)  # 3 micro cells
     bench.run(two, out, workers=2, progress=False, plots=False, executor="ray")  # a local Ray instance, shut down after
     mine, full = _cell_records(out), _cell_records(full_dir)
-    assert len(mine) == 2 and all(mine[name] == full[name] for name in mine)
+    assert len(mine) == 3 and all(mine[name] == full[name] for name in mine)
     # a killed run (here: one cell file removed) resumes: only that cell is recomputed
     files = sorted((out / "cells").glob("*.json"))
     victim, other = files[0], files[1].read_bytes()
@@ -339,7 +368,7 @@ def test_a_results_version_bump_recomputes_every_cell(micro_run, tmp_path, monke
     assert computed == []  # same code, same config: every cell reused
     monkeypatch.setattr(bench, "RESULTS_VERSION", bench.RESULTS_VERSION + 1)
     bench.run(MICRO, work, workers=1, progress=False, plots=False)
-    assert len(computed) == 7
+    assert len(computed) == 10
     rec = json.loads(next((work / "cells").glob("*.json")).read_text())
     assert rec["config"]["results_version"] == bench.RESULTS_VERSION
 
@@ -415,11 +444,11 @@ def test_a_robust_grid_runs_each_controller_under_each_perturbation_and_writes_i
         naive=False,
         durations=(2.0,),
         perturbations=("speed-change",),
-        controllers=("open-loop", "replan"),
+        controllers=("open-loop", "replan", "online"),
         expert=True,
     )
     records = bench.run(robust, tmp_path, workers=1, progress=False, plots=False)
-    assert sorted(r["cost"] for r in records) == ["expert", "lambda-rbf"]
+    assert sorted(r["cost"] for r in records) == ["dmp", "expert", "lambda-rbf"]
     rows = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     runs = {(r["method"], r.get("controller"), r.get("perturbation")) for r in rows if r["split"] == "perturbed"}
     assert runs == {
@@ -427,9 +456,43 @@ def test_a_robust_grid_runs_each_controller_under_each_perturbation_and_writes_i
         ("lambda-rbf [gn/tuned]", "replan", "speed-change"),
         ("lambda-rbf [gn/tuned]", "replan", "none"),
         ("expert [scripted]", "open-loop", "speed-change"),
+        ("dmp [primitive]", "open-loop", "speed-change"),
+        ("dmp [primitive]", "online", "speed-change"),
+        ("dmp [primitive]", "online", "none"),
     }
     md = (tmp_path / "robust.md").read_text()
     assert "| lambda-rbf [gn/tuned] | replan |" in md and "| expert [scripted] | open-loop |" in md
     assert "### speed change" in md
     with pytest.raises(ValueError, match="unknown perturbations \\['wind'\\]"):
         presets.override(MICRO, perturbations=("wind",))
+
+
+def test_the_best_table_names_the_better_of_each_group_under_its_best_controller():
+    from tirl_bench.robust import best_table
+
+    def row(cost, variant, controller, p, success, seed=0):
+        return {
+            "env": "TIRL-PegHole-v0",
+            "cost": cost,
+            "method": f"{cost} [{variant}]",
+            "variant": variant,
+            "split": "perturbed",
+            "controller": controller,
+            "perturbation": p,
+            "success": success,
+            "final_distance": 0.0,
+            "seed": seed,
+        }
+
+    rows = [
+        row("lambda-rbf", "gn/tuned", "open-loop", "push", False),
+        row("lambda-rbf", "gn/tuned", "replan", "push", True),
+        row("lambda-mlp", "gn/tuned", "replan", "push", False),
+        row("dmp", "primitive", "open-loop", "push", False),
+        row("dmp", "primitive", "online", "push", False),
+        row("promp", "primitive", "online", "push", False),
+        row("bc", "baseline", "policy", "push", True),  # neither group
+    ]
+    lines = best_table(rows)
+    push = next(line for line in lines if "| push |" in line)
+    assert "lambda-rbf [gn/tuned] | replan | 100.0" in push and push.endswith("| λ cost |")
