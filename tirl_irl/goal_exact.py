@@ -23,8 +23,9 @@ from tirl_envs import kinematics, robot
 
 FINISHES = ("plain", "goal-exact")
 WEIGHTINGS = ("progress", "linear", "final-quarter")
-#: The study's choice (benchmarks/studies/primitives).
-DEFAULT_WEIGHTING = "progress"
+#: The study's choice by its rule (benchmarks/studies/primitives): the only candidate within 5% of the plain
+#: plan's speed error on every training set.
+DEFAULT_WEIGHTING = "final-quarter"
 
 
 def check_finish(finish: str) -> str:

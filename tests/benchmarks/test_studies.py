@@ -272,3 +272,41 @@ def test_mlp_budget_script_trains_candidates_and_reads_the_control_from_grid_cel
     for bad in (["--costs", "rbf"], ["--factors", "0"], ["--factors", "4,4"], ["--seeds", "a"], ["--epochs", "0"]):
         with pytest.raises(SystemExit):
             budget.main([*bad, "--out", str(tmp_path / "out")])
+
+
+def test_the_goal_exact_rule_passes_on_success_and_speed_and_picks_the_lowest_distance():
+    from benchmarks.studies.primitives import run as study
+
+    def cells(**by_candidate):
+        out = {}
+        for env in ("TIRL-Place-v0", "TIRL-PegHole-v0"):
+            for cand, (final, success, speed) in by_candidate.items():
+                out[f"{env}|lambda-rbf|{cand}"] = {"final_cm": final, "success_pct": success, "speed_cm2": speed}
+        return out
+
+    # progress is slower than 1.05x the plain plan's speed error; linear loses a success; final-quarter passes
+    chosen, verdicts = study.choose(
+        cells(
+            plain=(0.3, 100, 1.0),
+            progress=(0.001, 100, 1.06),
+            linear=(0.001, 99, 1.0),
+            **{"final-quarter": (0.002, 100, 1.05)},
+        )
+    )
+    assert chosen == "final-quarter" and [v["passes"] for v in verdicts.values()] == [False, False, True]
+    # within 0.005 cm the first in the order wins
+    chosen, _ = study.choose(
+        cells(
+            plain=(0.3, 100, 1.0),
+            progress=(0.004, 100, 1.0),
+            linear=(0.001, 100, 1.0),
+            **{"final-quarter": (0.0, 100, 1.0)},
+        )
+    )
+    assert chosen == "progress"
+    chosen, _ = study.choose(
+        cells(
+            plain=(0.3, 100, 1.0), progress=(0.0, 90, 1.0), linear=(0.0, 90, 1.0), **{"final-quarter": (0.0, 100, 2.0)}
+        )
+    )
+    assert chosen == "plain"  # nothing passes: the planner stays plain
