@@ -14,7 +14,7 @@ $(BIN)/python:
 # torch first, from its exact pin, then the project under the same constraints.
 $(BENCH_STAMP): $(BIN)/python pyproject.toml constraints.txt
 	$(BIN)/pip install -c constraints.txt torch==2.13.0
-	$(BIN)/pip install -c constraints.txt -e ".[bench,bc]"
+	$(BIN)/pip install -c constraints.txt -e ".[bench,bc,primitives]"
 	touch $(BENCH_STAMP)
 
 # everything: every extra (RL, Minari, Ray, MuJoCo, torchrl) and the test tools, so CI tests them all
@@ -24,7 +24,8 @@ $(TEST_STAMP): $(BENCH_STAMP)
 
 install: $(TEST_STAMP)
 
-# the quick preset: Table I for the five costs, BC and the naive floor on both envs (about 2 min on 2 cores)
+# the quick preset: Table I for the five costs (plain and goal-exact), BC, the movement primitives and the naive
+# floor on both envs
 bench: $(BENCH_STAMP)
 	$(BIN)/tirl bench --preset quick
 

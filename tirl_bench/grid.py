@@ -429,6 +429,10 @@ def run(
         raise ValueError("address joins a Ray cluster; it needs executor='ray'")
     if address is not None:
         check_ray_address(address)
+    if preset.primitives:  # the extra they need, before any work
+        from tirl_irl.primitives import check_library
+
+        check_library()
     results = Path(results)
     results.mkdir(parents=True, exist_ok=True)
     check_manifest(results, preset)
