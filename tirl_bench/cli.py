@@ -380,6 +380,7 @@ def _eval_primitive(args, ckpt: Path) -> int:
         {
             "checkpoint": str(ckpt),
             "env_id": env_id,
+            "method": prim.kind,
             "primitive": prim.kind,
             "seed": args.seed,
             "backend": args.backend or prim.backend,
@@ -453,6 +454,7 @@ def cmd_eval(args) -> int:
         {
             "checkpoint": str(ckpt),
             "env_id": env_id,
+            "method": cost.name,
             "cost": cost.name,
             "seed": args.seed,
             "backend": args.backend or cost.training_info.get("backend", "pybullet"),
