@@ -234,8 +234,8 @@ def _run_id(cost_name: str, settings, train, seed: int) -> str:
     return h.hexdigest()[:16]
 
 
-def _train_primitive(args, out: Path) -> int:
-    """``tirl train --cost dmp|dmp-cartesian|promp``: settings by leave-one-demo-out on the demos, then the fit."""
+def _refuse_irl_flags(args) -> None:
+    """A movement primitive takes none of the bi-level training's flags: refused before any work."""
     unused = [
         "--" + f.name.replace("_", "-")
         for f in dataclasses.fields(TrainSettings)
@@ -248,6 +248,10 @@ def _train_primitive(args, out: Path) -> int:
             f"{', '.join(unused)} set the bi-level IRL training; {args.cost} is a movement primitive, whose "
             "settings come from its demos (leave-one-demo-out); leave them out"
         )
+
+
+def _train_primitive(args, out: Path) -> int:
+    """``tirl train --cost dmp|dmp-cartesian|promp``: settings by leave-one-demo-out on the demos, then the fit."""
     from tirl_envs.demos import atomic_write_bytes
     from tirl_irl import primitives
 
@@ -268,9 +272,10 @@ def _train_primitive(args, out: Path) -> int:
 
 
 def cmd_train(args) -> int:
-    out = check_output_dir(args.out, "--out")
     if args.cost in PRIMITIVE_NAMES:
-        return _train_primitive(args, out)
+        _refuse_irl_flags(args)
+        return _train_primitive(args, check_output_dir(args.out, "--out"))
+    out = check_output_dir(args.out, "--out")
     snapshot = out / SNAPSHOT
     if args.resume and not snapshot.is_file():
         raise ValueError(f"--resume: {str(out)!r} holds no {SNAPSHOT} to resume from")

@@ -48,7 +48,8 @@ def _fmt(ms, with_std: bool = True) -> str:
     """mean (std); the mean alone where there is one seed, since a std of one number says nothing."""
     if ms is None or np.isnan(ms[0]):
         return "–"
-    return f"{ms[0]:.2f} ({ms[1]:.2f})" if with_std and not np.isnan(ms[1]) else f"{ms[0]:.2f}"
+    d = 3 if 0 < abs(ms[0]) < 0.1 else 2  # millimetre-scale distances (the primitives, goal-exact plans) stay visible
+    return f"{ms[0]:.{d}f} ({ms[1]:.{d}f})" if with_std and not np.isnan(ms[1]) else f"{ms[0]:.{d}f}"
 
 
 def _num(x: float) -> str:

@@ -261,7 +261,7 @@ def test_cli_bad_input(tmp_path, capsys):
     assert main(["eval", "--checkpoint", str(tmp_path / "missing")]) == 2
     assert "does not exist" in capsys.readouterr().err
     assert main(["eval", "--checkpoint", str(tmp_path)]) == 2
-    assert "holds no cost checkpoint" in capsys.readouterr().err
+    assert "holds no checkpoint" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="2"):
         main(["train", "--cost", "gp", "--out", str(tmp_path / "y")])
     assert "invalid choice: 'gp'" in capsys.readouterr().err
@@ -552,3 +552,42 @@ def test_eval_replans_under_perturbations_and_writes_the_same_summary(tmp_path, 
     with pytest.raises(SystemExit) as e:
         main([*common, "--perturb", "wind"])
     assert e.value.code == 2 and "invalid choice: 'wind'" in capsys.readouterr().err
+
+
+def test_a_primitive_trains_and_evaluates_like_any_method(tmp_path, capsys):
+    from tirl_envs import demos as demos_mod
+
+    demos = tmp_path / "d.npz"
+    demos_mod.save(demos_mod.collect("TIRL-Place-v0", "b", 0), demos, context="b", seed=0)
+    run = tmp_path / "dmp"
+    assert main(["train", "--demos", str(demos), "--cost", "dmp", "--out", str(run)]) == 0
+    assert "leave-one-demo-out" in capsys.readouterr().out
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["primitive"] == "dmp" and len(metrics["selection"]) == 6
+    assert metrics["demos"]["context"] == "b"
+    report = tmp_path / "e.json"
+    argv = ["eval", "--checkpoint", str(run), "--durations", "3", "--goals-per-bin", "1", "--json", str(report)]
+    assert main([*argv, "--controller", "online", "--perturb", "speed-change"]) == 0
+    rep = json.loads(report.read_text())
+    assert rep["method"] == "dmp" and rep["controller"] == "online" and rep["perturbations"] == ["speed-change"]
+    assert rep["summary"]["n"] == 3 and rep["summary"]["success_rate"] == 1.0
+    # flags of the other kind of method are refused, in one line, before any work
+    assert main(["train", "--demos", str(demos), "--cost", "dmp", "--epochs", "5", "--out", str(tmp_path / "x")]) == 2
+    assert "--epochs set the bi-level IRL training" in capsys.readouterr().err
+    assert main(["eval", "--checkpoint", str(run), "--controller", "replan"]) == 2
+    assert "a movement primitive runs under --controller" in capsys.readouterr().err
+    assert main(["eval", "--checkpoint", str(run), "--steps", "3"]) == 2
+    assert "--steps set a learned cost's planner" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_eval_plans_goal_exact_on_request(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--cost", "lambda-rbf", "--context", "b", "--epochs", "10", "--out", str(run)]) == 0
+    out = tmp_path / "e.json"
+    argv = ["eval", "--checkpoint", str(run), "--durations", "3", "--goals-per-bin", "1", "--json", str(out)]
+    assert main([*argv, "--finish", "goal-exact"]) == 0
+    rep = json.loads(out.read_text())
+    assert rep["finish"] == "goal-exact" and rep["summary"]["planned_distance_cm_mean"] < 1e-4
+    assert main(["eval", "--checkpoint", str(run), "--controller", "online"]) == 2
+    assert "a learned cost runs under --controller open-loop or replan" in capsys.readouterr().err
