@@ -116,6 +116,12 @@ def parse(items) -> tuple[Perturbation, ...]:
     """Perturbation objects or ``NAMES`` keys -> a tuple of objects, at most one of each kind."""
     if items is None:
         return ()
+    if isinstance(items, (set, frozenset, dict)):
+        # the draws follow the order given: a set's order changes with PYTHONHASHSEED, a dict reads as its keys
+        raise ValueError(
+            f"perturbations must be a name, a perturbation, or a list or tuple of them (an order), got a "
+            f"{type(items).__name__}: {sorted(map(str, items))}"
+        )
     if isinstance(items, (str, *NAMES_TYPES)):
         items = [items]
     out = []

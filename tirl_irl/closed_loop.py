@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from tirl_envs.envs.base import DURATION_RANGE, horizon_for
 from tirl_irl.costs import Cost
 from tirl_irl.goal_exact import check_finish
 from tirl_irl.plan import plan, planning_settings
@@ -57,7 +58,10 @@ class Replanner:
         self.replan_times: list[float] = []
 
     def begin(self, env, obs, info) -> None:
-        """Bind to the env of this episode and plan from its start."""
+        """Bind to the env of this episode and plan from its start; a cost of another env is refused."""
+        env_id = getattr(getattr(env.unwrapped, "spec", None), "id", None)
+        if self.cost.env_id is not None and env_id is not None and env_id != self.cost.env_id:
+            raise ValueError(f"this cost was trained on {self.cost.env_id!r}; replanning it on {env_id!r} is refused")
         self._env = env.unwrapped
         self._key = None
         self.replan_times = []
@@ -79,6 +83,10 @@ class Replanner:
         env = self._env
         t, p = env.elapsed_steps, env.phase
         steps = int(round((env.horizon - t) / (1.0 - p))) if p < 1.0 else env.horizon  # the pace's whole motion
+        # a pace outside the envs' durations (a 1 s change late in a 10 s motion) is planned at the nearest one:
+        # the plan is read by phase, so its length only sets the pace it was planned for
+        lo, hi = (horizon_for(d, env.control_hz) for d in DURATION_RANGE)
+        steps = min(max(steps, lo), hi)
         goal = np.asarray(obs["desired_goal"], dtype=np.float64).reshape(-1, 3)
         key = (steps, goal.tobytes())
         if key != self._key:  # a plan depends on the goal and the pace only: the same problem, the same plan

@@ -151,3 +151,42 @@ def test_one_of_draws_one_perturbation_or_none_per_reset_by_seed():
     assert set(drawn) == {("noise",), ("latency",), ()}
     assert drawn == draws()
     env.close()
+
+
+def test_a_set_or_dict_of_perturbations_is_refused_since_its_order_is_not_fixed():
+    from tirl_envs.perturbations import parse
+
+    for bad in ({"goal-shift", "push"}, frozenset({"push"}), {"push": 1}):
+        with pytest.raises(ValueError, match="list or tuple of them"):
+            parse(bad)
+    with gym.make("TIRL-Place-v0") as env:
+        with pytest.raises(ValueError, match="got a set"):
+            env.reset(seed=0, options={"perturbations": {"goal-shift", "push", "mass-friction"}})
+        env.reset(seed=0, options={"perturbations": ["goal-shift", "push", "mass-friction"]})
+
+
+def test_the_phase_ends_at_exactly_one_after_a_speed_change():
+    from tirl_envs.perturbations import SpeedChange
+
+    with gym.make("TIRL-Place-v0", duration=1.9) as env:
+        env.reset(seed=0, options={"perturbations": [SpeedChange(at=0.05, duration=2.0)]})
+        done, info = False, {}
+        while not done:
+            _, _, terminated, truncated, info = env.step(np.zeros(7))
+            done = terminated or truncated
+    assert info["phase"] == 1.0
+
+
+def test_a_goal_shift_near_the_workspace_edge_stays_inside_it():
+    from tirl_envs.envs.base import MAX_GOAL_OFFSET, shifted_goal
+    from tirl_envs.perturbations import GoalShift
+
+    np.testing.assert_allclose(shifted_goal(np.array([0.05, 0.0]), np.array([0.05, 0.0])), [0.08, 0.0])
+    np.testing.assert_allclose(shifted_goal(np.array([0.06, 0.0]), np.array([0.0, 0.08])), [0.048, 0.064])
+    np.testing.assert_array_equal(shifted_goal(np.array([0.01, 0.0]), np.array([0.02, 0.0])), [0.03, 0.0])
+    with gym.make("TIRL-Place-v0") as env:
+        for seed in range(8):  # a legal task near the edge, with the default goal shift, for several draws
+            env.reset(seed=seed, options={"goal_offset": (0.0, -0.079), "perturbations": [GoalShift()]})
+            for _ in range(env.unwrapped.horizon):
+                env.step(np.zeros(7))
+            assert np.linalg.norm(env.unwrapped.episode_goal_offset) <= MAX_GOAL_OFFSET + 1e-12

@@ -6,6 +6,7 @@ import pytest
 
 from tirl_envs import demos, protocol
 from tirl_envs.perturbations import GoalShift, SpeedChange
+from tirl_envs.rollout import run_episode
 from tirl_envs.tasks import task_for
 from tirl_irl.closed_loop import Replanner
 from tirl_irl.fit import fit
@@ -99,3 +100,17 @@ def test_every_cost_and_rule_replans_and_reproduces_its_open_loop_plan(name, rul
     result = protocol.execute(ENV, task, policy=policy, env=env, perturbations=["goal-shift"], seed=0)
     assert len(result.keypoints) == 16 and len(policy.replan_times) == 2 and np.isfinite(result.final_distance)
     env.close()
+
+
+def test_an_extreme_speed_change_is_replanned_at_the_nearest_duration(cost):
+    with gym.make(ENV) as env:
+        options = {"duration": 10.0, "perturbations": [SpeedChange(at=0.5, duration=1.0)]}
+        traj = run_episode(env, Replanner(cost), seed=0, options=options)
+    assert traj.phases[-1] == 1.0 and len(traj.actions) == 25 + 2  # half of 50 steps, then round(2.5) at a 1 s pace
+
+
+def test_a_replanner_refuses_an_env_its_cost_was_not_trained_on(cost):
+    with gym.make("TIRL-PegHole-v0") as env:
+        obs, info = env.reset(seed=0)
+        with pytest.raises(ValueError, match="trained on 'TIRL-Place-v0'; replanning it on 'TIRL-PegHole-v0'"):
+            Replanner(cost).begin(env, obs, info)

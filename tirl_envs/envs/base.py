@@ -49,6 +49,14 @@ def check_duration(duration: Any) -> float:
     return d
 
 
+def shifted_goal(offset: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """A goal offset moved by a goal shift, kept in the workspace: a shift that would leave the disc of
+    ``MAX_GOAL_OFFSET`` ends on its edge, in the shift's direction from the centre."""
+    g = np.asarray(offset, dtype=np.float64) + np.asarray(shift, dtype=np.float64)
+    n = float(np.linalg.norm(g))
+    return g if n <= MAX_GOAL_OFFSET else g * (MAX_GOAL_OFFSET / n)
+
+
 def check_goal_offset(goal_offset: Any) -> np.ndarray:
     try:
         raw = np.asarray(goal_offset)
@@ -280,6 +288,8 @@ class TIRLEnv(gym.Env):
 
     def _phase(self, t: int) -> float:
         k, p0 = self._clock_step, self._clock_phase
+        if t >= self._horizon:
+            return 1.0  # exactly: after a speed change the sum below can round to 1 - 1e-16
         return p0 + (1.0 - p0) * (t - k) / (self._horizon - k)
 
     @property
@@ -337,8 +347,7 @@ class TIRLEnv(gym.Env):
         offset = check_goal_offset(options.get("goal_offset", self.goal_offset))
         chosen = perturbations_mod.parse(options.get("perturbations"))
         schedule = perturbations_mod.draw(chosen, self.np_random, horizon, robot.PHYSICS_HZ)
-        if schedule.goal_shift is not None:
-            check_goal_offset(np.clip(offset + schedule.goal_shift[1], -0.08, 0.08))
+
         self._episode_duration, self._episode_offset = duration, offset
         self._schedule = schedule
         self._set_clock(horizon)
@@ -381,7 +390,7 @@ class TIRLEnv(gym.Env):
         """The schedule's events due before step ``_t``: a goal shift, a push, a speed change."""
         s, t = self._schedule, self._t
         if s.goal_shift is not None and s.goal_shift[0] == t:
-            self._episode_offset = np.clip(self._episode_offset + s.goal_shift[1], -0.08, 0.08)
+            self._episode_offset = shifted_goal(self._episode_offset, s.goal_shift[1])
             self._desired = self.task.desired_keypoints(self._episode_offset)
             self._backend.move_fixtures(self.task.fixtures(self._episode_offset))
         if s.push is not None and s.push[0] == t:
