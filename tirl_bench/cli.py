@@ -122,22 +122,27 @@ def existing_file(text: str) -> str:
 def check_output_dir(path: str | os.PathLike, flag: str) -> Path:
     """A directory we can create and write into (an existing file there is refused)."""
     p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ValueError(f"{flag} {str(p)!r} is an existing file; give a directory")
     try:
+        if p.exists() and not p.is_dir():
+            raise ValueError(f"{flag} {str(p)!r} is an existing file; give a directory")
         p.mkdir(parents=True, exist_ok=True)
         probe = p / ".tirl-write-probe"
         probe.write_bytes(b"")
         probe.unlink()
-    except OSError as e:
-        raise ValueError(f"{flag} {str(p)!r} is not writable ({e.strerror or e})") from None
+    except OSError as e:  # unwritable, or a name the file system refuses (too long, ...)
+        shown = str(p) if len(str(p)) <= 80 else str(p)[:77] + "..."
+        raise ValueError(f"{flag} {shown!r} is not writable ({e.strerror or e})") from None
     return p
 
 
 def check_output_file(path: str | os.PathLike, flag: str) -> Path:
     """A file path whose directory we can create and write into (an existing directory there is refused)."""
     p = Path(path)
-    if p.is_dir():
+    try:
+        is_dir = p.is_dir()
+    except OSError as e:
+        raise ValueError(f"{flag} {str(p)[:77]!r}: not a usable file name ({e.strerror or e})") from None
+    if is_dir:
         raise ValueError(f"{flag} {str(p)!r} is a directory; give a file name")
     check_output_dir(p.parent if str(p.parent) else ".", f"the directory of {flag}")
     return p

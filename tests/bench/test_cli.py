@@ -591,3 +591,13 @@ def test_eval_plans_goal_exact_on_request(tmp_path, capsys):
     assert rep["finish"] == "goal-exact" and rep["summary"]["planned_distance_cm_mean"] < 1e-4
     assert main(["eval", "--checkpoint", str(run), "--controller", "online"]) == 2
     assert "a learned cost runs under --controller open-loop or replan" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "command", ["bench --preset micro --out {}", "train --cost dmp --out {}", "demos --out {}.npz"]
+)
+def test_a_name_the_file_system_refuses_gets_one_line(tmp_path, capsys, command):
+    long = str(tmp_path / ("a" * 300))
+    assert main(command.format(long).split()) == 2
+    err = capsys.readouterr().err.strip()
+    assert "File name too long" in err and len(err.splitlines()) == 1

@@ -544,3 +544,13 @@ def test_a_fresh_interpreter_makes_the_envs_by_module_prefix_without_importing_t
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split()[-2:] == ["TIRL-PegHole-v0", "10"]
+
+
+def test_pybullets_import_banner_is_silenced():
+    import subprocess
+    import sys
+
+    run = lambda code: subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert "build time" in run("import pybullet").stdout + run("import pybullet").stderr  # what it prints alone
+    quiet = run("import tirl_envs.backends.pybullet_backend as b; b.p.connect(b.p.DIRECT); print('ok')")
+    assert quiet.stdout.strip() == "ok" and quiet.stderr == ""

@@ -6,8 +6,28 @@ import weakref
 from typing import Sequence
 
 import numpy as np
-import pybullet as p
 import pybullet_data
+
+
+def _import_quietly(name: str):
+    """Import a module with the C-level stderr sent to /dev/null: pybullet prints its build time there at
+    import, which made every one-line error of the CLI two lines. An ImportError still raises, with its text."""
+    import importlib
+    import os
+    import sys
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+            return importlib.import_module(name)
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+p = _import_quietly("pybullet")
 
 from tirl_envs import robot
 from tirl_envs.backends.base import COMPLIANT, Compliance
