@@ -179,12 +179,16 @@ def cmd_demos(args) -> int:
         check_new_dataset_id(args.minari)  # before any physics
     from tirl_envs import demos
 
-    ds = demos.collect(args.env, args.context, args.seed, backend=args.backend)
+    print(f"collecting the {args.context} demos of {args.env} (seed {args.seed}) in {args.backend}:", flush=True)
     print(f"{'#':>3} {'duration s':>10} {'steps':>5} {'warp':>14} {'success':>7} {'final dist cm':>13}")
-    for i, d in enumerate(ds):
+
+    def shown(i, n, d):  # each demo as it is collected
         print(
-            f"{i:3d} {d.duration:10.2f} {d.horizon:5d} {d.warp:>14} {str(d.success):>7} {100 * d.final_distance:13.3f}"
+            f"{i:3d} {d.duration:10.2f} {d.horizon:5d} {d.warp:>14} {str(d.success):>7} {100 * d.final_distance:13.3f}",
+            flush=True,
         )
+
+    ds = demos.collect(args.env, args.context, args.seed, backend=args.backend, progress=shown)
     if args.out:
         demos.save(ds, args.out, context=args.context, seed=args.seed)
         print(f"wrote {len(ds)} demos to {args.out}")
@@ -362,7 +366,8 @@ def _eval_primitive(args, ckpt: Path) -> int:
             ("--force-inner", args.force_inner),
             ("--steps", args.steps is not None),
             ("--lr", args.lr is not None),
-            ("--replan-every", args.replan_every != 1),
+            ("--replan-every", args.replan_every is not None),
+            ("--finish", args.finish != "plain"),
         )
         if on
     ]
@@ -376,6 +381,16 @@ def _eval_primitive(args, ckpt: Path) -> int:
         env_id, args.seed, durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin
     )
     kwargs = {k: v for k, v in (("backend", args.backend), ("control_hz", args.control_hz)) if v is not None}
+    about = {
+        "checkpoint": str(ckpt),
+        "env_id": env_id,
+        "method": prim.kind,
+        "backend": args.backend or prim.backend,
+        "control_hz": args.control_hz or 5.0,
+        "controller": args.controller,
+        "perturbations": list(args.perturb),
+    }
+    _announce(about, len(tasks))
     results = execute_primitive(
         prim,
         env_id,
@@ -386,23 +401,11 @@ def _eval_primitive(args, ckpt: Path) -> int:
         phase_stop_gain=gain,
     )
     rep = report(results)
-    rep.update(
-        {
-            "checkpoint": str(ckpt),
-            "env_id": env_id,
-            "method": prim.kind,
-            "primitive": prim.kind,
-            "seed": args.seed,
-            "backend": args.backend or prim.backend,
-            "control_hz": args.control_hz or 5.0,
-            "controller": args.controller,
-            "perturbations": list(args.perturb),
-            **provenance(),
-        }
-    )
+    rep.update({**about, "primitive": prim.kind, "seed": args.seed, **provenance()})
     _print_report(rep)
     if args.json:
         atomic_write_bytes(args.json, json.dumps(rep, indent=2).encode())
+        print(f"wrote the report to {args.json}")
     return 0
 
 
@@ -429,6 +432,10 @@ def cmd_eval(args) -> int:
         return _eval_primitive(args, ckpt)
     if args.controller not in ("open-loop", "replan"):
         raise ValueError(f"a learned cost runs under --controller open-loop or replan, got {args.controller!r}")
+    if args.replan_every is not None and args.controller != "replan":
+        raise ValueError("--replan-every sets the replanner; it needs --controller replan")
+    if args.controller == "replan" and (args.steps is not None or args.lr is not None):
+        raise ValueError("--steps and --lr set the open-loop plan; the replanner plans with the cost's own settings")
     from tirl_envs import protocol
     from tirl_envs.demos import atomic_write_bytes
     from tirl_irl import load_cost
@@ -442,6 +449,16 @@ def cmd_eval(args) -> int:
         env_id, args.seed, durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin
     )
     kwargs = {k: v for k, v in (("backend", args.backend), ("control_hz", args.control_hz)) if v is not None}
+    about = {
+        "checkpoint": str(ckpt),
+        "env_id": env_id,
+        "method": cost.name,
+        "backend": args.backend or cost.training_info.get("backend", "pybullet"),
+        "control_hz": args.control_hz or 5.0,
+        "controller": args.controller,
+        "perturbations": list(args.perturb),
+    }
+    _announce(about, len(tasks))
     rep = report(
         evaluate(
             cost,
@@ -453,7 +470,7 @@ def cmd_eval(args) -> int:
             force_inner=args.force_inner,
             env_kwargs=kwargs,
             controller=args.controller,
-            replan_every=args.replan_every,
+            replan_every=args.replan_every or 1,
             perturbations=tuple(args.perturb),
             finish=args.finish,
         )
@@ -462,24 +479,30 @@ def cmd_eval(args) -> int:
 
     rep.update(
         {
-            "checkpoint": str(ckpt),
-            "env_id": env_id,
-            "method": cost.name,
+            **about,
             "cost": cost.name,
             "seed": args.seed,
-            "backend": args.backend or cost.training_info.get("backend", "pybullet"),
-            "control_hz": args.control_hz or 5.0,
-            "controller": args.controller,
-            "replan_every": args.replan_every if args.controller == "replan" else None,
+            "replan_every": (args.replan_every or 1) if args.controller == "replan" else None,
             "finish": args.finish,
-            "perturbations": list(args.perturb),
             **provenance(),
         }
     )
     _print_report(rep)
     if args.json:
         atomic_write_bytes(args.json, json.dumps(rep, indent=2).encode())
+        print(f"wrote the report to {args.json}")
     return 0
+
+
+def _announce(rep_of: dict, n_tasks: int) -> None:
+    """One line before the work: what is evaluated, where, and how."""
+    p = ", ".join(rep_of["perturbations"]) or "none"
+    print(
+        f"evaluating {rep_of['method']} from {rep_of['checkpoint']} on {rep_of['env_id']} "
+        f"({rep_of['backend']}, {rep_of['control_hz']:g} Hz), controller {rep_of['controller']}, perturbations: "
+        f"{p}; {n_tasks} tasks",
+        flush=True,
+    )
 
 
 def cmd_bench(args) -> int:
@@ -709,7 +732,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="a learned cost's plans: plain (the paper's) or goal-exact (ours: the last keypoints are the goal)",
     )
     e.add_argument(
-        "--replan-every", type=positive_int, default=1, help="with --controller replan: replan every K control steps"
+        "--replan-every",
+        type=positive_int,
+        default=None,
+        help="with --controller replan: replan every K control steps (unset: every step)",
     )
     e.add_argument(
         "--perturb",

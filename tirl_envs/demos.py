@@ -169,28 +169,38 @@ def context_specs(context: str, seed: int) -> list[dict]:
 
 
 def collect(
-    env_id: str, context: str, seed: int = 0, *, env_kwargs: dict | None = None, backend: str | None = None
+    env_id: str,
+    context: str,
+    seed: int = 0,
+    *,
+    env_kwargs: dict | None = None,
+    backend: str | None = None,
+    progress=None,
 ) -> list[Demo]:
     """Expert demos for one of the paper's training contexts, executed by ``backend`` (default PyBullet);
-    the same seed gives the same demos."""
+    the same seed gives the same demos. ``progress(i, n, demo)``, if given, is called after each demo."""
     check_env_id(env_id)
     specs = context_specs(context, seed)
     env_kwargs = with_backend(env_kwargs, backend)
     env = gym.make(env_id, **env_kwargs)
     try:
-        return [
-            expert_demo(
-                env_id,
-                s["duration"],
-                s["goal_offset"],
-                seed=seed + i,
-                warp=None if s["gamma"] == 1.0 else power_warp(s["gamma"]),
-                warp_name="none" if s["gamma"] == 1.0 else f"power({s['gamma']:.4f})",
-                env=env,
-                env_kwargs=env_kwargs,
+        out = []
+        for i, s in enumerate(specs):
+            out.append(
+                expert_demo(
+                    env_id,
+                    s["duration"],
+                    s["goal_offset"],
+                    seed=seed + i,
+                    warp=None if s["gamma"] == 1.0 else power_warp(s["gamma"]),
+                    warp_name="none" if s["gamma"] == 1.0 else f"power({s['gamma']:.4f})",
+                    env=env,
+                    env_kwargs=env_kwargs,
+                )
             )
-            for i, s in enumerate(specs)
-        ]
+            if progress is not None:
+                progress(i, len(specs), out[-1])
+        return out
     finally:
         env.close()
 

@@ -601,3 +601,34 @@ def test_a_name_the_file_system_refuses_gets_one_line(tmp_path, capsys, command)
     assert main(command.format(long).split()) == 2
     err = capsys.readouterr().err.strip()
     assert "File name too long" in err and len(err.splitlines()) == 1
+
+
+def test_eval_refuses_flags_its_controller_does_not_use_and_says_what_it_evaluates(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--cost", "lambda-rbf", "--context", "b", "--epochs", "5", "--out", str(run)]) == 0
+    capsys.readouterr()
+    base = ["eval", "--checkpoint", str(run), "--durations", "3", "--goals-per-bin", "1"]
+    assert main([*base, "--replan-every", "3"]) == 2
+    assert "--replan-every sets the replanner; it needs --controller replan" in capsys.readouterr().err
+    assert main([*base, "--controller", "replan", "--steps", "2"]) == 2
+    assert "--steps and --lr set the open-loop plan" in capsys.readouterr().err
+    out = tmp_path / "e.json"
+    assert main([*base, "--perturb", "push", "--json", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == (
+        f"evaluating lambda-rbf from {run} on TIRL-Place-v0 (pybullet, 5 Hz), controller open-loop, "
+        "perturbations: push; 3 tasks"
+    )
+    assert lines[-1] == f"wrote the report to {out}"
+
+
+def test_demos_shows_each_demo_as_it_is_collected(tmp_path, capsys, monkeypatch):
+    from tirl_envs import demos as demos_mod
+
+    seen = []
+    real = demos_mod.expert_demo
+    monkeypatch.setattr(
+        demos_mod, "expert_demo", lambda *a, **k: seen.append(len(capsys.readouterr().out)) or real(*a, **k)
+    )
+    assert main(["demos", "--context", "b", "--out", str(tmp_path / "d.npz")]) == 0
+    assert len(seen) == 4 and all(n > 0 for n in seen)  # something was printed before each collection started
