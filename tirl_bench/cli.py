@@ -173,6 +173,8 @@ def checkpoint_dir(text: str) -> Path:
 def cmd_demos(args) -> int:
     if args.out:
         check_output_file(args.out, "--out")
+        if Path(args.out).exists() and not args.force:
+            raise ValueError(f"--out {args.out!r} exists; pass --force to replace it, or give another --out")
     if args.minari:
         from tirl_envs.datasets import check_new_dataset_id
 
@@ -204,6 +206,35 @@ def cmd_demos(args) -> int:
 
 
 SNAPSHOT = "snapshot.safetensors"
+#: What a finished ``tirl train`` folder holds (either kind of checkpoint), and what describes its weights.
+CHECKPOINT_FILES = ("cost.json", "weights.safetensors", "primitive.json", "primitive.safetensors", "metrics.json")
+STALE_FILES = ("eval.json",)
+
+
+def _refuse_overwrite(out: Path, args) -> None:
+    """Before any work: a folder holding a checkpoint, or an interrupted run's snapshot, is not silently
+    replaced; ``--force`` replaces it (and ``--resume`` continues the snapshot)."""
+    if args.force:
+        return
+    if (out / SNAPSHOT).is_file():  # an interrupted run, which was allowed to write here when it started
+        if getattr(args, "resume", False):
+            return
+        raise ValueError(
+            f"--out {str(out)!r} holds an interrupted run's {SNAPSHOT}: --resume continues it, --force starts again"
+        )
+    held = [f for f in CHECKPOINT_FILES if (out / f).is_file()]
+    if held:
+        raise ValueError(
+            f"--out {str(out)!r} already holds a checkpoint ({', '.join(held)}); pass --force to replace it, "
+            "or give another --out"
+        )
+
+
+def _clear_stale(out: Path, keep: tuple[str, ...]) -> None:
+    """After ``--force`` wrote a new checkpoint: remove the other kind's files and reports of the old weights."""
+    for f in CHECKPOINT_FILES + STALE_FILES:
+        if f not in keep:
+            (out / f).unlink(missing_ok=True)
 
 
 def _training_demos(args):
@@ -269,6 +300,7 @@ def _train_primitive(args, out: Path) -> int:
     prim = primitives.fit_primitive(args.cost, train, settings)
     gain = primitives.phase_stop_gain_from_demos(args.cost, train)
     primitives.save_primitive(prim, out, phase_stop_gain=gain)
+    _clear_stale(out, keep=("primitive.json", "primitive.safetensors", "metrics.json"))
     metrics = {"primitive": args.cost, "env_id": prim.env_id, "settings": prim.settings.to_dict(), "selection": scores}
     metrics["demos"] = _demo_source(args)
     atomic_write_bytes(out / "metrics.json", json.dumps(metrics, indent=2).encode())
@@ -283,6 +315,11 @@ def _train_primitive(args, out: Path) -> int:
 def cmd_train(args) -> int:
     if args.cost in PRIMITIVE_NAMES:
         _refuse_irl_flags(args)
+    try:
+        _refuse_overwrite(Path(args.out), args)
+    except OSError:
+        pass  # a name the file system refuses: check_output_dir says so
+    if args.cost in PRIMITIVE_NAMES:
         return _train_primitive(args, check_output_dir(args.out, "--out"))
     out = check_output_dir(args.out, "--out")
     snapshot = out / SNAPSHOT
@@ -307,10 +344,11 @@ def cmd_train(args) -> int:
     run = prepare(args.cost, train, settings, heldout=held, seed=args.seed)
     snaps = Snapshots(snapshot, args.snapshot_every, _run_id(args.cost, settings, train, args.seed))
     if not args.resume and snapshot.exists():
-        snapshot.unlink()  # a fresh run does not continue an old one
+        snapshot.unlink()  # --force: a fresh run does not continue an old one
     cost, hist = run.run(progress=True, snapshots=snaps)
     cost.training_info.update({"demos": _demo_source(args)})
     save_cost(cost, out)
+    _clear_stale(out, keep=("cost.json", "weights.safetensors", "metrics.json"))
     metrics = {
         "cost": cost.name,
         "env_id": env_id,
@@ -591,6 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--context", default="c", choices=CONTEXTS, help="the paper's training context")
     d.add_argument("--seed", type=seed, default=0, help="seed of the demo specs")
     d.add_argument("--out", default=None, help="write the demos to this .npz file")
+    d.add_argument("--force", action="store_true", help="replace an existing --out file")
     d.add_argument("--backend", default="pybullet", choices=BACKENDS, help="the simulator that executes the demos")
     d.add_argument(
         "--minari",
@@ -670,6 +709,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="continue from OUT/snapshot.safetensors, bit for bit as an uninterrupted run",
     )
     t.add_argument("--out", required=True, help="checkpoint directory (weights, cost.json, metrics.json)")
+    t.add_argument(
+        "--force",
+        action="store_true",
+        help="replace a checkpoint already in --out (and its eval.json), or start again over a snapshot",
+    )
     t.set_defaults(func=cmd_train)
 
     e = sub.add_parser(

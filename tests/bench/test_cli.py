@@ -124,10 +124,16 @@ def test_train_resume_continues_bit_for_bit(tmp_path, monkeypatch, capsys):
     )
     assert "holds no snapshot.safetensors" in capsys.readouterr().err
     # a snapshot of another run (other settings) is refused, not silently continued
-    assert main(flags + ["--out", str(part), "--epochs", "40"]) == 0  # fresh: the old snapshot was removed
+    assert main(flags + ["--out", str(part), "--epochs", "40"]) == 2  # a finished checkpoint is not replaced
+    assert "already holds a checkpoint" in capsys.readouterr().err
+    assert main(flags + ["--out", str(part), "--epochs", "40", "--force"]) == 0  # fresh: the old snapshot was removed
     monkeypatch.setattr(train_mod.Snapshots, "save", interrupt_after_two)
     saves.clear()
-    assert main(flags + ["--out", str(part)]) == 130
+    assert main(flags + ["--out", str(part), "--force"]) == 130
+    capsys.readouterr()
+    assert main(flags + ["--out", str(part)]) == 2  # neither --resume nor --force over a snapshot
+    assert "--resume continues it, --force starts again" in capsys.readouterr().err
+    assert (part / "snapshot.safetensors").is_file()
     monkeypatch.setattr(train_mod.Snapshots, "save", real)
     assert main(flags[:-2] + ["--snapshot-every", "10", "--inner-lr", "2", "--out", str(part), "--resume"]) == 2
     assert "belongs to another run" in capsys.readouterr().err
@@ -632,3 +638,21 @@ def test_demos_shows_each_demo_as_it_is_collected(tmp_path, capsys, monkeypatch)
     )
     assert main(["demos", "--context", "b", "--out", str(tmp_path / "d.npz")]) == 0
     assert len(seen) == 4 and all(n > 0 for n in seen)  # something was printed before each collection started
+
+
+def test_train_and_demos_replace_nothing_without_force(tmp_path, capsys):
+    demos = tmp_path / "d.npz"
+    assert main(["demos", "--context", "b", "--out", str(demos)]) == 0
+    before = demos.read_bytes()
+    assert main(["demos", "--context", "a", "--out", str(demos)]) == 2
+    assert "exists; pass --force" in capsys.readouterr().err and demos.read_bytes() == before
+    run = tmp_path / "run"
+    assert main(["train", "--cost", "lambda-rbf", "--demos", str(demos), "--epochs", "3", "--out", str(run)]) == 0
+    (run / "eval.json").write_text("{}")  # a report of these weights
+    weights = (run / "weights.safetensors").read_bytes()
+    assert main(["train", "--cost", "dmp", "--demos", str(demos), "--out", str(run)]) == 2
+    assert "already holds a checkpoint" in capsys.readouterr().err
+    assert (run / "weights.safetensors").read_bytes() == weights and (run / "eval.json").exists()
+    assert main(["train", "--cost", "dmp", "--demos", str(demos), "--out", str(run), "--force"]) == 0
+    assert (run / "primitive.json").exists() and not (run / "cost.json").exists()
+    assert not (run / "weights.safetensors").exists() and not (run / "eval.json").exists()  # nothing stale
