@@ -13,6 +13,7 @@ import dataclasses
 import json
 import math
 import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -268,7 +269,9 @@ def _run_id(cost_name: str, settings, train, seed: int) -> str:
 
     import numpy as np
 
-    h = hashlib.sha256(json.dumps([cost_name, settings.to_dict(), seed], sort_keys=True).encode())
+    h = hashlib.sha256(
+        json.dumps([cost_name, None if settings is None else settings.to_dict(), seed], sort_keys=True).encode()
+    )
     for d in train:
         h.update(np.ascontiguousarray(d.keypoints).tobytes())
     return h.hexdigest()[:16]
@@ -330,7 +333,7 @@ def cmd_train(args) -> int:
     from tirl_irl import save_cost
     from tirl_irl.fit import prepare
     from tirl_irl.rules import settings_for
-    from tirl_irl.train import Snapshots
+    from tirl_irl.train import Snapshots, TrainingInterrupted
 
     changes = {
         f.name: getattr(args, f.name)
@@ -342,10 +345,25 @@ def cmd_train(args) -> int:
     env_id = train[0].env_id
     held = demos_mod.collect(env_id, args.context, args.seed + 1000, backend=train[0].backend) if args.heldout else None
     run = prepare(args.cost, train, settings, heldout=held, seed=args.seed)
-    snaps = Snapshots(snapshot, args.snapshot_every, _run_id(args.cost, settings, train, args.seed))
+    describe = {"cost": args.cost, "seed": args.seed, **settings.to_dict(), "demos": _run_id("demos", None, train, 0)}
+    snaps = Snapshots(snapshot, args.snapshot_every, _run_id(args.cost, settings, train, args.seed), describe)
     if not args.resume and snapshot.exists():
         snapshot.unlink()  # --force: a fresh run does not continue an old one
-    cost, hist = run.run(progress=True, snapshots=snaps)
+    try:
+        cost, hist = run.run(progress=True, snapshots=snaps)
+    except TrainingInterrupted as e:
+        again = [a for a in args.argv if a not in ("--force", "--resume")] + ["--resume"]
+        saved = (
+            f"the snapshot holds epoch {e.snapshot_epoch}"
+            if e.snapshot_epoch
+            else f"no snapshot was saved yet (one every {args.snapshot_every} epochs)"
+        )
+        print(
+            f"tirl train: interrupted at epoch {e.epoch} of {e.epochs}; {saved}"
+            + (f"; continue with: tirl {shlex.join(again)}" if e.snapshot_epoch else ""),
+            file=sys.stderr,
+        )
+        return 130
     cost.training_info.update({"demos": _demo_source(args)})
     save_cost(cost, out)
     _clear_stale(out, keep=("cost.json", "weights.safetensors", "metrics.json"))
@@ -924,6 +942,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # for the resume line after Ctrl-C
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:  # every write is atomic: nothing is left half-written

@@ -20,6 +20,7 @@ by beating the low).
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,6 +97,8 @@ class Snapshots:
     path: Path
     every: int
     run_id: str
+    #: what the run is, field by field (JSON values), so that a snapshot of another run can name what differs
+    describe: dict | None = None
 
     def __post_init__(self):
         if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 1:
@@ -113,6 +116,7 @@ class Snapshots:
             "adam": adam_values,
             "history": hist.to_dict(),
             "best_loss": best[0] if best[1] is not None else None,
+            "describe": self.describe,
         }
         atomic_write_bytes(self.path, st_save(tensors, metadata={"tirl": json.dumps(values)}))
 
@@ -126,12 +130,82 @@ class Snapshots:
                 tensors = {k: f.get_tensor(k) for k in f.keys()}
         except Exception as e:  # a damaged snapshot is refused, not silently restarted
             raise ValueError(f"{self.path}: not a readable training snapshot ({type(e).__name__}: {e})") from None
+        if not isinstance(values, dict):
+            raise ValueError(f"{self.path}: a damaged training snapshot (its values are not an object)")
         if values.get("run_id") != self.run_id:
-            raise ValueError(
-                f"{self.path}: the snapshot belongs to another run (other settings, demos or seed); "
-                "delete it or train into another directory"
+            theirs, ours = values.get("describe"), self.describe
+            differ = (
+                sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+                if isinstance(theirs, dict) and isinstance(ours, dict)
+                else []
             )
-        return int(values["epoch"]), tensors, values
+            what = (
+                f" ({', '.join(f'{k}: {theirs.get(k)!r} there, {ours.get(k)!r} here' for k in differ)})"
+                if differ
+                else ""
+            )
+            raise ValueError(
+                f"{self.path}: the snapshot belongs to another run{what or ' (other settings, demos or seed)'}; "
+                "resume with the same flags, or --force to start again"
+            )
+        epoch = values.get("epoch")
+        if isinstance(epoch, bool) or not isinstance(epoch, int):
+            raise ValueError(f"{self.path}: a damaged training snapshot (epoch {epoch!r} is not a whole number)")
+        return epoch, tensors, values
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during ``train``: the epochs completed, and the epoch the snapshot file holds (None: none)."""
+
+    def __init__(self, epoch: int, epochs: int, snapshot_epoch: int | None):
+        super().__init__(f"interrupted at epoch {epoch} of {epochs}")
+        self.epoch, self.epochs, self.snapshot_epoch = epoch, epochs, snapshot_epoch
+
+
+def _restore(saved, cost: Cost, opt: Adam, epochs: int, path) -> tuple[int, "History", tuple]:
+    """The state of a snapshot, checked before any of it is used: one line naming what is damaged."""
+    first, tensors, values = saved
+
+    def damaged(what: str):
+        return ValueError(f"{path}: a damaged training snapshot ({what}); --force starts the run again")
+
+    if not 0 < first < epochs:
+        raise damaged(f"epoch {first} is outside this run's 1..{epochs - 1}")
+    pick = lambda prefix: {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+    own = cost.state_dict()
+    got = pick("cost.")
+    if set(got) != set(own):
+        raise damaged(f"cost tensors {sorted(set(got) ^ set(own))} missing or extra")
+    for k, v in got.items():
+        if v.shape != own[k].shape or not torch.isfinite(v).all():
+            raise damaged(f"cost tensor {k!r} has shape {tuple(v.shape)} (want {tuple(own[k].shape)}) or is not finite")
+    adam = pick("adam.")
+    for i, prm in enumerate(opt.params):
+        for m in ("m", "v"):
+            t = adam.get(f"{m}.{i}")
+            if t is None or t.shape != prm.shape or not torch.isfinite(t).all():
+                raise damaged(f"optimiser moment {m}.{i} is missing, misshapen or not finite")
+    try:
+        hist = History(**values["history"])
+        steps, lr = values["adam"]["steps"], float(values["adam"]["lr"])
+        bad_hist = len(hist.train_loss) != first or not all(isinstance(x, (int, float)) for x in hist.train_loss)
+        bad_steps = len(steps) != len(opt.params) or not all(isinstance(x, int) and 0 <= x for x in steps)
+    except (KeyError, TypeError, ValueError) as e:
+        raise damaged(f"history or optimiser values unreadable: {type(e).__name__}") from None
+    if bad_hist:
+        raise damaged(f"its history holds {len(hist.train_loss)} losses for {first} epochs")
+    if bad_steps or not (lr > 0 and math.isfinite(lr)):
+        raise damaged("optimiser step counts or lr out of range")
+    best = (float("inf"), None)
+    if values.get("best_loss") is not None:
+        b = pick("best.")
+        if set(b) != set(own) or any(b[k].shape != own[k].shape for k in b):
+            raise damaged("the kept best parameters do not match the cost")
+        best = (float(values["best_loss"]), b)
+    with torch.no_grad():
+        cost.load_state_dict(got, strict=True)
+    opt.load_state_dict(adam, values["adam"])
+    return first, hist, best
 
 
 def check_batch(cost: Cost, batch: DemoBatch, what: str = "demos") -> None:
@@ -190,14 +264,8 @@ def train(
     first = 0
     saved = snapshots.load() if snapshots is not None else None
     if saved is not None:
-        first, tensors, values = saved
-        pick = lambda prefix: {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
-        with torch.no_grad():
-            cost.load_state_dict(pick("cost."), strict=True)
-        opt.load_state_dict(pick("adam."), values["adam"])
-        hist = History(**values["history"])
-        if values["best_loss"] is not None:
-            best = (float(values["best_loss"]), pick("best."))
+        first, hist, best = _restore(saved, cost, opt, epochs, snapshots.path)
+    snapshot_epoch = None
     bar = tqdm(
         range(first, epochs),
         desc=f"train {cost.name}",
@@ -208,39 +276,54 @@ def train(
         total=epochs,
         unit="epoch",
     )
-    for epoch in bar:
-        opt.zero_grad(set_to_none=True)
-        loss = None if closed_form is None else closed_form.loss_and_grad()
-        if loss is not None:
-            hist.closed_form_epochs += 1
-        else:
-            loss = outer_loss(cost, model, solver, demos, start=start)
-            if torch.isfinite(loss):
-                loss.backward()
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"IRL loss became {loss.item()} at epoch {epoch}; lower the inner lr")
-        opt.step()
-        cost.project_()
-        if gamma != 1.0:
-            for group in opt.param_groups:
-                group["lr"] *= gamma
-        hist.train_loss.append(float(loss.detach()))
-        if heldout is not None and (epoch % eval_every == 0 or epoch == epochs - 1):
-            hist.heldout_loss.append(evaluate_loss(cost, model, solver, heldout))
-            hist.heldout_epochs.append(epoch)
-        if validation is not None and ((epoch + 1) % eval_every == 0 or epoch == epochs - 1):
-            val = evaluate_loss(cost, model, solver, validation)
-            hist.validation_loss.append(val)
-            hist.validation_epochs.append(epoch + 1)
-            if select_best and val < best[0]:  # a NaN never wins, so a diverged epoch is never kept
-                best = (val, {k: v.detach().clone() for k, v in cost.state_dict().items()})
-                hist.selected_epochs = epoch + 1
-            if stop_after is not None and epoch + 1 - (hist.selected_epochs or 0) >= stop_after and epoch + 1 < epochs:
-                hist.stopped_epochs = epoch + 1
-                break
-        bar.set_postfix(loss=f"{hist.train_loss[-1]:.3f}", refresh=epoch + 1 == epochs)
-        if snapshots is not None and (epoch + 1) % snapshots.every == 0 and epoch + 1 < epochs:
-            snapshots.save(epoch + 1, cost, opt, hist, best)
+    epoch = first
+    try:
+        for epoch in bar:
+            opt.zero_grad(set_to_none=True)
+            loss = None if closed_form is None else closed_form.loss_and_grad()
+            if loss is not None:
+                hist.closed_form_epochs += 1
+            else:
+                loss = outer_loss(cost, model, solver, demos, start=start)
+                if torch.isfinite(loss):
+                    loss.backward()
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"IRL loss became {loss.item()} at epoch {epoch}; lower the inner lr")
+            opt.step()
+            cost.project_()
+            if gamma != 1.0:
+                for group in opt.param_groups:
+                    group["lr"] *= gamma
+            hist.train_loss.append(float(loss.detach()))
+            if heldout is not None and (epoch % eval_every == 0 or epoch == epochs - 1):
+                hist.heldout_loss.append(evaluate_loss(cost, model, solver, heldout))
+                hist.heldout_epochs.append(epoch)
+            if validation is not None and ((epoch + 1) % eval_every == 0 or epoch == epochs - 1):
+                val = evaluate_loss(cost, model, solver, validation)
+                hist.validation_loss.append(val)
+                hist.validation_epochs.append(epoch + 1)
+                if select_best and val < best[0]:  # a NaN never wins, so a diverged epoch is never kept
+                    best = (val, {k: v.detach().clone() for k, v in cost.state_dict().items()})
+                    hist.selected_epochs = epoch + 1
+                if (
+                    stop_after is not None
+                    and epoch + 1 - (hist.selected_epochs or 0) >= stop_after
+                    and epoch + 1 < epochs
+                ):
+                    hist.stopped_epochs = epoch + 1
+                    break
+            bar.set_postfix(loss=f"{hist.train_loss[-1]:.3f}", refresh=epoch + 1 == epochs)
+            if snapshots is not None and (epoch + 1) % snapshots.every == 0 and epoch + 1 < epochs:
+                snapshots.save(epoch + 1, cost, opt, hist, best)
+                snapshot_epoch = epoch + 1
+    except KeyboardInterrupt:
+        bar.close()
+        if snapshots is not None:  # what the file holds (Ctrl-C may come while it is written)
+            try:
+                snapshot_epoch = (snapshots.load() or (None,))[0]
+            except ValueError:
+                snapshot_epoch = None
+        raise TrainingInterrupted(len(hist.train_loss), epochs, snapshot_epoch) from None
     bar.close()
     if select_best:
         if best[1] is None:

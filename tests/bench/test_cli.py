@@ -111,7 +111,14 @@ def test_train_resume_continues_bit_for_bit(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(train_mod.Snapshots, "save", interrupt_after_two)
     part = tmp_path / "part"
     assert main(flags + ["--out", str(part)]) == 130
-    assert capsys.readouterr().err.strip().endswith("tirl train: interrupted")
+    again = " ".join(flags[1:] + ["--out", str(part), "--resume"])
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .endswith(
+            f"tirl train: interrupted at epoch 20 of 30; the snapshot holds epoch 20; continue with: tirl train {again}"
+        )
+    )
     assert saves == [10, 20] and (part / "snapshot.safetensors").is_file() and not (part / "cost.json").exists()
     monkeypatch.setattr(train_mod.Snapshots, "save", real)
     assert main(flags + ["--out", str(part), "--resume"]) == 0
@@ -136,7 +143,8 @@ def test_train_resume_continues_bit_for_bit(tmp_path, monkeypatch, capsys):
     assert (part / "snapshot.safetensors").is_file()
     monkeypatch.setattr(train_mod.Snapshots, "save", real)
     assert main(flags[:-2] + ["--snapshot-every", "10", "--inner-lr", "2", "--out", str(part), "--resume"]) == 2
-    assert "belongs to another run" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "belongs to another run (inner_lr: " in err and "2.0 here" in err
 
 
 def test_version_and_examples_and_no_doubled_defaults(capsys):
@@ -656,3 +664,68 @@ def test_train_and_demos_replace_nothing_without_force(tmp_path, capsys):
     assert main(["train", "--cost", "dmp", "--demos", str(demos), "--out", str(run), "--force"]) == 0
     assert (run / "primitive.json").exists() and not (run / "cost.json").exists()
     assert not (run / "weights.safetensors").exists() and not (run / "eval.json").exists()  # nothing stale
+
+
+def _damage(path, edit):
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    with safe_open(str(path), framework="pt") as f:
+        values, tensors = json.loads(f.metadata()["tirl"]), {k: f.get_tensor(k) for k in f.keys()}
+    edit(tensors, values)
+    save_file(tensors, str(path), metadata={"tirl": json.dumps(values)})
+
+
+def _set(d, key, value):
+    d[key] = value
+
+
+DAMAGES = {
+    "a cost tensor removed": lambda t, v: t.pop(next(k for k in t if k.startswith("cost."))),
+    "a cost tensor added": lambda t, v: _set(t, "cost.extra", t[next(k for k in t if k.startswith("cost."))].clone()),
+    "a cost tensor reshaped": lambda t, v: _set(
+        t, (k := next(k for k in t if k.startswith("cost."))), t[k].reshape(-1)[:1]
+    ),
+    "a NaN in a cost tensor": lambda t, v: (
+        t[next(k for k in t if k.startswith("cost."))].view(-1).__setitem__(0, float("nan"))
+    ),
+    "garbage history": lambda t, v: _set(v, "history", {"train_loss": "x"}),
+    "garbage Adam state": lambda t, v: _set(v, "adam", {"steps": "x", "lr": None}),
+    "epoch -3": lambda t, v: _set(v, "epoch", -3),
+    "epoch 10**9": lambda t, v: _set(v, "epoch", 10**9),
+}
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGES))
+def test_a_damaged_but_readable_snapshot_is_refused_in_one_line(tmp_path, monkeypatch, capsys, damage):
+    from tirl_irl import train as train_mod
+
+    real = train_mod.Snapshots.save
+
+    def interrupt(self, epoch, *a):
+        real(self, epoch, *a)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_mod.Snapshots, "save", interrupt)
+    out = tmp_path / "run"
+    flags = [
+        "train",
+        "--cost",
+        "lambda-rbf",
+        "--context",
+        "b",
+        "--epochs",
+        "20",
+        "--snapshot-every",
+        "10",
+        "--out",
+        str(out),
+    ]
+    assert main(flags) == 130
+    monkeypatch.setattr(train_mod.Snapshots, "save", real)
+    _damage(out / "snapshot.safetensors", DAMAGES[damage])
+    capsys.readouterr()
+    assert main([*flags, "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("tirl train: error:") and "damaged training snapshot" in err, err
+    assert not (out / "cost.json").exists()
