@@ -569,6 +569,9 @@ def cmd_bench(args) -> int:
 
 
 def cmd_rl(args) -> int:
+    from tirl_envs import require_extra
+
+    require_extra("rl", "stable_baselines3", "tensorboard", what="tirl rl")  # before any work
     check_output_dir(args.out or f"results/rl-{args.preset}", "--out")
     from tirl_bench.rl import main
 

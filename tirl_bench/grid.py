@@ -429,10 +429,16 @@ def run(
         raise ValueError("address joins a Ray cluster; it needs executor='ray'")
     if address is not None:
         check_ray_address(address)
-    if preset.primitives:  # the extra they need, before any work
-        from tirl_irl.primitives import check_library
+    from tirl_envs import require_extra  # every extra the preset needs, before any work
 
-        check_library()
+    if preset.primitives:
+        require_extra("primitives", "movement_primitives", "pytransform3d", "scipy", what="the movement primitives")
+    if "bc" in preset.baselines:
+        require_extra("bc", "torchrl", what="the BC baseline")
+    if "mujoco" in preset.backends or any(where == "other" for where, _ in preset.transfer):
+        require_extra("mujoco", "mujoco", "robosuite", what="the MuJoCo backend")
+    if executor == "ray":
+        require_extra("distributed", "ray", what="the Ray executor")
     results = Path(results)
     results.mkdir(parents=True, exist_ok=True)
     check_manifest(results, preset)
@@ -545,7 +551,10 @@ def _run_on_ray(todo: list[Cell], preset: Preset, results: Path, *, workers: int
     started = not ray.is_initialized()
     if started:
         kwargs = {"address": address} if address else {"num_cpus": workers}
-        ray.init(include_dashboard=False, logging_level="ERROR", **kwargs)
+        try:
+            ray.init(include_dashboard=False, logging_level="ERROR", **kwargs)
+        except ConnectionError as e:  # e.g. "auto" with no cluster running
+            raise ValueError(f"Ray found no cluster at {address!r}: {str(e).splitlines()[0]}") from None
     try:
         task = ray.remote(num_cpus=1, max_retries=0)(run_cell)
         pending = {task.remote(c, preset, results): c for c in todo}

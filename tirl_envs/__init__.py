@@ -32,6 +32,18 @@ class MissingExtraError(ImportError):
     """An optional dependency is not installed; the message names the extra to install."""
 
 
+def require_extra(extra: str, *modules: str, what: str) -> None:
+    """Raise ``MissingExtraError`` with the install line where one of ``modules`` is not installed, without
+    importing them (so a command can check what it needs before any work)."""
+    import importlib.util
+
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        raise MissingExtraError(
+            f'{what} needs {", ".join(missing)}: pip install -e ".[{extra}]" (from a checkout of tirl)'
+        )
+
+
 def check_env_id(env_id: str) -> str:
     if env_id not in ENVS:
         raise ValueError(f"unknown env id {env_id!r}; known: {sorted(ENVS)}")

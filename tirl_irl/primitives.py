@@ -52,11 +52,6 @@ PROMP_PRIOR = 1e-6
 CANDIDATES = {"n_weights": (10, 20, 30), "sample_hz": (5.0, 100.0)}
 
 
-def check_library() -> None:
-    """Raise ``MissingExtraError`` (with the install line) where the ``primitives`` extra is missing."""
-    _library()
-
-
 def _library():
     try:
         import movement_primitives  # noqa: F401

@@ -729,3 +729,33 @@ def test_a_damaged_but_readable_snapshot_is_refused_in_one_line(tmp_path, monkey
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("tirl train: error:") and "damaged training snapshot" in err, err
     assert not (out / "cost.json").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, module, extra",
+    [
+        (["rl", "--preset", "quick"], "stable_baselines3", "rl"),
+        (["bench", "--preset", "micro"], "torchrl", "bc"),
+        (["bench", "--preset", "micro", "--baselines", "none"], "movement_primitives", "primitives"),
+    ],
+)
+def test_a_missing_extra_is_named_before_any_work(tmp_path, capsys, monkeypatch, argv, module, extra):
+    import importlib.util
+    import time
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == module else real(name, *a))
+    t0 = time.perf_counter()
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f'pip install -e ".[{extra}]"' in err and len(err.splitlines()) == 1
+    assert time.perf_counter() - t0 < 5 and not (tmp_path / "out" / "cells").exists()
+
+
+def test_ray_auto_without_a_cluster_is_one_line(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("ray")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    argv = ["bench", "--preset", "micro", "--executor", "ray", "--address", "auto", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("tirl bench: error: Ray found no cluster at 'auto'") and len(err.splitlines()) == 1
