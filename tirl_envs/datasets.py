@@ -32,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 
 from tirl_envs import ENVS, MissingExtraError, __version__, robot
-from tirl_envs.demos import Demo, check_digests, digests, validate
+from tirl_envs.demos import Demo, check_digests, check_labels, digests, validate
 from tirl_envs.demos import observations as demo_observations
 from tirl_envs.version import git_commit
 
@@ -202,6 +202,7 @@ def to_minari(
                 f"demo {i} is from {d.env_id} {_base_kwargs(d)}, demo 0 from {env_id} {base}: one "
                 f"dataset holds one env with one set of env kwargs"
             )
+    check_labels(demos, context, seed, "to_minari()")
     final = check_new_dataset_id(dataset_id)
     root = Path(get_dataset_path())
     staging = Path(tempfile.mkdtemp(dir=root, prefix=".tmp-tirl-"))  # hidden: Minari's listings skip it
@@ -319,14 +320,31 @@ def from_minari(dataset_id: str) -> list[Demo]:
     except Exception as e:
         raise ValueError(f"Minari dataset {dataset_id!r} is corrupt or unreadable ({type(e).__name__}: {e})") from None
     try:
+        metas = []
+        for i in range(ds.total_episodes):  # one at a time: Minari's own int() of a seed names no episode
+            try:
+                (m,) = ds.storage.get_episode_metadata([i])
+            except ValueError as e:
+                raise ValueError(
+                    f"Minari dataset {dataset_id!r} episode {i}: its field 'seed' must be a whole number >= 0 ({e})"
+                ) from None
+            seed = m.get("seed") if isinstance(m, dict) else None
+            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+                raise ValueError(
+                    f"Minari dataset {dataset_id!r} episode {i}: its field 'seed' must be a whole number >= 0, "
+                    f"got {seed!r}"
+                )
+            metas.append(m)
         episodes = list(ds.storage.get_episodes(range(ds.total_episodes)))
-        metas = list(ds.storage.get_episode_metadata(range(ds.total_episodes)))
-        return [
-            _demo_of(env_id, ep, m, where=f"{dataset_id!r} episode {i}", with_digests=with_digests)
+        demos = [
+            _demo_of(env_id, ep, m, where=f"Minari dataset {dataset_id!r} episode {i}", with_digests=with_digests)
             for i, (ep, m) in enumerate(zip(episodes, metas))
         ]
     except (KeyError, TypeError, json.JSONDecodeError, OSError) as e:
         raise ValueError(f"Minari dataset {dataset_id!r} is corrupt ({type(e).__name__}: {e})") from None
+    p = _META_PREFIX
+    check_labels(demos, meta.get(f"{p}_context"), meta.get(f"{p}_seed"), f"Minari dataset {dataset_id!r}")
+    return demos
 
 
 def _demo_of(env_id: str, episode: dict, meta: dict, *, where: str, with_digests: bool) -> Demo:

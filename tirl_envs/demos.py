@@ -241,9 +241,11 @@ def save(demos: list[Demo], path: str | os.PathLike, *, context: str | None = No
         raise ValueError(f"context must be one of {list(CONTEXTS)} or None, got {context!r}")
     if seed is not None and not _SCHEMA["seed"][1](seed):
         raise ValueError(f"seed must be {_SCHEMA['seed'][0]} or None, got {seed!r}")
-    arrays, meta = {}, []
     for i, d in enumerate(demos):
         validate(d, where=f"demo {i}")
+    check_labels(demos, context, seed, "save()")  # before anything is written
+    arrays, meta = {}, []
+    for i, d in enumerate(demos):
         for name in _ARRAYS:
             arrays[f"{i}/{name}"] = np.asarray(getattr(d, name), dtype=np.float64)
         meta.append({k: getattr(d, k) for k in _META_FIELDS})
@@ -405,7 +407,34 @@ def load(path: str | os.PathLike) -> list[Demo]:
             check_digests(demo, recorded[i], where)
         validate(demo, where=where)
         demos.append(demo)
+    check_labels(demos, header.get("context"), header.get("seed"), path)
     return demos
+
+
+def check_labels(demos: list[Demo], context, seed, where) -> None:
+    """A file's or dataset's context and seed determine its demos' tasks (``context_specs``): demo j of the
+    context has seed ``seed + j``, and its duration and goal are spec j's. Each demo must be one of them (a
+    subset is fine), so an edited label is refused rather than recorded downstream."""
+    if context is None or seed is None:
+        return  # a custom set of demos: nothing to check against
+    specs = context_specs(context, seed)
+    seen = set()
+    for i, d in enumerate(demos):
+        j = d.seed - seed
+        offset = np.asarray(d.env_kwargs.get("goal_offset", (np.nan, np.nan)), dtype=np.float64)
+        if (
+            not 0 <= j < len(specs)
+            or j in seen
+            or abs(float(d.duration) - specs[j]["duration"]) > 1e-9
+            or offset.shape != (2,)
+            or not np.allclose(offset, specs[j]["goal_offset"], atol=1e-12)
+        ):
+            raise ValueError(
+                f"{where}: labelled context {context!r} with seed {seed}, but demo {i} (seed {d.seed}) is not "
+                "one of that context's tasks (its durations, goals and seeds, from context_specs): the label was "
+                "edited or belongs to other demos"
+            )
+        seen.add(j)
 
 
 def _unique_keys(pairs):

@@ -272,3 +272,21 @@ def test_a_dataset_whose_data_is_changed_after_export_is_refused_naming_the_fiel
         data[...] = values
     with pytest.raises(ValueError, match=message):
         datasets.from_minari("tirl/Place/changed-v0")
+
+
+def test_an_edited_dataset_label_or_a_bad_episode_seed_is_refused(context_c, root):
+    with pytest.raises(ValueError, match="is not one of that context's tasks"):
+        datasets.to_minari(context_c, "tirl/Place/wrong-v0", context="c", seed=1)
+    datasets.to_minari(context_c, "tirl/Place/label-v0", context="c", seed=0)
+    meta_path = root / "tirl" / "Place" / "label-v0" / "data" / "metadata.json"
+    meta = json.loads(meta_path.read_text())
+    meta_path.write_text(json.dumps({**meta, "tirl_seed": 3}))
+    with pytest.raises(ValueError, match="labelled context 'c' with seed 3"):
+        datasets.from_minari("tirl/Place/label-v0")
+    meta_path.write_text(json.dumps(meta))
+    import minari
+
+    storage = minari.load_dataset("tirl/Place/label-v0").storage
+    storage.update_episode_metadata([{"seed": "x"}], episode_indices=[1])
+    with pytest.raises(ValueError, match="'tirl/Place/label-v0' episode 1: its field 'seed' must be a whole number"):
+        datasets.from_minari("tirl/Place/label-v0")

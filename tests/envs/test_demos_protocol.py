@@ -571,3 +571,19 @@ def test_a_control_rate_that_disagrees_with_the_env_kwargs_is_refused(place_b):
     forged = dataclasses.replace(place_b[0], control_hz=10.0, duration=place_b[0].horizon / 10.0)
     with pytest.raises(ValueError, match="'control_hz' is 10.0, but its env_kwargs ran the env at 5.0 Hz"):
         demos.validate(forged)
+
+
+@pytest.mark.parametrize("field, value", [("context", "a"), ("seed", 5)])
+def test_an_edited_context_or_seed_label_is_refused(place_b, tmp_path, field, value):
+    good, forged = tmp_path / "d.npz", tmp_path / "f.npz"
+    demos.save(place_b, good, context="b", seed=0)
+    assert len(demos.load(good)) == len(place_b)
+    _rewrite_demos(good, forged, header=_edit(lambda h: h.update({field: value})))
+    with pytest.raises(ValueError, match="is not one of that context's tasks"):
+        demos.load(forged)
+    labels = {"context": "b", "seed": 0, field: value}
+    with pytest.raises(ValueError, match="is not one of that context's tasks"):
+        demos.save(place_b, tmp_path / "x.npz", **labels)  # nor written so
+    assert not (tmp_path / "x.npz").exists()
+    demos.save(place_b[1:], tmp_path / "subset.npz", context="b", seed=0)  # a subset keeps its label
+    assert [d.seed for d in demos.load(tmp_path / "subset.npz")] == [d.seed for d in place_b[1:]]

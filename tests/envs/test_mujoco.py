@@ -146,6 +146,7 @@ def test_transfer_preset_cells_and_tables(tmp_path):
         costs=("lambda-rbf",),
         variants=(presets.Variant(),),
         baselines=(),
+        primitives=("dmp",),
         naive=False,
         backends=("pybullet", "mujoco"),
         transfer=(("other", 5.0), ("home", 10.0)),
@@ -153,25 +154,33 @@ def test_transfer_preset_cells_and_tables(tmp_path):
     records = bench.run(p, tmp_path, workers=1, progress=False, plots=False)
     assert [r["key"] for r in records] == [
         "TIRL-Place-v0__lambda-rbf__b__s0__gn-tuned",
+        "TIRL-Place-v0__dmp__b__s0__primitive",
         "TIRL-Place-v0__lambda-rbf__b__s0__gn-tuned__mujoco",
+        "TIRL-Place-v0__dmp__b__s0__primitive__mujoco",
     ]
     rows = [json.loads(x) for x in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     n = len(p.durations) * len(p.bins_cm) * p.goals_per_bin
     where = lambda r: (r["trained_on"], r["backend"], r["control_hz"], r["split"])
     from collections import Counter
 
-    assert Counter(where(r) for r in rows if r["split"] != "train") == {
-        ("pybullet", "pybullet", 5.0, "test"): n,
-        ("pybullet", "mujoco", 5.0, "transfer"): n,
-        ("pybullet", "pybullet", 10.0, "transfer"): n,
-        ("mujoco", "mujoco", 5.0, "test"): n,
-        ("mujoco", "pybullet", 5.0, "transfer"): n,
-        ("mujoco", "mujoco", 10.0, "transfer"): n,
+    assert Counter(where(r) for r in rows if r["split"] != "train") == {  # the cost and the dmp, each
+        ("pybullet", "pybullet", 5.0, "test"): 2 * n,
+        ("pybullet", "mujoco", 5.0, "transfer"): 2 * n,
+        ("pybullet", "pybullet", 10.0, "transfer"): 2 * n,
+        ("mujoco", "mujoco", 5.0, "test"): 2 * n,
+        ("mujoco", "pybullet", 5.0, "transfer"): 2 * n,
+        ("mujoco", "mujoco", 10.0, "transfer"): 2 * n,
     }
+    dmp = [r for r in rows if r["cost"] == "dmp" and r["split"] != "train"]
+    assert all(r["success"] for r in dmp)  # a DMP lands on the goal wherever it is run
     lb = json.loads((tmp_path / "leaderboard.json").read_text())
     tr = lb["envs"]["TIRL-Place-v0"]["transfer"]
     assert tr["lambda-rbf [gn/tuned] (mujoco)"]["trained_on"] == "mujoco"
-    home = [r["final_distance"] for r in rows if where(r) == ("mujoco", "pybullet", 5.0, "transfer")]
+    home = [
+        r["final_distance"]
+        for r in rows
+        if where(r) == ("mujoco", "pybullet", 5.0, "transfer") and r["cost"] == "lambda-rbf"
+    ]
     assert tr["lambda-rbf [gn/tuned] (mujoco)"]["pybullet 5 Hz"][0] == pytest.approx(100 * np.mean(home))
     assert "## Transfer" in (tmp_path / "leaderboard.md").read_text()
     with pytest.raises(ValueError, match="transfer target"):
