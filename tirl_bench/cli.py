@@ -785,10 +785,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--controller",
         default="open-loop",
-        choices=("open-loop", "replan", "online", "online-stop"),
+        choices=("open-loop", "replan", "online", "online-feedback", "online-stop"),
         help="open-loop: plan once and execute blind (the paper's); replan (a learned cost): plan again from "
-        "what the env shows; online / online-stop (a movement primitive): the goal follows the observation, a "
-        "speed change changes the phase rate, -stop adds phase stopping",
+        "what the env shows; online, online-feedback, online-stop (a movement primitive): the goal follows the "
+        "observation and a speed change changes the phase rate; -feedback acts from the measured joints, -stop "
+        "adds phase stopping",
     )
     e.add_argument(
         "--finish",

@@ -124,13 +124,14 @@ class MovementPrimitive:
     (``tirl_irl.primitives``), with its settings chosen on the training demos by leave-one-demo-out.
 
     Controllers: ``open-loop`` (plan once, execute blind), ``online`` (the goal follows ``desired_goal``,
-    a speed change changes the phase rate) and ``online-stop`` (online with phase stopping, its gain set from
-    the training demos' own tracking error: ``tirl_irl.primitives.phase_stop_gain_from_demos``)."""
+    a speed change changes the phase rate), ``online-feedback`` (online, acting from the measured joints as
+    the replanner does) and ``online-stop`` (online with phase stopping, its gain set from the training demos'
+    own tracking error: ``tirl_irl.primitives.phase_stop_gain_from_demos``)."""
 
     kind: str
     transfers = True
     needs_demos = True
-    controllers = ("open-loop", "online", "online-stop")
+    controllers = ("open-loop", "online", "online-feedback", "online-stop")
     primitive: object = field(default=None, repr=False)
     phase_stop_gain: float = field(default=0.0, repr=False)
 

@@ -79,7 +79,7 @@ ABLATION_VARIANTS = tuple(Variant(i, s, c) for c in (True, False) for i in ("gn"
 
 
 #: The controllers a preset can run methods under (each method runs those of its own that the preset names).
-CONTROLLERS = ("open-loop", "replan", "online", "online-stop")
+CONTROLLERS = ("open-loop", "replan", "online", "online-feedback", "online-stop")
 
 
 @dataclass(frozen=True)
@@ -259,7 +259,7 @@ PRESETS: dict[str, Preset] = {
             goals_per_bin=2,
             eval_train=False,
             perturbations=("goal-shift", "push", "speed-change", "noise", "latency", "mass-friction"),
-            controllers=("open-loop", "replan", "online", "online-stop"),
+            controllers=CONTROLLERS,
             expert=True,
             about="open loop against replanning: the lambda costs (gn/tuned, fully trained), BC, the naive floor "
             "and the expert under each perturbation, both envs, context c, 3 seeds, 18 test tasks; 24 cells",

@@ -238,9 +238,9 @@ class Primitive:
         q[0] = robot.arm(backend).start_q
         return q
 
-    def controller(self, *, phase_stop_gain: float | None = None) -> "PrimitiveController":
+    def controller(self, *, phase_stop_gain: float | None = None, feedback: bool = False) -> "PrimitiveController":
         gain = self.settings.phase_stop_gain if phase_stop_gain is None else phase_stop_gain
-        return PrimitiveController(self, phase_stop_gain=gain)
+        return PrimitiveController(self, phase_stop_gain=gain, feedback=feedback)
 
 
 def _flange(tip: np.ndarray) -> np.ndarray:
@@ -372,14 +372,16 @@ class PrimitiveController:
     that the rest of the progress s ends at the env's end, so a speed change changes the phase rate and
     never the phase. With ``phase_stop_gain`` > 0, time runs slower by ``1 + gain * e^2`` for a tracking
     error e between the measured state and the primitive's (Ijspeert et al. 2013). The arm is commanded
-    along the primitive's states, tracking the commanded target as ``PlanFollower`` does; unperturbed, the
-    targets are the open-loop plan's (tested).
+    along the primitive's states, tracking the commanded target as ``PlanFollower`` does, so that unperturbed
+    the actions are the open-loop plan's (tested); with ``feedback=True`` each action is the delta from the
+    *measured* joints to the next state instead, as ``tirl_irl.closed_loop.Replanner`` commands: it corrects
+    actuation noise and pays under latency, as the replanner does.
     """
 
-    def __init__(self, primitive: Primitive, *, phase_stop_gain: float = 0.0) -> None:
+    def __init__(self, primitive: Primitive, *, phase_stop_gain: float = 0.0, feedback: bool = False) -> None:
         if not (np.isfinite(phase_stop_gain) and phase_stop_gain >= 0):
             raise ValueError(f"phase_stop_gain must be >= 0, got {phase_stop_gain!r}")
-        self.primitive, self.phase_stop_gain = primitive, float(phase_stop_gain)
+        self.primitive, self.phase_stop_gain, self.feedback = primitive, float(phase_stop_gain), bool(feedback)
         self._env = None
         self.phases: list[float] = []  # s after each step, for tests and plots
 
@@ -422,6 +424,9 @@ class PrimitiveController:
                 y = self._state.advance(dt, tau, self._goal)
             self._q_target = to_joints(p.kind, y[None], self._backend, self._q_target)[0]
         self.phases.append(self.progress)
+        if self.feedback:
+            q, _ = env.measured_state()
+            return np.clip(self._q_target - q, -env.max_delta, env.max_delta)
         a = np.clip(self._q_target - self._cmd, -env.max_delta, env.max_delta)
         self._cmd = env.arm.clamp(self._cmd + a)
         return a
@@ -448,7 +453,7 @@ class PrimitiveController:
 
 
 # -- execution on protocol tasks ---------------------------------------------------------------------------
-PRIMITIVE_CONTROLLERS = ("open-loop", "online", "online-stop")
+PRIMITIVE_CONTROLLERS = ("open-loop", "online", "online-feedback", "online-stop")
 
 
 def execute_primitive(
@@ -462,7 +467,8 @@ def execute_primitive(
     phase_stop_gain: float = 0.0,
 ):
     """Run a primitive on protocol tasks in physics: ``open-loop`` plans (``Primitive.plan``) executed blind,
-    or ``online`` / ``online-stop`` (``PrimitiveController``, the latter with ``phase_stop_gain``). The plan
+    or ``online`` / ``online-feedback`` / ``online-stop`` (``PrimitiveController``: tracking the commanded
+    targets, acting from the measured joints, or with phase stopping at ``phase_stop_gain``). The plan
     is for the arm of ``env_kwargs["backend"]`` (default: the demos') at ``env_kwargs["control_hz"]``."""
     from tirl_envs.tasks import task_for
     from tirl_irl.evaluate import execute_plans, execute_policies
@@ -481,10 +487,11 @@ def execute_primitive(
         plans = [primitive.plan(task.desired_keypoints(t.goal_offset), t.duration, hz, backend) for t in tasks]
         return execute_plans(env_id, tasks, plans, env_kwargs=env_kwargs, perturbations=perturbations)
     gain = phase_stop_gain if controller == "online-stop" else 0.0
+    feedback = controller == "online-feedback"
     return execute_policies(
         env_id,
         tasks,
-        lambda d: primitive.controller(phase_stop_gain=gain),
+        lambda d: primitive.controller(phase_stop_gain=gain, feedback=feedback),
         env_kwargs=env_kwargs,
         perturbations=perturbations,
     )

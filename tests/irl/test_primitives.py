@@ -178,3 +178,17 @@ def test_the_cartesian_dmp_imitates_the_tip(train):
     y = p.targets(_goal((0.0, 0.0)), 4.0)
     assert y.shape == (21, 3)
     assert np.linalg.norm(y[-1] - _goal((0.0, 0.0))[-1]) < 2e-3
+
+
+def test_online_feedback_acts_from_the_measured_joints_and_corrects_actuation_noise(dmp):
+    from tirl_envs.perturbations import ActuationNoise
+
+    task = protocol.Task(4.0, (0.02, 0.0), 2.0)
+    kw = {"perturbations": [ActuationNoise(std=0.01)]}
+    plain, fed = (
+        P.execute_primitive(dmp, ENV, [task], controller=c, **kw)[0].final_distance
+        for c in ("online", "online-feedback")
+    )
+    assert fed < plain / 2  # the commanded target drifts under noise; the measured joints tell
+    same = P.execute_primitive(dmp, ENV, [task], controller="online-feedback")[0]
+    assert same.success and same.final_distance < 2e-4
