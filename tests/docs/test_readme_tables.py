@@ -1,7 +1,7 @@
 """The README's result tables are the committed leaderboards' numbers: Table I is
 ``docs/results/leaderboard_paper.json`` and the quick preset's table is
 ``benchmarks/expected/quick_leaderboard.json`` (a copy of what ``make bench`` wrote to
-``results/quick/leaderboard.json``), to the two decimals printed (mean, and the std where a row shows one).
+``results/quick/leaderboard.json``), to the decimals printed (mean, and the std where a row shows one).
 Both must come from the current ``RESULTS_VERSION``, so a bump without a rerun fails here."""
 
 import json
@@ -30,13 +30,15 @@ def table_after(marker: str) -> list[list[str]]:
     return rows[2:]
 
 
-def numbers(cell: str) -> list[tuple[float, float | None]]:
-    """'0.50 (0.11)' -> [(0.50, 0.11)]; '20.73 / 32.04' -> [(20.73, None), (32.04, None)]; bold removed."""
+def numbers(cell: str) -> list[tuple[float, float | None, int]]:
+    """'0.50 (0.11)' -> [(0.50, 0.11, 2)]; '20.73 / 0.004' -> [(20.73, None, 2), (0.004, None, 3)]: each number
+    with the decimals it is printed to; bold removed."""
     out = []
     for part in cell.replace("*", "").split(" / "):
         m = re.fullmatch(r"(-?[\d.]+)(?: \(([\d.]+)\))?", part.strip())
         assert m, f"not a number in the README's table: {part!r}"
-        out.append((float(m[1]), None if m[2] is None else float(m[2])))
+        decimals = len(m[1].split(".")[1]) if "." in m[1] else 0
+        out.append((float(m[1]), None if m[2] is None else float(m[2]), decimals))
     return out
 
 
@@ -55,19 +57,20 @@ def check(rows, leaderboard: Path) -> int:
         for env, cell in zip(ENVS, row[1:3]):
             shown = numbers(cell)
             assert len(shown) == len(names), row
-            for name, (mean, std) in zip(names, shown):
+            for name, (mean, std, decimals) in zip(names, shown):
                 want_mean, want_std = board["envs"][env]["test"][name]
-                assert mean == pytest.approx(round(want_mean, 2), abs=0.006), (env, name)
+                tol = 0.6 * 10.0**-decimals  # to the decimals printed
+                assert mean == pytest.approx(round(want_mean, decimals), abs=tol), (env, name)
                 if std is not None:
-                    assert not math.isnan(want_std) and std == pytest.approx(round(want_std, 2), abs=0.006)
+                    assert not math.isnan(want_std) and std == pytest.approx(round(want_std, decimals), abs=tol)
                 checked += 1
     return checked
 
 
 def test_table_one_is_the_committed_paper_leaderboard():
-    assert check(table_after("**Table I, the paper's protocol**"), ROOT / "docs/results/leaderboard_paper.json") == 26
+    assert check(table_after("**Table I, the paper's protocol**"), ROOT / "docs/results/leaderboard_paper.json") == 36
 
 
 def test_the_quick_table_is_the_expected_quick_leaderboard():
     board = ROOT / "benchmarks/expected/quick_leaderboard.json"
-    assert check(table_after("**The quick preset**"), board) == 16
+    assert check(table_after("**The quick preset**"), board) == 26
