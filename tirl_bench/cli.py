@@ -872,7 +872,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--executor",
         default="process",
         choices=("process", "ray"),
-        help="process: a local process pool; ray: one Ray task per cell (pip install 'tirl[distributed]')",
+        help="process: a local process pool; ray: one Ray task per cell (pip install -e '.[distributed]')",
     )
     b.add_argument(
         "--address",

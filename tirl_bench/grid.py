@@ -547,7 +547,7 @@ def _run_on_ray(todo: list[Cell], preset: Preset, results: Path, *, workers: int
     except ImportError:
         from tirl_envs import MissingExtraError
 
-        raise MissingExtraError('the Ray executor needs ray; install it with pip install "tirl[distributed]"') from None
+        raise MissingExtraError('the Ray executor needs ray; install it with pip install -e ".[distributed]"') from None
     started = not ray.is_initialized()
     if started:
         kwargs = {"address": address} if address else {"num_cpus": workers}

@@ -1,4 +1,4 @@
-"""Demos as Minari datasets (minari 0.5, ``pip install "tirl[datasets]"``), written through Minari's own
+"""Demos as Minari datasets (minari 0.5, ``pip install -e ".[datasets]"``), written through Minari's own
 ``create_dataset_from_buffers``, and read back bitwise as ``Demo`` objects.
 
 One episode per demo, T control steps:
@@ -37,7 +37,7 @@ from tirl_envs.demos import observations as demo_observations
 from tirl_envs.version import git_commit
 
 #: What users install to get this module.
-EXTRA = 'pip install "tirl[datasets]"  (minari[hdf5] 0.5.x)'
+EXTRA = 'pip install -e ".[datasets]"  (minari[hdf5] 0.5.x)'
 INFO_KEYS = ("joint_positions", "joint_velocities", "keypoints", "phase", "horizon")
 DATASET_FORMAT = "tirl-demos-minari"
 DATASET_FORMAT_VERSION = 2  # 2: per-episode content digests (version 1 datasets still load)

@@ -97,7 +97,7 @@ def robosuite_iiwa_path() -> str:
     if spec is None or not spec.submodule_search_locations:
         from tirl_envs import MissingExtraError
 
-        raise MissingExtraError("backend='mujoco' needs robosuite and mujoco: pip install 'tirl[mujoco]'")
+        raise MissingExtraError("backend='mujoco' needs robosuite and mujoco: pip install -e '.[mujoco]'")
     return os.path.join(spec.submodule_search_locations[0], "models", "assets", "robots", "iiwa", "robot.xml")
 
 

@@ -5,7 +5,7 @@ env's observation: joints q (7), held-object keypoints z (K*3), the goal offset 
 t/T. It predicts the joint velocity *per unit phase*, dq/ds = T * a, and acts a = (dq/ds) / T, so the
 commanded duration sets the speed, as the phase sets it for the λ costs. (This parametrisation is ours; the
 paper does not describe a BC baseline.) Training minimises the mean squared error of the standardised
-dq/ds with torchrl's ``BCLoss``. ``pip install "tirl[bc]"``.
+dq/ds with torchrl's ``BCLoss``. ``pip install -e ".[bc]"``.
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def fit_bc(
         from tensordict.nn import TensorDictModule
         from torchrl.objectives import BCLoss
     except ImportError:
-        raise MissingExtraError('the BC baseline needs torchrl; install it with pip install "tirl[bc]"') from None
+        raise MissingExtraError('the BC baseline needs torchrl; install it with pip install -e ".[bc]"') from None
     if not demos or not all(isinstance(d, Demo) for d in demos):
         raise ValueError("fit_bc needs a non-empty list of tirl_envs.demos.Demo")
     if len({(d.env_id, d.control_hz) for d in list(demos) + list(heldout or [])}) != 1:

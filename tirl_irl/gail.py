@@ -1,7 +1,7 @@
 """An adversarial-imitation reward (GAIL) from the same demos, for comparison rows next to the learned costs.
 
 A discriminator D(s, a) in (0, 1) tells the demos' (observation, action) pairs from the agent's, trained
-with torchrl's ``GAILLoss`` (binary cross-entropy; ``pip install "tirl[bc]"``). The reward of a step is
+with torchrl's ``GAILLoss`` (binary cross-entropy; ``pip install -e ".[bc]"``). The reward of a step is
 r = −log(1 − D(s_t, a_t)), large where the agent acts like the expert. ``GAILReward`` wraps a TIRL env with
 it (the env's reward stays in ``info["original_env_rew"]``); ``Discriminator.update`` takes gradient steps
 on a batch of the agent's transitions, e.g. from an SB3 replay buffer (``tirl_bench.rl`` does it from a
@@ -46,7 +46,7 @@ class Discriminator:
             from tensordict.nn import TensorDictModule
             from torchrl.objectives import GAILLoss
         except ImportError:
-            raise MissingExtraError('the GAIL reward needs torchrl; install it with pip install "tirl[bc]"') from None
+            raise MissingExtraError('the GAIL reward needs torchrl; install it with pip install -e ".[bc]"') from None
         if not demos or not all(isinstance(d, Demo) for d in demos):
             raise ValueError("Discriminator needs a non-empty list of tirl_envs.demos.Demo")
         x, y = bc_dataset(demos)  # y = T * a

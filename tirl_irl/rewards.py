@@ -272,7 +272,7 @@ class LearnedCostVecReward(VecEnvWrapper):
         force: bool = False,
     ) -> None:
         if VecEnvWrapper is object:
-            raise ImportError("LearnedCostVecReward needs stable-baselines3 (pip install 'tirl[rl]')")
+            raise ImportError("LearnedCostVecReward needs stable-baselines3 (pip install -e '.[rl]')")
         if mode == "tracking":
             raise ValueError("the tracking mode needs each episode's plan: wrap each env in LearnedCostReward")
         super().__init__(venv)

@@ -54,7 +54,7 @@ def _import_mujoco():
         from robosuite.models.robots import IIWA
     except ImportError as e:
         raise MissingExtraError(
-            f"backend='mujoco' needs robosuite and mujoco ({e}): pip install 'tirl[mujoco]'"
+            f"backend='mujoco' needs robosuite and mujoco ({e}): pip install -e '.[mujoco]'"
         ) from None
     return mujoco, MujocoWorldBase, EmptyArena, BoxObject, CylinderObject, IIWA
 
