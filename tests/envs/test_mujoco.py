@@ -136,7 +136,7 @@ def test_missing_mujoco_extra_names_the_extra(monkeypatch):
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "robosuite" else real(name, *a))
-    with pytest.raises(tirl_envs.MissingExtraError, match=r"tirl\[mujoco\]"):
+    with pytest.raises(tirl_envs.MissingExtraError, match=r"pip install -e .\.\[mujoco\]."):
         robot.robosuite_iiwa_path()
 
 
