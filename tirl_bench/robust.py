@@ -29,6 +29,13 @@ def _metric(env: str, rows: list[dict]) -> float:
     return 100 * float(np.mean([r["final_distance"] for r in rows]))
 
 
+def _num(env: str, x: float) -> str:
+    """PegHole's % to 1 decimal; Place's cm to 2, or 3 below 0.1 cm (the primitives and goal-exact plans)."""
+    if "PegHole" in env:
+        return f"{x:.1f}"
+    return f"{x:.3f}" if 0 < abs(x) < 0.1 else f"{x:.2f}"
+
+
 def table(rows: list[dict]) -> str:
     rows = [r for r in rows if r["split"] in ("test", "perturbed")]
     perturbations = ["none"] + sorted({r["perturbation"] for r in rows if r["split"] == "perturbed"} - {"none"})
@@ -48,10 +55,9 @@ def table(rows: list[dict]) -> str:
                 if not values:
                     cells.append("–")
                 elif len(values) == 1:
-                    cells.append(f"{values[0]:.2f}" if "Place" in env else f"{values[0]:.1f}")
+                    cells.append(_num(env, values[0]))
                 else:
-                    fmt = "{:.2f} ({:.2f})" if "Place" in env else "{:.1f} ({:.1f})"
-                    cells.append(fmt.format(np.mean(values), np.std(values, ddof=1)))
+                    cells.append(f"{_num(env, np.mean(values))} ({_num(env, np.std(values, ddof=1))})")
             lines.append(f"| {method} | {controller} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += best_table(rows)
@@ -95,9 +101,8 @@ def best_table(rows: list[dict]) -> list[str]:
                 continue
             (a, am, ac), (b, bm, bc) = best["λ cost"], best["primitive"]
             win = "tie" if abs(a - b) < 1e-9 else ("λ cost" if (a > b) == higher else "primitive")
-            fmt = "{:.1f}" if higher else "{:.2f}"
             out.append(
-                f"| {env.split('-')[1]} | {p} | {am} | {ac} | {fmt.format(a)} | {bm} | {bc} | {fmt.format(b)} | {win} |"
+                f"| {env.split('-')[1]} | {p} | {am} | {ac} | {_num(env, a)} | {bm} | {bc} | {_num(env, b)} | {win} |"
             )
     return out + [""]
 
