@@ -100,7 +100,8 @@ def best_table(rows: list[dict]) -> list[str]:
             if len(best) < 2:
                 continue
             (a, am, ac), (b, bm, bc) = best["λ cost"], best["primitive"]
-            win = "tie" if abs(a - b) < 1e-9 else ("λ cost" if (a > b) == higher else "primitive")
+            tie = _num(env, a) == _num(env, b)  # equal as printed
+            win = "tie" if tie else ("λ cost" if (a > b) == higher else "primitive")
             out.append(
                 f"| {env.split('-')[1]} | {p} | {am} | {ac} | {_num(env, a)} | {bm} | {bc} | {_num(env, b)} | {win} |"
             )
