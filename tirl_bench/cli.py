@@ -409,7 +409,6 @@ def _demo_source(args) -> dict:
 
 
 def _eval_primitive(args, ckpt: Path) -> int:
-    from tirl_envs import protocol
     from tirl_envs.demos import atomic_write_bytes
     from tirl_envs.version import provenance
     from tirl_irl.evaluate import report
@@ -432,24 +431,10 @@ def _eval_primitive(args, ckpt: Path) -> int:
     if args.controller not in PRIMITIVE_CONTROLLERS:
         raise ValueError(f"a movement primitive runs under --controller {' or '.join(PRIMITIVE_CONTROLLERS)}")
     prim, gain = load_primitive(ckpt)
-    env_id = args.env or prim.env_id
-    tasks = protocol.test_tasks(
-        env_id, args.seed, durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin
-    )
-    kwargs = {k: v for k, v in (("backend", args.backend), ("control_hz", args.control_hz)) if v is not None}
-    about = {
-        "checkpoint": str(ckpt),
-        "env_id": env_id,
-        "method": prim.kind,
-        "backend": args.backend or prim.backend,
-        "control_hz": args.control_hz or 5.0,
-        "controller": args.controller,
-        "perturbations": list(args.perturb),
-    }
-    _announce(about, len(tasks))
+    tasks, kwargs, about = _eval_setup(args, ckpt, args.env or prim.env_id, prim.kind, prim.backend)
     results = execute_primitive(
         prim,
-        env_id,
+        about["env_id"],
         tasks,
         env_kwargs=kwargs,
         perturbations=tuple(args.perturb),
@@ -492,7 +477,6 @@ def cmd_eval(args) -> int:
         raise ValueError("--replan-every sets the replanner; it needs --controller replan")
     if args.controller == "replan" and (args.steps is not None or args.lr is not None):
         raise ValueError("--steps and --lr set the open-loop plan; the replanner plans with the cost's own settings")
-    from tirl_envs import protocol
     from tirl_envs.demos import atomic_write_bytes
     from tirl_irl import load_cost
     from tirl_irl.evaluate import evaluate, report
@@ -501,20 +485,7 @@ def cmd_eval(args) -> int:
     env_id = args.env or cost.env_id
     if env_id is None:
         raise ValueError("the checkpoint names no env; pass --env")
-    tasks = protocol.test_tasks(
-        env_id, args.seed, durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin
-    )
-    kwargs = {k: v for k, v in (("backend", args.backend), ("control_hz", args.control_hz)) if v is not None}
-    about = {
-        "checkpoint": str(ckpt),
-        "env_id": env_id,
-        "method": cost.name,
-        "backend": args.backend or cost.training_info.get("backend", "pybullet"),
-        "control_hz": args.control_hz or 5.0,
-        "controller": args.controller,
-        "perturbations": list(args.perturb),
-    }
-    _announce(about, len(tasks))
+    tasks, kwargs, about = _eval_setup(args, ckpt, env_id, cost.name, cost.training_info.get("backend", "pybullet"))
     rep = report(
         evaluate(
             cost,
@@ -548,6 +519,27 @@ def cmd_eval(args) -> int:
         atomic_write_bytes(args.json, json.dumps(rep, indent=2).encode())
         print(f"wrote the report to {args.json}")
     return 0
+
+
+def _eval_setup(args, ckpt: Path, env_id: str, method: str, trained_on: str) -> tuple[list, dict, dict]:
+    """The test tasks, the env's kwargs and what is evaluated (announced before the work) for ``tirl eval``."""
+    from tirl_envs import protocol
+
+    tasks = protocol.test_tasks(
+        env_id, args.seed, durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin
+    )
+    kwargs = {k: v for k, v in (("backend", args.backend), ("control_hz", args.control_hz)) if v is not None}
+    about = {
+        "checkpoint": str(ckpt),
+        "env_id": env_id,
+        "method": method,
+        "backend": args.backend or trained_on,
+        "control_hz": args.control_hz or 5.0,
+        "controller": args.controller,
+        "perturbations": list(args.perturb),
+    }
+    _announce(about, len(tasks))
+    return tasks, kwargs, about
 
 
 def _announce(rep_of: dict, n_tasks: int) -> None:

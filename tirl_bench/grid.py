@@ -104,22 +104,15 @@ def cells_of(preset: Preset) -> list[Cell]:
             for c in preset.costs
         ]
         compliances = list(dict.fromkeys(v.compliant for v in preset.variants))
-        cells += [
-            Cell(e, b, x, s, Variant("none", "baseline", compliant), be)
-            for compliant in compliances
-            for e in preset.envs
-            for x in preset.contexts
-            for s in preset.seeds
-            for b in preset.baselines
-        ]
-        cells += [
-            Cell(e, k, x, s, Variant("none", "primitive", compliant), be)
-            for compliant in compliances
-            for e in preset.envs
-            for x in preset.contexts
-            for s in preset.seeds
-            for k in preset.primitives
-        ]
+        for kind, names in (("baseline", preset.baselines), ("primitive", preset.primitives)):
+            cells += [
+                Cell(e, b, x, s, Variant("none", kind, compliant), be)
+                for compliant in compliances
+                for e in preset.envs
+                for x in preset.contexts
+                for s in preset.seeds
+                for b in names
+            ]
         if preset.naive:
             for compliant in compliances:
                 cells += [

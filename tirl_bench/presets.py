@@ -211,13 +211,15 @@ PRESETS: dict[str, Preset] = {
             goals_per_bin=2,
             train_changes=QUICK_CHANGES,
             eval_train=False,
-            about="make bench: the five costs (gn/tuned, training shortened to 1000 epochs, MLP costs 300), BC and "
-            "the naive floor on both envs, context c, seed 0, 18 test tasks; 16 cells, ~2 min on 2 cores",
+            about="make bench: the five costs (gn/tuned plain and goal-exact, training shortened to 1000 epochs, MLP "
+            "costs 300), BC, the primitives and the naive floor on both envs, context c, seed 0, 18 test tasks; 32 "
+            "cells, 54 s on 2 cores (2026-12-22)",
         ),
         Preset(
             name="paper",
-            about="the paper's protocol: 5 costs x 2 inner rules (gn/tuned, paper/paper), BC and the "
-            "naive floor, contexts a/b/c, 3 seeds, 150 test tasks; 210 cells, 49.5 min on 2 cores (2026-12-18)",
+            about="the paper's protocol: 5 costs x 3 variants (gn/tuned, paper/paper, gn/tuned/goal-exact), BC, the "
+            "primitives and the naive floor, contexts a/b/c, 3 seeds, 150 test tasks; 354 cells (context c alone: "
+            "118 cells, 31.9 min on 2 cores, 2026-12-22)",
         ),
         Preset(
             name="paper-tuned",
@@ -247,8 +249,8 @@ PRESETS: dict[str, Preset] = {
             baselines=(),
             backends=("pybullet", "mujoco"),
             transfer=(("other", 5.0), ("home", 10.0), ("home", 20.0)),
-            about="every cost trained in each simulator, executed in the other and at 10 and 20 Hz (needs the "
-            "mujoco extra); 28 cells (34.2 min for 3 seeds on 2026-12-16)",
+            about="every cost (plain and goal-exact) and primitive trained in each simulator, executed in the other "
+            "and at 10 and 20 Hz (needs the mujoco extra); 60 cells, 48.0 min on 2 cores (2026-12-22)",
         ),
         Preset(
             name="robust",
@@ -261,8 +263,9 @@ PRESETS: dict[str, Preset] = {
             perturbations=("goal-shift", "push", "speed-change", "noise", "latency", "mass-friction"),
             controllers=CONTROLLERS,
             expert=True,
-            about="open loop against replanning: the lambda costs (gn/tuned, fully trained), BC, the naive floor "
-            "and the expert under each perturbation, both envs, context c, 3 seeds, 18 test tasks; 24 cells",
+            about="open loop against closed loop: the lambda costs (gn/tuned, plain and goal-exact, fully trained), "
+            "BC, the primitives, the naive floor and the expert under each perturbation and controller, both envs, "
+            "context c, 3 seeds, 18 test tasks; 54 cells, ~30 min on 2 cores",
         ),
         Preset(
             name="micro",
@@ -276,7 +279,7 @@ PRESETS: dict[str, Preset] = {
             durations=(2.0, 4.0),
             bins_cm=(1.0, 5.0),
             goals_per_bin=1,
-            about="for tests: the whole pipeline on 7 cells in well under a minute",
+            about="for tests: the whole pipeline on 10 cells in well under a minute",
         ),
     )
 }
