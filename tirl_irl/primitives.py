@@ -72,14 +72,13 @@ def _library():
 class PrimitiveSettings:
     """How a primitive is fitted and run. ``n_weights``: basis functions per dimension; ``sample_hz``: the
     rate the demos are resampled to before imitation; ``int_dt``: the DMP's Euler substep (s); ``combine``:
-    how the demos are combined (DMPs: their forcing weights averaged; ProMP: its weight distribution);
-    ``phase_stop_gain``: online phase stopping, 0 = off (per rad² in joint space, per cm² for the tip)."""
+    how the demos are combined (DMPs: their forcing weights averaged; ProMP: its weight distribution).
+    The phase-stopping gain is not a fitting setting: ``phase_stop_gain_from_demos`` sets it."""
 
     n_weights: int = 20
     sample_hz: float = 100.0
     int_dt: float = 0.001
     combine: str = "mean-weights"
-    phase_stop_gain: float = 0.0
 
     def check(self) -> "PrimitiveSettings":
         if isinstance(self.n_weights, bool) or not isinstance(self.n_weights, int) or self.n_weights < 2:
@@ -90,8 +89,6 @@ class PrimitiveSettings:
             raise ValueError(f"int_dt must be in (0, 0.05] s, got {self.int_dt!r}")
         if self.combine not in ("mean-weights", "distribution"):
             raise ValueError(f"combine must be 'mean-weights' or 'distribution', got {self.combine!r}")
-        if not (np.isfinite(self.phase_stop_gain) and self.phase_stop_gain >= 0):
-            raise ValueError(f"phase_stop_gain must be >= 0, got {self.phase_stop_gain!r}")
         return self
 
     def to_dict(self) -> dict:
@@ -186,7 +183,6 @@ class Primitive:
     backend: str
     weights: np.ndarray  # DMPs: forcing weights (dims, n_weights); ProMP: weight mean
     weight_cov: np.ndarray | None = None  # ProMP only
-    base_duration: float = 4.0  # the demos' mean duration (the ProMP's time is normalised; DMPs use tau)
     env_id: str | None = None  # the env of the training demos
 
     # -- goals --------------------------------------------------------------------------------------
@@ -238,9 +234,8 @@ class Primitive:
         q[0] = robot.arm(backend).start_q
         return q
 
-    def controller(self, *, phase_stop_gain: float | None = None, feedback: bool = False) -> "PrimitiveController":
-        gain = self.settings.phase_stop_gain if phase_stop_gain is None else phase_stop_gain
-        return PrimitiveController(self, phase_stop_gain=gain, feedback=feedback)
+    def controller(self, *, phase_stop_gain: float = 0.0, feedback: bool = False) -> "PrimitiveController":
+        return PrimitiveController(self, phase_stop_gain=phase_stop_gain, feedback=feedback)
 
 
 def _flange(tip: np.ndarray) -> np.ndarray:
@@ -292,13 +287,12 @@ def combine(kind: str, weights: np.ndarray, demos: Sequence, settings: Primitive
     """The primitive of the demos from their own weights: the DMPs' mean forcing weights, or the ProMP's
     Gaussian over the weights (Paraschos et al. 2013; the library's EM ``imitate`` takes seconds per fit,
     and the settings' rule fits 72 times)."""
-    base = float(np.mean([_demo_time(d) for d in demos]))
     env_id, backend = demos[0].env_id, demos[0].backend
     if kind != "promp":
-        return Primitive(kind, settings, backend, weights.mean(0), None, base, env_id)
+        return Primitive(kind, settings, backend, weights.mean(0), None, env_id)
     cov = np.cov(weights, rowvar=False) if len(weights) > 1 else np.zeros((weights.shape[1],) * 2)
     cov = cov + PROMP_PRIOR * np.eye(len(cov))
-    return Primitive(kind, replace(settings, combine="distribution"), backend, weights.mean(0), cov, base, env_id)
+    return Primitive(kind, replace(settings, combine="distribution"), backend, weights.mean(0), cov, env_id)
 
 
 def fit_primitive(kind: str, demos: Sequence, settings: PrimitiveSettings) -> Primitive:
@@ -524,7 +518,6 @@ def save_primitive(primitive: Primitive, directory, *, phase_stop_gain: float = 
         "kind": primitive.kind,
         "settings": primitive.settings.to_dict(),
         "backend": primitive.backend,
-        "base_duration": primitive.base_duration,
         "env_id": primitive.env_id,
         "phase_stop_gain": float(phase_stop_gain),
         "arrays_sha256": hashlib.sha256(blob).hexdigest(),
@@ -563,7 +556,6 @@ def load_primitive(directory) -> tuple[Primitive, float]:
             robot.check_backend(meta["backend"]),
             arrays["weights"],
             arrays.get("weight_cov"),
-            float(meta["base_duration"]),
             meta.get("env_id"),
         )
         gain = float(meta.get("phase_stop_gain", 0.0))
