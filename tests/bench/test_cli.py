@@ -752,6 +752,7 @@ def test_a_missing_extra_is_named_before_any_work(tmp_path, capsys, monkeypatch,
     assert time.perf_counter() - t0 < 5 and not (tmp_path / "out" / "cells").exists()
 
 
+@pytest.mark.xdist_group("micro-grid")  # "auto" would find the local Ray instance a micro-grid test starts
 def test_ray_auto_without_a_cluster_is_one_line(tmp_path, capsys, monkeypatch):
     pytest.importorskip("ray")
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
