@@ -21,7 +21,7 @@ import numpy as np
 from tirl_envs import demos as demos_mod
 from tirl_envs.demos import atomic_write_bytes
 
-ENVS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
+ENVS = ("TIRL-Place-v0", "TIRL-PegHole-v1")
 
 
 @dataclass(frozen=True)

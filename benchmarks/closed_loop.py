@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="processes (default %(default)s)")
     args = ap.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
-    jobs = [(e, s) for e in ("TIRL-Place-v0", "TIRL-PegHole-v0") for s in seeds]
+    jobs = [(e, s) for e in ("TIRL-Place-v0", "TIRL-PegHole-v1") for s in seeds]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         runs = list(pool.map(one_run, *zip(*jobs), [args.goals_per_bin] * len(jobs), [args.epochs] * len(jobs)))
@@ -97,7 +97,7 @@ def main(argv=None) -> int:
     )
     print("|---|---|---|---|---|---|---|")
     for condition in CONDITIONS:
-        for env_id in ("TIRL-Place-v0", "TIRL-PegHole-v0"):
+        for env_id in ("TIRL-Place-v0", "TIRL-PegHole-v1"):
             mine = [r["cells"] for r in runs if r["env"] == env_id]
             o = np.mean([c[(condition, "open-loop")] for c in mine], axis=0)
             p = np.mean([c[(condition, "replan")] for c in mine], axis=0)

@@ -96,7 +96,7 @@ def _dataset(folder: Path, dataset_id="tirl/Place/probe-v0") -> Path:
 
 def _probes() -> list[Probe]:
     def one_demo_relabelled(f):  # only demo 2 of 3 says PegHole, with its digest forged to match
-        return _train(f, "--demos", str(_npz(f, header_edit=lambda h: _forge(h, 2, env_id="TIRL-PegHole-v0"))))
+        return _train(f, "--demos", str(_npz(f, header_edit=lambda h: _forge(h, 2, env_id="TIRL-PegHole-v1"))))
 
     def seed_edited(f):  # a plausible seed, digest untouched
         return _train(f, "--demos", str(_npz(f, header_edit=lambda h: h["demos"][1].update(seed=7))))
@@ -130,7 +130,7 @@ def _probes() -> list[Probe]:
 
     def peghole_relabelled_place(f):  # the other direction: PegHole demos that say Place
         edit = lambda h: [d.update(env_id="TIRL-Place-v0") for d in h["demos"]]  # noqa: E731
-        return _train(f, "--demos", str(_npz(f, env_id="TIRL-PegHole-v0", header_edit=edit)))
+        return _train(f, "--demos", str(_npz(f, env_id="TIRL-PegHole-v1", header_edit=edit)))
 
     def minari_episode_seed(f):
         import minari
@@ -244,7 +244,7 @@ def _probes() -> list[Probe]:
         Probe(
             "npz: one demo of three relabelled, digest forged",
             one_demo_relabelled,
-            "does not come from TIRL-PegHole-v0",
+            "does not come from TIRL-PegHole-v1",
         ),
         Probe(
             "npz: PegHole demos relabelled Place",
@@ -274,18 +274,18 @@ def _probes() -> list[Probe]:
 SNIPPETS = {
     "env: a 0-step horizon is refused at make": """
 import gymnasium as gym, tirl_envs
-try: gym.make("TIRL-PegHole-v0", duration=1.0, control_hz=0.4)
+try: gym.make("TIRL-PegHole-v1", duration=1.0, control_hz=0.4)
 except ValueError as e: print("OK" if "0 control steps" in str(e) else e)
 """,
     "env: a refused reset changes nothing": """
 import gymnasium as gym, numpy as np, tirl_envs
-env = gym.make("TIRL-PegHole-v0"); env.reset(seed=0)
+env = gym.make("TIRL-PegHole-v1"); env.reset(seed=0)
 try: env.reset(options={"duration": 2.5, "goal_offset": (0.5, 0.5)})
 except ValueError: print("OK" if env.unwrapped.episode_duration == 4.0 else "changed")
 """,
     "env: complex, string and NaN actions are refused": """
 import gymnasium as gym, numpy as np, tirl_envs
-env = gym.make("TIRL-PegHole-v0", backend="mujoco"); env.reset(seed=0); bad = 0
+env = gym.make("TIRL-PegHole-v1", backend="mujoco"); env.reset(seed=0); bad = 0
 for a in (np.full(7, 1j), "left", np.full(7, np.nan), {"a": 1}):
     try: env.step(a)
     except ValueError: bad += 1
@@ -293,7 +293,7 @@ print("OK" if bad == 4 else bad)
 """,
     "env: step after close names the closed env": """
 import gymnasium as gym, numpy as np, tirl_envs
-env = gym.make("TIRL-PegHole-v0", backend="mujoco"); env.reset(); env.close()
+env = gym.make("TIRL-PegHole-v1", backend="mujoco"); env.reset(); env.close()
 try: env.step(np.zeros(7))
 except gym.error.ClosedEnvironmentError as e: print("OK" if "closed PegHoleEnv" in str(e) else e)
 """,
@@ -301,12 +301,12 @@ except gym.error.ClosedEnvironmentError as e: print("OK" if "closed PegHoleEnv" 
 import gc, gymnasium as gym, pybullet as p, tirl_envs
 ids = []
 for _ in range(20):
-    env = gym.make("TIRL-PegHole-v0"); ids.append(env.unwrapped._backend._client); del env
+    env = gym.make("TIRL-PegHole-v1"); ids.append(env.unwrapped._backend._client); del env
 gc.collect(); print("OK" if not any(p.isConnected(physicsClientId=c) for c in ids) else "leak")
 """,
     "env: copy.copy of a PegHole env in MuJoCo is independent": """
 import copy, gymnasium as gym, numpy as np, tirl_envs
-env = gym.make("TIRL-PegHole-v0", backend="mujoco"); env.reset(seed=0); other = copy.copy(env); other.close()
+env = gym.make("TIRL-PegHole-v1", backend="mujoco"); env.reset(seed=0); other = copy.copy(env); other.close()
 env.step(np.zeros(7)); print("OK")
 """,
     "files: demos get the umask's mode": """

@@ -18,7 +18,7 @@ from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.expert import expert_plan
 from tirl_envs.rollout import PlanFollower
 
-FILES = {"TIRL-Place-v0": "place.png", "TIRL-PegHole-v0": "peg_hole.png"}
+FILES = {"TIRL-Place-v0": "place.png", "TIRL-PegHole-v1": "peg_hole.png"}
 
 
 def frames(env_id: str, duration: float = 4.0, backend: str = "pybullet") -> list[np.ndarray]:

@@ -32,7 +32,7 @@ from tirl_envs import demos as demos_mod
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.tasks import scene_fingerprint
 
-ENVS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
+ENVS = ("TIRL-Place-v0", "TIRL-PegHole-v1")
 COSTS = ("rbf", "dtw-rbf", "lambda-rbf", "mlp", "lambda-mlp")
 
 

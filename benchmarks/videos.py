@@ -24,7 +24,7 @@ from tirl_envs.perturbations import GoalShift, SpeedChange
 from tirl_envs.rollout import PlanFollower
 from tirl_envs.tasks import task_for
 
-NAMES = {"TIRL-Place-v0": "place", "TIRL-PegHole-v0": "peg_hole"}
+NAMES = {"TIRL-Place-v0": "place", "TIRL-PegHole-v1": "peg_hole"}
 PANEL = (160, 120)
 CHANGES = [SpeedChange(at=0.4, duration=2.0), GoalShift(at=(0.3, 0.3), distance=(0.03, 0.03))]
 

@@ -461,8 +461,19 @@ def _print_report(rep: dict) -> None:
     print(
         f"\nall {s['n']} tasks: {s['final_distance_cm_mean']:.2f} cm executed"
         + ("" if math.isnan(planned) else f" ({planned:.2f} cm planned, in the model)")
-        + f", {100 * s['success_rate']:.1f}% success ({100 * s['success_with_grasp_rate']:.1f}% with the grasp still held)"
+        + f", {100 * s['success_rate']:.1f}% success"
+        + (
+            ""
+            if _success_needs_grasp(rep["env_id"])
+            else f" ({100 * s['success_with_grasp_rate']:.1f}% with the grasp still held)"
+        )
     )
+
+
+def _success_needs_grasp(env_id: str) -> bool:
+    from tirl_envs.tasks import task_for
+
+    return getattr(task_for(env_id), "success_needs_grasp", True)
 
 
 def cmd_eval(args) -> int:
@@ -634,7 +645,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="collect expert demos for a training context",
         formatter_class=fmt,
         epilog=_examples(
-            "tirl demos --env TIRL-PegHole-v0 --context c --out peg.npz",
+            "tirl demos --env TIRL-PegHole-v1 --context c --out peg.npz",
             "tirl demos --context b --minari tirl/Place/b-v0",
         ),
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from tirl_envs import ENVS
+from tirl_envs import ENVS, LATEST_ENVS
 from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_control_hz, check_duration
 from tirl_envs.robot import BACKENDS
 from tirl_envs.spec import CONTEXTS, PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN
@@ -85,7 +85,7 @@ CONTROLLERS = ("open-loop", "replan", "online", "online-feedback", "online-stop"
 @dataclass(frozen=True)
 class Preset:
     name: str
-    envs: tuple[str, ...] = tuple(ENVS)
+    envs: tuple[str, ...] = LATEST_ENVS
     costs: tuple[str, ...] = COST_NAMES
     contexts: tuple[str, ...] = CONTEXTS
     seeds: tuple[int, ...] = (0, 1, 2)

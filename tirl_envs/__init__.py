@@ -1,7 +1,7 @@
 """tirl_envs: Kuka iiwa tasks (PyBullet and MuJoCo) for time-invariant IRL, expert demos and the paper's test protocol.
 
 Importing this package registers the envs with Gymnasium. Gymnasium 1.x loads no env plugins, so a script
-that does not import tirl_envs names the module in the id: ``gym.make("tirl_envs:TIRL-PegHole-v0")``.
+that does not import tirl_envs names the module in the id: ``gym.make("tirl_envs:TIRL-PegHole-v1")``.
 """
 
 from __future__ import annotations
@@ -14,8 +14,12 @@ from tirl_envs.version import __version__  # noqa: F401  (the one definition)
 #: ``gym.make`` adds no wrappers: it returns the env itself (see "Wrappers" in the env cards for why).
 ENVS: dict[str, str] = {
     "TIRL-Place-v0": "tirl_envs.envs.place:PlaceEnv",
-    "TIRL-PegHole-v0": "tirl_envs.envs.peg_hole:PegHoleEnv",
+    "TIRL-PegHole-v1": "tirl_envs.envs.peg_hole:PegHoleEnv",
+    "TIRL-PegHole-v0": "tirl_envs.envs.peg_hole_v0:PegHoleV0Env",  # tirl 1.0's success rule, for its results
 }
+#: The newest version of each task: what the presets, boards and CLI defaults run. Older ids stay registered
+#: (and accepted by every command) so that results and checkpoints made on them can be rerun.
+LATEST_ENVS: tuple[str, ...] = ("TIRL-Place-v0", "TIRL-PegHole-v1")
 
 
 def register_envs() -> None:
@@ -42,6 +46,14 @@ def require_extra(extra: str, *modules: str, what: str) -> None:
         raise MissingExtraError(
             f'{what} needs {", ".join(missing)}: pip install -e ".[{extra}]" (from a checkout of tirl)'
         )
+
+
+def same_task(a: str, b: str) -> bool:
+    """Whether two env ids are versions of one task (``TIRL-PegHole-v0`` and ``-v1``): they share physics,
+    demos, costs and checkpoints, and differ only in what their cards' version histories say."""
+    from gymnasium.envs.registration import parse_env_id
+
+    return parse_env_id(a)[:2] == parse_env_id(b)[:2]
 
 
 def check_env_id(env_id: str) -> str:

@@ -8,6 +8,7 @@ the task strategy-sensitive is the same for every goal.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -234,6 +235,9 @@ def _holed_block(cx: float, cy: float) -> tuple[Box, ...]:
 class PegHoleTask(Task):
     required_depth: float = 0.03
     max_tilt: float = 0.15  # rad
+    #: True from TIRL-PegHole-v1 on: success needs the grasp held, as Place's and every reward's success do.
+    #: TIRL-PegHole-v0 counted a peg that had dropped out of the grasp into the hole.
+    success_needs_grasp: bool = True
 
     def evaluate(self, keypoints, goal_offset, grasp_intact):
         xy = self.target_xy(goal_offset)
@@ -242,12 +246,14 @@ class PegHoleTask(Task):
         depth = float(max(0.0, _BLOCK_TOP - tip[2])) if inside else 0.0
         tilt = float(_tilt(keypoints))
         dist = float(keypoint_distance(keypoints, self.desired_keypoints(goal_offset)))
+        inserted = bool(depth >= self.required_depth and tilt <= self.max_tilt)
         return {
             "distance": dist,
             "grasp_intact": bool(grasp_intact),
             "tilt": tilt,
             "insertion_depth": depth,
-            "is_success": bool(depth >= self.required_depth and tilt <= self.max_tilt),
+            "inserted": inserted,
+            "is_success": inserted and (bool(grasp_intact) or not self.success_needs_grasp),
         }
 
     def goal_reached(self, achieved, desired):
@@ -261,8 +267,9 @@ class PegHoleTask(Task):
         return (depth >= self.required_depth) & (_tilt(a) <= self.max_tilt)
 
 
-def peg_hole_task() -> PegHoleTask:
+def peg_hole_task(*, success_needs_grasp: bool = True) -> PegHoleTask:
     return PegHoleTask(
+        success_needs_grasp=success_needs_grasp,
         name="peg_hole",
         goal_centre=_PEG_CENTRE.copy(),
         target_tip_z=_BLOCK_TOP - _HOLE_DEPTH + 0.01,
@@ -276,7 +283,11 @@ def peg_hole_task() -> PegHoleTask:
     )  # inside the chamfer's capture range (2 cm) with room to spare
 
 
-_TASKS = {"TIRL-Place-v0": place_task, "TIRL-PegHole-v0": peg_hole_task}
+_TASKS = {
+    "TIRL-Place-v0": place_task,
+    "TIRL-PegHole-v1": peg_hole_task,
+    "TIRL-PegHole-v0": functools.partial(peg_hole_task, success_needs_grasp=False),
+}
 
 
 def task_for(env_id: str) -> Task:

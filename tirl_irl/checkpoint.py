@@ -16,6 +16,7 @@ import torch
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
+from tirl_envs import same_task
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.version import provenance
 from tirl_irl import costs as costs_mod
@@ -72,7 +73,7 @@ def load_cost(directory: str | os.PathLike, *, env_id: str | None = None) -> Cos
         raise ValueError(
             f"{d}: checkpoint format version {meta.get('format_version')!r}; this tirl reads {FORMAT_VERSION}{hint}"
         )
-    if env_id is not None and meta.get("env_id") not in (None, env_id):
+    if env_id is not None and meta.get("env_id") is not None and not same_task(meta["env_id"], env_id):
         raise ValueError(f"{d}: this cost was trained on {meta['env_id']!r}, not {env_id!r}")
     if not (d / WEIGHTS).is_file():
         raise ValueError(f"{d}: missing {WEIGHTS}")

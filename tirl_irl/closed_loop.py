@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from tirl_envs import same_task
 from tirl_envs.envs.base import DURATION_RANGE, horizon_for
 from tirl_irl.costs import Cost
 from tirl_irl.goal_exact import check_finish
@@ -60,7 +61,7 @@ class Replanner:
     def begin(self, env, obs, info) -> None:
         """Bind to the env of this episode and plan from its start; a cost of another env is refused."""
         env_id = getattr(getattr(env.unwrapped, "spec", None), "id", None)
-        if self.cost.env_id is not None and env_id is not None and env_id != self.cost.env_id:
+        if self.cost.env_id is not None and env_id is not None and not same_task(env_id, self.cost.env_id):
             raise ValueError(f"this cost was trained on {self.cost.env_id!r}; replanning it on {env_id!r} is refused")
         self._env = env.unwrapped
         self._key = None

@@ -9,7 +9,7 @@ from typing import Callable, Sequence
 import gymnasium as gym
 import numpy as np
 
-from tirl_envs import protocol, robot
+from tirl_envs import protocol, robot, same_task
 from tirl_envs.envs.base import with_backend
 from tirl_envs.perturbations import parse as parse_perturbations
 from tirl_envs.tasks import task_for
@@ -27,8 +27,7 @@ def episode_row(result: protocol.EpisodeResult) -> dict:
         "planned_distance": result.planned_distance,
         "success": result.success,
         "speed_error": result.speed_error,
-        # PegHole's success does not ask for the grasp (a peg let go that drops into the hole counts), so the
-        # grasp at the end is kept beside it
+        # TIRL-PegHole-v0's success did not ask for the grasp, so the grasp at the end is kept beside it
         "grasp_intact": bool(result.final_info["grasp_intact"]),
     }
 
@@ -97,7 +96,7 @@ def evaluate(
     to ``gym.make``. ``env_kwargs["backend"]`` (default: the backend the cost was trained on) picks the simulator
     and the arm planned for; ``env_kwargs["control_hz"]`` the rate, planned as ``round(duration * hz)`` steps
     (see the README's transfer section for how the phase carries across rates)."""
-    if cost.env_id is not None and cost.env_id != env_id:
+    if cost.env_id is not None and not same_task(cost.env_id, env_id):
         raise ValueError(f"this cost was trained on {cost.env_id!r}; evaluating it on {env_id!r} is refused")
     # the backend asked for, else the one the cost was trained on
     trained_on = (cost.training_info or {}).get("backend")

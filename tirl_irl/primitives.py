@@ -36,7 +36,7 @@ from typing import Sequence
 
 import numpy as np
 
-from tirl_envs import kinematics, robot
+from tirl_envs import kinematics, robot, same_task
 from tirl_envs.envs.base import check_control_hz, check_duration, horizon_for
 from tirl_irl.names import PRIMITIVE_NAMES
 
@@ -469,7 +469,7 @@ def execute_primitive(
 
     if controller not in PRIMITIVE_CONTROLLERS:
         raise ValueError(f"a primitive's controller is one of {PRIMITIVE_CONTROLLERS}, got {controller!r}")
-    if primitive.env_id is not None and primitive.env_id != env_id:
+    if primitive.env_id is not None and not same_task(primitive.env_id, env_id):
         raise ValueError(f"this primitive was fitted on {primitive.env_id!r}; running it on {env_id!r} is refused")
     env_kwargs = dict(env_kwargs or {})
     env_kwargs.setdefault("backend", primitive.backend)

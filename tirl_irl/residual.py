@@ -12,7 +12,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from tirl_envs import robot
+from tirl_envs import robot, same_task
 from tirl_envs.rollout import PlanFollower
 from tirl_irl.costs import Cost
 
@@ -24,7 +24,7 @@ class PlanResidual(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not 0 < scale <= 1:
             raise ValueError(f"scale must be in (0, 1] (a fraction of the joint-speed limit), got {scale!r}")
         env_id = env.spec.id if env.spec is not None else None
-        if not force and cost.env_id is not None and env_id is not None and cost.env_id != env_id:
+        if not force and cost.env_id is not None and env_id is not None and not same_task(cost.env_id, env_id):
             raise ValueError(f"the cost was trained on {cost.env_id!r} but the env is {env_id!r}; pass force=True")
         self.cost, self.scale = cost, float(scale)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(robot.N_JOINTS,), dtype=np.float32)

@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from tirl_envs import same_task
 from tirl_envs.envs.base import info_column
 from tirl_irl.costs import Cost
 from tirl_irl.dynamics import UNITS_PER_METRE
@@ -132,7 +133,7 @@ def check_fits(cost: Cost, observation_space: gym.spaces.Space, env_id: str | No
     k = observation_space["achieved_goal"].shape[0]
     if k != cost.keypoint_dim:
         raise ValueError(f"the cost expects {cost.keypoint_dim} keypoint numbers but the env's achieved_goal has {k}")
-    if not force and cost.env_id is not None and env_id is not None and cost.env_id != env_id:
+    if not force and cost.env_id is not None and env_id is not None and not same_task(cost.env_id, env_id):
         raise ValueError(
             f"the cost was trained on {cost.env_id!r} but the env is {env_id!r}; pass force=True to use it anyway"
         )

@@ -31,6 +31,7 @@ from safetensors import safe_open
 from safetensors.torch import save as st_save
 from tqdm.auto import tqdm
 
+from tirl_envs import same_task
 from tirl_envs.demos import atomic_write_bytes
 from tirl_irl.adam import Adam
 from tirl_irl.costs import Cost
@@ -211,7 +212,7 @@ def _restore(saved, cost: Cost, opt: Adam, epochs: int, path) -> tuple[int, "His
 def check_batch(cost: Cost, batch: DemoBatch, what: str = "demos") -> None:
     if batch.keypoint_dim != cost.keypoint_dim:
         raise ValueError(f"{what} have keypoint size {batch.keypoint_dim}, the cost expects {cost.keypoint_dim}")
-    if cost.env_id is not None and batch.env_id is not None and batch.env_id != cost.env_id:
+    if cost.env_id is not None and batch.env_id is not None and not same_task(batch.env_id, cost.env_id):
         raise ValueError(f"{what} come from {batch.env_id!r} but the cost belongs to {cost.env_id!r}")
 
 

@@ -291,7 +291,7 @@ def test_a_changed_scene_invalidates_cached_cells_and_demos(micro_run, monkeypat
     place = next(c for c in bench.cells_of(MICRO) if c.env == "TIRL-Place-v0" and c.cost in ("rbf", "lambda-rbf"))
     assert bench.load_finished(out, place, bench.cell_config(place, MICRO)) is not None
     before = tasks.scene_fingerprint("TIRL-Place-v0")
-    assert before != tasks.scene_fingerprint("TIRL-PegHole-v0")
+    assert before != tasks.scene_fingerprint("TIRL-PegHole-v1")
     assert list((out / "demos").glob(f"TIRL-Place-v0__*__{before}.npz"))
     monkeypatch.setattr(tasks, "_BIN_WALL_TOP", 0.18)  # another Place geometry
     assert tasks.scene_fingerprint("TIRL-Place-v0") != before
@@ -303,7 +303,7 @@ def test_leaderboard_reports_peghole_success_with_the_grasp_held():
 
     def row(seed, success, held, **extra):
         return {
-            "env": "TIRL-PegHole-v0",
+            "env": "TIRL-PegHole-v1",
             "cost": "lambda-rbf",
             "method": "lambda-rbf [gn/tuned]",
             "variant": "gn/tuned",
@@ -322,7 +322,7 @@ def test_leaderboard_reports_peghole_success_with_the_grasp_held():
 
     rows = [row(0, True, True), row(0, True, False), row(1, True, False), row(1, False, True)]
     lb = leaderboard.build(rows, [])
-    e = lb["envs"]["TIRL-PegHole-v0"]
+    e = lb["envs"]["TIRL-PegHole-v1"]
     assert e["test"]["lambda-rbf [gn/tuned]"][0] == 75.0
     assert e["test_held_success"]["lambda-rbf [gn/tuned]"][0] == 25.0  # seeds: 50% and 0% held
     assert "| lambda-rbf [gn/tuned] | 75.00 (35.36) | 25.00 (35.36) |" in leaderboard.to_markdown(lb)
@@ -472,7 +472,7 @@ def test_the_best_table_names_the_better_of_each_group_under_its_best_controller
 
     def row(cost, variant, controller, p, success, seed=0):
         return {
-            "env": "TIRL-PegHole-v0",
+            "env": "TIRL-PegHole-v1",
             "cost": cost,
             "method": f"{cost} [{variant}]",
             "variant": variant,

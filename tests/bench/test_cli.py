@@ -269,9 +269,9 @@ def test_backend_and_rate_flags(tmp_path, capsys):
 
 def test_cli_bad_input(tmp_path, capsys):
     demos = tmp_path / "d.npz"
-    main(["demos", "--env", "TIRL-PegHole-v0", "--context", "b", "--out", str(demos)])
+    main(["demos", "--env", "TIRL-PegHole-v1", "--context", "b", "--out", str(demos)])
     assert main(["train", "--env", "TIRL-Place-v0", "--demos", str(demos), "--out", str(tmp_path / "x")]) == 2
-    assert "come from 'TIRL-PegHole-v0'" in capsys.readouterr().err
+    assert "come from 'TIRL-PegHole-v1'" in capsys.readouterr().err
     assert main(["eval", "--checkpoint", str(tmp_path / "missing")]) == 2
     assert "does not exist" in capsys.readouterr().err
     assert main(["eval", "--checkpoint", str(tmp_path)]) == 2

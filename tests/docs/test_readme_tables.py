@@ -15,7 +15,7 @@ from tirl_envs.version import RESULTS_VERSION
 
 ROOT = Path(__file__).resolve().parents[2]
 README = (ROOT / "README.md").read_text()
-ENVS = ("TIRL-Place-v0", "TIRL-PegHole-v0")
+ENVS = ("TIRL-Place-v0", "TIRL-PegHole-v1")
 
 
 def table_after(marker: str) -> list[list[str]]:

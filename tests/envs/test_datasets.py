@@ -172,12 +172,12 @@ def test_cli_writes_and_trains_from_a_dataset(root, tmp_path, capsys):
     info = json.loads((out / "metrics.json").read_text())["training"]
     assert info["demos"] == {"dataset": "tirl/Place/cli-b-v0", "env_id": "TIRL-Place-v0", "context": "b", "seed": 0}
     assert (
-        main(["train", "--dataset", "tirl/Place/cli-b-v0", "--env", "TIRL-PegHole-v0", "--out", str(tmp_path / "ck2")])
+        main(["train", "--dataset", "tirl/Place/cli-b-v0", "--env", "TIRL-PegHole-v1", "--out", str(tmp_path / "ck2")])
         == 2
     )
     assert "come from 'TIRL-Place-v0'" in capsys.readouterr().err
     # without --env, the env is the dataset's own, not the flag's default
-    assert main(["demos", "--env", "TIRL-PegHole-v0", "--context", "b", "--minari", "tirl/PegHole/cli-b-v0"]) == 0
+    assert main(["demos", "--env", "TIRL-PegHole-v1", "--context", "b", "--minari", "tirl/PegHole/cli-b-v0"]) == 0
     assert (
         main(
             [
@@ -194,7 +194,7 @@ def test_cli_writes_and_trains_from_a_dataset(root, tmp_path, capsys):
         )
         == 0
     )
-    assert json.loads((tmp_path / "peg" / "metrics.json").read_text())["env_id"] == "TIRL-PegHole-v0"
+    assert json.loads((tmp_path / "peg" / "metrics.json").read_text())["env_id"] == "TIRL-PegHole-v1"
 
 
 def test_minari_show_prints_the_dataset_card(context_c, root):
@@ -235,7 +235,7 @@ def test_a_dataset_whose_env_spec_is_edited_to_the_other_env_is_refused(context_
     meta = json.loads(meta_path.read_text())
     meta["env_spec"] = (
         meta["env_spec"]
-        .replace("TIRL-Place-v0", "TIRL-PegHole-v0")
+        .replace("TIRL-Place-v0", "TIRL-PegHole-v1")
         .replace("tirl_envs.envs.place:PlaceEnv", "tirl_envs.envs.peg_hole:PegHoleEnv")
     )
     meta_path.write_text(json.dumps(meta))
@@ -246,10 +246,10 @@ def test_a_dataset_whose_env_spec_is_edited_to_the_other_env_is_refused(context_
 
     import minari
 
-    forged = [dataclasses.replace(d, env_id="TIRL-PegHole-v0") for d in context_c[:2]]
+    forged = [dataclasses.replace(d, env_id="TIRL-PegHole-v1") for d in context_c[:2]]
     storage = minari.load_dataset("tirl/Place/edited-v0").storage
     storage.update_episode_metadata([{"tirl/digests": json.dumps(datasets.digests(d))} for d in forged])
-    with pytest.raises(ValueError, match="episode 0: its goal keypoints .* does not come from TIRL-PegHole-v0"):
+    with pytest.raises(ValueError, match="episode 0: its goal keypoints .* does not come from TIRL-PegHole-v1"):
         datasets.from_minari("tirl/Place/edited-v0")
 
 

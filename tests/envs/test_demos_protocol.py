@@ -9,7 +9,7 @@ from tirl_envs.expert import expert_plan, power_warp
 from tirl_envs.naive import NAIVE_MOVERS, naive_plan
 from tirl_envs.rollout import PlanFollower
 
-ENV_IDS = ["TIRL-Place-v0", "TIRL-PegHole-v0"]
+ENV_IDS = ["TIRL-Place-v0", "TIRL-PegHole-v1"]
 
 
 def test_context_sizes_and_durations():
@@ -56,7 +56,7 @@ def test_warp_changes_speed_profile_not_length():
 
 
 def test_save_load_roundtrip(tmp_path):
-    ds = demos.collect("TIRL-PegHole-v0", "b", seed=0)[:2]
+    ds = demos.collect("TIRL-PegHole-v1", "b", seed=0)[:2]
     path = tmp_path / "d.npz"
     demos.save(ds, path)
     back = demos.load(path)
@@ -157,13 +157,13 @@ def test_naive_mover_names_are_checked():
 def _off_axis_successes(compliant: bool, miss_m: float, n: int = 6, first_angle: float = 0.0) -> int:
     """Expert plans aimed ``miss_m`` off the hole's axis, executed in the compliant or the stiff PegHole:
     the insertions that end with the grasp still held (a dropped peg can fall in too)."""
-    env = gym.make("TIRL-PegHole-v0", compliant=compliant)
+    env = gym.make("TIRL-PegHole-v1", compliant=compliant)
     wins = 0
     for i in range(n):
         angle = first_angle + 2 * np.pi * i / n
         miss = miss_m * np.array([np.cos(angle), np.sin(angle)])
         task = protocol.Task((2.0, 4.0)[i % 2], (0.0, 0.0), 0.0)
-        res = protocol.execute("TIRL-PegHole-v0", task, expert_plan("TIRL-PegHole-v0", task.duration, miss)[0], env=env)
+        res = protocol.execute("TIRL-PegHole-v1", task, expert_plan("TIRL-PegHole-v1", task.duration, miss)[0], env=env)
         wins += res.success and res.final_info["grasp_intact"]
     env.close()
     return wins
@@ -193,7 +193,7 @@ def _expert_path_with_flange(rotation, backend: str = "pybullet") -> np.ndarray:
     from tirl_envs.expert import along_path, min_jerk
     from tirl_envs.tasks import task_for
 
-    tips = along_path(task_for("TIRL-PegHole-v0").expert_waypoints(np.zeros(2)), min_jerk(np.linspace(0.0, 1.0, 21)))
+    tips = along_path(task_for("TIRL-PegHole-v1").expert_waypoints(np.zeros(2)), min_jerk(np.linspace(0.0, 1.0, 21)))
     orientation = rotation @ robot.EE_DOWN
     start_q = robot.arm(backend).start_q
     q = kinematics.solve_ik(tips - orientation @ robot.KEYPOINT_OFFSETS[-1], orientation, start_q, backend=backend)
@@ -206,10 +206,10 @@ def test_the_round_peg_goes_in_whatever_its_turn_about_its_axis():
     from scipy.spatial.transform import Rotation
 
     task = protocol.Task(4.0, (0.0, 0.0), 0.0)
-    env = gym.make("TIRL-PegHole-v0")
+    env = gym.make("TIRL-PegHole-v1")
     for turn in (np.radians(30.0), np.radians(-45.0)):
         q = _expert_path_with_flange(Rotation.from_rotvec([0.0, 0.0, turn]).as_matrix())
-        res = protocol.execute("TIRL-PegHole-v0", task, q, env=env)
+        res = protocol.execute("TIRL-PegHole-v1", task, q, env=env)
         assert res.success and res.final_info["grasp_intact"], turn
     env.close()
 
@@ -220,10 +220,10 @@ def _tilted_insertions(tilt: float, backend: str = "pybullet") -> list[tuple[boo
     from scipy.spatial.transform import Rotation
 
     task = protocol.Task(4.0, (0.0, 0.0), 0.0)
-    env, out = gym.make("TIRL-PegHole-v0", backend=backend), []
+    env, out = gym.make("TIRL-PegHole-v1", backend=backend), []
     for axis in ([tilt, 0.0, 0.0], [0.0, -tilt, 0.0]):
         q = _expert_path_with_flange(Rotation.from_rotvec(axis).as_matrix(), backend)
-        res = protocol.execute("TIRL-PegHole-v0", task, q, env=env)
+        res = protocol.execute("TIRL-PegHole-v1", task, q, env=env)
         out.append((res.success, res.final_info["grasp_intact"], res.final_info["tilt"]))
     env.close()
     return out
@@ -248,7 +248,7 @@ def test_a_grasp_lets_go_of_an_object_turned_past_its_slip_limit(compliant):
     # moves the object's ends, and the grasp lets go once one has moved the slip limit (3 cm, ~0.75 rad).
     import pybullet as p
 
-    env = gym.make("TIRL-PegHole-v0", compliant=compliant)
+    env = gym.make("TIRL-PegHole-v1", compliant=compliant)
     env.reset(seed=0)
     backend, turned = env.unwrapped._backend, 0
     start = backend.held_keypoints()
@@ -265,12 +265,12 @@ def test_a_grasp_lets_go_of_an_object_turned_past_its_slip_limit(compliant):
 
 @pytest.mark.parametrize("compliant", [True, False])
 def test_expert_succeeds_on_sampled_tasks_in_both_compliance_settings(compliant):
-    env = gym.make("TIRL-PegHole-v0", compliant=compliant)
-    for t in protocol.test_tasks("TIRL-PegHole-v0", seed=3, goals_per_bin=1):
-        assert demos.expert_demo("TIRL-PegHole-v0", t.duration, t.goal_offset, env=env).success, t
+    env = gym.make("TIRL-PegHole-v1", compliant=compliant)
+    for t in protocol.test_tasks("TIRL-PegHole-v1", seed=3, goals_per_bin=1):
+        assert demos.expert_demo("TIRL-PegHole-v1", t.duration, t.goal_offset, env=env).success, t
     env.close()
     with pytest.raises(ValueError, match="compliant must be True"):
-        gym.make("TIRL-PegHole-v0", compliant="yes")
+        gym.make("TIRL-PegHole-v1", compliant="yes")
 
 
 def test_place_expert_ends_on_its_target_with_the_arm_clear_of_the_near_wall():
@@ -387,7 +387,7 @@ def test_success_with_the_grasp_held_is_reported_beside_success():
     """PegHole's success does not ask for the grasp; the rows and summaries say whether it was still held."""
     from tirl_irl.evaluate import episode_row, execute_plans, summarise
 
-    env_id = "TIRL-PegHole-v0"
+    env_id = "TIRL-PegHole-v1"
     tasks = [protocol.Task(3.0, (0.0, 0.0), 0.0), protocol.Task(3.0, (0.01, 0.0), 1.0)]
     expert = [expert_plan(env_id, t.duration, t.goal_offset)[0] for t in tasks]
     rows = [episode_row(r) for r in execute_plans(env_id, tasks, expert)]
@@ -405,8 +405,8 @@ def test_task_held_shape_is_checked_and_the_grasp_is_firmer_along_the_axis_only_
     from tirl_envs.tasks import task_for
 
     with pytest.raises(ValueError, match="held_shape must be 'box' or 'cylinder'"):
-        dataclasses.replace(task_for("TIRL-PegHole-v0"), held_shape="sphere")
-    assert task_for("TIRL-PegHole-v0").held_shape == "cylinder" and task_for("TIRL-Place-v0").held_shape == "box"
+        dataclasses.replace(task_for("TIRL-PegHole-v1"), held_shape="sphere")
+    assert task_for("TIRL-PegHole-v1").held_shape == "cylinder" and task_for("TIRL-Place-v0").held_shape == "box"
     assert COMPLIANT.axial_force == 15.0 > COMPLIANT.grasp_max_force and STIFF.axial_force == STIFF.grasp_max_force
     assert COMPLIANT.torque == pytest.approx(0.2) and STIFF.torque == STIFF.grasp_max_force
     with pytest.raises(ValueError, match="grasp_max_torque must be a positive finite number"):
@@ -456,14 +456,14 @@ def test_a_demos_file_relabelled_to_the_other_env_is_refused_by_digest_and_by_it
 
     good, bad, forged = tmp_path / "place.npz", tmp_path / "relabelled.npz", tmp_path / "forged.npz"
     demos.save(place_b, good)
-    _rewrite_demos(good, bad, header=lambda text: text.replace('"TIRL-Place-v0"', '"TIRL-PegHole-v0"'))
-    assert '"TIRL-PegHole-v0"' in np.load(bad)["__meta__"].tobytes().decode()  # every label says PegHole
+    _rewrite_demos(good, bad, header=lambda text: text.replace('"TIRL-Place-v0"', '"TIRL-PegHole-v1"'))
+    assert '"TIRL-PegHole-v1"' in np.load(bad)["__meta__"].tobytes().decode()  # every label says PegHole
     with pytest.raises(ValueError, match="demo 0: field 'env_id' differs from the content digest written at export"):
         demos.load(bad)
-    _rewrite_demos(good, forged, header=_relabel(place_b, env_id="TIRL-PegHole-v0"))
-    with pytest.raises(ValueError, match="are not TIRL-PegHole-v0's target .* does not come from TIRL-PegHole-v0"):
+    _rewrite_demos(good, forged, header=_relabel(place_b, env_id="TIRL-PegHole-v1"))
+    with pytest.raises(ValueError, match="are not TIRL-PegHole-v1's target .* does not come from TIRL-PegHole-v1"):
         demos.load(forged)
-    for path, message in ((bad, "differs from the content digest"), (forged, "does not come from TIRL-PegHole-v0")):
+    for path, message in ((bad, "differs from the content digest"), (forged, "does not come from TIRL-PegHole-v1")):
         assert main(["train", "--demos", str(path), "--epochs", "1", "--out", str(tmp_path / "ck")]) == 2
         assert message in capsys.readouterr().err
     assert len(demos.load(good)) == 2  # the true label passes the same checks
@@ -515,8 +515,8 @@ def test_a_version_1_file_without_digests_still_loads_and_is_checked(place_b, tm
     _rewrite_demos(good, old, header=_edit(v1))
     assert [d.env_id for d in demos.load(old)] == ["TIRL-Place-v0"] * 2
     assert demos.file_info(old)["context"] is None and demos.file_info(good)["context"] == "b"
-    _rewrite_demos(old, old_bad, header=lambda text: text.replace('"TIRL-Place-v0"', '"TIRL-PegHole-v0"'))
-    with pytest.raises(ValueError, match="does not come from TIRL-PegHole-v0"):  # no digest: the evidence still holds
+    _rewrite_demos(old, old_bad, header=lambda text: text.replace('"TIRL-Place-v0"', '"TIRL-PegHole-v1"'))
+    with pytest.raises(ValueError, match="does not come from TIRL-PegHole-v1"):  # no digest: the evidence still holds
         demos.load(old_bad)
     with pytest.raises(ValueError, match="context must be one of"):
         demos.save(place_b, good, context="z")
@@ -557,8 +557,8 @@ def test_mujoco_demos_carry_the_same_evidence(tmp_path):
     good, forged = tmp_path / "m.npz", tmp_path / "forged.npz"
     demos.save(ds, good, context="b", seed=0)
     assert demos.load(good)[0].backend == "mujoco"  # the mujoco arm's keypoints of its joints hold
-    _rewrite_demos(good, forged, header=_relabel(ds, env_id="TIRL-PegHole-v0"))
-    with pytest.raises(ValueError, match="does not come from TIRL-PegHole-v0"):
+    _rewrite_demos(good, forged, header=_relabel(ds, env_id="TIRL-PegHole-v1"))
+    with pytest.raises(ValueError, match="does not come from TIRL-PegHole-v1"):
         demos.load(forged)
     _rewrite_demos(good, forged, header=_relabel(ds, env_kwargs={**ds[0].env_kwargs, "backend": "pybullet"}))
     with pytest.raises(ValueError, match="from the pybullet arm's start configuration"):

@@ -63,7 +63,7 @@ def test_a_lost_grasp_is_penalised_and_never_a_success():
     d = np.zeros((2, 6))
     infos = [{"grasp_intact": True}, {"grasp_intact": False}]
     assert env.compute_reward(a, d, infos).tolist() == [1.0, -1.0]  # at the goal: held, or dropped there
-    sparse = gym.make("TIRL-PegHole-v0", reward_type="sparse").unwrapped
+    sparse = gym.make("TIRL-PegHole-v1", reward_type="sparse").unwrapped
     task = sparse.task
     goal = task.desired_keypoints((0.0, 0.0)).ravel()
     assert sparse.compute_reward(goal, goal, {"grasp_intact": True}) == 0.0

@@ -58,7 +58,7 @@ def test_truncates_at_horizon_and_info_keys_are_stable(env_id, backend):
 
 
 def test_task_terms_in_info():
-    env = gym.make("TIRL-PegHole-v0")
+    env = gym.make("TIRL-PegHole-v1")
     _, info = env.reset()
     assert "insertion_depth" in info and info["insertion_depth"] == 0.0
     env.close()
@@ -233,7 +233,7 @@ def test_bad_reset_options():
     ],
 )
 def test_bad_actions_are_rejected_and_env_stays_usable(action, match):
-    env = gym.make("TIRL-PegHole-v0", duration=1.0)
+    env = gym.make("TIRL-PegHole-v1", duration=1.0)
     env.reset(seed=0)
     env.step(np.zeros(7))
     with pytest.raises(ValueError, match=match):
@@ -524,8 +524,11 @@ def test_every_env_card_has_a_version_history_whose_latest_entry_is_the_ids_vers
     from packaging.version import Version
 
     latest, release = entries[0]
+    if tirl_envs.ENVS[env_id].endswith("V0Env"):  # an id kept for old results: its card says what replaced it
+        latest, release = entries[-1]
     assert env_id.endswith(f"-{latest}"), env_id
-    assert Version(release) <= Version(tirl_envs.__version__)  # an id's version names the release that made it
+    # an id's version names the release that made it (a dev build of that release may carry it)
+    assert Version(release) <= Version(Version(tirl_envs.__version__).base_version)
     assert "bumps the id" in history  # the rule for the next change that moves results
 
 
@@ -536,14 +539,14 @@ def test_a_fresh_interpreter_makes_the_envs_by_module_prefix_without_importing_t
     code = (
         "import sys, gymnasium as gym\n"
         "assert 'tirl_envs' not in sys.modules\n"
-        "env = gym.make('tirl_envs:TIRL-PegHole-v0', duration=2.0)\n"
+        "env = gym.make('tirl_envs:TIRL-PegHole-v1', duration=2.0)\n"
         "obs, info = env.reset(seed=0)\n"
         "env.close()\n"
         "print(env.spec.id, info['horizon'])\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.split()[-2:] == ["TIRL-PegHole-v0", "10"]
+    assert out.stdout.split()[-2:] == ["TIRL-PegHole-v1", "10"]
 
 
 def test_pybullets_import_banner_is_silenced():
@@ -554,3 +557,31 @@ def test_pybullets_import_banner_is_silenced():
     assert "build time" in run("import pybullet").stdout + run("import pybullet").stderr  # what it prints alone
     quiet = run("import tirl_envs.backends.pybullet_backend as b; b.p.connect(b.p.DIRECT); print('ok')")
     assert quiet.stdout.strip() == "ok" and quiet.stderr == ""
+
+
+def test_peghole_v1_counts_a_dropped_peg_as_a_failure_and_v0_keeps_its_old_rule():
+    from tirl_envs.expert import expert_plan
+    from tirl_envs.rollout import PlanFollower, run_episode
+
+    finals, keypoints = {}, {}
+    for env_id in ("TIRL-PegHole-v1", "TIRL-PegHole-v0"):
+        # the stiff grasp, aimed 8 mm off the axis: the peg jams on the chamfer, slips out and drops in
+        env = gym.make(env_id, duration=2.0, compliant=False)
+        plan, _ = expert_plan(env_id, 2.0, (0.008, 0.0))
+        traj = run_episode(env, PlanFollower(plan, env.unwrapped.max_delta), seed=0)
+        finals[env_id], keypoints[env_id] = traj.final_info, traj.keypoints
+        env.close()
+    v1, v0 = finals["TIRL-PegHole-v1"], finals["TIRL-PegHole-v0"]
+    np.testing.assert_array_equal(keypoints["TIRL-PegHole-v1"], keypoints["TIRL-PegHole-v0"])  # same physics
+    assert v1["inserted"] and v0["inserted"] and not v1["grasp_intact"]
+    assert not v1["is_success"] and v0["is_success"]
+
+
+def test_the_boards_run_the_newest_version_of_each_task_and_every_id_stays_registered():
+    from tirl_bench.presets import PRESETS
+
+    assert tirl_envs.LATEST_ENVS == ("TIRL-Place-v0", "TIRL-PegHole-v1")
+    assert set(tirl_envs.LATEST_ENVS) < set(tirl_envs.ENVS)
+    assert all(set(p.envs) <= set(tirl_envs.LATEST_ENVS) for p in PRESETS.values())
+    assert tirl_envs.same_task("TIRL-PegHole-v0", "TIRL-PegHole-v1")
+    assert not tirl_envs.same_task("TIRL-Place-v0", "TIRL-PegHole-v0")

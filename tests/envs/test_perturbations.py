@@ -100,7 +100,7 @@ def _held_mass(backend) -> float:
 
 
 def test_the_wrapper_perturbs_every_reset_unless_the_options_say_otherwise():
-    env = Perturbed(gym.make("TIRL-PegHole-v0"), ["latency", P.ActuationNoise(std=0.02)])
+    env = Perturbed(gym.make("TIRL-PegHole-v1"), ["latency", P.ActuationNoise(std=0.02)])
     env.reset(seed=0)
     assert env.unwrapped.perturbations == {"noise": {"std_rad": 0.02}, "latency": {"steps": 1}}
     env.reset(seed=0, options={"perturbations": None})

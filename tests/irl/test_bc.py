@@ -66,7 +66,7 @@ def test_bc_is_evaluated_by_the_protocol(train):
 def test_bad_input_is_refused_before_training(train):
     with pytest.raises(ValueError, match="non-empty list"):
         fit_bc([])
-    other = dataclasses.replace(train[0], env_id="TIRL-PegHole-v0")
+    other = dataclasses.replace(train[0], env_id="TIRL-PegHole-v1")
     with pytest.raises(ValueError, match="one env at one control rate"):
         fit_bc([train[0], other])
     with pytest.raises(ValueError, match="unknown BC settings"):

@@ -110,7 +110,7 @@ def test_an_extreme_speed_change_is_replanned_at_the_nearest_duration(cost):
 
 
 def test_a_replanner_refuses_an_env_its_cost_was_not_trained_on(cost):
-    with gym.make("TIRL-PegHole-v0") as env:
+    with gym.make("TIRL-PegHole-v1") as env:
         obs, info = env.reset(seed=0)
-        with pytest.raises(ValueError, match="trained on 'TIRL-Place-v0'; replanning it on 'TIRL-PegHole-v0'"):
+        with pytest.raises(ValueError, match="trained on 'TIRL-Place-v0'; replanning it on 'TIRL-PegHole-v1'"):
             Replanner(cost).begin(env, obs, info)

@@ -385,7 +385,7 @@ def test_checkpoint_roundtrip_and_corruption(tmp_path):
         assert back.training_info["epochs"] == 3
     d = tmp_path / "lambda-rbf"
     with pytest.raises(ValueError, match="trained on"):
-        load_cost(d, env_id="TIRL-PegHole-v0")
+        load_cost(d, env_id="TIRL-PegHole-v1")
     blob = (d / "weights.safetensors").read_bytes()
     (d / "weights.safetensors").write_bytes(blob[:-8] + b"\x00" * 8)
     with pytest.raises(ValueError, match="hash"):
@@ -484,8 +484,8 @@ def test_cost_from_another_env_is_refused():
     from tirl_irl.evaluate import evaluate
 
     with pytest.raises(ValueError, match="trained on 'TIRL-Place-v0'"):
-        evaluate(cost, "TIRL-PegHole-v0", protocol.test_tasks("TIRL-PegHole-v0", goals_per_bin=1))
-    other = from_trajectories([expert_plan("TIRL-PegHole-v0", 1.0)[1]], [robot.START_Q], env_id="TIRL-PegHole-v0")
+        evaluate(cost, "TIRL-PegHole-v1", protocol.test_tasks("TIRL-PegHole-v1", goals_per_bin=1))
+    other = from_trajectories([expert_plan("TIRL-PegHole-v1", 1.0)[1]], [robot.START_Q], env_id="TIRL-PegHole-v1")
     with pytest.raises(ValueError, match="belongs to"):
         train(cost, KinematicModel(), inner.GradientDescent(), other, epochs=1)
     wrong_dim = costs.make("rbf", keypoint_dim=3, base_horizon=10.0)

@@ -170,7 +170,7 @@ def test_bad_settings_and_kinds_are_refused(train):
     with pytest.raises(ValueError, match="controller"):
         P.execute_primitive(P.fit_primitive("dmp", train[:2], P.PrimitiveSettings()), ENV, [], controller="replan")
     with pytest.raises(ValueError, match="fitted on"):
-        P.execute_primitive(P.fit_primitive("dmp", train[:2], P.PrimitiveSettings()), "TIRL-PegHole-v0", [])
+        P.execute_primitive(P.fit_primitive("dmp", train[:2], P.PrimitiveSettings()), "TIRL-PegHole-v1", [])
 
 
 def test_the_cartesian_dmp_imitates_the_tip(train):

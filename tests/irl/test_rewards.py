@@ -80,8 +80,8 @@ def test_saved_and_reloaded_cost_gives_the_same_rewards(tmp_path):
 
 def test_mismatched_cost_or_env_is_refused():
     with pytest.raises(ValueError, match="trained on 'TIRL-Place-v0'.*force=True"):
-        LearnedCostReward(gym.make("TIRL-PegHole-v0"), make_cost())
-    LearnedCostReward(gym.make("TIRL-PegHole-v0"), make_cost(), force=True).close()
+        LearnedCostReward(gym.make("TIRL-PegHole-v1"), make_cost())
+    LearnedCostReward(gym.make("TIRL-PegHole-v1"), make_cost(), force=True).close()
     wrong = costs.make("rbf", keypoint_dim=3, base_horizon=10.0)
     with pytest.raises(ValueError, match="expects 3 keypoint numbers"):
         LearnedCostReward(gym.make(ENV), wrong)
@@ -240,7 +240,7 @@ def test_bad_reward_modes_are_refused():
             [False],
         )
     with pytest.raises(ValueError, match="trained on 'TIRL-Place-v0'"):
-        LearnedCostReward(gym.make("TIRL-PegHole-v0"), cost, mode="potential")
+        LearnedCostReward(gym.make("TIRL-PegHole-v1"), cost, mode="potential")
 
 
 def test_sac_with_her_relabels_with_the_learned_cost():
@@ -372,9 +372,9 @@ def test_end_on_grasp_loss_passes_the_env_checker_on_a_tirl_env_and_the_expert_r
     from tirl_envs import demos
     from tirl_envs.wrappers import EndOnGraspLoss
 
-    check_env(EndOnGraspLoss(gym.make("TIRL-PegHole-v0", duration=2.0)), skip_render_check=True)
-    demo = demos.expert_demo("TIRL-PegHole-v0", 2.0, (0.0, 0.0))
-    env = EndOnGraspLoss(gym.make("TIRL-PegHole-v0", duration=2.0))
+    check_env(EndOnGraspLoss(gym.make("TIRL-PegHole-v1", duration=2.0)), skip_render_check=True)
+    demo = demos.expert_demo("TIRL-PegHole-v1", 2.0, (0.0, 0.0))
+    env = EndOnGraspLoss(gym.make("TIRL-PegHole-v1", duration=2.0))
     env.reset(seed=0)
     ends = [env.step(a)[2:4] for a in demo.actions]  # the expert keeps its grasp to the end
     assert ends[-1] == (False, True) and not any(t for t, _ in ends[:-1])

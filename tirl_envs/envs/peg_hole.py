@@ -1,4 +1,4 @@
-"""TIRL-PegHole-v0: insert a held round peg into a hole with 3 mm clearance per side."""
+"""TIRL-PegHole-v1: insert a held round peg into a hole with 3 mm clearance per side."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ from tirl_envs.tasks import peg_hole_task
 
 
 class PegHoleEnv(TIRLEnv):
-    """
+    """TIRL-PegHole-v1.
+
     ## Description
     A Kuka iiwa 7-DoF arm (PyBullet or MuJoCo, see Backends; 240 Hz physics ticks) holds a round peg (2.4 cm across, 8 cm long) by a force-bounded
     grasp above a block (top at z = 0.12 m) with a 3 x 3 cm, 5 cm deep square hole built from primitive boxes.
@@ -36,17 +37,17 @@ class PegHoleEnv(TIRLEnv):
     the waypoint above the hole at the start height, 0.5-1 for lowering it once its tip is within 1 cm of the
     hole's axis, +1 on success, 0 while the grasp is lost. In a reward,
     success is the insertion test on the given goals (tip within the hole around the desired tip's axis,
-    3 cm deep, tilt <= 0.15 rad) *and* the grasp intact (``info["is_success"]`` does not ask for the
-    grasp). ``compute_reward`` is vectorised (``info``: one dict or one per goal) and equals the step reward.
+    3 cm deep, tilt <= 0.15 rad) *and* the grasp intact, as ``info["is_success"]``. ``compute_reward`` is vectorised (``info``: one dict or one per goal) and equals the step reward.
 
     ## Starting State
     ``robot.arm(backend).start_q`` (flange down at (0.45, 0, 0.40) m). Deterministic.
 
     ## Episode End
-    Truncates after ``horizon = round(duration * control_hz)`` steps. ``info["is_success"]``: the peg's tip
-    is inside the hole at least 3 cm below its rim (``insertion_depth``) and the peg is within 0.15 rad of
-    upright (``tilt``). ``info`` also has ``distance``, ``grasp_intact``, ``phase``, ``horizon``, ``keypoints``,
-    ``joint_positions`` and ``joint_velocities`` at every step.
+    Truncates after ``horizon = round(duration * control_hz)`` steps. ``info["is_success"]``: the grasp is
+    intact, the peg's tip is inside the hole at least 3 cm below its rim (``insertion_depth``) and the peg is
+    within 0.15 rad of upright (``tilt``); ``info["inserted"]`` is the last two alone. ``info`` also has
+    ``distance``, ``grasp_intact``, ``phase``, ``horizon``, ``keypoints``, ``joint_positions`` and
+    ``joint_velocities`` at every step.
 
     ## Compliance
     ``compliant=True`` (default): the grasp yields at 5 N across the peg's axis (a soft-fingered or
@@ -83,9 +84,15 @@ class PegHoleEnv(TIRLEnv):
     reset-before-step with ``gymnasium.error.ResetNeeded``; ``copy.copy`` of it is an independent env.
 
     ## Version History
-    * v0 (tirl 1.0.0, the first release): the env as described above. From 1.0 on, any change that can move
-      a result (geometry, grasp, expert, reward, tasks) bumps the id to ``-v1`` (Gymnasium's rule), and the
-      old id stays registered with its old behaviour where that is cheap.
+    * v1 (tirl 1.1.0): ``info["is_success"]`` requires the grasp held, as Place's success, the rewards'
+      success and ``compute_reward`` always did; ``info["inserted"]`` is v0's test. Physics, spaces, rewards,
+      tasks and the expert are unchanged, so trajectories are the same bit for bit; success rates that read
+      ``is_success`` fall where a peg dropped into the hole. Every board of tirl 1.1 runs v1.
+    * v0 (tirl 1.0.0, the first release): as v1, but ``info["is_success"]`` ignores the grasp: a peg that had
+      slipped out of the grasp and fallen into the hole counted. Still registered (``TIRL-PegHole-v0``,
+      ``tirl_envs/envs/peg_hole_v0.py``) so that 1.0's results and checkpoints can be rerun.
+      From 1.0 on, any change that can move a result (geometry, grasp, expert, reward, tasks, success)
+      bumps the id (Gymnasium's rule), and the old id stays registered with its old behaviour where cheap.
 
     During development (tirl 0.1-0.2) the id stayed ``-v0`` through these changes, each of which moved
     results; results made before 1.0 are therefore not comparable with 1.0's (see CHANGELOG.md):
@@ -106,6 +113,9 @@ class PegHoleEnv(TIRLEnv):
     * 0.1: initial version.
     """
 
+    #: the success rule's one difference between the versions (v0: False)
+    success_needs_grasp = True
+
     def __init__(
         self,
         *,
@@ -118,7 +128,7 @@ class PegHoleEnv(TIRLEnv):
         render_mode: str | None = None,
     ) -> None:
         super().__init__(
-            peg_hole_task(),
+            peg_hole_task(success_needs_grasp=self.success_needs_grasp),
             duration=duration,
             goal_offset=goal_offset,
             control_hz=control_hz,
