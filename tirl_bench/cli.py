@@ -892,7 +892,11 @@ def build_parser() -> argparse.ArgumentParser:
         "rl",
         help="train SB3 agents on the env reward and on learned-cost rewards, with the commanded duration observed",
         formatter_class=fmt,
-        epilog=_examples("tirl rl --preset quick", "tirl rl --preset full --seeds 0,1,2"),
+        epilog=_examples(
+            "tirl rl --preset quick",
+            "tirl rl --preset full --seeds 0,1,2",
+            "tirl rl --checkpoint runs/lambda-rbf --timesteps 3000 --out results/rl-mine",
+        ),
     )
     r.add_argument("--preset", default="quick", choices=tuple(RL_PRESETS), help="quick (smoke) or full")
     r.add_argument("--env", default=None, choices=ENV_IDS, help="env id (unset: the preset's, TIRL-Place-v0)")
@@ -905,8 +909,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--agents",
         type=lambda t: tuple(x for x in t.split(",") if x),
         default=None,
-        help="comma-separated agent names instead of the preset's, e.g. "
-        "lambda-rbf/potential+plan,env+plan:lambda-rbf (see tirl_bench/rl.py)",
+        help="comma-separated agent names instead of the preset's: env, env/<reward_type>, gail, <cost>/<mode> "
+        "(e.g. lambda-rbf/potential), <cost>/<mode>+plan (a residual on the cost's plan), env+plan:<cost>, and "
+        "the suffixes +bc, +bcq, +rlpd on agents from scratch; what each does: python -m pydoc tirl_bench.rl",
+    )
+    r.add_argument(
+        "--checkpoint",
+        default=None,
+        help="a cost trained by tirl train (its --out): the agents of that cost use it instead of fitting one "
+        "(unset --env: the checkpoint's; unset --agents: <its cost>/<mode> alone)",
     )
     r.add_argument(
         "--env-reward",

@@ -68,7 +68,14 @@ from tirl_bench.rl_demos import (
     layer_norm_critics,
     mix_demos_into_batches,
 )
-from tirl_bench.rl_presets import RL_PRESETS, RLPreset, clones_demos, parse_agent, replays_demos  # noqa: F401
+from tirl_bench.rl_presets import (  # noqa: F401
+    RL_PRESETS,
+    RLPreset,
+    checkpoint_cost_name,
+    clones_demos,
+    parse_agent,
+    replays_demos,
+)
 from tirl_bench.rl_report import mean_over_seeds, plot_curves, to_markdown
 from tirl_bench.rl_score import BestPolicy, ZeroResidual, evaluate_agent
 from tirl_envs.demos import atomic_write_bytes
@@ -176,9 +183,7 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     from stable_baselines3.common.callbacks import BaseCallback
 
     from tirl_envs import demos
-    from tirl_irl.fit import fit
     from tirl_irl.gail import Discriminator
-    from tirl_irl.rules import settings_for
 
     torch.set_num_threads(1)
     torch.manual_seed(seed)
@@ -186,8 +191,7 @@ def train_agent(preset: RLPreset, reward: str, seed: int, out: Path) -> dict:
     cloned, rlpd = clones_demos(reward), reward.endswith("+rlpd")
     train_demos = demos.collect(preset.env, "c", seed) if kind != "env" or plan_name or replays_demos(reward) else None
     fitted = {
-        c: fit(c, train_demos, settings_for(c, epochs=preset.cost_epochs), seed=seed)[0]
-        for c in dict.fromkeys(x for x in (reward_cost, plan_name) if x)
+        c: _trained_cost(preset, c, train_demos, seed) for c in dict.fromkeys(x for x in (reward_cost, plan_name) if x)
     }
     learned = Discriminator(train_demos, seed=seed) if kind == "gail" else fitted.get(reward_cost)
     plan_cost = fitted.get(plan_name)
@@ -318,12 +322,26 @@ _AGENT_LISTING = ("name", "costs", "mode", "seeds", "gail", "extra", "agents", "
 RESULT = "result.json"
 
 
+def _trained_cost(preset: RLPreset, cost: str, train_demos, seed: int):
+    """The preset's checkpoint where it holds this cost, else the cost fitted on the seed's demos."""
+    if preset.checkpoint is not None and checkpoint_cost_name(preset.checkpoint, preset.env) == cost:
+        from tirl_irl.checkpoint import load_cost
+
+        return load_cost(preset.checkpoint, env_id=preset.env)
+    from tirl_irl.fit import fit
+    from tirl_irl.rules import settings_for
+
+    return fit(cost, train_demos, settings_for(cost, epochs=preset.cost_epochs), seed=seed)[0]
+
+
 def agent_config(preset: RLPreset, reward: str, seed: int) -> dict:
     """Everything that sets one agent's result: the preset's settings, the agent, the code and the scene."""
     from tirl_envs.tasks import scene_fingerprint
     from tirl_envs.version import RESULTS_VERSION
 
     settings = {k: v for k, v in asdict(preset).items() if k not in _AGENT_LISTING}
+    if preset.checkpoint is not None:  # its content, not its path, sets the result
+        settings["checkpoint"] = json.loads((Path(preset.checkpoint) / "cost.json").read_text())["weights_sha256"]
     return {
         **settings,
         "reward": reward,
@@ -394,6 +412,16 @@ def run(preset: RLPreset, out: Path, *, workers: int = 2) -> dict:
     return results
 
 
+def _checkpoint_meta(directory: str) -> dict:
+    try:
+        meta = json.loads((Path(directory) / "cost.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(
+            f"--checkpoint {directory}: not a readable tirl cost checkpoint ({type(e).__name__})"
+        ) from None
+    return meta if isinstance(meta, dict) else {}
+
+
 def main(args) -> int:
     if args.preset not in RL_PRESETS:
         raise ValueError(f"unknown preset {args.preset!r}; known: {', '.join(RL_PRESETS)}")
@@ -414,7 +442,19 @@ def main(args) -> int:
         }.items()
         if v is not None
     }
+    checkpoint = getattr(args, "checkpoint", None)
+    if checkpoint is not None:
+        meta = _checkpoint_meta(checkpoint)
+        changes.setdefault("env", meta.get("env_id") or p.env)
+        cost = checkpoint_cost_name(checkpoint, changes["env"])
+        # unset --agents: one agent on the checkpoint's cost alone, in the preset's (or --mode's) mode
+        changes.setdefault("agents", (f"{cost}/{changes.get('mode', p.mode)}",))
+        changes["checkpoint"] = str(checkpoint)
     p = replace(p, **changes).validate()
+    if p.checkpoint is not None:  # its weights and settings checked before any agent trains
+        from tirl_irl.checkpoint import load_cost
+
+        load_cost(p.checkpoint, env_id=p.env)
     out = Path(args.out or f"results/rl-{p.name}")
     run(p, out, workers=args.workers)
     print((out / "results.md").read_text())

@@ -57,6 +57,9 @@ class RLPreset:
     #: the policy's inputs (``tirl_bench.rl_agents.FEATURES``): None, SB3's; "goal-error" (ours, off by default)
     #: adds the keypoints' error to the goal in cm, computed inside the policy from the observation
     features: str | None = None
+    #: a cost checkpoint (``tirl train --out``): agents whose reward or plan is that checkpoint's cost use it as
+    #: trained, instead of fitting one on the seed's demos (the config hash records its weights' SHA-256)
+    checkpoint: str | None = None
 
     def validate(self) -> "RLPreset":
         from tirl_irl.names import COST_NAMES
@@ -108,6 +111,13 @@ class RLPreset:
         from tirl_bench.rl_agents import policy_kwargs
 
         policy_kwargs(self.features)  # refuses an unknown feature set
+        if self.checkpoint is not None:
+            cost = checkpoint_cost_name(self.checkpoint, self.env)
+            if not any(cost in parse_agent(r)[1::2] for r in self.rewards):
+                raise ValueError(
+                    f"checkpoint {self.checkpoint} holds a {cost} cost, which none of the agents "
+                    f"{list(self.rewards)} uses; name one such as '{cost}/{self.mode}'"
+                )
         if self.best_window < 1:
             raise ValueError(f"best_window must be >= 1 episode, got {self.best_window}")
         if self.timesteps < 1 or self.eval_goals < 1 or self.eval_every < 1 or not self.seeds:
@@ -156,6 +166,28 @@ RL_PRESETS = {
         end_at_horizon=True,
     ),
 }
+
+
+def checkpoint_cost_name(directory: str, env_id: str) -> str:
+    """The cost a checkpoint holds, refusing one of another task; its weights are checked when it is loaded."""
+    import json
+    from pathlib import Path
+
+    from tirl_envs import same_task
+
+    meta_path = Path(directory) / "cost.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(
+            f"--checkpoint {directory}: not a readable tirl cost checkpoint ({type(e).__name__})"
+        ) from None
+    if not isinstance(meta, dict) or meta.get("format") != "tirl-cost" or not isinstance(meta.get("cost"), str):
+        raise ValueError(f"--checkpoint {directory}: not a tirl cost checkpoint (a primitive or another file?)")
+    trained_on = meta.get("env_id")
+    if isinstance(trained_on, str) and not same_task(trained_on, env_id):
+        raise ValueError(f"--checkpoint {directory}: its cost was trained on {trained_on!r}, not {env_id!r}")
+    return meta["cost"]
 
 
 def parse_agent(name: str) -> tuple[str, str | None, str | None, str | None]:

@@ -760,3 +760,67 @@ def test_ray_auto_without_a_cluster_is_one_line(tmp_path, capsys, monkeypatch):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("tirl bench: error: Ray found no cluster at 'auto'") and len(err.splitlines()) == 1
+
+
+def _tiny_checkpoint(path, env_id="TIRL-Place-v0", cost="lambda-rbf"):
+    from tirl_envs import demos
+    from tirl_irl.checkpoint import save
+    from tirl_irl.fit import fit
+    from tirl_irl.rules import settings_for
+
+    trained, _ = fit(cost, demos.collect(env_id, "c", 0)[:2], settings_for(cost, epochs=2), seed=0)
+    return save(trained, path)
+
+
+def test_rl_trains_on_a_checkpoint_as_saved_and_never_fits_its_cost(tmp_path, monkeypatch):
+    from tirl_bench import rl
+    from tirl_irl import fit as fit_mod
+
+    ckpt = _tiny_checkpoint(tmp_path / "ck")
+    monkeypatch.setattr(fit_mod, "fit", lambda *a, **k: pytest.fail("the checkpoint's cost was fitted again"))
+    preset = rl.RLPreset(
+        name="t",
+        algo="ppo",
+        timesteps=64,
+        eval_durations=(2.0,),
+        eval_goals=1,
+        eval_every=64,
+        curve_goals=1,
+        agents=("lambda-rbf/potential",),
+        checkpoint=str(ckpt),
+    )
+    res = rl.run(preset, tmp_path / "out", workers=1)
+    assert res["agents"][0]["potential_scale"] > 0
+    # the config records the weights, not the path: a copy elsewhere is the same agent, other weights are not
+    import shutil
+
+    shutil.copytree(ckpt, tmp_path / "copy")
+    same = rl.agent_config(rl.replace(preset, checkpoint=str(tmp_path / "copy")), "lambda-rbf/potential", 0)
+    assert rl.config_hash(same) == rl.config_hash(rl.agent_config(preset, "lambda-rbf/potential", 0))
+    assert rl.finished_agent(tmp_path / "out", preset, "lambda-rbf/potential", 0) is not None
+
+
+def test_rl_checkpoint_sets_env_and_agents_and_refuses_mismatches_in_one_line(tmp_path, monkeypatch, capsys):
+    from tirl_bench import rl
+
+    ckpt = _tiny_checkpoint(tmp_path / "ck")
+    seen = []
+    def fake_run(preset, out, workers):
+        seen.append(preset)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "results.md").write_text("")
+
+    monkeypatch.setattr(rl, "run", fake_run)
+    assert main(["rl", "--checkpoint", str(ckpt), "--mode", "raw", "--out", str(tmp_path / "r")]) == 0
+    assert seen[0].env == "TIRL-Place-v0" and seen[0].rewards == ("lambda-rbf/raw",)
+    for argv, says in (
+        (["--env", "TIRL-PegHole-v1"], "trained on 'TIRL-Place-v0', not 'TIRL-PegHole-v1'"),
+        (["--agents", "env,rbf/potential"], "holds a lambda-rbf cost, which none of the agents"),
+    ):
+        assert main(["rl", "--checkpoint", str(ckpt), *argv, "--out", str(tmp_path / "r2")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert says in err and len(err.splitlines()) == 1, err
+    (ckpt / "weights.safetensors").write_bytes(b"garbage")
+    assert main(["rl", "--checkpoint", str(ckpt), "--out", str(tmp_path / "r3")]) == 2
+    assert "do not match the checkpoint's recorded hash" in capsys.readouterr().err
+    assert len(seen) == 1 and not (tmp_path / "r3" / "results.json").exists()
