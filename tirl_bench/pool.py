@@ -4,7 +4,7 @@
 (SIGTERM, SIGKILL, an out-of-memory kill): they finish their cell or agent, minutes later, on cores the next
 run needs. Here each worker asks the kernel to send it SIGTERM when its parent dies (Linux ``prctl``), and
 an exception in the parent (Ctrl-C included) cancels the queued jobs and stops the running ones instead of
-waiting for them. Results are written atomically, so a killed job leaves no half-written file; a rerun
+waiting for them; workers hold no named semaphores, so stopping them leaks none. Results are written atomically, so a killed job leaves no half-written file; a rerun
 resumes where it stopped.
 """
 
@@ -15,10 +15,22 @@ import multiprocessing as mp
 import os
 import signal
 import sys
+import threading
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 
 _PR_SET_PDEATHSIG = 1
+
+
+def _worker_init(parent_pid: int) -> None:
+    _die_with_parent(parent_pid)
+    # tqdm makes a named multiprocessing lock on its first bar; a worker stopped by terminate() (Ctrl-C on the
+    # parent) cannot unlink it, and the resource tracker then warns of "leaked semaphore objects"
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return
+    tqdm.set_lock(threading.RLock())
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -36,7 +48,7 @@ def process_pool(workers: int):
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"workers must be a positive int, got {workers!r}")
     pool = ProcessPoolExecutor(
-        max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_die_with_parent, initargs=(os.getpid(),)
+        max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init, initargs=(os.getpid(),)
     )
     try:
         yield pool

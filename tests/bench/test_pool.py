@@ -72,3 +72,45 @@ def test_pool_runs_jobs_and_refuses_bad_sizes():
     with pytest.raises(ValueError, match="positive int"):
         with process_pool(0):
             pass
+
+
+CTRL_C = """
+import sys, time
+from tqdm import tqdm
+from tirl_bench.pool import process_pool
+
+def job(_):
+    for _ in tqdm(range(3), disable=True):  # training loops make a bar, which makes tqdm's lock
+        pass
+    time.sleep(120)
+
+if __name__ == "__main__":
+    try:
+        with process_pool(2) as pool:
+            futures = [pool.submit(job, i) for i in range(2)]
+            print("started", flush=True)
+            time.sleep(120)
+    except KeyboardInterrupt:
+        sys.exit(130)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="process groups and named semaphores")
+def test_ctrl_c_on_a_pool_leaks_no_semaphores(tmp_path):
+    script = tmp_path / "ctrl_c.py"
+    script.write_text(CTRL_C)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [sys.executable, str(script)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
+    assert proc.stdout.readline().strip() == "started"
+    time.sleep(3)  # the workers are in their jobs, holding tqdm's lock
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole group
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert "leaked semaphore" not in err, err
