@@ -37,6 +37,13 @@ class Probe:
     limit_s: float = 60.0
 
 
+def _files(folder: Path) -> dict[str, tuple[int, int]]:
+    """Every file under ``folder`` with its size and modification time: a refused command changes none."""
+    return {
+        str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns) for p in folder.rglob("*") if p.is_file()
+    }
+
+
 def _tirl(args: list[str], env: dict) -> tuple[int, str, float]:
     t0 = time.perf_counter()
     run = subprocess.run(
@@ -215,7 +222,100 @@ def _probes() -> list[Probe]:
         meta["weights_sha256"] = hashlib.sha256(data).hexdigest()
         (ck / "cost.json").write_text(json.dumps(meta))
 
+    def tiny_checkpoint(f, env_id="TIRL-Place-v0") -> Path:
+        from tirl_envs import demos
+
+        path = f / "d.npz"
+        demos.save(_demos(env_id), path, context="b", seed=1)
+        ck = f / "ck"
+        subprocess.run(
+            [sys.executable, "-m", "tirl_bench.cli", *_train(f, "--demos", str(path))[:-1], str(ck)],
+            capture_output=True,
+            check=True,
+        )
+        return ck
+
+    def train_over_a_checkpoint(f):
+        ck = tiny_checkpoint(f)
+        return _train(f, "--demos", str(f / "d.npz"))[:-1] + [str(ck)]
+
+    def demos_over_a_file(f):
+        (f / "demos.npz").write_bytes(b"mine")
+        return ["demos", "--context", "b", "--out", str(f / "demos.npz")]
+
+    def interrupted_run(f, damage=None) -> list[str]:
+        """A training run stopped after its first snapshot (in this process), its snapshot then edited."""
+        from safetensors import safe_open
+        from safetensors.torch import save_file
+
+        from tirl_bench.cli import main as tirl_main
+        from tirl_irl import train as train_mod
+
+        real = train_mod.Snapshots.save
+
+        def stop(self, epoch, *a):
+            real(self, epoch, *a)
+            raise KeyboardInterrupt
+
+        train_mod.Snapshots.save, argv = stop, ["train", "--cost", "rbf", "--context", "b", "--epochs", "6"]
+        argv += ["--snapshot-every", "3", "--out", str(f / "run")]
+        try:
+            tirl_main(argv)
+        finally:
+            train_mod.Snapshots.save = real
+        snap = f / "run" / "snapshot.safetensors"
+        if damage:
+            with safe_open(str(snap), framework="pt") as z:
+                values, tensors = json.loads(z.metadata()["tirl"]), {k: z.get_tensor(k) for k in z.keys()}
+            damage(values)
+            save_file(tensors, str(snap), metadata={"tirl": json.dumps(values)})
+        return argv + ["--resume"]
+
+    def snapshot_epoch_negative(f):
+        return interrupted_run(f, lambda v: v.update(epoch=-3))
+
+    def resume_with_other_epochs(f):
+        argv = interrupted_run(f)
+        return [a if a != "6" else "9" for a in argv]
+
+    def minari_episode_seed_text(f):
+        import minari
+
+        _dataset(f)
+        storage = minari.load_dataset("tirl/Place/probe-v0").storage
+        storage.update_episode_metadata([{"seed": "x"}], episode_indices=[0])
+        return _train(f, "--dataset", "tirl/Place/probe-v0")
+
+    def rl_checkpoint_other_env(f):
+        return ["rl", "--checkpoint", str(tiny_checkpoint(f)), "--env", "TIRL-PegHole-v1", "--out", str(f / "rl")]
+
+    def rl_checkpoint_weights_replaced(f):
+        ck = tiny_checkpoint(f)
+        (ck / "weights.safetensors").write_bytes(b"not weights")
+        return ["rl", "--checkpoint", str(ck), "--out", str(f / "rl")]
+
+    def eval_place_cost_on_peghole(f):
+        return ["eval", "--checkpoint", str(tiny_checkpoint(f)), "--env", "TIRL-PegHole-v1", "--durations", "2"]
+
+    def eval_replan_every_open_loop(f):
+        return ["eval", "--checkpoint", str(tiny_checkpoint(f)), "--replan-every", "3", "--durations", "2"]
+
+    def ray_auto(f):
+        return ray_bench("auto")(f)
+
     return [
+        Probe("train: over a checkpoint, no --force", train_over_a_checkpoint, "already holds a checkpoint"),
+        Probe("demos: over a file, no --force", demos_over_a_file, "pass --force", limit_s=15),
+        Probe("train: --resume, snapshot epoch -3", snapshot_epoch_negative, "damaged training snapshot"),
+        Probe("train: --resume with --epochs changed", resume_with_other_epochs, "epochs"),
+        Probe("train: a 300-byte --out name", flags("train", "--epochs", "1", "--out", "{f}/" + "x" * 300), "not", 15),
+        Probe("minari: an episode seed 'x'", minari_episode_seed_text, "seed"),
+        Probe("rl: --checkpoint of another env", rl_checkpoint_other_env, "trained on 'TIRL-Place-v0'", limit_s=30),
+        Probe("rl: --checkpoint with replaced weights", rl_checkpoint_weights_replaced, "recorded hash", limit_s=30),
+        Probe("eval: a Place cost on PegHole", eval_place_cost_on_peghole, "trained on"),
+        Probe("eval: --replan-every, open loop", eval_replan_every_open_loop, "--replan-every"),
+        Probe("eval: --perturb unknown", flags("eval", "--checkpoint", "{f}", "--perturb", "wind"), "perturb", 15),
+        Probe("ray: auto, no cluster", ray_auto, "Ray found no cluster at 'auto'", limit_s=30),
         Probe("earlier: train --epochs 0", flags("train", "--epochs", "0", "--out", "{f}/r"), "epochs", 15),
         Probe("earlier: train --outer-lr inf", flags("train", "--outer-lr", "inf", "--out", "{f}/r"), "outer", 15),
         Probe(
@@ -309,6 +409,30 @@ import copy, gymnasium as gym, numpy as np, tirl_envs
 env = gym.make("TIRL-PegHole-v1", backend="mujoco"); env.reset(seed=0); other = copy.copy(env); other.close()
 env.step(np.zeros(7)); print("OK")
 """,
+    "env: a set of perturbation names is refused": """
+import gymnasium as gym, tirl_envs
+env = gym.make("TIRL-Place-v0")
+try: env.reset(seed=0, options={"perturbations": {"goal-shift", "push"}})
+except ValueError as e: print("OK" if "set" in str(e) and "list" in str(e) else e)
+""",
+    "env: a speed change ends the phase at exactly 1": """
+import gymnasium as gym, numpy as np, tirl_envs
+from tirl_envs.perturbations import SpeedChange
+env = gym.make("TIRL-Place-v0", duration=1.9); env.reset(seed=0, options={"perturbations": [SpeedChange(at=0.05, duration=2)]})
+done = False
+while not done: _, _, term, trunc, info = env.step(np.zeros(7)); done = term or trunc
+print("OK" if info["phase"] == 1.0 else repr(info["phase"]))
+""",
+    "env: a goal shift at the workspace edge stays legal": """
+import gymnasium as gym, numpy as np, tirl_envs
+from tirl_envs.envs.base import check_goal_offset
+env = gym.make("TIRL-PegHole-v1", goal_offset=(0.0, -0.0795)); ok = 0
+for seed in range(20):
+    env.reset(seed=seed, options={"perturbations": ["goal-shift"]})
+    for _ in range(env.unwrapped.horizon): *_, info = env.step(np.zeros(7))
+    ok += np.array_equal(check_goal_offset(env.unwrapped._episode_offset), env.unwrapped._episode_offset)
+print("OK" if ok == 20 else ok)
+""",
     "files: demos get the umask's mode": """
 import os, tempfile, tirl_envs.demos as d
 path = os.path.join(tempfile.mkdtemp(), "x.bin"); os.umask(0o022); d.atomic_write_bytes(path, b"1")
@@ -346,12 +470,15 @@ def main(argv=None) -> int:
             env = {**os.environ, "MINARI_DATASETS_PATH": str(folder / "minari"), "TORCH_NUM_THREADS": "1"}
             os.environ["MINARI_DATASETS_PATH"] = env["MINARI_DATASETS_PATH"]  # the preparation writes there too
             argv_ = probe.prepare(folder)
+            before = _files(folder)
             rc, err, seconds = _tirl(argv_, env)
-            last = err.splitlines()[-1] if err else ""  # libraries may print banners before it
-            one_line = last.startswith("tirl") and "Traceback" not in err
-            ok = rc == 2 and one_line and probe.expect in last and seconds <= probe.limit_s
+            last = err.splitlines()[-1] if err else ""
+            one_line = len(err.splitlines()) == 1 and last.startswith("tirl")  # no banner, no traceback
+            untouched = _files(folder) == before  # nothing written, replaced or removed
+            ok = rc == 2 and one_line and untouched and probe.expect in last and seconds <= probe.limit_s
             failed += not ok
-            print(f"{probe.name:52} {rc:3d} {seconds:5.1f}  {'pass' if ok else 'FAIL'}: {last[:150]}")
+            why = "" if untouched else " [files changed]"
+            print(f"{probe.name:52} {rc:3d} {seconds:5.1f}  {'pass' if ok else 'FAIL'}: {last[:150]}{why}")
     failed += _run_snippets(args.k)
     total = len([p for p in _probes() if args.k in p.name]) + len([n for n in SNIPPETS if args.k in n])
     print(f"{failed} of {total} probes failed" if failed else f"all {total} probes passed")

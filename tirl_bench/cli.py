@@ -582,6 +582,14 @@ def cmd_rl(args) -> int:
 
 
 # -- the parser ---------------------------------------------------------------------------------------
+class OneLineErrors(argparse.ArgumentParser):
+    """argparse's refusals in one line, as every other refusal here: the problem and where the rules are
+    (argparse prints its usage block first; ``--help`` shows it)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """Shows a default only where there is one to show (no "(default: None)" after "None: ...")."""
 
@@ -625,7 +633,7 @@ def build_parser() -> argparse.ArgumentParser:
     from tirl_bench.rl_presets import RL_PRESETS
 
     fmt = HelpFormatter
-    ap = argparse.ArgumentParser(
+    ap = OneLineErrors(
         prog="tirl",
         formatter_class=fmt,
         description="Time-invariant model-based IRL on Kuka iiwa tasks, in PyBullet and "

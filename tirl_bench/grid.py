@@ -19,6 +19,7 @@ demos, then act on the tasks.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -432,48 +433,50 @@ def run(
         require_extra("mujoco", "mujoco", "robosuite", what="the MuJoCo backend")
     if executor == "ray":
         require_extra("distributed", "ray", what="the Ray executor")
-    results = Path(results)
-    results.mkdir(parents=True, exist_ok=True)
-    check_manifest(results, preset)
-    cells = cells_of(preset)
-    configs = {c.key: cell_config(c, preset) for c in cells}
-    records = {c.key: load_finished(results, c, configs[c.key]) for c in cells}
-    todo = [c for c in cells if records[c.key] is None]
-    if max_cells is not None:
-        todo = todo[:max_cells]
-    reused = sum(rec is not None for rec in records.values())
-    shown = Progress(reused + len(todo), reused, workers, enabled=progress)
-    for rec in records.values():
-        if rec is not None:
-            shown.measured(kind_of(rec["config"]), rec["wall_time_s"]["total"])
-    for c in todo:
-        shown.queued(c.key, kind_of(configs[c.key]))
-    by_key = {c.key: c for c in todo}
-    order = [c.key for c in todo]
-
-    def finished(key, rec):
-        records[key] = rec
-        order.remove(key)
-        for k in order[:workers]:  # pools take cells in submission order
-            shown.started(k, by_key[k].label)
-        shown.finished(key, by_key[key].label, rec["wall_time_s"]["total"])
-
-    for k in order[:workers]:
-        shown.started(k, by_key[k].label)
-    if executor == "ray" and todo:
-        for key, rec in _run_on_ray(todo, preset, results, workers=workers, address=address):
-            finished(key, rec)
-    elif workers == 1 or len(todo) <= 1:
+    # Ray first: "auto" may find no cluster, and a refused run writes nothing
+    with _ray_session(address, workers) if executor == "ray" else contextlib.nullcontext():
+        results = Path(results)
+        results.mkdir(parents=True, exist_ok=True)
+        check_manifest(results, preset)
+        cells = cells_of(preset)
+        configs = {c.key: cell_config(c, preset) for c in cells}
+        records = {c.key: load_finished(results, c, configs[c.key]) for c in cells}
+        todo = [c for c in cells if records[c.key] is None]
+        if max_cells is not None:
+            todo = todo[:max_cells]
+        reused = sum(rec is not None for rec in records.values())
+        shown = Progress(reused + len(todo), reused, workers, enabled=progress)
+        for rec in records.values():
+            if rec is not None:
+                shown.measured(kind_of(rec["config"]), rec["wall_time_s"]["total"])
         for c in todo:
-            finished(c.key, run_cell(c, preset, results))
-    else:
-        with process_pool(workers) as pool:
-            futures = {pool.submit(run_cell, c, preset, results): c for c in todo}
-            for f in as_completed(futures):
-                finished(futures[f].key, f.result())
-    done = [records[c.key] for c in cells if records[c.key] is not None]
-    write_outputs(results, done, plots=plots)
-    return done
+            shown.queued(c.key, kind_of(configs[c.key]))
+        by_key = {c.key: c for c in todo}
+        order = [c.key for c in todo]
+
+        def finished(key, rec):
+            records[key] = rec
+            order.remove(key)
+            for k in order[:workers]:  # pools take cells in submission order
+                shown.started(k, by_key[k].label)
+            shown.finished(key, by_key[key].label, rec["wall_time_s"]["total"])
+
+        for k in order[:workers]:
+            shown.started(k, by_key[k].label)
+        if executor == "ray" and todo:
+            for key, rec in _run_on_ray(todo, preset, results):
+                finished(key, rec)
+        elif workers == 1 or len(todo) <= 1:
+            for c in todo:
+                finished(c.key, run_cell(c, preset, results))
+        else:
+            with process_pool(workers) as pool:
+                futures = {pool.submit(run_cell, c, preset, results): c for c in todo}
+                for f in as_completed(futures):
+                    finished(futures[f].key, f.result())
+        done = [records[c.key] for c in cells if records[c.key] is not None]
+        write_outputs(results, done, plots=plots)
+        return done
 
 
 def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
@@ -532,9 +535,22 @@ def _ray_rpc_status(target: str, client: bool, timeout_s: float) -> tuple[str, s
         channel.close()
 
 
-def _run_on_ray(todo: list[Cell], preset: Preset, results: Path, *, workers: int, address: str | None):
-    """Yield (cell key, record) as Ray tasks finish. Starts a local Ray instance (``workers`` CPUs) unless
-    Ray is already initialised or ``address`` names a cluster; shuts down only what it started."""
+def _run_on_ray(todo: list[Cell], preset: Preset, results: Path):
+    """Yield (cell key, record) as Ray tasks finish, on the Ray of ``_ray_session``."""
+    import ray
+
+    task = ray.remote(num_cpus=1, max_retries=0)(run_cell)
+    pending = {task.remote(c, preset, results): c for c in todo}
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        cell = pending.pop(done[0])
+        yield cell.key, ray.get(done[0])
+
+
+@contextlib.contextmanager
+def _ray_session(address: str | None, workers: int):
+    """Ray, connected: a local instance (``workers`` CPUs) unless Ray is already initialised or ``address``
+    names a cluster; shuts down only what it started."""
     try:
         import ray
     except ImportError:
@@ -549,12 +565,7 @@ def _run_on_ray(todo: list[Cell], preset: Preset, results: Path, *, workers: int
         except ConnectionError as e:  # e.g. "auto" with no cluster running
             raise ValueError(f"Ray found no cluster at {address!r}: {str(e).splitlines()[0]}") from None
     try:
-        task = ray.remote(num_cpus=1, max_retries=0)(run_cell)
-        pending = {task.remote(c, preset, results): c for c in todo}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            cell = pending.pop(done[0])
-            yield cell.key, ray.get(done[0])
+        yield
     finally:
         if started:
             ray.shutdown()

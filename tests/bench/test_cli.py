@@ -805,6 +805,7 @@ def test_rl_checkpoint_sets_env_and_agents_and_refuses_mismatches_in_one_line(tm
 
     ckpt = _tiny_checkpoint(tmp_path / "ck")
     seen = []
+
     def fake_run(preset, out, workers):
         seen.append(preset)
         out.mkdir(parents=True, exist_ok=True)
@@ -824,3 +825,20 @@ def test_rl_checkpoint_sets_env_and_agents_and_refuses_mismatches_in_one_line(tm
     assert main(["rl", "--checkpoint", str(ckpt), "--out", str(tmp_path / "r3")]) == 2
     assert "do not match the checkpoint's recorded hash" in capsys.readouterr().err
     assert len(seen) == 1 and not (tmp_path / "r3" / "results.json").exists()
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        [],
+        ["train", "--epochs", "0"],
+        ["eval", "--checkpoint", "x", "--perturb", "wind"],
+        ["rl", "--seed", "0", "--seeds", "1"],
+    ],
+)
+def test_argument_errors_are_one_line_naming_the_help(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("tirl") and "error:" in err and "--help)" in err
