@@ -44,6 +44,12 @@ def _held(rows) -> float:
     return 100.0 * float(np.mean([bool(r["success"]) and bool(r["grasp_intact"]) for r in rows]))
 
 
+def _success_needs_grasp(env: str) -> bool:
+    from tirl_envs.tasks import task_for
+
+    return getattr(task_for(env), "success_needs_grasp", True)
+
+
 def _fmt(ms, with_std: bool = True) -> str:
     """mean (std); the mean alone where there is one seed, since a std of one number says nothing."""
     if ms is None or np.isnan(ms[0]):
@@ -260,8 +266,8 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
         "",
     ]
     L += ["## Test time (Table I)", ""] + _env_header(envs) + _method_rows(lb, "test", "test_planned_cm")
-    pegs = {env: e for env, e in envs.items() if "PegHole" in env and "test_held_success" in e}
-    if pegs:  # PegHole's success counts a peg let go that drops in; this asks for the grasp too
+    pegs = {env: e for env, e in envs.items() if "test_held_success" in e and not _success_needs_grasp(env)}
+    if pegs:  # TIRL-PegHole-v0's success counts a peg let go that drops in; this asks for the grasp too
         L += [
             "",
             "### PegHole: success with the grasp still held (Table I)",
