@@ -54,17 +54,76 @@ def expert_plan(
     warp: Warp | None = None,
     control_hz: float = robot.CONTROL_HZ,
     backend: str = "pybullet",
+    start_q=None,
+    joint_offset=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Joint plan (T+1, 7) and its keypoints (T+1, K, 3) for the task, T = round(duration * control_hz), for
-    the backend's arm (the keypoint path is the same on every backend; the joints are each arm's own)."""
-    start_q = robot.arm(backend).start_q
+    the backend's arm (the keypoint path is the same on every backend; the joints are each arm's own).
+
+    ``start_q`` (7,): the arm's start when it is not the usual pose (flange down; the ``start_q`` reset option).
+    ``joint_offset`` (7,) rad: the privileged expert of the model-mismatch split, which knows the encoders'
+    offsets (``perturbations.EncoderOffset``): it plans in the true joints, from the true start ``start_q -
+    joint_offset``, and commands (returns) encoder readings; the keypoints returned are the true ones."""
+    arm = robot.arm(backend)
+    start_q = arm.start_q if start_q is None else np.asarray(start_q, dtype=np.float64)
+    offset_q = np.zeros(robot.N_JOINTS) if joint_offset is None else np.asarray(joint_offset, dtype=np.float64)
+    true_start = start_q - offset_q
     task = task_for(env_id)
     hz, _ = check_control_hz(control_hz)
     horizon = horizon_for(check_duration(duration), hz)
     offset = check_goal_offset(goal_offset)
     s = min_jerk(_check_warp(warp, horizon + 1))
-    tips = along_path(task.expert_waypoints(offset), s)
+    start_tip = (
+        None if start_q is arm.start_q and joint_offset is None else kinematics.keypoints_np(true_start, backend)[-1]
+    )
+    tips = along_path(task.expert_waypoints(offset, start_tip), s)
     flange = tips - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1]
-    q = kinematics.solve_ik(flange, robot.EE_DOWN, start_q, backend=backend)
-    q[0] = start_q
-    return q, kinematics.keypoints_np(q, backend)
+    q = kinematics.solve_ik(flange, robot.EE_DOWN, true_start, backend=backend)
+    q[0] = true_start
+    return q + offset_q, kinematics.keypoints_np(q, backend)
+
+
+def lead_for_lag(plan: np.ndarray, lag_s: float, control_hz: float) -> np.ndarray:
+    """Commands (T+1, 7) that bring a first-order lag of time constant ``lag_s`` (updated continuously, the
+    command held for a control step) to ``plan``'s points at the control steps: u_k = (q_{k+1} - e q_k) / (1 - e)
+    with e = exp(-1 / (control_hz lag_s)), so the applied target reaches q_{k+1} at the end of step k."""
+    if lag_s <= 0:
+        return plan
+    e = float(np.exp(-1.0 / (control_hz * lag_s)))
+    out = plan.copy()
+    out[1:] = (plan[1:] - e * plan[:-1]) / (1.0 - e)
+    return out
+
+
+class ExpertPolicy:
+    """The scripted expert as a policy, the ceiling of the test splits: at reset it plans from the episode's
+    own start, goal and duration (``expert_plan``). ``privileged=True`` also plans with what the episode's
+    model mismatch is (``env.unwrapped.perturbations``): the encoders' offsets, and commands ahead of a servo
+    lag (``lead_for_lag``). ``privileged=False`` plans with the known model, as every method does."""
+
+    def __init__(self, env_id: str, *, privileged: bool = True) -> None:
+        self.env_id, self.privileged = env_id, privileged
+
+    def begin(self, env, obs, info) -> None:
+        from tirl_envs.rollout import PlanFollower
+
+        u = env.unwrapped
+        drawn = u.perturbations if self.privileged else {}
+        offset = drawn.get("encoder-offset", {}).get("offset_rad")
+        start = np.asarray(info["joint_positions"], dtype=np.float64)  # as the encoders read it
+        plan, _ = expert_plan(
+            self.env_id,
+            u.episode_duration,
+            u.episode_goal_offset,
+            control_hz=u.control_hz,
+            backend=u.backend,
+            start_q=start,
+            joint_offset=offset,
+        )
+        lag = drawn.get("servo-lag", {}).get("time_constant_s", 0.0)
+        self._follower = PlanFollower(
+            lead_for_lag(plan, lag, u.control_hz), u.max_delta, backend=u.backend, start_q=start
+        )
+
+    def __call__(self, obs) -> np.ndarray:
+        return self._follower.next_action()

@@ -16,6 +16,15 @@ wrapper, or the names of ``NAMES``) applies them to that episode. Random paramet
 * ``Latency``: each action is applied ``steps`` control steps late (zeros first).
 * ``MassFriction``: the held object's mass and its friction scaled by factors drawn from ``mass`` and
   ``friction`` (each within [0.5, 2]).
+
+Model mismatch (the physics arm differs from the model every method plans with; fixed per episode):
+
+* ``EncoderOffset``: each joint's encoder reads its true angle plus an offset of a magnitude drawn from
+  ``degrees`` and a random sign. Commands and readings are in the encoders' frame, so the arm is homed to
+  read the start pose and truly sits ``offset`` away from it; the keypoints are reported from physics, as
+  a camera would see them.
+* ``ServoLag``: the applied joint targets follow the commanded ones through a first-order lag of time
+  constant drawn from ``seconds``, updated every physics tick.
 """
 
 from __future__ import annotations
@@ -99,7 +108,23 @@ class MassFriction:
         object.__setattr__(self, "friction", _range("MassFriction.friction", self.friction, 0.5, 2.0))
 
 
-Perturbation = GoalShift | Push | SpeedChange | ActuationNoise | Latency | MassFriction
+@dataclass(frozen=True)
+class EncoderOffset:
+    degrees: tuple[float, float] = (0.5, 1.5)
+
+    def __post_init__(self):
+        object.__setattr__(self, "degrees", _range("EncoderOffset.degrees", self.degrees, 0.0, 5.0))
+
+
+@dataclass(frozen=True)
+class ServoLag:
+    seconds: tuple[float, float] = (0.05, 0.15)
+
+    def __post_init__(self):
+        object.__setattr__(self, "seconds", _range("ServoLag.seconds", self.seconds, 0.0, 1.0))
+
+
+Perturbation = GoalShift | Push | SpeedChange | ActuationNoise | Latency | MassFriction | EncoderOffset | ServoLag
 
 #: The command line's names, each with its default strength.
 NAMES: dict[str, Perturbation] = {
@@ -109,6 +134,8 @@ NAMES: dict[str, Perturbation] = {
     "noise": ActuationNoise(),
     "latency": Latency(),
     "mass-friction": MassFriction(),
+    "encoder-offset": EncoderOffset(),
+    "servo-lag": ServoLag(),
 }
 
 
@@ -139,7 +166,7 @@ def parse(items) -> tuple[Perturbation, ...]:
     return tuple(out)
 
 
-NAMES_TYPES = (GoalShift, Push, SpeedChange, ActuationNoise, Latency, MassFriction)
+NAMES_TYPES = (GoalShift, Push, SpeedChange, ActuationNoise, Latency, MassFriction, EncoderOffset, ServoLag)
 
 
 @dataclass(frozen=True)
@@ -153,6 +180,8 @@ class Schedule:
     latency: int = 0
     mass_scale: float = 1.0
     friction_scale: float = 1.0
+    joint_offset: np.ndarray | None = None  # (7,) rad: encoder reading minus true angle
+    lag_s: float = 0.0  # the servo's time constant
 
     def describe(self) -> dict:
         d = {}
@@ -173,6 +202,10 @@ class Schedule:
             d["latency"] = {"steps": self.latency}
         if (self.mass_scale, self.friction_scale) != (1.0, 1.0):
             d["mass-friction"] = {"mass_scale": self.mass_scale, "friction_scale": self.friction_scale}
+        if self.joint_offset is not None:
+            d["encoder-offset"] = {"offset_rad": self.joint_offset.tolist()}
+        if self.lag_s:
+            d["servo-lag"] = {"time_constant_s": self.lag_s}
         return d
 
 
@@ -199,6 +232,11 @@ def draw(
             kw["latency"] = p.steps
         elif isinstance(p, MassFriction):
             kw["mass_scale"], kw["friction_scale"] = float(rng.uniform(*p.mass)), float(rng.uniform(*p.friction))
+        elif isinstance(p, EncoderOffset):
+            size = np.radians(rng.uniform(*p.degrees, size=7))
+            kw["joint_offset"] = size * rng.choice([-1.0, 1.0], size=7)
+        elif isinstance(p, ServoLag):
+            kw["lag_s"] = float(rng.uniform(*p.seconds))
     return Schedule(**kw)
 
 

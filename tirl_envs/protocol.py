@@ -9,7 +9,8 @@ from typing import Callable, Sequence
 import gymnasium as gym
 import numpy as np
 
-from tirl_envs import check_env_id, kinematics, robot
+from tirl_envs import check_env_id, kinematics, measures, robot
+from tirl_envs import perturbations as perturbations_mod
 from tirl_envs.envs.base import check_duration, check_goal_offset, horizon_for, with_backend
 from tirl_envs.expert import expert_plan
 from tirl_envs.rollout import PlanFollower, run_episode
@@ -22,6 +23,11 @@ class Task:
     duration: float  # s
     goal_offset: tuple[float, float]  # m, from the task's goal centre
     bin_cm: float  # distance of the goal from the centre, cm
+    #: m: the flange starts this far from the usual start pose, still pointing down (the ``start_q`` reset
+    #: option, solved for each backend's arm by ``start_q_for``); None: the usual start
+    start_offset: tuple[float, float, float] | None = None
+    #: what acts on the episode (``tirl_envs.perturbations`` objects), drawn from the episode's seed
+    perturbations: tuple = ()
 
 
 @dataclass
@@ -35,6 +41,11 @@ class EpisodeResult:
     #: m, mean keypoint distance of the plan's last state in the kinematic model (NaN for a policy): what
     #: the paper's appendix measures, before physics.
     planned_distance: float = float("nan")
+    #: ``tirl_envs.measures``: the peak contact force between the held object and the fixtures (N), the
+    #: flange's mean squared jerk (m^2/s^6), and the arrival time minus the commanded end (s; NaN: no arrival)
+    peak_contact_force: float = float("nan")
+    flange_jerk: float = float("nan")
+    arrival_error: float = float("nan")
 
 
 def test_tasks(
@@ -65,18 +76,34 @@ def test_tasks(
 
 @lru_cache(maxsize=4096)
 def _expert_keypoints(
-    env_id: str, duration: float, goal_offset: tuple[float, float], control_hz: float, backend: str
+    env_id: str, duration: float, goal_offset: tuple[float, float], control_hz: float, backend: str, start=None
 ) -> np.ndarray:
-    return expert_plan(env_id, duration, goal_offset, control_hz=control_hz, backend=backend)[1]
+    start_q = None if start is None else start_q_for(start, backend)
+    return expert_plan(env_id, duration, goal_offset, control_hz=control_hz, backend=backend, start_q=start_q)[1]
 
 
 def expert_keypoints(
     env_id: str, task: Task, *, control_hz: float = robot.CONTROL_HZ, backend: str = "pybullet"
 ) -> np.ndarray:
-    """The expert's (unwarped) keypoint trajectory (T+1, K, 3) for a task: the target speed."""
+    """The expert's (unwarped) keypoint trajectory (T+1, K, 3) for a task, from the task's start: the target
+    speed."""
+    start = None if task.start_offset is None else tuple(task.start_offset)
     return _expert_keypoints(
-        env_id, float(task.duration), tuple(task.goal_offset), float(control_hz), robot.check_backend(backend)
+        env_id, float(task.duration), tuple(task.goal_offset), float(control_hz), robot.check_backend(backend), start
     ).copy()
+
+
+@lru_cache(maxsize=4096)
+def _start_q(start_offset: tuple[float, float, float], backend: str) -> np.ndarray:
+    arm = robot.arm(backend)
+    flange = robot.START_EE_POSITION + np.asarray(start_offset, dtype=np.float64)
+    return kinematics.solve_ik(flange[None], robot.EE_DOWN, arm.start_q, backend=backend)[0]
+
+
+def start_q_for(start_offset, backend: str = "pybullet") -> np.ndarray:
+    """The backend's joints (7,) with the flange ``start_offset`` (3,) m from the usual start, pointing down
+    (IK from the usual start; raises if the pose is out of reach)."""
+    return _start_q(tuple(float(v) for v in start_offset), robot.check_backend(backend)).copy()
 
 
 def execute(
@@ -110,8 +137,11 @@ def execute(
     )
     try:
         options = {"duration": task.duration, "goal_offset": task.goal_offset}
-        if perturbations:
-            options["perturbations"] = perturbations
+        if task.start_offset is not None:
+            options["start_q"] = start_q_for(task.start_offset, backend)
+        acting = tuple(task.perturbations) + tuple(perturbations_mod.parse(perturbations))
+        if acting:
+            options["perturbations"] = acting
         if joint_plan is not None:
             horizon = horizon_for(task.duration, env.unwrapped.control_hz)
             plan = np.asarray(joint_plan, dtype=np.float64)
@@ -119,8 +149,9 @@ def execute(
                 raise ValueError(
                     f"joint plan for a {task.duration} s task must have shape ({horizon + 1}, 7), got {plan.shape}"
                 )
-            policy = PlanFollower(plan, env.unwrapped.max_delta, backend=backend)
+            policy = PlanFollower(plan, env.unwrapped.max_delta, backend=backend, start_q=options.get("start_q"))
         traj = run_episode(env, policy, seed=seed, options=options)
+        peak_force, hz = env.unwrapped.peak_contact_force, env.unwrapped.control_hz
     finally:
         if own:
             env.close()
@@ -138,5 +169,14 @@ def execute(
         desired = task_for(env_id).desired_keypoints(task.goal_offset)
         planned = float(keypoint_distance(kinematics.keypoints_np(plan[-1], backend), desired))
     return EpisodeResult(
-        task, float(info["distance"]), bool(info["is_success"]), traj.keypoints, speed_error, info, planned
+        task,
+        float(info["distance"]),
+        bool(info["is_success"]),
+        traj.keypoints,
+        speed_error,
+        info,
+        planned,
+        peak_force,
+        measures.flange_jerk(traj.joint_positions, hz, backend),
+        measures.arrival_error(traj.successes, hz),
     )

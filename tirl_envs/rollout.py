@@ -20,27 +20,33 @@ class Trajectory:
     actions: np.ndarray  # (T, 7) the policy's actions after clipping: rad, as applied, for the plain env
     final_info: dict
     phases: np.ndarray | None = None  # (T+1,) the env's phase at each state
+    successes: np.ndarray | None = None  # (T+1,) info["is_success"] at each state
 
 
 class PlanFollower:
     """A policy that tracks a joint plan (T+1, 7) open loop: each action moves the commanded target to the
     next plan point, clipped to the action box, so clipping never accumulates drift."""
 
-    def __init__(self, plan: np.ndarray, max_delta: float, *, backend: str = "pybullet") -> None:
+    def __init__(self, plan: np.ndarray, max_delta: float, *, backend: str = "pybullet", start_q=None) -> None:
         plan = np.asarray(plan, dtype=np.float64)
         if plan.ndim != 2 or plan.shape[1] != robot.N_JOINTS or len(plan) < 2:
             raise ValueError(f"joint plan must have shape (T+1, {robot.N_JOINTS}) with T >= 1, got {plan.shape}")
         if not np.all(np.isfinite(plan)):
             raise ValueError("joint plan contains NaN or inf")
         self.arm = robot.arm(backend)
-        if np.abs(plan[0] - self.arm.start_q).max() > 1e-3:
+        start = self.arm.start_q if start_q is None else np.asarray(start_q, dtype=np.float64)
+        if np.abs(plan[0] - start).max() > 1e-3:
+            where = (
+                f"the {backend} arm's START_Q (robot.arm({backend!r}).start_q)"
+                if start_q is None
+                else "the episode's start_q"
+            )
             raise ValueError(
-                f"joint plan must start at the {backend} arm's START_Q (the env's start configuration, "
-                f"robot.arm({backend!r}).start_q); max difference is "
-                f"{np.abs(plan[0] - self.arm.start_q).max():.4f} rad"
+                f"joint plan must start at {where}, the env's start configuration; max difference is "
+                f"{np.abs(plan[0] - start).max():.4f} rad"
             )
         self.plan, self.max_delta = plan, max_delta
-        self._cmd = self.arm.start_q.copy()
+        self._cmd = start.copy()
         self._t = 0
 
     def __call__(self, obs: dict) -> np.ndarray:
@@ -68,7 +74,7 @@ def run_episode(env, policy: Policy, *, seed: int | None = None, options: dict |
     else:
         low, high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
     qs, qds, kps, acts = [info["joint_positions"]], [info["joint_velocities"]], [info["keypoints"]], []
-    phases = [info["phase"]]
+    phases, successes = [info["phase"]], [info["is_success"]]
     done = False
     while not done:
         a = np.clip(np.asarray(policy(obs), dtype=np.float64), low, high)
@@ -79,4 +85,7 @@ def run_episode(env, policy: Policy, *, seed: int | None = None, options: dict |
         qds.append(info["joint_velocities"])
         kps.append(info["keypoints"])
         phases.append(info["phase"])
-    return Trajectory(np.array(qs), np.array(qds), np.array(kps), np.array(acts), info, np.array(phases))
+        successes.append(info["is_success"])
+    return Trajectory(
+        np.array(qs), np.array(qds), np.array(kps), np.array(acts), info, np.array(phases), np.array(successes)
+    )

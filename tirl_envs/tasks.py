@@ -82,11 +82,14 @@ class Task:
             for b in self.fixtures_at_centre
         ]
 
-    def expert_waypoints(self, goal_offset) -> np.ndarray:
-        """Tip waypoints (N, 3) of the demonstrated strategy: move at the start height above the target, then down."""
-        start_tip = start_keypoints()[-1]
+    def expert_waypoints(self, goal_offset, start_tip=None) -> np.ndarray:
+        """Tip waypoints (N, 3) of the demonstrated strategy: move at the start height above the target, then
+        down. ``start_tip`` (3,): where the tip starts when not at the usual start pose; the waypoint above the
+        target stays at the usual start height."""
+        usual = start_keypoints()[-1]
+        start_tip = usual if start_tip is None else np.asarray(start_tip, dtype=np.float64)
         target_tip = self.desired_keypoints(goal_offset)[-1]
-        above = np.array([target_tip[0], target_tip[1], start_tip[2]])
+        above = np.array([target_tip[0], target_tip[1], usual[2]])
         return np.stack([start_tip, above, target_tip])
 
     @property

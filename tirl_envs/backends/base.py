@@ -106,6 +106,12 @@ class Backend(Protocol):
     def step(self, n_substeps: int) -> None:
         """Advance physics by n substeps of 1 / robot.PHYSICS_HZ seconds."""
 
+    #: the largest ``contact_force`` (N) after any physics tick since the last reset
+    peak_contact_force: float
+
+    def contact_force(self) -> float:
+        """The summed normal force (N) between the held object and the fixtures (bin, block, hole), now."""
+
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured joint positions and velocities, each (7,)."""
 

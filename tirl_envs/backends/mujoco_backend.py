@@ -220,6 +220,9 @@ class MuJoCoBackend:
         self._built_friction = m.geom_friction[self._friction_geoms, 0].copy()
         self._built_mass = float(m.body_mass[self._held_body])
         self._push = None
+        self._fixture_set = frozenset(self._fixture_bodies)
+        self._force6 = np.zeros(6)
+        self.peak_contact_force = 0.0  # N, since the last reset
         self._flange_body = m.body(f"robot0_{robot.arm('mujoco').ee_link}").id
         self._intact = True
 
@@ -230,6 +233,7 @@ class MuJoCoBackend:
             m.body_quat[body] = np.array(_quat(box.rpy).split(), dtype=np.float64)
         mj.mj_resetData(m, d)
         self._push = None
+        self.peak_contact_force = 0.0
         d.qpos[self._arm_qpos] = q
         d.qpos[self._grasp_qpos] = 0.0
         self.set_joint_targets(q)
@@ -269,16 +273,33 @@ class MuJoCoBackend:
             force, ticks, body = self._push
             pushed = min(ticks, n_substeps)
             self.data.xfrc_applied[body, :3] = force
-            self._mj.mj_step(self.model, self.data, nstep=pushed * SUBSTEPS_PER_TICK)
+            self._ticks(pushed)
             self.data.xfrc_applied[body, :3] = 0.0
             self._push = None if ticks <= n_substeps else (force, ticks - n_substeps, body)
             n_substeps -= pushed
         if n_substeps:
-            self._mj.mj_step(self.model, self.data, nstep=n_substeps * SUBSTEPS_PER_TICK)
+            self._ticks(n_substeps)
         if self._intact and self._slip() > self.compliance.grasp_slip_limit:
             for k in self._grasp_servo:  # let go: six unforced joints, a free body
                 getattr(self.model, k)[self._grasp_act] = 0.0
             self._intact = False
+
+    def _ticks(self, n: int) -> None:
+        """n physics ticks (each SUBSTEPS_PER_TICK MuJoCo steps, as one mj_step call of nstep would take), the
+        peak contact force read after each."""
+        for _ in range(n):
+            self._mj.mj_step(self.model, self.data, nstep=SUBSTEPS_PER_TICK)
+            self.peak_contact_force = max(self.peak_contact_force, self.contact_force())
+
+    def contact_force(self) -> float:
+        """The summed normal force (N) between the held object and the fixtures, now."""
+        m, d, held, total = self.model, self.data, self._held_body, 0.0
+        for i in range(d.ncon):
+            b1, b2 = m.geom_bodyid[d.contact[i].geom1], m.geom_bodyid[d.contact[i].geom2]
+            if (b1 == held and b2 in self._fixture_set) or (b2 == held and b1 in self._fixture_set):
+                self._mj.mj_contactForce(m, d, i, self._force6)
+                total += abs(float(self._force6[0]))
+        return total
 
     def _slip(self) -> float:
         """How far (m) the held object's farthest keypoint is from where the grasp holds it (the flange's frame,

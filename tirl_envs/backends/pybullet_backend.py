@@ -85,6 +85,7 @@ class PyBulletBackend:
         self._axial_c = 2.0 * np.sqrt(self._axial_k * HELD_MASS)  # critically damped on the held mass
         self._axial_prev = 0.0
         self._push = None  # [force (3,), substeps left, body, link] while a push acts
+        self.peak_contact_force = 0.0  # N, since the last reset
 
     # -- scene -------------------------------------------------------------------------------------
     def build(self, fixtures: Sequence[Box], held_half_extents, held_rgba, held_shape: str = "box") -> None:
@@ -115,6 +116,7 @@ class PyBulletBackend:
             p.resetJointState(self.robot_id, j, float(q[j]), 0.0, **self._c)
         self.set_joint_targets(q)
         self._push = None
+        self.peak_contact_force = 0.0
         self._release()
         ls = p.getLinkState(self.robot_id, robot.EE_LINK_INDEX, computeForwardKinematics=True, **self._c)
         pos, orn = p.multiplyTransforms(ls[4], ls[5], self._grasp_pos, (0, 0, 0, 1))
@@ -184,6 +186,7 @@ class PyBulletBackend:
             if self._push is not None:
                 self._apply_push()
             p.stepSimulation(**self._c)
+            self.peak_contact_force = max(self.peak_contact_force, self.contact_force())
         if self._grasp >= 0 and self._slip() > self.compliance.grasp_slip_limit:
             self._release()
 
@@ -228,6 +231,11 @@ class PyBulletBackend:
         return float(np.max(np.linalg.norm(self.held_keypoints() - rest, axis=1)))
 
     # -- state -------------------------------------------------------------------------------------
+    def contact_force(self) -> float:
+        """The summed normal force (N) between the held object and the fixtures, now."""
+        fixtures = self._fixture_ids
+        return float(sum(c[9] for c in p.getContactPoints(bodyA=self.held_id, **self._c) if c[2] in fixtures))
+
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         states = p.getJointStates(self.robot_id, self._joints, **self._c)
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])

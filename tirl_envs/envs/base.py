@@ -138,6 +138,19 @@ OBSERVATION_HIGH = np.concatenate([robot.JOINT_UPPER, np.full(robot.N_JOINTS, 50
 )
 
 
+def check_start_q(start_q: Any, arm: robot.Arm) -> np.ndarray:
+    """A start configuration (7,) rad within the arm's joint limits (the ``start_q`` reset option)."""
+    try:
+        q = np.asarray(start_q, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"start_q must be {robot.N_JOINTS} joint angles in rad, got {start_q!r}") from None
+    if q.shape != (robot.N_JOINTS,) or not np.all(np.isfinite(q)):
+        raise ValueError(f"start_q must be {robot.N_JOINTS} finite joint angles in rad, got shape {q.shape}")
+    if not np.array_equal(arm.clamp(q), q):
+        raise ValueError(f"start_q {np.round(q, 4).tolist()} is outside the {arm.name}'s joint limits")
+    return q
+
+
 def make_observation(q, qd, keypoints, phase: float, desired_keypoints) -> dict:
     """The env's Dict observation from measured state: the one place it is built (the env, datasets and
     policies trained on demos all use it, so they see bitwise the same float32 arrays)."""
@@ -273,6 +286,7 @@ class TIRLEnv(gym.Env):
         self._t = 0
         self._needs_reset = True  # reset() before step(), as Gymnasium's OrderEnforcing would enforce
         self._q_cmd = self.arm.start_q.copy()
+        self._q_applied = self._q_cmd.copy()
         self._desired = task.desired_keypoints(self.goal_offset)
 
     # -- episode parameters ------------------------------------------------------------------------
@@ -318,8 +332,15 @@ class TIRLEnv(gym.Env):
         return self._phase(self._t)
 
     def measured_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """The measured joint positions (7,) rad and the held object's keypoints (K, 3) m, now."""
-        return self._backend.joint_state()[0], self._backend.held_keypoints()
+        """The measured joint positions (7,) rad (as the encoders read them) and the held object's keypoints
+        (K, 3) m (from physics), now."""
+        return self._measured_joints()[0], self._backend.held_keypoints()
+
+    @property
+    def peak_contact_force(self) -> float:
+        """The largest normal force (N) between the held object and the fixtures (Place's bin, PegHole's block,
+        hole and chamfer) at any physics tick of the episode so far: what fragile parts feel."""
+        return float(self._backend.peak_contact_force)
 
     @property
     def episode_goal_offset(self) -> np.ndarray:
@@ -336,15 +357,17 @@ class TIRLEnv(gym.Env):
         if options is not None and not isinstance(options, dict):
             raise ValueError(f"options must be a dict with keys 'duration' and/or 'goal_offset', got {options!r}")
         options = dict(options or {})
-        unknown = set(options) - {"goal_offset", "duration", "perturbations"}
+        unknown = set(options) - {"goal_offset", "duration", "perturbations", "start_q"}
         if unknown:
             raise ValueError(
-                f"unknown reset options {sorted(unknown)}; allowed: 'goal_offset', 'duration', 'perturbations'"
+                f"unknown reset options {sorted(unknown)}; allowed: 'goal_offset', 'duration', 'perturbations', "
+                "'start_q'"
             )
         # validate everything first, then apply: a refused reset leaves the env as it was
         duration = check_duration(options.get("duration", self.duration))
         horizon = horizon_for(duration, self.control_hz)
         offset = check_goal_offset(options.get("goal_offset", self.goal_offset))
+        start_q = check_start_q(options["start_q"], self.arm) if "start_q" in options else self.arm.start_q
         chosen = perturbations_mod.parse(options.get("perturbations"))
         schedule = perturbations_mod.draw(chosen, self.np_random, horizon, robot.PHYSICS_HZ)
 
@@ -354,8 +377,9 @@ class TIRLEnv(gym.Env):
         self._pending = deque(np.zeros(robot.N_JOINTS) for _ in range(schedule.latency))
         self._desired = self.task.desired_keypoints(self._episode_offset)
         self._t = 0
-        self._q_cmd = self.arm.start_q.copy()
-        self._backend.reset(self._q_cmd, self.task.fixtures(self._episode_offset))
+        self._q_cmd = start_q.copy()  # in the encoders' frame: the arm is homed to read it
+        self._q_applied = self._true_joints(self._q_cmd)  # what the servos track (behind the command under a lag)
+        self._backend.reset(self._q_applied, self.task.fixtures(self._episode_offset))
         if self._scaled or (schedule.mass_scale, schedule.friction_scale) != (1.0, 1.0):
             self._backend.scale_held_dynamics(schedule.mass_scale, schedule.friction_scale)
             self._scaled = (schedule.mass_scale, schedule.friction_scale) != (1.0, 1.0)
@@ -378,8 +402,17 @@ class TIRLEnv(gym.Env):
         # Out-of-range deltas are clipped to the action box, like a joint speed limit.
         a = np.clip(a, -self.max_delta, self.max_delta)
         self._q_cmd = self.arm.clamp(self._q_cmd + a)
-        self._backend.set_joint_targets(self._q_cmd)
-        self._backend.step(self.substeps)
+        target = self._true_joints(self._q_cmd)
+        if self._schedule.lag_s:  # a first-order lag, updated every physics tick
+            keep = np.exp(-1.0 / (robot.PHYSICS_HZ * self._schedule.lag_s))
+            for _ in range(self.substeps):
+                self._q_applied = keep * self._q_applied + (1.0 - keep) * target
+                self._backend.set_joint_targets(self._q_applied)
+                self._backend.step(1)
+        else:
+            self._q_applied = target
+            self._backend.set_joint_targets(target)
+            self._backend.step(self.substeps)
         self._t += 1
         obs, info = self._observe()
         # from the float32 observation, so that compute_reward on it gives exactly this reward (HER relies on it)
@@ -440,8 +473,18 @@ class TIRLEnv(gym.Env):
                 f"{what}() called on a closed {type(self).__name__}; make a new env with gym.make"
             )
 
-    def _observe(self):
+    def _true_joints(self, q_encoder: np.ndarray) -> np.ndarray:
+        """Joint angles in physics for encoder readings (an ``EncoderOffset`` makes them differ)."""
+        off = self._schedule.joint_offset
+        return q_encoder if off is None else q_encoder - off
+
+    def _measured_joints(self) -> tuple[np.ndarray, np.ndarray]:
         q, qd = self._backend.joint_state()
+        off = self._schedule.joint_offset
+        return (q if off is None else q + off), qd
+
+    def _observe(self):
+        q, qd = self._measured_joints()
         kp = self._backend.held_keypoints()
         phase = self._phase(self._t)
         obs = make_observation(q, qd, kp, phase, self._desired)
