@@ -38,6 +38,7 @@ from tirl_envs import demos as demos_mod
 from tirl_envs import protocol
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.naive import NAIVE_MOVERS
+from tirl_envs.splits import split_tasks
 from tirl_envs.tasks import scene_fingerprint
 from tirl_envs.version import RESULTS_VERSION, provenance
 from tirl_irl.evaluate import summarise
@@ -170,6 +171,7 @@ def cell_config(cell: Cell, preset: Preset, method=None) -> dict:
         "scene": scene_fingerprint(cell.env),
         **({"transfer": cell.targets(preset)} if preset.transfer and method.transfers else {}),
         **({"robust": robust_runs(preset, method)} if preset.perturbations else {}),
+        **({"splits": split_runs(preset, method)} if preset.splits else {}),
     }
 
 
@@ -196,6 +198,13 @@ def robust_runs(preset: Preset, method) -> list[list[str]]:
     controllers = [c for c in method.controllers if c in preset.controllers] or [method.controllers[0]]
     runs = [[c, p] for c in controllers for p in preset.perturbations]
     return [[c, "none"] for c in controllers if c not in ("open-loop", "policy")] + runs
+
+
+def split_runs(preset: Preset, method) -> list[list[str]]:
+    """The (split, controller) pairs a headroom preset runs a method under: each split, under each of the
+    method's controllers the preset names (its first one where it names none)."""
+    controllers = [c for c in method.controllers if c in preset.controllers] or [method.controllers[0]]
+    return [[s, c] for s in preset.splits for c in controllers]
 
 
 def config_hash(cfg: dict) -> str:
@@ -325,6 +334,10 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
                 {**row, "controller": controller, "perturbation": perturbation}
                 for row in _rows(cell, "perturbed", results_)
             ]
+        for split, controller in split_runs(preset, method) if preset.splits else []:
+            tasks_ = split_tasks(cell.env, split, preset.task_seed, goals_per_bin=preset.goals_per_bin)
+            acted = method.act(cell.env, tasks_, env_kwargs, controller=None if controller == "policy" else controller)
+            rows += [{**row, "controller": controller} for row in _rows(cell, split, acted)]
         t_eval = time.perf_counter() - t0 - t_demos - t_train
         cfg = cell_config(cell, preset, method)
         record = {
@@ -584,6 +597,9 @@ def write_outputs(results: Path, records: list[dict], *, plots: bool = True) -> 
     from tirl_bench import robust
 
     robust.write(results, rows)
+    from tirl_bench import hard
+
+    hard.write(results, rows)
     if plots:
         from tirl_bench import plots as plots_mod
 

@@ -198,10 +198,14 @@ class NaiveMover:
 
     def act(self, env_id, tasks, env_kwargs, perturbations=(), controller=None):
         from tirl_envs.naive import naive_plan
+        from tirl_envs.protocol import start_of
         from tirl_irl.evaluate import execute_plans
 
         backend = env_kwargs.get("backend", "pybullet")
-        plans = [naive_plan(env_id, self.mover, t.duration, t.goal_offset, backend=backend) for t in tasks]
+        plans = [
+            naive_plan(env_id, self.mover, t.duration, t.goal_offset, backend=backend, start_q=start_of(t, backend))
+            for t in tasks
+        ]
         return execute_plans(env_id, tasks, plans, env_kwargs=env_kwargs, perturbations=perturbations)
 
 
@@ -221,9 +225,12 @@ class Expert:
         return {}
 
     def act(self, env_id, tasks, env_kwargs, perturbations=(), controller=None):
-        from tirl_envs.expert import expert_plan
-        from tirl_irl.evaluate import execute_plans
+        from tirl_envs.expert import ExpertPolicy, expert_plan
+        from tirl_irl.evaluate import execute_plans, execute_policies
 
+        if any(t.start_offset is not None or t.perturbations for t in tasks):  # the splits: plan per episode
+            policy = ExpertPolicy(env_id)
+            return execute_policies(env_id, tasks, lambda d: policy, env_kwargs=env_kwargs, perturbations=perturbations)
         hz, backend = env_kwargs.get("control_hz", 5.0), env_kwargs.get("backend", "pybullet")
         plans = [expert_plan(env_id, t.duration, t.goal_offset, control_hz=hz, backend=backend)[0] for t in tasks]
         return execute_plans(env_id, tasks, plans, env_kwargs=env_kwargs, perturbations=perturbations)

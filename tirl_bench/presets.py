@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from tirl_envs import ENVS, LATEST_ENVS
 from tirl_envs.envs.base import MAX_GOAL_OFFSET, check_control_hz, check_duration
 from tirl_envs.robot import BACKENDS
-from tirl_envs.spec import CONTEXTS, PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN
+from tirl_envs.spec import CONTEXTS, PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN, SPLITS
 from tirl_irl.names import BASELINE_NAMES, COST_NAMES, INNER_RULES, PRIMITIVE_NAMES, SETTINGS_PROFILES
 from tirl_irl.settings import TrainSettings
 
@@ -115,6 +115,10 @@ class Preset:
     perturbations: tuple[str, ...] = ()
     controllers: tuple[str, ...] = ("open-loop",)
     expert: bool = False
+    #: The headroom tables (``hard.md``): every cell also runs on each of these splits
+    #: (``tirl_envs.splits.SPLITS``, ``goals_per_bin`` goals per duration and bin), once per controller it has
+    #: that ``controllers`` names (its first one if none).
+    splits: tuple[str, ...] = ()
     #: One line for ``tirl bench --help``: what the preset is, its size and its run time.
     about: str = ""
 
@@ -172,6 +176,10 @@ class Preset:
         unknown = [p for p in self.perturbations if p not in NAMES]
         if unknown:
             raise ValueError(f"unknown perturbations {unknown}; known: {', '.join(NAMES)}")
+        if any(s not in SPLITS for s in self.splits):
+            raise ValueError(
+                f"unknown splits {[s for s in self.splits if s not in SPLITS]}; known: {', '.join(SPLITS)}"
+            )
         if not self.controllers or any(c not in CONTROLLERS for c in self.controllers):
             raise ValueError(f"controllers must be a non-empty subset of {CONTROLLERS}, got {self.controllers!r}")
         for v in (self.bc_epochs,):
@@ -266,6 +274,20 @@ PRESETS: dict[str, Preset] = {
             about="open loop against closed loop: the lambda costs (gn/tuned, plain and goal-exact, fully trained), "
             "BC, the primitives, the naive floor and the expert under each perturbation and controller, both envs, "
             "context c, 3 seeds, 18 test tasks; 54 cells, ~30 min on 2 cores",
+        ),
+        Preset(
+            name="hard",
+            costs=("lambda-rbf", "lambda-mlp"),
+            contexts=("c",),
+            variants=GN_TUNED,
+            goals_per_bin=2,
+            eval_train=False,
+            controllers=("open-loop", "replan", "online"),
+            expert=True,
+            splits=SPLITS,
+            about="headroom: the lambda costs (gn/tuned, plain and goal-exact; open loop and replanning), BC, the "
+            "primitives (open loop and online), the naive floor and the expert on every split of tirl_envs.splits "
+            "(2 goals per duration and bin: 92 tasks), both envs, context c, 3 seeds",
         ),
         Preset(
             name="micro",

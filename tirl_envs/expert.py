@@ -73,9 +73,8 @@ def expert_plan(
     horizon = horizon_for(check_duration(duration), hz)
     offset = check_goal_offset(goal_offset)
     s = min_jerk(_check_warp(warp, horizon + 1))
-    start_tip = (
-        None if start_q is arm.start_q and joint_offset is None else kinematics.keypoints_np(true_start, backend)[-1]
-    )
+    usual = np.array_equal(start_q, arm.start_q) and joint_offset is None  # the demos' own plan, bit for bit
+    start_tip = None if usual else kinematics.keypoints_np(true_start, backend)[-1]
     tips = along_path(task.expert_waypoints(offset, start_tip), s)
     flange = tips - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1]
     q = kinematics.solve_ik(flange, robot.EE_DOWN, true_start, backend=backend)
@@ -110,7 +109,7 @@ class ExpertPolicy:
         u = env.unwrapped
         drawn = u.perturbations if self.privileged else {}
         offset = drawn.get("encoder-offset", {}).get("offset_rad")
-        start = np.asarray(info["joint_positions"], dtype=np.float64)  # as the encoders read it
+        start = u.episode_start_q  # as commanded and read by the encoders
         plan, _ = expert_plan(
             self.env_id,
             u.episode_duration,

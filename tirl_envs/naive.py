@@ -27,8 +27,10 @@ def naive_plan(
     goal_offset=(0.0, 0.0),
     control_hz: float = robot.CONTROL_HZ,
     backend: str = "pybullet",
+    start_q=None,
 ) -> np.ndarray:
-    """Joint plan (T+1, 7) of a naive mover for the backend's arm, T = round(duration * control_hz)."""
+    """Joint plan (T+1, 7) of a naive mover for the backend's arm, T = round(duration * control_hz), from
+    ``start_q`` (default: the arm's start pose)."""
     if mover not in NAIVE_MOVERS:
         raise ValueError(f"unknown naive mover {mover!r}; known: {', '.join(NAIVE_MOVERS)}")
     task = task_for(env_id)
@@ -36,11 +38,13 @@ def naive_plan(
     T = horizon_for(check_duration(duration), hz)
     offset = check_goal_offset(goal_offset)
     s = min_jerk(np.linspace(0.0, 1.0, T + 1))
-    start_q = robot.arm(backend).start_q
+    usual = start_q is None
+    start_q = robot.arm(backend).start_q if usual else np.asarray(start_q, dtype=np.float64)
     if mover == "joint-line":
         q_goal = expert_plan(env_id, duration, offset, control_hz=hz, backend=backend)[0][-1]
         return start_q + s[:, None] * (q_goal - start_q)
-    tips = along_path(task.expert_waypoints(offset)[[0, -1]], s)
+    start_tip = None if usual else kinematics.keypoints_np(start_q, backend)[-1]
+    tips = along_path(task.expert_waypoints(offset, start_tip)[[0, -1]], s)
     q = kinematics.solve_ik(tips - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1], robot.EE_DOWN, start_q, backend=backend)
     q[0] = start_q
     return q

@@ -100,6 +100,11 @@ def _start_q(start_offset: tuple[float, float, float], backend: str) -> np.ndarr
     return kinematics.solve_ik(flange[None], robot.EE_DOWN, arm.start_q, backend=backend)[0]
 
 
+def start_of(task: Task, backend: str = "pybullet") -> np.ndarray | None:
+    """The task's start joints for the backend's arm, or None for the usual start pose."""
+    return None if task.start_offset is None else start_q_for(task.start_offset, backend)
+
+
 def start_q_for(start_offset, backend: str = "pybullet") -> np.ndarray:
     """The backend's joints (7,) with the flange ``start_offset`` (3,) m from the usual start, pointing down
     (IK from the usual start; raises if the pose is out of reach)."""

@@ -8,3 +8,5 @@ CONTEXTS = ("a", "b", "c")
 PAPER_DURATIONS = (2.0, 3.0, 4.0, 5.0, 6.0)  # s
 PAPER_BINS_CM = (1.0, 3.0, 5.0)
 PAPER_GOALS_PER_BIN = 10
+#: The headroom splits (``tirl_envs.splits``).
+SPLITS = ("far-goals", "extreme-durations", "start-poses", "model-mismatch")

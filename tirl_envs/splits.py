@@ -27,7 +27,7 @@ import numpy as np
 from tirl_envs import check_env_id, robot
 from tirl_envs.perturbations import EncoderOffset, ServoLag
 from tirl_envs.protocol import Task, test_tasks
-from tirl_envs.spec import PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN
+from tirl_envs.spec import PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN, SPLITS
 
 FAR_BINS_CM = (6.5, 8.0)
 EXTREME_DURATIONS = (1.5, 9.0)
@@ -37,8 +37,6 @@ START_MAX_BELOW_HORIZONTAL = np.radians(30.0)
 #: the elbow meets its limit and the flange cannot point down (checked for both arms in the tests).
 START_MIN_RADIUS_M = 0.40
 MISMATCH = (EncoderOffset(), ServoLag())
-
-SPLITS = ("far-goals", "extreme-durations", "start-poses", "model-mismatch")
 
 
 def draw_start_offset(rng: np.random.Generator) -> tuple[float, float, float]:

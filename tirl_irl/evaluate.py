@@ -29,6 +29,9 @@ def episode_row(result: protocol.EpisodeResult) -> dict:
         "speed_error": result.speed_error,
         # TIRL-PegHole-v0's success did not ask for the grasp, so the grasp at the end is kept beside it
         "grasp_intact": bool(result.final_info["grasp_intact"]),
+        "peak_contact_force": result.peak_contact_force,  # N
+        "flange_jerk": result.flange_jerk,  # m^2/s^6
+        "arrival_error": result.arrival_error,  # s; NaN: never arrived for good
     }
 
 
@@ -123,8 +126,15 @@ def evaluate(
     t0 = time.perf_counter()
     for duration, idx in by_duration.items():
         goals = np.stack([task.desired_keypoints(tasks[i].goal_offset) for i in idx])
+        starts = [protocol.start_of(tasks[i], backend) for i in idx]
+        q0 = (
+            None
+            if all(q is None for q in starts)
+            else np.stack([robot.arm(backend).start_q if q is None else q for q in starts])
+        )
         p = plan(
             cost,
+            q0=q0,
             goal=goals,
             duration=duration,
             control_hz=hz,
@@ -161,7 +171,7 @@ def execute_plans(
     env = gym.make(env_id, **(env_kwargs or {}))
     try:
         return [
-            protocol.execute(env_id, t, p, env=env, **_perturbed(perturbations, i))
+            protocol.execute(env_id, t, p, env=env, **_perturbed(perturbations, i, t))
             for i, (t, p) in enumerate(zip(tasks, plans))
         ]
     finally:
@@ -181,7 +191,7 @@ def execute_policies(
     env = gym.make(env_id, **(env_kwargs or {}))
     try:
         return [
-            protocol.execute(env_id, t, policy=policy_for(t.duration), env=env, **_perturbed(perturbations, i))
+            protocol.execute(env_id, t, policy=policy_for(t.duration), env=env, **_perturbed(perturbations, i, t))
             for i, t in enumerate(tasks)
         ]
     finally:
@@ -191,9 +201,12 @@ def execute_policies(
 CONTROLLERS = ("open-loop", "replan")
 
 
-def _perturbed(perturbations, index: int) -> dict:
-    """The execute() arguments of task ``index``: its perturbations drawn from seed ``index``, or none."""
-    return {"perturbations": perturbations, "seed": index} if perturbations else {}
+def _perturbed(perturbations, index: int, task: protocol.Task) -> dict:
+    """The execute() arguments of task ``index``: its perturbations (and the task's own) drawn from seed
+    ``index``, or none."""
+    if not perturbations and not task.perturbations:
+        return {}
+    return {"perturbations": perturbations, "seed": index}
 
 
 def report(results: Sequence[protocol.EpisodeResult]) -> dict:

@@ -196,8 +196,8 @@ class Primitive:
             _flange(tip)[None], robot.EE_DOWN, start if seed_q is None else seed_q, backend=backend
         )[0]
 
-    def start_state(self, backend: str) -> np.ndarray:
-        q = robot.arm(backend).start_q
+    def start_state(self, backend: str, start_q: np.ndarray | None = None) -> np.ndarray:
+        q = robot.arm(backend).start_q if start_q is None else np.asarray(start_q, dtype=np.float64)
         return _tip(q, backend) if self.kind == "dmp-cartesian" else q.copy()
 
     # -- the motion ---------------------------------------------------------------------------------
@@ -215,23 +215,28 @@ class Primitive:
         tiny = 1e-10 * np.eye(robot.N_JOINTS)  # exact conditioning, kept invertible
         return p.condition_position(start, tiny, t=0.0).condition_position(goal, tiny, t=1.0)
 
-    def targets(self, goal, duration: float, control_hz: float = robot.CONTROL_HZ, backend: str | None = None):
-        """The primitive's states at the control steps (T+1, dims), open loop: its own space."""
+    def targets(
+        self, goal, duration: float, control_hz: float = robot.CONTROL_HZ, backend: str | None = None, start_q=None
+    ):
+        """The primitive's states at the control steps (T+1, dims), open loop: its own space. ``start_q``: the
+        episode's start joints (default: the arm's start pose)."""
         backend = backend or self.backend
         hz, _ = check_control_hz(control_hz)
         T = horizon_for(check_duration(duration), hz)
-        g, y0 = self.goal_state(goal, backend), self.start_state(backend)
+        g, y0 = self.goal_state(goal, backend), self.start_state(backend, start_q)
         if self.kind == "promp":
             return self.promp(y0, g).mean_trajectory(np.linspace(0.0, 1.0, T + 1))
         state = DMPState(self.forcing_term(T / hz), y0, self.settings.int_dt)
         return np.stack([y0] + [state.advance(1.0 / hz, T / hz, g).copy() for _ in range(T)])
 
-    def plan(self, goal, duration: float, control_hz: float = robot.CONTROL_HZ, backend: str | None = None):
-        """An open-loop joint plan (T+1, 7) for ``protocol.execute``."""
+    def plan(
+        self, goal, duration: float, control_hz: float = robot.CONTROL_HZ, backend: str | None = None, start_q=None
+    ):
+        """An open-loop joint plan (T+1, 7) for ``protocol.execute``, from ``start_q`` (default: the start pose)."""
         backend = backend or self.backend
-        y = self.targets(goal, duration, control_hz, backend)
-        q = to_joints(self.kind, y, backend)
-        q[0] = robot.arm(backend).start_q
+        y = self.targets(goal, duration, control_hz, backend, start_q)
+        q = to_joints(self.kind, y, backend, start_q)
+        q[0] = robot.arm(backend).start_q if start_q is None else start_q
         return q
 
     def controller(self, *, phase_stop_gain: float = 0.0, feedback: bool = False) -> "PrimitiveController":
@@ -383,10 +388,10 @@ class PrimitiveController:
         p, self._env = self.primitive, env.unwrapped
         backend = self._env.backend
         self._backend, self._hz = backend, self._env.control_hz
-        self._cmd = robot.arm(backend).start_q.copy()
+        self._cmd = self._env.episode_start_q
         self._q_target = self._cmd.copy()
         self._goal_key, self._goal = None, None
-        self._y0 = p.start_state(backend)
+        self._y0 = p.start_state(backend, self._cmd)
         self._read_goal(obs)
         tau = self._env.horizon / self._hz
         if p.kind == "promp":
@@ -464,6 +469,7 @@ def execute_primitive(
     or ``online`` / ``online-feedback`` / ``online-stop`` (``PrimitiveController``: tracking the commanded
     targets, acting from the measured joints, or with phase stopping at ``phase_stop_gain``). The plan
     is for the arm of ``env_kwargs["backend"]`` (default: the demos') at ``env_kwargs["control_hz"]``."""
+    from tirl_envs.protocol import start_of
     from tirl_envs.tasks import task_for
     from tirl_irl.evaluate import execute_plans, execute_policies
 
@@ -478,7 +484,10 @@ def execute_primitive(
     if controller == "open-loop":
         task, hz = task_for(env_id), env_kwargs.get("control_hz", robot.CONTROL_HZ)
         backend = env_kwargs.get("backend", "pybullet")
-        plans = [primitive.plan(task.desired_keypoints(t.goal_offset), t.duration, hz, backend) for t in tasks]
+        plans = [
+            primitive.plan(task.desired_keypoints(t.goal_offset), t.duration, hz, backend, start_of(t, backend))
+            for t in tasks
+        ]
         return execute_plans(env_id, tasks, plans, env_kwargs=env_kwargs, perturbations=perturbations)
     gain = phase_stop_gain if controller == "online-stop" else 0.0
     feedback = controller == "online-feedback"

@@ -298,12 +298,12 @@ def test_a_changed_scene_invalidates_cached_cells_and_demos(micro_run, monkeypat
     assert bench.load_finished(out, place, bench.cell_config(place, MICRO)) is None  # recomputed, never reused
 
 
-def test_leaderboard_reports_peghole_success_with_the_grasp_held():
+def test_leaderboard_reports_peghole_v0_success_with_the_grasp_held():
     from tirl_bench import leaderboard
 
-    def row(seed, success, held, **extra):
+    def row(seed, success, held, env="TIRL-PegHole-v0", **extra):
         return {
-            "env": "TIRL-PegHole-v1",
+            "env": env,
             "cost": "lambda-rbf",
             "method": "lambda-rbf [gn/tuned]",
             "variant": "gn/tuned",
@@ -322,10 +322,13 @@ def test_leaderboard_reports_peghole_success_with_the_grasp_held():
 
     rows = [row(0, True, True), row(0, True, False), row(1, True, False), row(1, False, True)]
     lb = leaderboard.build(rows, [])
-    e = lb["envs"]["TIRL-PegHole-v1"]
+    e = lb["envs"]["TIRL-PegHole-v0"]
     assert e["test"]["lambda-rbf [gn/tuned]"][0] == 75.0
     assert e["test_held_success"]["lambda-rbf [gn/tuned]"][0] == 25.0  # seeds: 50% and 0% held
     assert "| lambda-rbf [gn/tuned] | 75.00 (35.36) | 25.00 (35.36) |" in leaderboard.to_markdown(lb)
+    # v1's success needs the grasp: no separate held table (its success is the held number)
+    v1 = leaderboard.build([row(0, True, True, env="TIRL-PegHole-v1")], [])
+    assert "still held" not in leaderboard.to_markdown(v1)
     old = [{k: v for k, v in r.items() if k != "grasp_intact"} for r in rows]  # 0.x rows lacked the field
     with pytest.raises(KeyError, match="grasp_intact"):
         leaderboard.build(old, [])
@@ -496,3 +499,35 @@ def test_the_best_table_names_the_better_of_each_group_under_its_best_controller
     lines = best_table(rows)
     push = next(line for line in lines if "| push |" in line)
     assert "lambda-rbf [gn/tuned] | replan | 100.0" in push and push.endswith("| λ cost |")
+
+
+def test_a_preset_with_splits_runs_each_method_on_each_split_and_writes_hard_md(tmp_path):
+    import dataclasses
+
+    from tirl_bench import presets
+
+    p = dataclasses.replace(
+        presets.get("micro"),
+        name="micro-hard",
+        costs=("lambda-rbf",),
+        baselines=(),
+        durations=(2.0,),
+        bins_cm=(1.0,),
+        splits=("extreme-durations",),
+        controllers=("open-loop", "replan", "online"),
+        expert=True,
+    )
+    records = bench.run(p, tmp_path, workers=1, progress=False, plots=False)
+    rows = [r for rec in records for r in rec["rows"]]
+    by = {(r["method"], r["split"], r.get("controller")) for r in rows}
+    split = "extreme-durations"
+    assert ("lambda-rbf [gn/tuned]", split, "replan") in by and ("dmp [primitive]", split, "online") in by
+    ceiling = [r for r in rows if r["split"] == split and r["method"] == "expert [scripted]"]
+    assert len(ceiling) == 6 and all(r["success"] for r in ceiling)  # 1.5 s and 9 s x the paper's 3 bins
+    assert all(np.isfinite(r["flange_jerk"]) and r["peak_contact_force"] >= 0 for r in rows)
+    hard = (tmp_path / "hard.md").read_text()
+    summary = hard.split("## Every measure")[0]
+    first_row = next(line for line in summary.splitlines() if line.startswith("| ") and "method" not in line)
+    assert first_row.startswith("| expert [scripted] |")  # the ceiling first
+    assert "### extreme-durations: TIRL-Place-v0" in hard and "### paper: TIRL-Place-v0" in hard
+    assert records[0]["config"]["splits"]  # the split runs are in the hashed config

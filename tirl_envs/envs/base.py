@@ -286,6 +286,7 @@ class TIRLEnv(gym.Env):
         self._t = 0
         self._needs_reset = True  # reset() before step(), as Gymnasium's OrderEnforcing would enforce
         self._q_cmd = self.arm.start_q.copy()
+        self._start_q = self._q_cmd.copy()
         self._q_applied = self._q_cmd.copy()
         self._desired = task.desired_keypoints(self.goal_offset)
 
@@ -337,6 +338,12 @@ class TIRLEnv(gym.Env):
         return self._measured_joints()[0], self._backend.held_keypoints()
 
     @property
+    def episode_start_q(self) -> np.ndarray:
+        """The joints (7,) the episode started from, as commanded and read: ``arm.start_q`` unless the reset
+        option ``start_q`` gave another."""
+        return self._start_q.copy()
+
+    @property
     def peak_contact_force(self) -> float:
         """The largest normal force (N) between the held object and the fixtures (Place's bin, PegHole's block,
         hole and chamfer) at any physics tick of the episode so far: what fragile parts feel."""
@@ -377,6 +384,7 @@ class TIRLEnv(gym.Env):
         self._pending = deque(np.zeros(robot.N_JOINTS) for _ in range(schedule.latency))
         self._desired = self.task.desired_keypoints(self._episode_offset)
         self._t = 0
+        self._start_q = start_q.copy()
         self._q_cmd = start_q.copy()  # in the encoders' frame: the arm is homed to read it
         self._q_applied = self._true_joints(self._q_cmd)  # what the servos track (behind the command under a lag)
         self._backend.reset(self._q_applied, self.task.fixtures(self._episode_offset))
