@@ -76,8 +76,14 @@ class PegHoleEnv(TIRLEnv):
 
     ## Perturbations
     As TIRL-Place-v0's card (``tirl_envs/envs/place.py``), with the hole's block moving in a goal shift:
-    ``reset(options={"perturbations": [...]})`` or ``tirl_envs.wrappers.Perturbed``; both backends; without
-    perturbations the env is as before, bit for bit.
+    ``reset(options={"perturbations": [...]})`` or ``tirl_envs.wrappers.Perturbed``, the model mismatch
+    (``encoder-offset``, ``servo-lag``) and the ``start_q`` reset option too; both backends; without them the
+    env is as before, bit for bit.
+
+    ## Measures
+    ``env.unwrapped.peak_contact_force``: the largest normal force (N) between the peg and the block, hole and
+    chamfer at any physics tick since the reset: what a fragile part feels. The engines differ here: in MuJoCo
+    the expert's peg touches the chamfer briefly at up to ~30 N on some tasks, in PyBullet it does not touch.
 
     ## Wrappers
     As TIRL-Place-v0's card (``tirl_envs/envs/place.py``): ``gym.make`` returns the env itself, which enforces

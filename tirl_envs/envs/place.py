@@ -81,8 +81,9 @@ class PlaceEnv(TIRLEnv):
         ``gym.make("TIRL-Place-v0", duration=4.0, goal_offset=(0, 0), control_hz=5.0, compliant=True,
         reward_type="dense", backend="pybullet", render_mode=None)``; ``duration`` a real number in [1, 10] s, ``|goal_offset| <= 0.08`` m,
         ``240 / control_hz`` a whole number and ``round(duration * control_hz) >= 1``. Strings and bools are
-        refused. ``reset(options={"duration": ..., "goal_offset": ...})`` overrides them for one episode; a refused
-        reset changes nothing. ``copy``/``deepcopy``/``pickle`` give a new env with the same arguments and its own
+        refused. ``reset(options={"duration": ..., "goal_offset": ...})`` overrides them for one episode, and
+        ``start_q`` (7 joint angles within the limits) starts the arm elsewhere (``env.episode_start_q``; the
+        ``start-poses`` split of ``tirl_envs.splits``); a refused reset changes nothing. ``copy``/``deepcopy``/``pickle`` give a new env with the same arguments and its own
         physics client (reset it). The physics client is freed by ``close()`` or, failing that, when the env is
         garbage-collected.
 
@@ -98,7 +99,16 @@ class PlaceEnv(TIRLEnv):
         remaining share of the new duration's steps, ``info["phase"]`` runs on continuously to 1 at the new end,
         and the episode is truncated there (``end_time``). ``noise``: N(0, 0.01 rad) on every applied delta.
         ``latency``: each action acts one step late. ``mass-friction``: the held object's mass and friction
-        times factors in [0.5, 2]. Without perturbations the env is as before, bit for bit.
+        times factors in [0.5, 2]. Model mismatch (the ``model-mismatch`` split): ``encoder-offset``: each
+        encoder reads its joint 0.5-1.5 degrees off (commands and readings in the encoders' frame, the arm homed to
+        read the start pose; the keypoints come from physics); ``servo-lag``: the applied targets follow the
+        commanded ones through a first-order lag of 50-150 ms, updated every physics tick. Without perturbations
+        the env is as before, bit for bit (tested against the code of tirl 1.0's last commit).
+
+        ## Measures
+        ``env.unwrapped.peak_contact_force``: the largest normal force (N) between the held object and the
+        fixtures at any physics tick since the reset (``tirl_envs.measures`` has the flange's jerk and the
+        arrival time, computed from an episode's record).
 
         ## Wrappers
         ``gym.make`` returns the env itself, with no wrappers (registered with ``order_enforce=False,
