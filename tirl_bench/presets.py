@@ -280,14 +280,14 @@ PRESETS: dict[str, Preset] = {
             costs=("lambda-rbf", "lambda-mlp"),
             contexts=("c",),
             variants=GN_TUNED,
-            goals_per_bin=2,
+            goals_per_bin=5,
             eval_train=False,
             controllers=("open-loop", "replan", "online"),
             expert=True,
             splits=SPLITS,
             about="headroom: the lambda costs (gn/tuned, plain and goal-exact; open loop and replanning), BC, the "
             "primitives (open loop and online), the naive floor and the expert on every split of tirl_envs.splits "
-            "(2 goals per duration and bin: 92 tasks), both envs, context c, 3 seeds",
+            "(5 goals per duration and bin: 230 tasks; 2 goals: 11.4 min), both envs, context c, 3 seeds",
         ),
         Preset(
             name="micro",
