@@ -110,6 +110,7 @@ def test_phase_stopping_slows_time_under_a_tracking_error(dmp):
     class Env:  # the controller's view of an env whose arm is held 0.1 rad away
         backend, control_hz, horizon, elapsed_steps, max_delta = "pybullet", 5.0, 20, 0, 0.3
         arm = robot.arm("pybullet")
+        episode_start_q = robot.START_Q.copy()
 
         def measured_state(self):
             return robot.START_Q + 0.1, None
