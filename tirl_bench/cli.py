@@ -21,7 +21,7 @@ from tirl_envs import ENVS
 from tirl_envs.envs.base import DURATION_RANGE, MAX_GOAL_OFFSET
 from tirl_envs.perturbations import NAMES as PERTURBATIONS
 from tirl_envs.robot import BACKENDS
-from tirl_envs.spec import CONTEXTS, PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN
+from tirl_envs.spec import CONTEXTS, PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN, SPLITS
 from tirl_envs.version import __version__
 from tirl_irl.names import BASELINE_NAMES, COST_NAMES, INNER_RULES, PRIMITIVE_NAMES
 from tirl_irl.settings import TrainSettings
@@ -536,9 +536,21 @@ def _eval_setup(args, ckpt: Path, env_id: str, method: str, trained_on: str) -> 
     """The test tasks, the env's kwargs and what is evaluated (announced before the work) for ``tirl eval``."""
     from tirl_envs import protocol
 
-    tasks = protocol.test_tasks(
-        env_id, args.seed, durations=args.durations, bins_cm=args.bins, goals_per_bin=args.goals_per_bin
-    )
+    if args.split is not None:
+        given = [f for f, v in (("--durations", args.durations), ("--bins", args.bins)) if v is not None]
+        if given:
+            raise ValueError(f"--split {args.split} sets its own durations and bins; drop {' and '.join(given)}")
+        from tirl_envs.splits import split_tasks
+
+        tasks = split_tasks(env_id, args.split, args.seed, goals_per_bin=args.goals_per_bin)
+    else:
+        tasks = protocol.test_tasks(
+            env_id,
+            args.seed,
+            durations=args.durations or PAPER_DURATIONS,
+            bins_cm=args.bins or PAPER_BINS_CM,
+            goals_per_bin=args.goals_per_bin,
+        )
     kwargs = {k: v for k, v in (("backend", args.backend), ("control_hz", args.control_hz)) if v is not None}
     about = {
         "checkpoint": str(ckpt),
@@ -548,6 +560,7 @@ def _eval_setup(args, ckpt: Path, env_id: str, method: str, trained_on: str) -> 
         "control_hz": args.control_hz or 5.0,
         "controller": args.controller,
         "perturbations": list(args.perturb),
+        "split": args.split or "paper",
     }
     _announce(about, len(tasks))
     return tasks, kwargs, about
@@ -559,7 +572,7 @@ def _announce(rep_of: dict, n_tasks: int) -> None:
     print(
         f"evaluating {rep_of['method']} from {rep_of['checkpoint']} on {rep_of['env_id']} "
         f"({rep_of['backend']}, {rep_of['control_hz']:g} Hz), controller {rep_of['controller']}, perturbations: "
-        f"{p}; {n_tasks} tasks",
+        f"{p}; {n_tasks} tasks ({rep_of['split']})",
         flush=True,
     )
 
@@ -766,8 +779,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="a folder written by tirl train, its cost.json, or a bench cell folder (with cost/)",
     )
     e.add_argument("--env", default=None, choices=ENV_IDS, help="env id (unset: the checkpoint's)")
-    e.add_argument("--durations", type=durations, default=PAPER_DURATIONS, help="test durations (s)")
-    e.add_argument("--bins", type=bins, default=PAPER_BINS_CM, help="goal distances from the centre (cm)")
+    e.add_argument(
+        "--durations", type=durations, default=None, help=f"test durations (s) (unset: the paper's, {PAPER_DURATIONS})"
+    )
+    e.add_argument(
+        "--bins",
+        type=bins,
+        default=None,
+        help=f"goal distances from the centre (cm) (unset: the paper's, {PAPER_BINS_CM})",
+    )
+    e.add_argument(
+        "--split",
+        default=None,
+        choices=SPLITS,
+        help="a headroom split of tirl_envs.splits instead of the paper's tasks (its own durations and bins)",
+    )
     e.add_argument("--goals-per-bin", type=positive_int, default=PAPER_GOALS_PER_BIN, help="goals per (duration, bin)")
     e.add_argument("--seed", type=seed, default=0, help="seed of the test goals")
     e.add_argument(

@@ -842,3 +842,16 @@ def test_argument_errors_are_one_line_naming_the_help(argv, capsys):
     err = capsys.readouterr().err
     assert e.value.code == 2 and len(err.strip().splitlines()) == 1, err
     assert err.startswith("tirl") and "error:" in err and "--help)" in err
+
+
+def test_eval_runs_a_headroom_split_and_refuses_durations_beside_it(tmp_path, capsys):
+    ckpt = _tiny_checkpoint(tmp_path / "ck")
+    report = tmp_path / "far.json"
+    argv = ["eval", "--checkpoint", str(ckpt), "--split", "far-goals", "--goals-per-bin", "1", "--json", str(report)]
+    assert main(argv) == 0
+    assert "10 tasks (far-goals)" in capsys.readouterr().out
+    rep = json.loads(report.read_text())
+    assert rep["split"] == "far-goals" and {e["bin_cm"] for e in rep["episodes"]} == {6.5, 8.0}
+    assert all("peak_contact_force" in e and "arrival_error" in e for e in rep["episodes"])
+    assert main(["eval", "--checkpoint", str(ckpt), "--split", "far-goals", "--durations", "2"]) == 2
+    assert "drop --durations" in capsys.readouterr().err
