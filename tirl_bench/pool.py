@@ -23,6 +23,8 @@ _PR_SET_PDEATHSIG = 1
 
 
 def _worker_init(parent_pid: int) -> None:
+    # Ctrl-C reaches the whole process group: the parent alone handles it, and stops the workers
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(parent_pid)
     # tqdm makes a named multiprocessing lock on its first bar; a worker stopped by terminate() (Ctrl-C on the
     # parent) cannot unlink it, and the resource tracker then warns of "leaked semaphore objects"
@@ -59,6 +61,10 @@ def process_pool(workers: int):
         pool.shutdown(wait=False, cancel_futures=True)
         for proc in workers_now:
             proc.terminate()
+        for proc in workers_now:  # gone before the interpreter's exit joins the pool's manager thread
+            proc.join(timeout=10)
+            if proc.is_alive():
+                proc.kill()
         raise
     pool.shutdown(wait=True)
 

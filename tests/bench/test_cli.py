@@ -631,7 +631,7 @@ def test_eval_refuses_flags_its_controller_does_not_use_and_says_what_it_evaluat
     lines = capsys.readouterr().out.splitlines()
     assert lines[0] == (
         f"evaluating lambda-rbf from {run} on TIRL-Place-v0 (pybullet, 5 Hz), controller open-loop, "
-        "perturbations: push; 3 tasks"
+        "perturbations: push; 3 tasks (paper)"
     )
     assert lines[-1] == f"wrote the report to {out}"
 

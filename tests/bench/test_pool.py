@@ -79,16 +79,19 @@ import sys, time
 from tqdm import tqdm
 from tirl_bench.pool import process_pool
 
-def job(_):
+def job(i):
     for _ in tqdm(range(3), disable=True):  # training loops make a bar, which makes tqdm's lock
         pass
+    open(f"{sys.argv[1]}/in-job-{i}", "w").close()
     time.sleep(120)
 
 if __name__ == "__main__":
     try:
         with process_pool(2) as pool:
             futures = [pool.submit(job, i) for i in range(2)]
-            print("started", flush=True)
+            while len(__import__("glob").glob(f"{sys.argv[1]}/in-job-*")) < 2:
+                time.sleep(0.05)
+            print("in their jobs", flush=True)
             time.sleep(120)
     except KeyboardInterrupt:
         sys.exit(130)
@@ -101,15 +104,14 @@ def test_ctrl_c_on_a_pool_leaks_no_semaphores(tmp_path):
     script.write_text(CTRL_C)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(
-        [sys.executable, str(script)],
+        [sys.executable, str(script), str(tmp_path)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env=env,
         start_new_session=True,
     )
-    assert proc.stdout.readline().strip() == "started"
-    time.sleep(3)  # the workers are in their jobs, holding tqdm's lock
+    assert proc.stdout.readline().strip() == "in their jobs"  # each holding tqdm's lock
     os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole group
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
