@@ -110,6 +110,8 @@ def test_ctrl_c_on_a_pool_leaks_no_semaphores(tmp_path):
         text=True,
         env=env,
         start_new_session=True,
+        # as from a terminal: SIGINT at its default (a test runner's worker may ignore it, and children inherit that)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     assert proc.stdout.readline().strip() == "in their jobs"  # each holding tqdm's lock
     os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole group
