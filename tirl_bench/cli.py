@@ -451,6 +451,7 @@ def _eval_primitive(args, ckpt: Path) -> int:
 
 
 def _print_report(rep: dict) -> None:
+    from tirl_envs.tasks import success_needs_grasp
     from tirl_irl.evaluate import format_table
 
     print(format_table("duration", rep["by_duration"], " s"))
@@ -464,16 +465,10 @@ def _print_report(rep: dict) -> None:
         + f", {100 * s['success_rate']:.1f}% success"
         + (
             ""
-            if _success_needs_grasp(rep["env_id"])
+            if success_needs_grasp(rep["env_id"])
             else f" ({100 * s['success_with_grasp_rate']:.1f}% with the grasp still held)"
         )
     )
-
-
-def _success_needs_grasp(env_id: str) -> bool:
-    from tirl_envs.tasks import task_for
-
-    return getattr(task_for(env_id), "success_needs_grasp", True)
 
 
 def cmd_eval(args) -> int:

@@ -16,6 +16,7 @@ import numpy as np
 from tirl_bench import paper_numbers
 from tirl_bench.stats import iqm_with_ci, mean_std, probability_of_improvement
 from tirl_envs.demos import atomic_write_bytes
+from tirl_envs.tasks import success_needs_grasp
 from tirl_envs.version import provenance
 
 TWINS = {"lambda-rbf": "rbf", "lambda-mlp": "mlp"}
@@ -42,12 +43,6 @@ def _held(rows) -> float:
     if not rows:
         return float("nan")
     return 100.0 * float(np.mean([bool(r["success"]) and bool(r["grasp_intact"]) for r in rows]))
-
-
-def _success_needs_grasp(env: str) -> bool:
-    from tirl_envs.tasks import task_for
-
-    return getattr(task_for(env), "success_needs_grasp", True)
 
 
 def _fmt(ms, with_std: bool = True) -> str:
@@ -266,7 +261,7 @@ def to_markdown(lb: dict, *, title: str = "tirl leaderboard", note: str = "") ->
         "",
     ]
     L += ["## Test time (Table I)", ""] + _env_header(envs) + _method_rows(lb, "test", "test_planned_cm")
-    pegs = {env: e for env, e in envs.items() if "test_held_success" in e and not _success_needs_grasp(env)}
+    pegs = {env: e for env, e in envs.items() if "test_held_success" in e and not success_needs_grasp(env)}
     if pegs:  # TIRL-PegHole-v0's success counts a peg let go that drops in; this asks for the grasp too
         L += [
             "",

@@ -72,6 +72,7 @@ from tirl_bench.rl_presets import (  # noqa: F401
     RL_PRESETS,
     RLPreset,
     checkpoint_cost_name,
+    checkpoint_meta,
     clones_demos,
     parse_agent,
     replays_demos,
@@ -341,7 +342,7 @@ def agent_config(preset: RLPreset, reward: str, seed: int) -> dict:
 
     settings = {k: v for k, v in asdict(preset).items() if k not in _AGENT_LISTING}
     if preset.checkpoint is not None:  # its content, not its path, sets the result
-        settings["checkpoint"] = json.loads((Path(preset.checkpoint) / "cost.json").read_text())["weights_sha256"]
+        settings["checkpoint"] = checkpoint_meta(preset.checkpoint)["weights_sha256"]
     return {
         **settings,
         "reward": reward,
@@ -412,16 +413,6 @@ def run(preset: RLPreset, out: Path, *, workers: int = 2) -> dict:
     return results
 
 
-def _checkpoint_meta(directory: str) -> dict:
-    try:
-        meta = json.loads((Path(directory) / "cost.json").read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(
-            f"--checkpoint {directory}: not a readable tirl cost checkpoint ({type(e).__name__})"
-        ) from None
-    return meta if isinstance(meta, dict) else {}
-
-
 def main(args) -> int:
     if args.preset not in RL_PRESETS:
         raise ValueError(f"unknown preset {args.preset!r}; known: {', '.join(RL_PRESETS)}")
@@ -444,7 +435,7 @@ def main(args) -> int:
     }
     checkpoint = getattr(args, "checkpoint", None)
     if checkpoint is not None:
-        meta = _checkpoint_meta(checkpoint)
+        meta = checkpoint_meta(checkpoint)
         changes.setdefault("env", meta.get("env_id") or p.env)
         cost = checkpoint_cost_name(checkpoint, changes["env"])
         # unset --agents: one agent on the checkpoint's cost alone, in the preset's (or --mode's) mode

@@ -168,22 +168,28 @@ RL_PRESETS = {
 }
 
 
-def checkpoint_cost_name(directory: str, env_id: str) -> str:
-    """The cost a checkpoint holds, refusing one of another task; its weights are checked when it is loaded."""
+def checkpoint_meta(directory: str) -> dict:
+    """A cost checkpoint's ``cost.json``, refused in one line unless it is one; its weights are checked when
+    the cost is loaded (``tirl_irl.checkpoint.load_cost``)."""
     import json
     from pathlib import Path
 
-    from tirl_envs import same_task
-
-    meta_path = Path(directory) / "cost.json"
     try:
-        meta = json.loads(meta_path.read_text())
+        meta = json.loads((Path(directory) / "cost.json").read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ValueError(
             f"--checkpoint {directory}: not a readable tirl cost checkpoint ({type(e).__name__})"
         ) from None
     if not isinstance(meta, dict) or meta.get("format") != "tirl-cost" or not isinstance(meta.get("cost"), str):
         raise ValueError(f"--checkpoint {directory}: not a tirl cost checkpoint (a primitive or another file?)")
+    return meta
+
+
+def checkpoint_cost_name(directory: str, env_id: str) -> str:
+    """The cost a checkpoint holds, refusing one of another task."""
+    from tirl_envs import same_task
+
+    meta = checkpoint_meta(directory)
     trained_on = meta.get("env_id")
     if isinstance(trained_on, str) and not same_task(trained_on, env_id):
         raise ValueError(f"--checkpoint {directory}: its cost was trained on {trained_on!r}, not {env_id!r}")

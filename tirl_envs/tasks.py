@@ -300,6 +300,11 @@ def task_for(env_id: str) -> Task:
     return _TASKS[env_id]()
 
 
+def success_needs_grasp(env_id: str) -> bool:
+    """Whether the env's ``info["is_success"]`` asks for the grasp held (all but TIRL-PegHole-v0)."""
+    return getattr(task_for(env_id), "success_needs_grasp", True)
+
+
 def scene_fingerprint(env_id: str) -> str:
     """A short hash of everything geometric about a task (fixtures, target, held object, success rule), so
     caches of demos and results made in another scene are never reused for this one."""
