@@ -155,3 +155,21 @@ def from_mjcf(text: bytes | str, ee_link: str) -> Chain:
         axis = _floats(j.get("axis"), 3, (0, 0, 1), f"joint {jname} axis")
         steps.append((_transform(_quat(*quat), pos), jname, _unit(axis, f"joint {jname}")))
     return _collect(steps, ee_link, "MJCF")
+
+
+def with_link_change(chain: Chain, change) -> Chain:
+    """The chain with each joint's fixed transform lengthened along its own translation: ``change`` (n_joints,)
+    metres, joint j's link (from joint j-1's frame to joint j's) made ``change[j]`` longer (a zero keeps it;
+    a link of zero length cannot change). What ``perturbations.LinkLength`` does to the physics arm."""
+    d = np.asarray(change, dtype=np.float64)
+    if d.shape != (len(chain.joint_names),):
+        raise ValueError(f"a link change needs {len(chain.joint_names)} lengths (m), got shape {d.shape}")
+    fixed = chain.fixed.copy()
+    for j, dj in enumerate(d):
+        if dj:
+            t = fixed[j, :3, 3]
+            n = np.linalg.norm(t)
+            if not n > 0:
+                raise ValueError(f"joint {chain.joint_names[j]}'s link has zero length; it cannot change")
+            fixed[j, :3, 3] = t * (1.0 + dj / n)
+    return Chain(chain.joint_names, fixed, chain.axes, chain.tail)

@@ -56,6 +56,7 @@ def expert_plan(
     backend: str = "pybullet",
     start_q=None,
     joint_offset=None,
+    link_change=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Joint plan (T+1, 7) and its keypoints (T+1, K, 3) for the task, T = round(duration * control_hz), for
     the backend's arm (the keypoint path is the same on every backend; the joints are each arm's own).
@@ -63,7 +64,9 @@ def expert_plan(
     ``start_q`` (7,): the arm's start when it is not the usual pose (flange down; the ``start_q`` reset option).
     ``joint_offset`` (7,) rad: the privileged expert of the model-mismatch split, which knows the encoders'
     offsets (``perturbations.EncoderOffset``): it plans in the true joints, from the true start ``start_q -
-    joint_offset``, and commands (returns) encoder readings; the keypoints returned are the true ones."""
+    joint_offset``, and commands (returns) encoder readings; the keypoints returned are the true ones.
+    ``link_change`` (7,) m: it also knows the arm's changed links (``perturbations.LinkLength``) and plans
+    with that chain."""
     arm = robot.arm(backend)
     start_q = arm.start_q if start_q is None else np.asarray(start_q, dtype=np.float64)
     offset_q = np.zeros(robot.N_JOINTS) if joint_offset is None else np.asarray(joint_offset, dtype=np.float64)
@@ -73,13 +76,14 @@ def expert_plan(
     horizon = horizon_for(check_duration(duration), hz)
     offset = check_goal_offset(goal_offset)
     s = min_jerk(_check_warp(warp, horizon + 1))
-    usual = np.array_equal(start_q, arm.start_q) and joint_offset is None  # the demos' own plan, bit for bit
-    start_tip = None if usual else kinematics.keypoints_np(true_start, backend)[-1]
+    # the demos' own plan, bit for bit
+    usual = np.array_equal(start_q, arm.start_q) and joint_offset is None and link_change is None
+    start_tip = None if usual else kinematics.keypoints_np(true_start, backend, link_change=link_change)[-1]
     tips = along_path(task.expert_waypoints(offset, start_tip), s)
     flange = tips - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1]
-    q = kinematics.solve_ik(flange, robot.EE_DOWN, true_start, backend=backend)
+    q = kinematics.solve_ik(flange, robot.EE_DOWN, true_start, backend=backend, link_change=link_change)
     q[0] = true_start
-    return q + offset_q, kinematics.keypoints_np(q, backend)
+    return q + offset_q, kinematics.keypoints_np(q, backend, link_change=link_change)
 
 
 def lead_for_lag(plan: np.ndarray, lag_s: float, control_hz: float) -> np.ndarray:
@@ -97,8 +101,8 @@ def lead_for_lag(plan: np.ndarray, lag_s: float, control_hz: float) -> np.ndarra
 class ExpertPolicy:
     """The scripted expert as a policy, the ceiling of the test splits: at reset it plans from the episode's
     own start, goal and duration (``expert_plan``). ``privileged=True`` also plans with what the episode's
-    model mismatch is (``env.unwrapped.perturbations``): the encoders' offsets, and commands ahead of a servo
-    lag (``lead_for_lag``). ``privileged=False`` plans with the known model, as every method does."""
+    model mismatch is (``env.unwrapped.perturbations``): the encoders' offsets, the links' lengths, and
+    commands ahead of a servo lag (``lead_for_lag``). ``privileged=False`` plans with the known model, as every method does."""
 
     def __init__(self, env_id: str, *, privileged: bool = True) -> None:
         self.env_id, self.privileged = env_id, privileged
@@ -118,6 +122,7 @@ class ExpertPolicy:
             backend=u.backend,
             start_q=start,
             joint_offset=offset,
+            link_change=drawn.get("link-length", {}).get("change_m"),
         )
         lag = drawn.get("servo-lag", {}).get("time_constant_s", 0.0)
         self._follower = PlanFollower(

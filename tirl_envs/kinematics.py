@@ -18,9 +18,27 @@ import torch
 from tirl_envs import description, robot
 
 
-@lru_cache(maxsize=8)
-def serial_chain(backend: str = "pybullet") -> description.Chain:
-    """The chain base -> the arm's end-effector link, read from the description the simulator loads."""
+def link_key(link_change) -> tuple[float, ...] | None:
+    """A link change (7,) m as a cache key: None for none (or all zeros), else a tuple of floats."""
+    if link_change is None:
+        return None
+    d = np.asarray(link_change, dtype=np.float64).ravel()
+    if d.shape != (robot.N_JOINTS,) or not np.all(np.isfinite(d)):
+        raise ValueError(f"link_change must be {robot.N_JOINTS} finite lengths (m), got {link_change!r}")
+    return tuple(float(v) for v in d) if np.any(d) else None
+
+
+def serial_chain(backend: str = "pybullet", link_change=None) -> description.Chain:
+    """The chain base -> the arm's end-effector link, read from the description the simulator loads;
+    ``link_change`` (7,) m lengthens its links (``description.with_link_change``): the arm of an episode under
+    ``perturbations.LinkLength``."""
+    return _serial_chain(backend, link_key(link_change))
+
+
+@lru_cache(maxsize=64)
+def _serial_chain(backend: str, link_change: tuple[float, ...] | None) -> description.Chain:
+    if link_change is not None:
+        return description.with_link_change(_serial_chain(backend, None), link_change)
     a = robot.arm(backend)
     with open(a.description_path, "rb") as f:
         text = f.read()
@@ -53,8 +71,8 @@ def tensor_cache(maxsize: int):
     return decorate
 
 
-@tensor_cache(maxsize=8)
-def _chain_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict:
+@tensor_cache(maxsize=64)
+def _chain_parameters(dtype: torch.dtype, backend: str = "pybullet", links: tuple[float, ...] | None = None) -> dict:
     """The chain as 8 homogeneous factors A_j(θ_j) = F_j + sin θ_j P1_j + (1 - cos θ_j) P2_j: the 7 revolute
     joints (F_j the fixed transform before joint j, P1 = F K, P2 = F K² for the joint axis' skew matrix K,
     Rodrigues' formula) and a fixed tail, laid out for ``_prefixes``. Products are formed in float64, then cast.
@@ -65,7 +83,7 @@ def _chain_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict:
     [F_j' P1_j' P2_j'] with T_{j-1} stacked over (1, sin θ_j, 1 - cos θ_j): two large, contiguous operations
     per joint, where N tiny 4x4 products would each pay a kernel's overhead.
     """
-    c = serial_chain(backend)
+    c = _serial_chain(backend, links)
     F = np.concatenate([c.fixed, c.tail[None]])  # (8, 4, 4)
     K = np.stack([_skew(a) for a in c.axes] + [np.zeros((4, 4))])
     P1, P2 = F @ K, F @ K @ K
@@ -89,9 +107,9 @@ def _chain_parameters(dtype: torch.dtype, backend: str = "pybullet") -> dict:
     }
 
 
-def _prefixes(q: torch.Tensor, backend: str) -> list[torch.Tensor]:
+def _prefixes(q: torch.Tensor, backend: str, links=None) -> list[torch.Tensor]:
     """The prefix products A_0 ... A_j, j = 0..6, each (12, N), for joints q (..., 7)."""
-    prm = _chain_parameters(q.dtype, backend)
+    prm = _chain_parameters(q.dtype, backend, links)
     angles = q.reshape(-1, robot.N_JOINTS).t()  # (7, N)
     ones, sines, versines = torch.ones_like(angles), torch.sin(angles), torch.sub(prm["one"], torch.cos(angles))
     weights = torch.stack([ones, sines, versines], dim=1).unsqueeze(2)  # (7, 3, 1, N)
@@ -109,65 +127,73 @@ def _batch_first(kp: torch.Tensor, lead) -> torch.Tensor:
     return kp.permute(2, 1, 0).reshape(*lead, kp.shape[1], 3)
 
 
-def _joint_axes(prefixes: list[torch.Tensor], backend: str) -> tuple[torch.Tensor, torch.Tensor]:
+def _joint_axes(prefixes: list[torch.Tensor], backend: str, links=None) -> tuple[torch.Tensor, torch.Tensor]:
     """World axes (5, 7, N) and origins (5, 7, N) of the revolute joints from the prefix transforms, in the
     rolled coordinate order 0 1 2 0 1 (a cross product's two rolls are then views). A_j = F_j R_j with R_j a
     rotation about the joint axis through joint j's origin, so the prefix up to A_j has joint j's origin as
     its translation and maps its axis a_j to the world axis."""
     x = torch.stack(prefixes, dim=1).view(3, 4, robot.N_JOINTS, -1)  # (row, column, joint, N)
     x = torch.cat([x, x[:2]])  # rows 0 1 2 0 1: a copy, as indexing would make, at less cost
-    return (x[:, :3] * _chain_parameters(x.dtype, backend)["axes"]).sum(1), x[:, 3]
+    return (x[:, :3] * _chain_parameters(x.dtype, backend, links)["axes"]).sum(1), x[:, 3]
 
 
-def ee_pose(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
+def ee_pose(q: torch.Tensor, backend: str = "pybullet", *, link_change=None) -> tuple[torch.Tensor, torch.Tensor]:
     """Flange pose for joints q (..., 7): position (..., 3) and rotation (..., 3, 3).
 
     The product of joint transforms is written out (rather than a general kinematics library's tree
     traversal) so that it is a few batched tensor operations, twice differentiable for bi-level training.
     Tests check it against the simulators' own forward kinematics.
     """
-    m = (_chain_parameters(q.dtype, backend)["tail"] @ _prefixes(q, backend)[-1]).T.reshape(*q.shape[:-1], 3, 4)
+    links = link_key(link_change)
+    m = (_chain_parameters(q.dtype, backend, links)["tail"] @ _prefixes(q, backend, links)[-1]).T.reshape(
+        *q.shape[:-1], 3, 4
+    )
     return m[..., 3], m[..., :3]
 
 
-def keypoints(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
+def keypoints(q: torch.Tensor, backend: str = "pybullet", *, link_change=None) -> torch.Tensor:
     """Held-object keypoints (..., K, 3) in metres for joints q (..., 7). Differentiable."""
-    prm = _chain_parameters(q.dtype, backend)
-    kp = (prm["to_keypoints"] @ _prefixes(q, backend)[-1]).view(3, prm["n_keypoints"], -1)
+    links = link_key(link_change)
+    prm = _chain_parameters(q.dtype, backend, links)
+    kp = (prm["to_keypoints"] @ _prefixes(q, backend, links)[-1]).view(3, prm["n_keypoints"], -1)
     return _batch_first(kp, q.shape[:-1])
 
 
-def keypoints_and_jacobian(q: torch.Tensor, backend: str = "pybullet") -> tuple[torch.Tensor, torch.Tensor]:
+def keypoints_and_jacobian(
+    q: torch.Tensor, backend: str = "pybullet", *, link_change=None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Keypoints (..., K, 3) in metres and their Jacobian d kp / d q (..., K, 3, 7), analytic:
     column j is axis_j x (kp - origin_j) for revolute joint j. Equal to autograd's Jacobian of ``keypoints``
     (tests check it), without a backward pass."""
-    prm = _chain_parameters(q.dtype, backend)
-    prefixes = _prefixes(q, backend)
+    links = link_key(link_change)
+    prm = _chain_parameters(q.dtype, backend, links)
+    prefixes = _prefixes(q, backend, links)
     # every coordinate in the rolled order 0 1 2 0 1, so the cross product's two rolls are views
     kp = torch.mm(prm["to_keypoints_rolled"], prefixes[-1]).view(5, prm["n_keypoints"], 1, -1)
-    axes, origins = _joint_axes(prefixes, backend)
+    axes, origins = _joint_axes(prefixes, backend, links)
     axes, lever = axes[:, None], kp - origins[:, None]  # (5, 1, 7, N), (5, K, 7, N)
     jac = axes[1:4] * lever[2:5] - axes[2:5] * lever[1:4]  # axis_j x lever, (3, K, 7, N)
     lead = q.shape[:-1]
     return _batch_first(kp[:3, :, 0], lead), jac.permute(3, 1, 0, 2).reshape(*lead, kp.shape[1], 3, robot.N_JOINTS)
 
 
-def ee_jacobian(q: torch.Tensor, backend: str = "pybullet") -> torch.Tensor:
+def ee_jacobian(q: torch.Tensor, backend: str = "pybullet", *, link_change=None) -> torch.Tensor:
     """Geometric Jacobian of the flange (N, 6, 7) for joints q (N, 7): linear rows, then angular, base frame."""
-    prm = _chain_parameters(q.dtype, backend)
-    prefixes = _prefixes(q, backend)
+    links = link_key(link_change)
+    prm = _chain_parameters(q.dtype, backend, links)
+    prefixes = _prefixes(q, backend, links)
     flange = torch.mm(prm["tail"], prefixes[-1]).view(3, 4, -1)
     flange = torch.cat([flange, flange[:2]])  # rows 0 1 2 0 1, as in _joint_axes
-    axes, origins = _joint_axes(prefixes, backend)
+    axes, origins = _joint_axes(prefixes, backend, links)
     lever = flange[:, 3, None] - origins  # (5, 7, N)
     linear = axes[1:4] * lever[2:5] - axes[2:5] * lever[1:4]
     return torch.cat([linear, axes[:3]], dim=0).permute(2, 0, 1)
 
 
-def keypoints_np(q: np.ndarray, backend: str = "pybullet") -> np.ndarray:
+def keypoints_np(q: np.ndarray, backend: str = "pybullet", *, link_change=None) -> np.ndarray:
     """NumPy convenience wrapper of ``keypoints`` (float64)."""
     with torch.no_grad():
-        return keypoints(torch.as_tensor(np.asarray(q, dtype=np.float64)), backend).numpy()
+        return keypoints(torch.as_tensor(np.asarray(q, dtype=np.float64)), backend, link_change=link_change).numpy()
 
 
 def _rotation_error(r_des: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
@@ -187,12 +213,14 @@ def solve_ik(
     damping: float = 1e-3,
     tol: float = 1e-6,
     backend: str = "pybullet",
+    link_change=None,
 ) -> np.ndarray:
     """Damped-least-squares IK, batched over waypoints.
 
     positions: (N, 3) flange targets (m); rotation: (3, 3) flange orientation held for all of them;
     q_init: (7,) or (N, 7) seed. Returns (N, 7) joints within the limits. Raises if a target is not reached
-    to 1 mm / 0.01 rad, so the expert never silently plans to the wrong place.
+    to 1 mm / 0.01 rad, so the expert never silently plans to the wrong place. ``link_change``: the arm's
+    links lengthened (``serial_chain``).
     """
     pos_t = torch.as_tensor(np.asarray(positions, dtype=np.float64)).reshape(-1, 3)
     rot_t = torch.as_tensor(np.asarray(rotation, dtype=np.float64)).expand(len(pos_t), 3, 3)
@@ -201,14 +229,14 @@ def solve_ik(
     lo, hi = torch.as_tensor(a.joint_lower), torch.as_tensor(a.joint_upper)
     eye = torch.eye(6, dtype=torch.float64)
     for _ in range(iters):
-        pos, rot = ee_pose(q, backend)
+        pos, rot = ee_pose(q, backend, link_change=link_change)
         err = torch.cat([pos_t - pos, _rotation_error(rot_t, rot)], dim=-1)  # (N, 6)
         if err.abs().max() < tol:
             break
-        jac = ee_jacobian(q, backend)  # (N, 6, 7), linear then angular, base frame
+        jac = ee_jacobian(q, backend, link_change=link_change)  # (N, 6, 7), linear then angular, base frame
         jjt = jac @ jac.transpose(1, 2) + damping * eye
         q = torch.clamp(q + (jac.transpose(1, 2) @ torch.linalg.solve(jjt, err[..., None]))[..., 0], lo, hi)
-    pos, rot = ee_pose(q, backend)
+    pos, rot = ee_pose(q, backend, link_change=link_change)
     pos_err = (pos_t - pos).norm(dim=-1).max().item()
     rot_err = _rotation_error(rot_t, rot).norm(dim=-1).max().item()
     if pos_err > 1e-3 or rot_err > 1e-2:

@@ -23,6 +23,10 @@ Model mismatch (the physics arm differs from the model every method plans with; 
   ``degrees`` and a random sign. Commands and readings are in the encoders' frame, so the arm is homed to
   read the start pose and truly sits ``offset`` away from it; the keypoints are reported from physics, as
   a camera would see them.
+* ``LinkLength``: ``links`` (a count drawn from the pair) of the arm's six links between joints 1 and 7 are
+  each longer or shorter by a length drawn from ``millimetres`` with a random sign (the joint frame moves
+  along the link; the link's meshes stay as they are). The physics loads the changed arm; every method's
+  model keeps the description file's.
 * ``ServoLag``: the applied joint targets follow the commanded ones through a first-order lag of time
   constant drawn from ``seconds``, updated every physics tick.
 """
@@ -117,6 +121,25 @@ class EncoderOffset:
 
 
 @dataclass(frozen=True)
+class LinkLength:
+    millimetres: tuple[float, float] = (1.0, 5.0)
+    links: tuple[int, int] = (2, 3)
+
+    def __post_init__(self):
+        object.__setattr__(self, "millimetres", _range("LinkLength.millimetres", self.millimetres, 0.0, 20.0))
+        pair = self.links
+        if isinstance(pair, int) and not isinstance(pair, bool):
+            pair = (pair, pair)
+        ok = isinstance(pair, (tuple, list)) and len(pair) == 2
+        ok = ok and all(isinstance(v, int) and not isinstance(v, bool) for v in pair) and 1 <= pair[0] <= pair[1] <= 6
+        if not ok:
+            raise ValueError(
+                f"LinkLength.links must be a whole number or a (low, high) pair in [1, 6], got {self.links!r}"
+            )
+        object.__setattr__(self, "links", tuple(pair))
+
+
+@dataclass(frozen=True)
 class ServoLag:
     seconds: tuple[float, float] = (0.05, 0.15)
 
@@ -124,7 +147,9 @@ class ServoLag:
         object.__setattr__(self, "seconds", _range("ServoLag.seconds", self.seconds, 0.0, 1.0))
 
 
-Perturbation = GoalShift | Push | SpeedChange | ActuationNoise | Latency | MassFriction | EncoderOffset | ServoLag
+Perturbation = (
+    GoalShift | Push | SpeedChange | ActuationNoise | Latency | MassFriction | EncoderOffset | LinkLength | ServoLag
+)
 
 #: The command line's names, each with its default strength.
 NAMES: dict[str, Perturbation] = {
@@ -135,6 +160,7 @@ NAMES: dict[str, Perturbation] = {
     "latency": Latency(),
     "mass-friction": MassFriction(),
     "encoder-offset": EncoderOffset(),
+    "link-length": LinkLength(),
     "servo-lag": ServoLag(),
 }
 
@@ -166,7 +192,7 @@ def parse(items) -> tuple[Perturbation, ...]:
     return tuple(out)
 
 
-NAMES_TYPES = (GoalShift, Push, SpeedChange, ActuationNoise, Latency, MassFriction, EncoderOffset, ServoLag)
+NAMES_TYPES = (GoalShift, Push, SpeedChange, ActuationNoise, Latency, MassFriction, EncoderOffset, LinkLength, ServoLag)
 
 
 @dataclass(frozen=True)
@@ -182,6 +208,7 @@ class Schedule:
     friction_scale: float = 1.0
     joint_offset: np.ndarray | None = None  # (7,) rad: encoder reading minus true angle
     lag_s: float = 0.0  # the servo's time constant
+    link_change: np.ndarray | None = None  # (7,) m: how much longer each joint's link is (0 for most)
 
     def describe(self) -> dict:
         d = {}
@@ -204,6 +231,8 @@ class Schedule:
             d["mass-friction"] = {"mass_scale": self.mass_scale, "friction_scale": self.friction_scale}
         if self.joint_offset is not None:
             d["encoder-offset"] = {"offset_rad": self.joint_offset.tolist()}
+        if self.link_change is not None:
+            d["link-length"] = {"change_m": self.link_change.tolist()}
         if self.lag_s:
             d["servo-lag"] = {"time_constant_s": self.lag_s}
         return d
@@ -235,6 +264,12 @@ def draw(
         elif isinstance(p, EncoderOffset):
             size = np.radians(rng.uniform(*p.degrees, size=7))
             kw["joint_offset"] = size * rng.choice([-1.0, 1.0], size=7)
+        elif isinstance(p, LinkLength):
+            count = int(rng.integers(p.links[0], p.links[1] + 1))
+            which = 1 + rng.choice(6, size=count, replace=False)  # links 2..7: joint 1's base column stays
+            change = np.zeros(7)
+            change[which] = rng.uniform(*p.millimetres, size=count) * rng.choice([-1.0, 1.0], size=count) / 1000.0
+            kw["link_change"] = change
         elif isinstance(p, ServoLag):
             kw["lag_s"] = float(rng.uniform(*p.seconds))
     return Schedule(**kw)

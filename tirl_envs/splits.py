@@ -10,8 +10,8 @@ rest of the paper's grid (5 durations x 3 bins, unless the split changes them), 
   below the horizontal, and at least 0.40 m from the base's axis, within reach), still pointing down (``Task.start_offset``; the ``start_q`` reset option). The demos
   all start from the usual pose.
 * ``model-mismatch``: the physics arm differs from every method's model: encoder offsets of 0.5-1.5 degrees per
-  joint and a 50-150 ms servo lag (``perturbations.EncoderOffset``, ``perturbations.ServoLag``), drawn per
-  episode from its seed.
+  joint, two or three links 1-5 mm longer or shorter, and a 50-150 ms servo lag (``perturbations.EncoderOffset``,
+  ``perturbations.LinkLength``, ``perturbations.ServoLag``), drawn per episode from its seed.
 
 ``split_tasks(env_id, name, seed)`` gives a split's tasks (150, as the paper's protocol; ``goals_per_bin``
 fewer goals per duration and bin, drawn as ``protocol.test_tasks`` draws them). The expert's scores on each split are in
@@ -25,7 +25,7 @@ from dataclasses import replace
 import numpy as np
 
 from tirl_envs import check_env_id, robot
-from tirl_envs.perturbations import EncoderOffset, ServoLag
+from tirl_envs.perturbations import EncoderOffset, LinkLength, ServoLag
 from tirl_envs.protocol import Task, test_tasks
 from tirl_envs.spec import PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN, SPLITS
 
@@ -36,7 +36,7 @@ START_MAX_BELOW_HORIZONTAL = np.radians(30.0)
 #: within reach: the flange stays this far (m) from the base's vertical axis (the usual start is 0.45 m). Nearer,
 #: the elbow meets its limit and the flange cannot point down (checked for both arms in the tests).
 START_MIN_RADIUS_M = 0.40
-MISMATCH = (EncoderOffset(), ServoLag())
+MISMATCH = (EncoderOffset(), LinkLength(), ServoLag())
 
 
 def draw_start_offset(rng: np.random.Generator) -> tuple[float, float, float]:

@@ -7,7 +7,7 @@ import pytest
 import tirl_envs  # noqa: F401
 from tirl_envs import measures, protocol, robot, splits
 from tirl_envs.expert import ExpertPolicy, expert_plan, lead_for_lag
-from tirl_envs.perturbations import EncoderOffset, ServoLag
+from tirl_envs.perturbations import EncoderOffset, LinkLength, ServoLag
 
 
 def test_splits_are_deterministic_by_seed_and_hold_what_their_names_say():
@@ -68,6 +68,52 @@ def test_encoder_offsets_shift_the_readings_not_the_physics_and_draw_by_seed(bac
     env.reset(seed=3, options={"perturbations": [EncoderOffset()]})
     assert env.unwrapped.perturbations["encoder-offset"]["offset_rad"] == off.tolist()
     env.close()
+
+
+@pytest.mark.parametrize("backend", robot.BACKENDS)
+def test_changed_links_move_the_physics_arm_as_the_changed_chain_predicts_and_then_go_back(backend):
+    from tirl_envs import kinematics
+
+    a = np.full(7, 0.05)
+
+    def run(env, options):
+        env.reset(seed=3, options=options)
+        infos = [env.step(a)[4] for _ in range(3)]
+        return np.array([i["keypoints"] for i in infos]), infos[-1]["joint_positions"]
+
+    fresh = gym.make("TIRL-Place-v0", backend=backend)
+    plain, _ = run(fresh, None)
+    fresh.close()
+    env = gym.make("TIRL-Place-v0", backend=backend)
+    kp, q = run(env, {"perturbations": [LinkLength()]})
+    change = np.array(env.unwrapped.perturbations["link-length"]["change_m"])
+    moved = np.abs(change) > 0
+    assert 2 <= moved.sum() <= 3 and not moved[0]
+    assert np.all((np.abs(change[moved]) >= 0.001 - 1e-12) & (np.abs(change[moved]) <= 0.005 + 1e-12))
+    changed_err = np.abs(kinematics.keypoints_np(q, backend, link_change=change) - kp[-1]).max()
+    nominal_err = np.abs(kinematics.keypoints_np(q, backend) - kp[-1]).max()
+    assert changed_err < 2e-4 and nominal_err > 3 * changed_err  # physics follows the changed chain
+    again, _ = run(env, {"perturbations": [LinkLength()]})
+    np.testing.assert_array_equal(again, kp)  # same seed, same draw
+    back, _ = run(env, None)
+    np.testing.assert_array_equal(back, plain)  # the described arm again, bit for bit as a fresh env
+    env.close()
+    for bad in ({"millimetres": (3.0, 1.0)}, {"links": (0, 2)}, {"links": 2.5}):
+        with pytest.raises(ValueError, match="LinkLength"):
+            LinkLength(**bad)
+
+
+def test_the_changed_chain_lengthens_exactly_the_links_named():
+    from tirl_envs import description, kinematics
+
+    c = kinematics.serial_chain("pybullet")
+    change = np.array([0.0, 0.004, 0.0, -0.003, 0.0, 0.0, 0.0])
+    d = description.with_link_change(c, change)
+    before, after = np.linalg.norm(c.fixed[:, :3, 3], axis=1), np.linalg.norm(d.fixed[:, :3, 3], axis=1)
+    np.testing.assert_allclose(after - before, change, atol=1e-15)
+    np.testing.assert_array_equal(d.fixed[:, :3, :3], c.fixed[:, :3, :3])
+    with pytest.raises(ValueError, match="7 finite lengths"):
+        kinematics.keypoints_np(robot.START_Q, link_change=[0.0] * 6)
 
 
 @pytest.mark.parametrize("backend", robot.BACKENDS)

@@ -90,6 +90,9 @@ class Backend(Protocol):
     def reset(self, q: np.ndarray, fixtures: Sequence[Box]) -> None:
         """Set the joints to q (7,), move the fixtures to the given boxes, re-attach the held object."""
 
+    def set_link_change(self, change: np.ndarray | None) -> None:
+        """The arm's links lengthened by ``change`` (7,) m from the next ``reset`` on (None: as described)."""
+
     def move_fixtures(self, fixtures: Sequence[Box]) -> None:
         """Move the fixtures to the given boxes mid-episode (a goal shift)."""
 

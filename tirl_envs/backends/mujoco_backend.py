@@ -224,7 +224,22 @@ class MuJoCoBackend:
         self._force6 = np.zeros(6)
         self.peak_contact_force = 0.0  # N, since the last reset
         self._flange_body = m.body(f"robot0_{robot.arm('mujoco').ee_link}").id
+        # each joint's body: its position in its parent is the link a LinkLength changes
+        self._joint_bodies = np.array(
+            [m.jnt_bodyid[m.joint(f"robot0_{n}").id] for n in robot.arm("mujoco").joint_names]
+        )
+        self._built_link_pos = m.body_pos[self._joint_bodies].copy()
         self._intact = True
+
+    def set_link_change(self, change) -> None:
+        """The arm's links lengthened by ``change`` (7,) m (None: the MJCF's arm) from the next ``reset`` on:
+        each joint's body moves along its position in its parent."""
+        pos = self._built_link_pos
+        if change is not None:
+            d = np.asarray(change, dtype=np.float64)
+            norms = np.linalg.norm(pos, axis=1)
+            pos = pos * (1.0 + np.divide(d, norms, out=np.zeros(7), where=norms > 0))[:, None]
+        self.model.body_pos[self._joint_bodies] = pos
 
     def reset(self, q: np.ndarray, fixtures: Sequence[Box]) -> None:
         mj, m, d = self._mj, self.model, self.data

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 import weakref
 from typing import Sequence
 
@@ -69,10 +71,9 @@ class PyBulletBackend:
         # nobody calls close()
         self._finalizer = weakref.finalize(self, _disconnect, self._client)
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), **self._c)
-        p.setGravity(0, 0, -9.81, **self._c)
-        p.setTimeStep(1.0 / robot.PHYSICS_HZ, **self._c)
-        p.loadURDF("plane.urdf", **self._c)
-        self.robot_id = p.loadURDF(robot.URDF_PATH, useFixedBase=True, **self._c)
+        self._load_arm(robot.URDF_PATH)
+        self._link_change = None  # as a tuple, or None for the description's own arm
+        self._scene = None  # build()'s arguments, to build the scene again with a changed arm
         self._joints = list(range(robot.N_JOINTS))
         self._fixture_ids: list[int] = []
         self.held_id = -1
@@ -88,7 +89,35 @@ class PyBulletBackend:
         self.peak_contact_force = 0.0  # N, since the last reset
 
     # -- scene -------------------------------------------------------------------------------------
+    def _load_arm(self, urdf_path: str) -> None:
+        p.setGravity(0, 0, -9.81, **self._c)
+        p.setTimeStep(1.0 / robot.PHYSICS_HZ, **self._c)
+        p.loadURDF("plane.urdf", **self._c)
+        self.robot_id = p.loadURDF(urdf_path, useFixedBase=True, **self._c)
+
+    def set_link_change(self, change) -> None:
+        """The arm's links lengthened by ``change`` (7,) m (None: the URDF's arm) from the next ``reset`` on.
+        PyBullet cannot move a loaded joint, so a new arm means a new world, built in the same order as the
+        first (a world back to the URDF's arm steps as a fresh one does)."""
+        key = None if change is None or not np.any(change) else tuple(float(v) for v in change)
+        if key == self._link_change:
+            return
+        p.resetSimulation(**self._c)
+        self._grasp = self._grasp_extra = -1  # gone with the world
+        if key is None:
+            self._load_arm(robot.URDF_PATH)
+        else:
+            with tempfile.TemporaryDirectory() as tmp:  # PyBullet reads the file (and meshes) at load
+                path = os.path.join(tmp, "arm.urdf")
+                with open(path, "wb") as f:
+                    f.write(_urdf_with_link_change(key))
+                self._load_arm(path)
+        self._link_change = key
+        scene, self._fixture_ids = self._scene, []
+        self.build(*scene)
+
     def build(self, fixtures: Sequence[Box], held_half_extents, held_rgba, held_shape: str = "box") -> None:
+        self._scene = (fixtures, held_half_extents, held_rgba, held_shape)
         for box in fixtures:
             col = p.createCollisionShape(p.GEOM_BOX, halfExtents=box.half_extents, **self._c)
             vis = p.createVisualShape(p.GEOM_BOX, halfExtents=box.half_extents, rgbaColor=box.rgba, **self._c)
@@ -261,6 +290,25 @@ class PyBulletBackend:
 
     def close(self) -> None:
         self._finalizer()
+
+
+def _urdf_with_link_change(change: tuple[float, ...]) -> bytes:
+    """The arm's URDF with joint j's origin moved ``change[j]`` m further along itself, and its meshes' paths
+    made absolute (the file is written elsewhere)."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(robot.URDF_PATH).getroot()
+    here = os.path.dirname(robot.URDF_PATH)
+    for mesh in root.iter("mesh"):
+        mesh.set("filename", os.path.join(here, mesh.get("filename")))
+    joints = {j.get("name"): j for j in root.iter("joint")}
+    for name, d in zip(robot.JOINT_NAMES, change, strict=True):
+        if d:
+            origin = joints[name].find("origin")
+            xyz = np.array([float(v) for v in origin.get("xyz").split()])
+            xyz = xyz * (1.0 + d / np.linalg.norm(xyz))
+            origin.set("xyz", " ".join(repr(float(v)) for v in xyz))
+    return ET.tostring(root)
 
 
 def _disconnect(client: int) -> None:

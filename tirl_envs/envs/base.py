@@ -387,6 +387,7 @@ class TIRLEnv(gym.Env):
         self._start_q = start_q.copy()
         self._q_cmd = start_q.copy()  # in the encoders' frame: the arm is homed to read it
         self._q_applied = self._true_joints(self._q_cmd)  # what the servos track (behind the command under a lag)
+        self._backend.set_link_change(schedule.link_change)
         self._backend.reset(self._q_applied, self.task.fixtures(self._episode_offset))
         if self._scaled or (schedule.mass_scale, schedule.friction_scale) != (1.0, 1.0):
             self._backend.scale_held_dynamics(schedule.mass_scale, schedule.friction_scale)

@@ -77,7 +77,7 @@ class PegHoleEnv(TIRLEnv):
     ## Perturbations
     As TIRL-Place-v0's card (``tirl_envs/envs/place.py``), with the hole's block moving in a goal shift:
     ``reset(options={"perturbations": [...]})`` or ``tirl_envs.wrappers.Perturbed``, the model mismatch
-    (``encoder-offset``, ``servo-lag``) and the ``start_q`` reset option too; both backends; without them the
+    (``encoder-offset``, ``link-length``, ``servo-lag``) and the ``start_q`` reset option too; both backends; without them the
     env is as before, bit for bit.
 
     ## Measures

@@ -101,7 +101,9 @@ class PlaceEnv(TIRLEnv):
         ``latency``: each action acts one step late. ``mass-friction``: the held object's mass and friction
         times factors in [0.5, 2]. Model mismatch (the ``model-mismatch`` split): ``encoder-offset``: each
         encoder reads its joint 0.5-1.5 degrees off (commands and readings in the encoders' frame, the arm homed to
-        read the start pose; the keypoints come from physics); ``servo-lag``: the applied targets follow the
+        read the start pose; the keypoints come from physics); ``link-length``: two or three of the links between
+        joints 1 and 7 are 1-5 mm longer or shorter (PyBullet loads a changed URDF, MuJoCo moves the joints'
+        bodies; the meshes stay); ``servo-lag``: the applied targets follow the
         commanded ones through a first-order lag of 50-150 ms, updated every physics tick. Without perturbations
         the env is as before, bit for bit (tested against the code of tirl 1.0's last commit).
 
