@@ -104,7 +104,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs/results")
     args = ap.parse_args(argv)
     backends = tuple(b for b in args.backends.split(",") if b)
-    jobs = [(e, s, b, True) for s in splits.SPLITS for e in LATEST_ENVS for b in backends]
+    jobs = [(e, s, b, True) for s in splits.SPLITS for e in LATEST_ENVS for b in backends if splits.applies(e, s)]
     jobs += [(e, "model-mismatch", b, False) for e in LATEST_ENVS for b in backends]
     from tirl_bench.pool import job_map
 

@@ -9,7 +9,7 @@ from typing import Callable
 
 import numpy as np
 
-from tirl_envs import kinematics, robot
+from tirl_envs import kinematics, obstacles, robot
 from tirl_envs.envs.base import check_control_hz, check_duration, check_goal_offset, horizon_for
 from tirl_envs.tasks import task_for
 
@@ -57,6 +57,7 @@ def expert_plan(
     start_q=None,
     joint_offset=None,
     link_change=None,
+    obstacle_xy=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Joint plan (T+1, 7) and its keypoints (T+1, K, 3) for the task, T = round(duration * control_hz), for
     the backend's arm (the keypoint path is the same on every backend; the joints are each arm's own).
@@ -66,7 +67,8 @@ def expert_plan(
     offsets (``perturbations.EncoderOffset``): it plans in the true joints, from the true start ``start_q -
     joint_offset``, and commands (returns) encoder readings; the keypoints returned are the true ones.
     ``link_change`` (7,) m: it also knows the arm's changed links (``perturbations.LinkLength``) and plans
-    with that chain."""
+    with that chain. ``obstacle_xy`` (2,) m: a post stands there (``tirl_envs.obstacles``); the carry passes it
+    ``obstacles.CLEAR_RADIUS`` from its axis, at the carry's height (``obstacles.around_waypoints``)."""
     arm = robot.arm(backend)
     start_q = arm.start_q if start_q is None else np.asarray(start_q, dtype=np.float64)
     offset_q = np.zeros(robot.N_JOINTS) if joint_offset is None else np.asarray(joint_offset, dtype=np.float64)
@@ -79,7 +81,11 @@ def expert_plan(
     # the demos' own plan, bit for bit
     usual = np.array_equal(start_q, arm.start_q) and joint_offset is None and link_change is None
     start_tip = None if usual else kinematics.keypoints_np(true_start, backend, link_change=link_change)[-1]
-    tips = along_path(task.expert_waypoints(offset, start_tip), s)
+    waypoints = task.expert_waypoints(offset, start_tip)
+    if obstacle_xy is not None:  # start, around the post, above the target, the target
+        around = obstacles.around_waypoints(waypoints[0], waypoints[-2], obstacle_xy)
+        waypoints = np.concatenate([around, waypoints[-1:]])
+    tips = along_path(waypoints, s)
     flange = tips - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1]
     q = kinematics.solve_ik(flange, robot.EE_DOWN, true_start, backend=backend, link_change=link_change)
     q[0] = true_start
@@ -123,6 +129,7 @@ class ExpertPolicy:
             start_q=start,
             joint_offset=offset,
             link_change=drawn.get("link-length", {}).get("change_m"),
+            obstacle_xy=obstacles.observed_post(obs),
         )
         lag = drawn.get("servo-lag", {}).get("time_constant_s", 0.0)
         self._follower = PlanFollower(

@@ -28,6 +28,8 @@ class Task:
     start_offset: tuple[float, float, float] | None = None
     #: what acts on the episode (``tirl_envs.perturbations`` objects), drawn from the episode's seed
     perturbations: tuple = ()
+    #: m: a post stands here (``tirl_envs.obstacles``; the env is made with ``obstacle=True``); None: no post
+    obstacle: tuple[float, float] | None = None
 
 
 @dataclass
@@ -111,6 +113,12 @@ def start_q_for(start_offset, backend: str = "pybullet") -> np.ndarray:
     return _start_q(tuple(float(v) for v in start_offset), robot.check_backend(backend)).copy()
 
 
+def env_kwargs_for(tasks, env_kwargs: dict | None) -> dict:
+    """``env_kwargs`` with ``obstacle=True`` when a task has a post: the env the tasks run in."""
+    kwargs = dict(env_kwargs or {})
+    return {**kwargs, "obstacle": True} if any(t.obstacle is not None for t in tasks) else kwargs
+
+
 def execute(
     env_id: str,
     task: Task,
@@ -137,11 +145,16 @@ def execute(
     env_kwargs = with_backend(env_kwargs, backend, env.unwrapped.backend if env is not None else None)
     backend = env_kwargs.get("backend", "pybullet")
     own = env is None
+    if task.obstacle is not None and env is not None and not getattr(env.unwrapped, "obstacle", False):
+        raise ValueError("this task has a post: execute it in an env made with obstacle=True (env_kwargs_for)")
+    env_kwargs = env_kwargs_for([task], env_kwargs)
     env = (
         env if env is not None else gym.make(env_id, **env_kwargs, duration=task.duration, goal_offset=task.goal_offset)
     )
     try:
         options = {"duration": task.duration, "goal_offset": task.goal_offset}
+        if task.obstacle is not None:
+            options["obstacle"] = task.obstacle
         if task.start_offset is not None:
             options["start_q"] = start_q_for(task.start_offset, backend)
         acting = tuple(task.perturbations) + tuple(perturbations_mod.parse(perturbations))

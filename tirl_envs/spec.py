@@ -9,4 +9,6 @@ PAPER_DURATIONS = (2.0, 3.0, 4.0, 5.0, 6.0)  # s
 PAPER_BINS_CM = (1.0, 3.0, 5.0)
 PAPER_GOALS_PER_BIN = 10
 #: The headroom splits (``tirl_envs.splits``).
-SPLITS = ("far-goals", "extreme-durations", "start-poses", "model-mismatch")
+SPLITS = ("far-goals", "extreme-durations", "start-poses", "obstacle", "model-mismatch")
+#: The splits of one task only (the others are on every env).
+SPLIT_TASKS = {"obstacle": "place"}

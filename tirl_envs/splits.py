@@ -9,6 +9,10 @@ rest of the paper's grid (5 durations x 3 bins, unless the split changes them), 
 * ``start-poses``: the flange starts 3-8 cm from the usual start pose in a random direction (at most 30 degrees
   below the horizontal, and at least 0.40 m from the base's axis, within reach), still pointing down (``Task.start_offset``; the ``start_q`` reset option). The demos
   all start from the usual pose.
+* ``obstacle`` (Place only): a post stands on the route from the start to the bin, placed per task
+  (``tirl_envs.obstacles.draw_post``), which the demos' route and the straight route both touch; touching it
+  fails the task. The env is made with ``obstacle=True`` (its pose is in ``obs["obstacle"]``); the demos had
+  no post.
 * ``model-mismatch``: the physics arm differs from every method's model: encoder offsets of 0.5-1.5 degrees per
   joint, two or three links 1-5 mm longer or shorter, and a 50-150 ms servo lag (``perturbations.EncoderOffset``,
   ``perturbations.LinkLength``, ``perturbations.ServoLag``), drawn per episode from its seed.
@@ -24,10 +28,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from tirl_envs import check_env_id, robot
+from tirl_envs import check_env_id, obstacles, robot
 from tirl_envs.perturbations import EncoderOffset, LinkLength, ServoLag
 from tirl_envs.protocol import Task, test_tasks
-from tirl_envs.spec import PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN, SPLITS
+from tirl_envs.spec import PAPER_BINS_CM, PAPER_DURATIONS, PAPER_GOALS_PER_BIN, SPLIT_TASKS, SPLITS
+from tirl_envs.tasks import task_for
 
 FAR_BINS_CM = (6.5, 8.0)
 EXTREME_DURATIONS = (1.5, 9.0)
@@ -52,11 +57,18 @@ def draw_start_offset(rng: np.random.Generator) -> tuple[float, float, float]:
             return tuple(float(c) for c in d * v)
 
 
+def applies(env_id: str, name: str) -> bool:
+    """Whether split ``name`` has tasks on ``env_id`` (``obstacle`` is Place's only)."""
+    return SPLIT_TASKS.get(name, task_for(env_id).name) == task_for(env_id).name
+
+
 def split_tasks(env_id: str, name: str, seed: int = 0, *, goals_per_bin: int = PAPER_GOALS_PER_BIN) -> list[Task]:
     """The tasks of split ``name`` (one of ``SPLITS``) for ``env_id``, deterministic by ``seed``."""
     check_env_id(env_id)
     if name not in SPLITS:
         raise ValueError(f"unknown split {name!r}; known: {', '.join(SPLITS)}")
+    if not applies(env_id, name):
+        raise ValueError(f"the {name!r} split is {SPLIT_TASKS[name]}'s only; {env_id} has no tasks in it")
     if name == "far-goals":
         return test_tasks(env_id, seed, bins_cm=FAR_BINS_CM, goals_per_bin=goals_per_bin)
     if name == "extreme-durations":
@@ -64,5 +76,9 @@ def split_tasks(env_id: str, name: str, seed: int = 0, *, goals_per_bin: int = P
     base = test_tasks(env_id, seed, durations=PAPER_DURATIONS, bins_cm=PAPER_BINS_CM, goals_per_bin=goals_per_bin)
     if name == "model-mismatch":
         return [replace(t, perturbations=MISMATCH) for t in base]
+    if name == "obstacle":
+        rng = np.random.default_rng([seed, 13])  # one post per task, in the tasks' order
+        task = task_for(env_id)
+        return [replace(t, obstacle=obstacles.draw_post(rng, task.target_xy(t.goal_offset))) for t in base]
     rng = np.random.default_rng([seed, 11])  # start-poses: one start per task, in the tasks' order
     return [replace(t, start_offset=draw_start_offset(rng)) for t in base]

@@ -144,6 +144,7 @@ def evaluate(
             force_inner=force_inner,
             backend=backend,
             finish=finish,
+            obstacles=[tasks[i].obstacle for i in idx],
         )
         plans.update({i: p.joint_positions[j] for j, i in enumerate(idx)})
     t1 = time.perf_counter()
@@ -168,7 +169,7 @@ def execute_plans(
     from seed i)."""
     if len(plans) != len(tasks):
         raise ValueError(f"got {len(plans)} plans for {len(tasks)} tasks; give one plan per task")
-    env = gym.make(env_id, **(env_kwargs or {}))
+    env = gym.make(env_id, **protocol.env_kwargs_for(tasks, env_kwargs))
     try:
         return [
             protocol.execute(env_id, t, p, env=env, **_perturbed(perturbations, i, t))
@@ -188,7 +189,7 @@ def execute_policies(
 ) -> list[protocol.EpisodeResult]:
     """Run a closed-loop policy on every task in one env instance; ``policy_for(duration)`` gives the
     obs -> action callable for an episode of that duration (e.g. ``BCPolicy.for_duration``)."""
-    env = gym.make(env_id, **(env_kwargs or {}))
+    env = gym.make(env_id, **protocol.env_kwargs_for(tasks, env_kwargs))
     try:
         return [
             protocol.execute(env_id, t, policy=policy_for(t.duration), env=env, **_perturbed(perturbations, i, t))

@@ -90,6 +90,10 @@ class Backend(Protocol):
     def reset(self, q: np.ndarray, fixtures: Sequence[Box]) -> None:
         """Set the joints to q (7,), move the fixtures to the given boxes, re-attach the held object."""
 
+    def watch_touches(self, fixture: int) -> None:
+        """From now on, ``touched`` says whether the arm or the held object touched that fixture (by index)
+        at any physics tick since the last ``reset``."""
+
     def set_link_change(self, change: np.ndarray | None) -> None:
         """The arm's links lengthened by ``change`` (7,) m from the next ``reset`` on (None: as described)."""
 

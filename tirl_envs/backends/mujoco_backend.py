@@ -91,6 +91,8 @@ class MuJoCoBackend:
         self._kp_local = keypoints_in_object_frame()
         self._resources: dict = {}
         self._finalizer = weakref.finalize(self, _free, self._resources)
+        self._watched = None  # a fixture's index whose touches are watched (watch_touches)
+        self.touched = False
 
     # -- scene -------------------------------------------------------------------------------------
     def build(self, fixtures: Sequence[Box], held_half_extents, held_rgba, held_shape: str = "box") -> None:
@@ -249,6 +251,7 @@ class MuJoCoBackend:
         mj.mj_resetData(m, d)
         self._push = None
         self.peak_contact_force = 0.0
+        self.touched = False
         d.qpos[self._arm_qpos] = q
         d.qpos[self._grasp_qpos] = 0.0
         self.set_joint_targets(q)
@@ -305,6 +308,21 @@ class MuJoCoBackend:
         for _ in range(n):
             self._mj.mj_step(self.model, self.data, nstep=SUBSTEPS_PER_TICK)
             self.peak_contact_force = max(self.peak_contact_force, self.contact_force())
+            if self._watched is not None and not self.touched:
+                self.touched = self._touching(self._fixture_bodies[self._watched])
+
+    def watch_touches(self, fixture: int) -> None:
+        self._watched = int(fixture)
+
+    def _touching(self, body: int) -> bool:
+        """Whether a moving body (the arm, the held object) touches ``body`` now."""
+        m, d = self.model, self.data
+        for i in range(d.ncon):
+            b1, b2 = m.geom_bodyid[d.contact[i].geom1], m.geom_bodyid[d.contact[i].geom2]
+            other = b2 if b1 == body else b1 if b2 == body else None
+            if other is not None and m.body_weldid[other] != 0:
+                return True
+        return False
 
     def contact_force(self) -> float:
         """The summed normal force (N) between the held object and the fixtures, now."""

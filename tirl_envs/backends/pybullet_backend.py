@@ -87,6 +87,8 @@ class PyBulletBackend:
         self._axial_prev = 0.0
         self._push = None  # [force (3,), substeps left, body, link] while a push acts
         self.peak_contact_force = 0.0  # N, since the last reset
+        self._watched = None  # a fixture's index whose touches are watched (watch_touches)
+        self.touched = False
 
     # -- scene -------------------------------------------------------------------------------------
     def _load_arm(self, urdf_path: str) -> None:
@@ -146,6 +148,7 @@ class PyBulletBackend:
         self.set_joint_targets(q)
         self._push = None
         self.peak_contact_force = 0.0
+        self.touched = False
         self._release()
         ls = p.getLinkState(self.robot_id, robot.EE_LINK_INDEX, computeForwardKinematics=True, **self._c)
         pos, orn = p.multiplyTransforms(ls[4], ls[5], self._grasp_pos, (0, 0, 0, 1))
@@ -182,6 +185,9 @@ class PyBulletBackend:
                 p.removeConstraint(uid, **self._c)
         self._grasp = self._grasp_extra = -1
 
+    def watch_touches(self, fixture: int) -> None:
+        self._watched = int(fixture)
+
     def move_fixtures(self, fixtures: Sequence[Box]) -> None:
         """Move the fixtures mid-episode (a goal shift); they are static, so they are placed, not driven."""
         for body, box in zip(self._fixture_ids, fixtures, strict=True):
@@ -216,6 +222,10 @@ class PyBulletBackend:
                 self._apply_push()
             p.stepSimulation(**self._c)
             self.peak_contact_force = max(self.peak_contact_force, self.contact_force())
+            if self._watched is not None and not self.touched:
+                body = self._fixture_ids[self._watched]
+                hits = p.getContactPoints(bodyA=body, **self._c)
+                self.touched = any(c[2] in (self.robot_id, self.held_id) for c in hits)
         if self._grasp >= 0 and self._slip() > self.compliance.grasp_slip_limit:
             self._release()
 

@@ -14,8 +14,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from tirl_envs import obstacles, robot
 from tirl_envs import perturbations as perturbations_mod
-from tirl_envs import robot
 from tirl_envs.backends import COMPLIANT, STIFF, PyBulletBackend
 from tirl_envs.tasks import Task, keypoint_distance
 
@@ -234,8 +234,14 @@ class TIRLEnv(gym.Env):
         reward_type: str = "dense",
         backend: str = "pybullet",
         render_mode: str | None = None,
+        obstacle: bool = False,
     ) -> None:
         self.backend = robot.check_backend(backend)
+        if not isinstance(obstacle, (bool, np.bool_)):
+            raise ValueError(
+                f"obstacle must be True (a post, obs['obstacle'], the reset option) or False, got {obstacle!r}"
+            )
+        self.obstacle = bool(obstacle)
         self.arm = robot.arm(backend)
         if reward_type not in REWARD_TYPES:
             raise ValueError(f"reward_type must be one of {list(REWARD_TYPES)}, got {reward_type!r}")
@@ -263,6 +269,7 @@ class TIRLEnv(gym.Env):
             "reward_type": reward_type,
             "backend": backend,
             "render_mode": render_mode,
+            **({"obstacle": True} if self.obstacle else {}),
         }
         self.metadata = {**self.metadata, "render_fps": self.control_hz}
         self.max_delta = MAX_JOINT_SPEED / self.control_hz
@@ -273,10 +280,14 @@ class TIRLEnv(gym.Env):
                 "observation": spaces.Box(OBSERVATION_LOW, OBSERVATION_HIGH, dtype=np.float32),
                 "achieved_goal": goal_box,
                 "desired_goal": goal_box,
+                **({"obstacle": spaces.Box(-3.0, 3.0, shape=(3,), dtype=np.float32)} if self.obstacle else {}),
             }
         )
         self._backend = _make_backend(backend, COMPLIANT if self.compliant else STIFF)
-        self._backend.build(task.fixtures(self.goal_offset), task.held_half_extents, task.held_rgba, task.held_shape)
+        self._post_xy = obstacles.PARKED_XY
+        self._backend.build(self._fixtures(self.goal_offset), task.held_half_extents, task.held_rgba, task.held_shape)
+        if self.obstacle:
+            self._backend.watch_touches(len(task.fixtures_at_centre))
         self._episode_duration = self.duration
         self._episode_offset = self.goal_offset
         self._schedule = perturbations_mod.Schedule()
@@ -364,21 +375,26 @@ class TIRLEnv(gym.Env):
         if options is not None and not isinstance(options, dict):
             raise ValueError(f"options must be a dict with keys 'duration' and/or 'goal_offset', got {options!r}")
         options = dict(options or {})
-        unknown = set(options) - {"goal_offset", "duration", "perturbations", "start_q"}
+        unknown = set(options) - {"goal_offset", "duration", "perturbations", "start_q", "obstacle"}
         if unknown:
             raise ValueError(
                 f"unknown reset options {sorted(unknown)}; allowed: 'goal_offset', 'duration', 'perturbations', "
-                "'start_q'"
+                "'start_q', 'obstacle'"
             )
+        if "obstacle" in options and not self.obstacle:
+            raise ValueError("the reset option 'obstacle' needs an env made with obstacle=True")
         # validate everything first, then apply: a refused reset leaves the env as it was
         duration = check_duration(options.get("duration", self.duration))
         horizon = horizon_for(duration, self.control_hz)
         offset = check_goal_offset(options.get("goal_offset", self.goal_offset))
         start_q = check_start_q(options["start_q"], self.arm) if "start_q" in options else self.arm.start_q
+        post = options.get("obstacle")
+        post_xy = obstacles.PARKED_XY if post is None else obstacles.check_post_xy(post)
         chosen = perturbations_mod.parse(options.get("perturbations"))
         schedule = perturbations_mod.draw(chosen, self.np_random, horizon, robot.PHYSICS_HZ)
 
         self._episode_duration, self._episode_offset = duration, offset
+        self._post_xy = post_xy
         self._schedule = schedule
         self._set_clock(horizon)
         self._pending = deque(np.zeros(robot.N_JOINTS) for _ in range(schedule.latency))
@@ -388,7 +404,7 @@ class TIRLEnv(gym.Env):
         self._q_cmd = start_q.copy()  # in the encoders' frame: the arm is homed to read it
         self._q_applied = self._true_joints(self._q_cmd)  # what the servos track (behind the command under a lag)
         self._backend.set_link_change(schedule.link_change)
-        self._backend.reset(self._q_applied, self.task.fixtures(self._episode_offset))
+        self._backend.reset(self._q_applied, self._fixtures(self._episode_offset))
         if self._scaled or (schedule.mass_scale, schedule.friction_scale) != (1.0, 1.0):
             self._backend.scale_held_dynamics(schedule.mass_scale, schedule.friction_scale)
             self._scaled = (schedule.mass_scale, schedule.friction_scale) != (1.0, 1.0)
@@ -434,7 +450,7 @@ class TIRLEnv(gym.Env):
         if s.goal_shift is not None and s.goal_shift[0] == t:
             self._episode_offset = shifted_goal(self._episode_offset, s.goal_shift[1])
             self._desired = self.task.desired_keypoints(self._episode_offset)
-            self._backend.move_fixtures(self.task.fixtures(self._episode_offset))
+            self._backend.move_fixtures(self._fixtures(self._episode_offset))
         if s.push is not None and s.push[0] == t:
             self._backend.push(s.push[1], s.push[2], s.push[3])
         if s.speed_change is not None and s.speed_change[0] == t:
@@ -482,6 +498,16 @@ class TIRLEnv(gym.Env):
                 f"{what}() called on a closed {type(self).__name__}; make a new env with gym.make"
             )
 
+    def _fixtures(self, goal_offset) -> list:
+        """The task's fixtures for a goal, and the post last (an obstacle env's)."""
+        boxes = self.task.fixtures(goal_offset)
+        return boxes + [obstacles.post_box(self._post_xy)] if self.obstacle else boxes
+
+    @property
+    def obstacle_xy(self) -> tuple[float, float] | None:
+        """Where the post stands (x, y) m (``PARKED_XY`` when the reset placed none); None without a post."""
+        return self._post_xy if self.obstacle else None
+
     def _true_joints(self, q_encoder: np.ndarray) -> np.ndarray:
         """Joint angles in physics for encoder readings (an ``EncoderOffset`` makes them differ)."""
         off = self._schedule.joint_offset
@@ -498,6 +524,10 @@ class TIRLEnv(gym.Env):
         phase = self._phase(self._t)
         obs = make_observation(q, qd, kp, phase, self._desired)
         info = self.task.evaluate(kp, self._episode_offset, self._backend.grasp_intact)
+        if self.obstacle:
+            obs["obstacle"] = obstacles.observed(self._post_xy)
+            info["obstacle_touched"] = bool(self._backend.touched)
+            info["is_success"] = bool(info["is_success"] and not info["obstacle_touched"])
         info["phase"] = phase
         info["horizon"] = self.horizon
         info["keypoints"] = kp

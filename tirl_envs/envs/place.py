@@ -32,6 +32,7 @@ class PlaceEnv(TIRLEnv):
         | ``observation`` | (21,) | joint positions (7, rad), joint velocities (7, rad/s), keypoints (6, m), phase t/T |
         | ``achieved_goal`` | (6,) | the held box's 2 axis keypoints (top, tip) in metres, world frame |
         | ``desired_goal`` | (6,) | those keypoints with the box upright on the target |
+        | ``obstacle`` | (3,) | only with ``obstacle=True``: the post's top centre (m), see Obstacle |
 
         ## Rewards
         ``reward_type="dense"`` (default): ``-distance``, the mean Euclidean distance (m) between achieved and
@@ -77,9 +78,18 @@ class PlaceEnv(TIRLEnv):
         joint-space line 2/150. Renders headless
         through MuJoCo's EGL renderer (``MUJOCO_GL=osmesa`` to use OSMesa instead).
 
+        ## Obstacle
+        ``obstacle=True`` (the ``obstacle`` split of ``tirl_envs.splits``) adds a 2 x 2 cm post 0.295 m tall
+        (``tirl_envs.obstacles``), just above the box's tip at the demos' carry height and below the arm as it reaches
+        into the bin, ``obs["obstacle"]`` its top centre, and the reset option ``obstacle=(x, y)`` placing it
+        (unplaced, it stands behind the base, ``obstacles.PARKED_XY``). ``info["obstacle_touched"]``: the arm or the box
+        touched it at a physics tick since the reset; ``info["is_success"]`` then is False. The rewards' success
+        (recomputed from goals, as HER needs) does not see the post. Without ``obstacle=True`` the env has no post,
+        no such key and is as before, bit for bit.
+
         ## Arguments
         ``gym.make("TIRL-Place-v0", duration=4.0, goal_offset=(0, 0), control_hz=5.0, compliant=True,
-        reward_type="dense", backend="pybullet", render_mode=None)``; ``duration`` a real number in [1, 10] s, ``|goal_offset| <= 0.08`` m,
+        reward_type="dense", backend="pybullet", render_mode=None, obstacle=False)``; ``duration`` a real number in [1, 10] s, ``|goal_offset| <= 0.08`` m,
         ``240 / control_hz`` a whole number and ``round(duration * control_hz) >= 1``. Strings and bools are
         refused. ``reset(options={"duration": ..., "goal_offset": ...})`` overrides them for one episode, and
         ``start_q`` (7 joint angles within the limits) starts the arm elsewhere (``env.episode_start_q``; the
@@ -171,6 +181,7 @@ class PlaceEnv(TIRLEnv):
         reward_type: str = "dense",
         backend: str = "pybullet",
         render_mode: str | None = None,
+        obstacle: bool = False,
     ) -> None:
         super().__init__(
             place_task(),
@@ -181,4 +192,5 @@ class PlaceEnv(TIRLEnv):
             reward_type=reward_type,
             backend=backend,
             render_mode=render_mode,
+            obstacle=obstacle,
         )
