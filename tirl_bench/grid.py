@@ -141,12 +141,16 @@ def method_for(cell: Cell, preset: Preset):
     if cell.cost == "expert":
         return methods.Expert()
     if cell.cost in PRIMITIVE_NAMES:
-        return methods.MovementPrimitive(cell.cost)
+        from tirl_envs.splits import applies
+
+        return methods.MovementPrimitive(cell.cost, "obstacle" in preset.splits and applies(cell.env, "obstacle"))
     if cell.cost in BASELINE_NAMES:
+        from tirl_envs.splits import applies
         from tirl_irl.bc import DEFAULT_SETTINGS
 
         return methods.BehaviourCloning(
-            {**DEFAULT_SETTINGS, **({} if preset.bc_epochs is None else {"epochs": preset.bc_epochs})}
+            {**DEFAULT_SETTINGS, **({} if preset.bc_epochs is None else {"epochs": preset.bc_epochs})},
+            sees_obstacle="obstacle" in preset.splits and applies(cell.env, "obstacle"),
         )
     return methods.LearnedCost(
         cell.cost,
@@ -171,7 +175,7 @@ def cell_config(cell: Cell, preset: Preset, method=None) -> dict:
         "scene": scene_fingerprint(cell.env),
         **({"transfer": cell.targets(preset)} if preset.transfer and method.transfers else {}),
         **({"robust": robust_runs(preset, method)} if preset.perturbations else {}),
-        **({"splits": split_runs(preset, method)} if preset.splits else {}),
+        **({"splits": split_runs(preset, method, cell.env)} if preset.splits else {}),
     }
 
 
@@ -200,11 +204,14 @@ def robust_runs(preset: Preset, method) -> list[list[str]]:
     return [[c, "none"] for c in controllers if c not in ("open-loop", "policy")] + runs
 
 
-def split_runs(preset: Preset, method) -> list[list[str]]:
-    """The (split, controller) pairs a headroom preset runs a method under: each split, under each of the
-    method's controllers the preset names (its first one where it names none)."""
+def split_runs(preset: Preset, method, env_id: str) -> list[list[str]]:
+    """The (split, controller) pairs a headroom preset runs a method under on ``env_id``: each split with tasks
+    there (``tirl_envs.splits.applies``), under each of the method's controllers the preset names (its first
+    one where it names none)."""
+    from tirl_envs.splits import applies
+
     controllers = [c for c in method.controllers if c in preset.controllers] or [method.controllers[0]]
-    return [[s, c] for s in preset.splits for c in controllers]
+    return [[s, c] for s in preset.splits if applies(env_id, s) for c in controllers]
 
 
 def config_hash(cfg: dict) -> str:
@@ -334,7 +341,7 @@ def run_cell(cell: Cell, preset: Preset, results: Path) -> dict:
                 {**row, "controller": controller, "perturbation": perturbation}
                 for row in _rows(cell, "perturbed", results_)
             ]
-        for split, controller in split_runs(preset, method) if preset.splits else []:
+        for split, controller in split_runs(preset, method, cell.env) if preset.splits else []:
             tasks_ = split_tasks(cell.env, split, preset.task_seed, goals_per_bin=preset.goals_per_bin)
             acted = method.act(cell.env, tasks_, env_kwargs, controller=None if controller == "policy" else controller)
             rows += [{**row, "controller": controller} for row in _rows(cell, split, acted)]

@@ -95,17 +95,19 @@ class BehaviourCloning:
     """The BC baseline (``tirl_irl.bc``): a closed-loop policy trained on the same demos."""
 
     settings: dict
+    #: the post's pose in its input (``tirl_irl.bc.features``): the headroom preset's BC, for the obstacle split
+    sees_obstacle: bool = False
     transfers = False
     needs_demos = True
     policy: object = field(default=None, repr=False)
 
     def config(self) -> dict:
-        return {"method": "bc", "settings": self.settings}
+        return {"method": "bc", "settings": self.settings, **({"sees_obstacle": True} if self.sees_obstacle else {})}
 
     def train(self, demos, seed: int) -> dict:
         from tirl_irl.bc import fit_bc
 
-        self.policy = fit_bc(demos, settings=self.settings, seed=seed)
+        self.policy = fit_bc(demos, settings=self.settings, seed=seed, sees_obstacle=self.sees_obstacle)
         return {"baseline": "bc", "settings": self.policy.settings, "train_loss": self.policy.train_loss}
 
     controllers = ("policy",)
@@ -129,11 +131,15 @@ class MovementPrimitive:
     own tracking error: ``tirl_irl.primitives.phase_stop_gain_from_demos``)."""
 
     kind: str
+    #: set the obstacle coupling's gain from the training demos (``primitives.OBSTACLE_RULE``): the headroom
+    #: preset's, for the obstacle split; else the library's default
+    avoids_obstacles: bool = False
     transfers = True
     needs_demos = True
     controllers = ("open-loop", "online", "online-feedback", "online-stop")
     primitive: object = field(default=None, repr=False)
     phase_stop_gain: float = field(default=0.0, repr=False)
+    obstacle_gain: float = field(default=1000.0, repr=False)
 
     def config(self) -> dict:
         from tirl_irl import primitives
@@ -145,6 +151,7 @@ class MovementPrimitive:
             "candidates": {k: list(v) for k, v in primitives.CANDIDATES.items()},
             "fixed": {k: v for k, v in primitives.PrimitiveSettings().to_dict().items() if k in ("int_dt", "combine")},
             "phase_stop": primitives.PHASE_STOP_RULE,
+            **({"obstacle_gain": primitives.OBSTACLE_RULE} if self.avoids_obstacles else {}),
         }
 
     def train(self, demos, seed: int) -> dict:
@@ -153,7 +160,10 @@ class MovementPrimitive:
         settings, scores = primitives.select_settings(self.kind, demos)
         self.primitive = primitives.fit_primitive(self.kind, demos, settings)
         self.phase_stop_gain = primitives.phase_stop_gain_from_demos(self.kind, demos)
+        if self.avoids_obstacles:
+            self.obstacle_gain = primitives.obstacle_gain_from_demos(self.primitive, demos)
         return {
+            **({"obstacle_gain": self.obstacle_gain} if self.avoids_obstacles else {}),
             "baseline": self.kind,
             "settings": self.primitive.settings.to_dict(),
             "settings_sha256": self.primitive.settings.digest(),
@@ -173,6 +183,7 @@ class MovementPrimitive:
             perturbations=perturbations,
             controller=controller or "open-loop",
             phase_stop_gain=self.phase_stop_gain,
+            obstacle_gain=self.obstacle_gain,
         )
 
     def save(self, directory) -> None:

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tirl_envs import MissingExtraError, robot
+from tirl_envs import MissingExtraError, obstacles, robot
 from tirl_envs.demos import Demo, observations
 from tirl_envs.envs.base import horizon_for
 from tirl_irl.threads import torch_threads
@@ -27,20 +27,29 @@ DEFAULT_SETTINGS = {"hidden": 128, "layers": 2, "epochs": 200, "lr": 3e-3, "weig
 _KD = robot.KEYPOINT_DIM
 
 
-def features(obs: dict) -> np.ndarray:
-    """(..., 7 + 2K*3 + 1) policy input from the env's Dict observation (batched or not)."""
+def features(obs: dict, sees_obstacle: bool = False) -> np.ndarray:
+    """(..., 7 + 2K*3 + 1) policy input from the env's Dict observation (batched or not); ``sees_obstacle``:
+    and the post's top centre (3), ``obs["obstacle"]``, or the parked post's where the env has none (the
+    demos: their envs had no post)."""
     o = np.asarray(obs["observation"], dtype=np.float32)
     q, z, phase = o[..., : robot.N_JOINTS], o[..., 2 * robot.N_JOINTS : 2 * robot.N_JOINTS + _KD], o[..., -1:]
     g = np.asarray(obs["desired_goal"], dtype=np.float32)
-    return np.concatenate([q, z, g - z, phase], axis=-1)
+    parts = [q, z, g - z, phase]
+    if sees_obstacle:
+        post = obs.get("obstacle")
+        post = obstacles.observed(obstacles.PARKED_XY) if post is None else np.asarray(post, dtype=np.float32)
+        parts.append(np.broadcast_to(post, (*phase.shape[:-1], 3)))
+    return np.concatenate(parts, axis=-1)
 
 
-def dataset(demos: Sequence[Demo]) -> tuple[np.ndarray, np.ndarray]:
+def dataset(demos: Sequence[Demo], sees_obstacle: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(N, F) inputs and (N, 7) targets dq/ds = T * a_t over every step of every demo, built from the
     observations the env emitted during the demo (``tirl_envs.demos.observations``, bitwise the env's)."""
     xs, ys = [], []
     for d in demos:
-        xs.append(features({k: v[:-1] for k, v in observations(d).items()}))  # the states the actions left
+        xs.append(
+            features({k: v[:-1] for k, v in observations(d).items()}, sees_obstacle)
+        )  # the states the actions left
         ys.append(d.horizon * np.asarray(d.actions, dtype=np.float64))
     return np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
 
@@ -65,13 +74,14 @@ class BCPolicy:
     y_mean: np.ndarray
     y_std: np.ndarray
     settings: dict = field(default_factory=dict)
+    sees_obstacle: bool = False
     train_loss: list = field(default_factory=list)
     heldout_error: list = field(default_factory=list)
 
     @torch.no_grad()
     def velocity(self, obs: dict) -> np.ndarray:
         """dq/ds (rad per unit phase) for a Dict observation, batched or not."""
-        x = (features(obs) - self.x_mean) / self.x_std
+        x = (features(obs, self.sees_obstacle) - self.x_mean) / self.x_std
         y = self.net(torch.as_tensor(x, dtype=torch.float32)).numpy()
         return y * self.y_std + self.y_mean
 
@@ -101,11 +111,14 @@ def fit_bc(
     threads: int = 1,
     heldout: Sequence[Demo] | None = None,
     eval_every: int = 100,
+    sees_obstacle: bool = False,
 ) -> BCPolicy:
     """Train a BC policy on ``demos`` (one env, one control rate), full batch, deterministic for a seed.
 
     With ``heldout`` demos, ``policy.heldout_error`` records (epoch, MSE of dq/ds) every ``eval_every``
-    epochs: what ``benchmarks.bc_settings`` selects settings by."""
+    epochs: what ``benchmarks.bc_settings`` selects settings by. ``sees_obstacle``: the post's pose is in the
+    input (``features``); the demos had no post, so it is the parked post's throughout, a constant whose scale
+    is set to 1 m (as a standard scaler leaves a constant feature)."""
     try:
         import warnings
 
@@ -119,8 +132,10 @@ def fit_bc(
     if len({(d.env_id, d.control_hz) for d in list(demos) + list(heldout or [])}) != 1:
         raise ValueError("fit_bc needs demos (and held-out demos) of one env at one control rate")
     s = _check_settings(settings)
-    x, y = dataset(demos)
+    x, y = dataset(demos, sees_obstacle)
     x_mean, x_std = x.mean(0), x.std(0) + 1e-6
+    if sees_obstacle:
+        x_std[-3:] = 1.0
     y_mean, y_std = y.mean(0), y.std(0) + 1e-6
     with torch_threads(threads):
         torch.manual_seed(seed)
@@ -143,6 +158,7 @@ def fit_bc(
             y_mean=y_mean,
             y_std=y_std,
             settings=s,
+            sees_obstacle=bool(sees_obstacle),
         )
         for epoch in range(1, s["epochs"] + 1):
             opt.zero_grad()
@@ -158,7 +174,7 @@ def fit_bc(
 
 def heldout_error(policy: BCPolicy, demos: Sequence[Demo]) -> float:
     """Mean squared error of dq/ds on ``demos`` (rad² per unit phase²): the settings-selection score."""
-    x, y = dataset(demos)
+    x, y = dataset(demos, policy.sees_obstacle)
     with torch.no_grad():
         pred = policy.net(torch.as_tensor((x - policy.x_mean) / policy.x_std)).numpy() * policy.y_std + policy.y_mean
     return float(np.mean((pred - y) ** 2))

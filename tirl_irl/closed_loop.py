@@ -28,6 +28,7 @@ import numpy as np
 
 from tirl_envs import same_task
 from tirl_envs.envs.base import DURATION_RANGE, horizon_for
+from tirl_envs.obstacles import observed_post
 from tirl_irl.costs import Cost
 from tirl_irl.goal_exact import check_finish
 from tirl_irl.plan import plan, planning_settings
@@ -89,7 +90,8 @@ class Replanner:
         lo, hi = (horizon_for(d, env.control_hz) for d in DURATION_RANGE)
         steps = min(max(steps, lo), hi)
         goal = np.asarray(obs["desired_goal"], dtype=np.float64).reshape(-1, 3)
-        key = (steps, goal.tobytes())
+        post = observed_post(obs)
+        key = (steps, goal.tobytes(), post)
         if key != self._key:  # a plan depends on the goal and the pace only: the same problem, the same plan
             t0 = time.perf_counter()
             self._joints = plan(
@@ -98,6 +100,7 @@ class Replanner:
                 duration=steps / env.control_hz,
                 control_hz=env.control_hz,
                 backend=env.backend,
+                obstacles=[post],
                 **self._plan_kwargs,
             ).joint_positions[0]
             self._key = key

@@ -185,6 +185,7 @@ def plan(
     backend: str | None = None,
     finish: str = "plain",
     weighting: str | None = None,
+    obstacles=None,
 ) -> Plan:
     """Plan joint trajectories for goals (B, K, 3) or (B, K*3) in metres (the env's ``desired_goal``).
 
@@ -194,7 +195,8 @@ def plan(
     ``lr`` default to the training settings; see ``planning_settings``. ``threads``: torch threads while
     planning (see ``tirl_irl.threads``). ``finish``: ``"plain"`` (the paper's plan) or ``"goal-exact"`` (ours:
     the plan moved so that its last keypoints are the goal, ``tirl_irl.goal_exact``; ``weighting`` picks how
-    the correction is spread, default the study's choice).
+    the correction is spread, default the study's choice). ``obstacles``: one post (x, y) m or None per goal
+    (``tirl_envs.obstacles``): the plan is then composed with the obstacle hinge (ours, ``tirl_irl.avoid``).
     """
     check_finish(finish)
     settings = planning_settings(cost, inner=inner, force_inner=force_inner, steps=steps, lr=lr)
@@ -238,6 +240,11 @@ def plan(
     joints = qs.detach().numpy().astype(np.float64)
     if finish == "goal-exact":
         joints = pin_to_goal(joints, g, backend, weighting or DEFAULT_WEIGHTING)
+    if obstacles is not None and any(o is not None for o in obstacles):
+        from tirl_irl.avoid import clear_post
+
+        joints = clear_post(joints, list(obstacles), backend)
+    if finish == "goal-exact" or obstacles is not None and any(o is not None for o in obstacles):
         kp = kinematics.keypoints_np(joints, backend)
         return Plan(joints, kp, np.diff(joints, axis=1).astype(u.detach().numpy().dtype))
     kp = z.detach().numpy().astype(np.float64) / UNITS_PER_METRE

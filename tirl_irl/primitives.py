@@ -50,6 +50,8 @@ ALPHA_Y, BETA_Y, OVERLAP = 25.0, 6.25, 0.8
 #: n_weights x 7 dimensions, and a goal outside their span needs some freedom to be conditioned on.
 PROMP_PRIOR = 1e-6
 CANDIDATES = {"n_weights": (10, 20, 30), "sample_hz": (5.0, 100.0)}
+#: The obstacle coupling's gain: the library's default (``OBSTACLE_GAINS`` are ``OBSTACLE_RULE``'s candidates).
+DEFAULT_OBSTACLE_GAIN = 1000.0
 
 
 def _library():
@@ -149,16 +151,25 @@ class DMPState:
         self.v = np.zeros_like(self.y)
         self.s = 0.0
 
-    def advance(self, dt: float, tau: float, goal: np.ndarray) -> np.ndarray:
-        """The library's semi-implicit Euler substeps, v += h (alpha_y (beta_y (g - y) - v) + f) / tau, then
+    def advance(self, dt: float, tau: float, goal: np.ndarray, coupling=None) -> np.ndarray:
+        """The library's semi-implicit Euler substeps, v += h (alpha_y (beta_y (g - y) - v) + f + c) / tau, then
         y += h v / tau, run as the second-order linear recurrence they are in e = y - g (one ``lfilter``
-        call instead of a Python loop over the substeps; equal to the loop up to rounding, tested)."""
+        call instead of a Python loop over the substeps; equal to the loop up to rounding, tested).
+        ``coupling(y, dy/dt) -> c``: a coupling term's acceleration (the obstacle's), added as the library adds
+        its ``coupling_term``; the substeps are then a loop, since c depends on the state."""
         from scipy.signal import lfilter
 
         n = max(1, int(math.ceil(dt / self.int_dt - 1e-9)))
         h = dt / n
         s = self.s + h / tau * np.arange(1, n + 1)  # the library evaluates the forcing term after each substep
         f = self.forcing.forcing_term(np.exp(-self.alpha_z * s))  # (dims, n)
+        if coupling is not None:
+            y, v = self.y.copy(), self.v.copy()
+            for k in range(n):
+                v = v + h * (ALPHA_Y * (BETA_Y * (goal - y) - v) + f[:, k] + coupling(y, v / tau)) / tau
+                y = y + h * v / tau
+            self.y, self.v, self.s = y, v, float(s[-1])
+            return self.y
         c, d = h / tau, h * ALPHA_Y / tau  # e_{k+1} = (2 - d - c d beta) e_k - (1 - d) e_{k-1} + c^2 f_k
         a = [1.0, -(2.0 - d - c * d * BETA_Y), 1.0 - d]
         e0 = self.y - goal
@@ -216,10 +227,19 @@ class Primitive:
         return p.condition_position(start, tiny, t=0.0).condition_position(goal, tiny, t=1.0)
 
     def targets(
-        self, goal, duration: float, control_hz: float = robot.CONTROL_HZ, backend: str | None = None, start_q=None
+        self,
+        goal,
+        duration: float,
+        control_hz: float = robot.CONTROL_HZ,
+        backend: str | None = None,
+        start_q=None,
+        obstacle=None,
+        obstacle_gain: float = DEFAULT_OBSTACLE_GAIN,
     ):
         """The primitive's states at the control steps (T+1, dims), open loop: its own space. ``start_q``: the
-        episode's start joints (default: the arm's start pose)."""
+        episode's start joints (default: the arm's start pose). ``obstacle``: a post's (x, y) m, which the DMPs
+        steer around by the library's obstacle coupling term at gain ``obstacle_gain`` (``obstacle_coupling``);
+        the ProMP has none."""
         backend = backend or self.backend
         hz, _ = check_control_hz(control_hz)
         T = horizon_for(check_duration(duration), hz)
@@ -227,20 +247,69 @@ class Primitive:
         if self.kind == "promp":
             return self.promp(y0, g).mean_trajectory(np.linspace(0.0, 1.0, T + 1))
         state = DMPState(self.forcing_term(T / hz), y0, self.settings.int_dt)
-        return np.stack([y0] + [state.advance(1.0 / hz, T / hz, g).copy() for _ in range(T)])
+        out = [y0]
+        for _ in range(T):
+            c = None if obstacle is None else obstacle_coupling(self.kind, state.y, obstacle, backend, obstacle_gain)
+            out.append(state.advance(1.0 / hz, T / hz, g, c).copy())
+        return np.stack(out)
 
     def plan(
-        self, goal, duration: float, control_hz: float = robot.CONTROL_HZ, backend: str | None = None, start_q=None
+        self,
+        goal,
+        duration: float,
+        control_hz: float = robot.CONTROL_HZ,
+        backend: str | None = None,
+        start_q=None,
+        obstacle=None,
+        obstacle_gain: float = DEFAULT_OBSTACLE_GAIN,
     ):
-        """An open-loop joint plan (T+1, 7) for ``protocol.execute``, from ``start_q`` (default: the start pose)."""
+        """An open-loop joint plan (T+1, 7) for ``protocol.execute``, from ``start_q`` (default: the start pose);
+        ``obstacle``, ``obstacle_gain``: as ``targets``."""
         backend = backend or self.backend
-        y = self.targets(goal, duration, control_hz, backend, start_q)
+        y = self.targets(goal, duration, control_hz, backend, start_q, obstacle, obstacle_gain)
         q = to_joints(self.kind, y, backend, start_q)
         q[0] = robot.arm(backend).start_q if start_q is None else start_q
         return q
 
-    def controller(self, *, phase_stop_gain: float = 0.0, feedback: bool = False) -> "PrimitiveController":
-        return PrimitiveController(self, phase_stop_gain=phase_stop_gain, feedback=feedback)
+    def controller(
+        self, *, phase_stop_gain: float = 0.0, feedback: bool = False, obstacle_gain: float = DEFAULT_OBSTACLE_GAIN
+    ) -> "PrimitiveController":
+        return PrimitiveController(
+            self, phase_stop_gain=phase_stop_gain, feedback=feedback, obstacle_gain=obstacle_gain
+        )
+
+
+def obstacle_coupling(kind: str, y: np.ndarray, post_xy, backend: str, gamma: float = DEFAULT_OBSTACLE_GAIN):
+    """The library's obstacle coupling term for a post (Hoffmann et al. 2009, ``movement_primitives.dmp.
+    obstacle_avoidance_acceleration_3d``, its gain ``gamma``, its default beta) acting on the held object's tip, as a function
+    ``(y, dy/dt) -> acceleration`` of the DMP's state. The point obstacle is the post's axis point at the
+    tip's height (below the top). ``dmp-cartesian``: the tip is the state. ``dmp`` (joints): the tip and its
+    velocity through the tip's Jacobian J at ``y``, held over the control step, and the acceleration mapped
+    back by J's damped pseudo-inverse (ours: the library's term is Cartesian). ``promp``: None."""
+    if kind == "promp":
+        return None
+    import torch
+    from movement_primitives.dmp import obstacle_avoidance_acceleration_3d as avoid
+
+    from tirl_envs.obstacles import POST_TOP
+
+    px, py = (float(v) for v in post_xy)
+
+    def point(tip):
+        return np.array([px, py, min(max(float(tip[2]), 0.0), POST_TOP)])
+
+    if kind == "dmp-cartesian":
+        return lambda y_, yd: avoid(y_, yd, point(y_), gamma=gamma)
+    kp, jac = kinematics.keypoints_and_jacobian(torch.as_tensor(np.asarray(y, dtype=np.float64)), backend)
+    tip0, J = kp[-1].numpy(), jac[-1].numpy()  # (3,), (3, 7)
+    pinv = J.T @ np.linalg.inv(J @ J.T + 1e-6 * np.eye(3))
+    y0 = np.array(y, dtype=np.float64)
+
+    def joint_coupling(q, qd):
+        tip = tip0 + J @ (q - y0)
+        return pinv @ avoid(tip, J @ qd, point(tip), gamma=gamma)
+
+    return joint_coupling
 
 
 def _flange(tip: np.ndarray) -> np.ndarray:
@@ -344,6 +413,40 @@ def _promp_at(promp, s: float) -> np.ndarray:
 
 
 #: How ``online-stop`` sets its gain: phase stopping must leave the demos' own execution alone.
+OBSTACLE_GAINS = (1e3, 1e4, 1e5, 3e5, 1e6, 3e6)
+OBSTACLE_RULE = (
+    "of the library's gamma x (1, 10, 100, 300, 1000, 3000), the one under which most training demos, each given a "
+    "post placed by the obstacle split's rule (seed 17), are planned open loop both clear of it and ending within "
+    "Place's success radius (2 cm) of their goal; the smallest such gain on a tie"
+)
+
+
+def obstacle_gain_from_demos(primitive: "Primitive", demos: Sequence) -> float:
+    """The obstacle coupling's gain from the training demos alone (``OBSTACLE_RULE``); 0 for the ProMP, which
+    has no coupling term. The demos had no post: each gets one, drawn as the split draws its posts but from
+    its own seed, and a path clears it when ``obstacles.path_clearance`` is at least ``CLEAR_RADIUS``. The
+    coupling steers by the angle to the obstacle alone (it does not fade with distance), so a gain large
+    enough to clear also pulls the motion off its goal: the rule weighs both."""
+    from tirl_envs import obstacles
+    from tirl_envs.tasks import task_for
+
+    if primitive.kind == "promp":
+        return 0.0
+    radius = task_for(demos[0].env_id).success_radius  # the obstacle split is Place's
+    rng = np.random.default_rng(17)
+    cases = [(d, obstacles.draw_post(rng, np.asarray(d.goal)[-1, :2])) for d in demos]  # at the goal's tip
+    scores = []
+    for gamma in OBSTACLE_GAINS:
+        good = 0
+        for d, post in cases:
+            y = primitive.targets(d.goal, _demo_time(d), d.control_hz, obstacle=post, obstacle_gain=gamma)
+            tip = y if primitive.kind == "dmp-cartesian" else kinematics.keypoints_np(y, primitive.backend)[:, -1]
+            clear = obstacles.path_clearance(tip, post) >= obstacles.CLEAR_RADIUS
+            good += bool(clear and np.linalg.norm(tip[-1] - np.asarray(d.goal)[-1]) <= radius)
+        scores.append(good)
+    return float(OBSTACLE_GAINS[int(np.argmax(scores))])  # argmax: the first (smallest) of the best
+
+
 PHASE_STOP_RULE = "time slows by at most 5% at the 95th percentile of the demos' own tracking error"
 
 
@@ -377,9 +480,19 @@ class PrimitiveController:
     actuation noise and pays under latency, as the replanner does.
     """
 
-    def __init__(self, primitive: Primitive, *, phase_stop_gain: float = 0.0, feedback: bool = False) -> None:
+    def __init__(
+        self,
+        primitive: Primitive,
+        *,
+        phase_stop_gain: float = 0.0,
+        feedback: bool = False,
+        obstacle_gain: float = DEFAULT_OBSTACLE_GAIN,
+    ) -> None:
         if not (np.isfinite(phase_stop_gain) and phase_stop_gain >= 0):
             raise ValueError(f"phase_stop_gain must be >= 0, got {phase_stop_gain!r}")
+        if not (np.isfinite(obstacle_gain) and obstacle_gain >= 0):
+            raise ValueError(f"obstacle_gain must be >= 0, got {obstacle_gain!r}")
+        self.obstacle_gain = float(obstacle_gain)
         self.primitive, self.phase_stop_gain, self.feedback = primitive, float(phase_stop_gain), bool(feedback)
         self._env = None
         self.phases: list[float] = []  # s after each step, for tests and plots
@@ -392,6 +505,9 @@ class PrimitiveController:
         self._q_target = self._cmd.copy()
         self._goal_key, self._goal = None, None
         self._y0 = p.start_state(backend, self._cmd)
+        from tirl_envs.obstacles import observed_post
+
+        self._post = observed_post(obs)  # obs["obstacle"], when the env has a post
         self._read_goal(obs)
         tau = self._env.horizon / self._hz
         if p.kind == "promp":
@@ -420,7 +536,12 @@ class PrimitiveController:
                 self._s = min(1.0, s + dt / tau)
                 y = _promp_at(self._promp, self._s)
             else:
-                y = self._state.advance(dt, tau, self._goal)
+                c = (
+                    None
+                    if self._post is None
+                    else obstacle_coupling(p.kind, self._state.y, self._post, self._backend, self.obstacle_gain)
+                )
+                y = self._state.advance(dt, tau, self._goal, c)
             self._q_target = to_joints(p.kind, y[None], self._backend, self._q_target)[0]
         self.phases.append(self.progress)
         if self.feedback:
@@ -464,10 +585,12 @@ def execute_primitive(
     perturbations=(),
     controller: str = "open-loop",
     phase_stop_gain: float = 0.0,
+    obstacle_gain: float = DEFAULT_OBSTACLE_GAIN,
 ):
     """Run a primitive on protocol tasks in physics: ``open-loop`` plans (``Primitive.plan``) executed blind,
     or ``online`` / ``online-feedback`` / ``online-stop`` (``PrimitiveController``: tracking the commanded
-    targets, acting from the measured joints, or with phase stopping at ``phase_stop_gain``). The plan
+    targets, acting from the measured joints, or with phase stopping at ``phase_stop_gain``); a task's post
+    is avoided by the obstacle coupling at ``obstacle_gain``. The plan
     is for the arm of ``env_kwargs["backend"]`` (default: the demos') at ``env_kwargs["control_hz"]``."""
     from tirl_envs.protocol import start_of
     from tirl_envs.tasks import task_for
@@ -485,7 +608,15 @@ def execute_primitive(
         task, hz = task_for(env_id), env_kwargs.get("control_hz", robot.CONTROL_HZ)
         backend = env_kwargs.get("backend", "pybullet")
         plans = [
-            primitive.plan(task.desired_keypoints(t.goal_offset), t.duration, hz, backend, start_of(t, backend))
+            primitive.plan(
+                task.desired_keypoints(t.goal_offset),
+                t.duration,
+                hz,
+                backend,
+                start_of(t, backend),
+                t.obstacle,
+                obstacle_gain,
+            )
             for t in tasks
         ]
         return execute_plans(env_id, tasks, plans, env_kwargs=env_kwargs, perturbations=perturbations)
@@ -494,7 +625,7 @@ def execute_primitive(
     return execute_policies(
         env_id,
         tasks,
-        lambda d: primitive.controller(phase_stop_gain=gain, feedback=feedback),
+        lambda d: primitive.controller(phase_stop_gain=gain, feedback=feedback, obstacle_gain=obstacle_gain),
         env_kwargs=env_kwargs,
         perturbations=perturbations,
     )

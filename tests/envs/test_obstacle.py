@@ -54,7 +54,9 @@ def test_bad_obstacle_options_are_refused_before_any_change():
 def test_the_split_puts_a_post_on_every_route_for_place_only():
     tasks = splits.split_tasks(PLACE, "obstacle", 0, goals_per_bin=2)
     assert tasks == splits.split_tasks(PLACE, "obstacle", 0, goals_per_bin=2)
-    assert [t.obstacle for t in tasks] != [t.obstacle for t in splits.split_tasks(PLACE, "obstacle", 1, goals_per_bin=2)]
+    assert [t.obstacle for t in tasks] != [
+        t.obstacle for t in splits.split_tasks(PLACE, "obstacle", 1, goals_per_bin=2)
+    ]
     start = start_keypoints()[-1, :2]
     for t in tasks:
         route = task_for(PLACE).target_xy(t.goal_offset) - start
