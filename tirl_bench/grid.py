@@ -38,6 +38,7 @@ from tirl_envs import demos as demos_mod
 from tirl_envs import protocol
 from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.naive import NAIVE_MOVERS
+from tirl_envs.splits import fingerprint as split_fingerprint
 from tirl_envs.splits import split_tasks
 from tirl_envs.tasks import scene_fingerprint
 from tirl_envs.version import RESULTS_VERSION, provenance
@@ -175,7 +176,14 @@ def cell_config(cell: Cell, preset: Preset, method=None) -> dict:
         "scene": scene_fingerprint(cell.env),
         **({"transfer": cell.targets(preset)} if preset.transfer and method.transfers else {}),
         **({"robust": robust_runs(preset, method)} if preset.perturbations else {}),
-        **({"splits": split_runs(preset, method, cell.env)} if preset.splits else {}),
+        **(
+            {
+                "splits": split_runs(preset, method, cell.env),
+                "split_tasks": split_fingerprint(cell.env, preset.splits, preset.task_seed, preset.goals_per_bin),
+            }
+            if preset.splits
+            else {}
+        ),
     }
 
 

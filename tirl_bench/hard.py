@@ -23,6 +23,7 @@ MEASURES = (  # (row field, header, scale, decimals)
     ("peak_contact_force", "peak force N", 1.0, 1),
     ("flange_jerk", "jerk m²/s⁶", 1.0, 1),
     ("arrival_error", "arrival s", 1.0, 2),
+    ("touched", "touched %", 100.0, 1),  # the obstacle split's post; "–" elsewhere
 )
 
 
@@ -106,7 +107,8 @@ def write(results: Path, rows: list[dict]) -> bool:
             "",
             "Peak force: the largest normal force between the held object and the fixtures in an episode (N);",
             "jerk: the flange's mean squared jerk; arrival: when success first holds for good, minus the",
-            "commanded end (s; over the episodes that arrive). `tirl_envs.measures`.",
+            "commanded end (s; over the episodes that arrive). `tirl_envs.measures`. Touched: the episodes in",
+            "which the arm or the held object touched the obstacle split's post (which fails them).",
             "",
             table(rows),
         ]

@@ -57,6 +57,15 @@ def draw_start_offset(rng: np.random.Generator) -> tuple[float, float, float]:
             return tuple(float(c) for c in d * v)
 
 
+def fingerprint(env_id: str, names, seed: int, goals_per_bin: int) -> str:
+    """A digest (16 hex digits) of the tasks of the splits ``names`` that apply to ``env_id``: a benchmark
+    cell hashes it, so a split whose definition changes is run again."""
+    import hashlib
+
+    tasks = [(n, split_tasks(env_id, n, seed, goals_per_bin=goals_per_bin)) for n in names if applies(env_id, n)]
+    return hashlib.sha256(repr(tasks).encode()).hexdigest()[:16]
+
+
 def applies(env_id: str, name: str) -> bool:
     """Whether split ``name`` has tasks on ``env_id`` (``obstacle`` is Place's only)."""
     return SPLIT_TASKS.get(name, task_for(env_id).name) == task_for(env_id).name

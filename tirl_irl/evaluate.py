@@ -32,6 +32,8 @@ def episode_row(result: protocol.EpisodeResult) -> dict:
         "peak_contact_force": result.peak_contact_force,  # N
         "flange_jerk": result.flange_jerk,  # m^2/s^6
         "arrival_error": result.arrival_error,  # s; NaN: never arrived for good
+        # an env with a post (the obstacle split): whether the arm or the held object touched it
+        **({"touched": bool(result.final_info["obstacle_touched"])} if "obstacle_touched" in result.final_info else {}),
     }
 
 

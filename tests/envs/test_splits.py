@@ -200,3 +200,14 @@ def test_contact_force_of_a_box_resting_on_the_bin_floor_is_its_weight(backend):
     assert b.contact_force() == pytest.approx(HELD_MASS * 9.81, rel=0.05)
     assert env.unwrapped.peak_contact_force >= b.contact_force()
     env.close()
+
+
+def test_a_cell_reruns_when_a_split_definition_changes(monkeypatch):
+    names = splits.SPLITS
+    a = splits.fingerprint("TIRL-Place-v0", names, 0, 2)
+    assert a == splits.fingerprint("TIRL-Place-v0", names, 0, 2) != splits.fingerprint("TIRL-Place-v0", names, 1, 2)
+    assert splits.fingerprint("TIRL-PegHole-v1", names, 0, 2) == splits.fingerprint(
+        "TIRL-PegHole-v1", [n for n in names if n != "obstacle"], 0, 2
+    )
+    monkeypatch.setattr(splits, "MISMATCH", (EncoderOffset(), ServoLag()))
+    assert splits.fingerprint("TIRL-Place-v0", names, 0, 2) != a
