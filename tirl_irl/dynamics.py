@@ -35,8 +35,14 @@ class KinematicModel:
 
     keypoint_dim: int = robot.KEYPOINT_DIM
 
-    def __init__(self, *, dtype: torch.dtype = torch.float32, backend: str = "pybullet") -> None:
+    def __init__(self, *, dtype: torch.dtype = torch.float32, backend: str = "pybullet", calibration=None) -> None:
+        """``calibration`` (``tirl_irl.calibration.Calibration``): the model of an arm whose encoders read its
+        joints ``joint_offset`` off and whose links differ by ``link_change`` (its lag acts on execution:
+        ``calibration.commands_for``); joints are then the encoders' readings."""
         self.dtype = dtype
+        self.calibration = calibration
+        self._offset = None if calibration is None else torch.as_tensor(calibration.joint_offset, dtype=dtype)
+        self._links = None if calibration is None else kinematics.link_key(calibration.link_change)
         self.backend = robot.check_backend(backend)
         arm = robot.arm(backend)
         self.lower = torch.as_tensor(arm.joint_lower, dtype=dtype)
@@ -85,8 +91,11 @@ class KinematicModel:
 
     def keypoints(self, q: torch.Tensor) -> torch.Tensor:
         """Keypoints (..., D) in cm for joints (..., 7)."""
-        kp = kinematics.keypoints(q, self.backend)
+        kp = kinematics.keypoints(self._true(q), self.backend, link_change=self._links)
         return UNITS_PER_METRE * kp.reshape(*kp.shape[:-2], -1)
+
+    def _true(self, q: torch.Tensor) -> torch.Tensor:
+        return q if self._offset is None else q - self._offset.to(q.dtype)
 
     def linearise(
         self, q0: torch.Tensor, actions: torch.Tensor, *, at_limits: bool = False
@@ -109,7 +118,7 @@ class KinematicModel:
         return self._linearised(q) if at_limits or self._within_limits(q) else None
 
     def _linearised(self, q):
-        kp, jac = kinematics.keypoints_and_jacobian(q, self.backend)
+        kp, jac = kinematics.keypoints_and_jacobian(self._true(q), self.backend, link_change=self._links)
         kp, jac = kp.reshape(*kp.shape[:-2], -1), jac.reshape(*jac.shape[:-3], -1, jac.shape[-1])
         return kp * self._units, jac * self._units
 

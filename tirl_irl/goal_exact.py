@@ -34,23 +34,28 @@ def check_finish(finish: str) -> str:
     return finish
 
 
-def keypoint_ik(q: np.ndarray, goals: np.ndarray, backend: str, *, iters: int = 30, damping: float = 1e-6):
+def keypoint_ik(
+    q: np.ndarray, goals: np.ndarray, backend: str, *, iters: int = 30, damping: float = 1e-6, calibration=None
+):
     """Joints (B, 7) near q (B, 7) whose keypoints are goals (B, K*3) m: damped least squares from q, within
-    the joint limits. The keypoints lie on the held object's axis, so the turn about it stays q's."""
+    the joint limits. The keypoints lie on the held object's axis, so the turn about it stays q's.
+    ``calibration`` (``tirl_irl.calibration.Calibration``): through that arm's chain, q as its encoders read."""
+    off = 0.0 if calibration is None else np.asarray(calibration.joint_offset, dtype=np.float64)
+    link = None if calibration is None else calibration.link_change
     arm = robot.arm(backend)
     lo, hi = torch.as_tensor(arm.joint_lower), torch.as_tensor(arm.joint_upper)
-    qt = torch.as_tensor(np.array(q, dtype=np.float64))
+    qt = torch.as_tensor(np.array(q, dtype=np.float64) - off)
     g = torch.as_tensor(np.asarray(goals, dtype=np.float64)).reshape(len(qt), -1)
     eye = torch.eye(g.shape[1], dtype=torch.float64)
     for _ in range(iters):
-        kp, jac = kinematics.keypoints_and_jacobian(qt, backend)
+        kp, jac = kinematics.keypoints_and_jacobian(qt, backend, link_change=link)
         err = g - kp.reshape(len(qt), -1)
         if float(err.abs().max()) < 1e-9:
             break
         jac = jac.reshape(len(qt), -1, robot.N_JOINTS)
         step = jac.transpose(1, 2) @ torch.linalg.solve(jac @ jac.transpose(1, 2) + damping * eye, err[..., None])
         qt = torch.clamp(qt + step[..., 0], lo, hi)
-    return qt.numpy()
+    return qt.numpy() + off
 
 
 def weights(joints: np.ndarray, weighting: str, backend: str) -> np.ndarray:
@@ -71,10 +76,13 @@ def weights(joints: np.ndarray, weighting: str, backend: str) -> np.ndarray:
     return np.where(total > 1e-12, cum / np.maximum(total, 1e-12), np.arange(n) / T)
 
 
-def pin_to_goal(joints: np.ndarray, goals: np.ndarray, backend: str, weighting: str = DEFAULT_WEIGHTING) -> np.ndarray:
-    """The plan (B, T+1, 7) moved so that its last keypoints are goals (B, K*3) m; its start is kept."""
+def pin_to_goal(
+    joints: np.ndarray, goals: np.ndarray, backend: str, weighting: str = DEFAULT_WEIGHTING, calibration=None
+) -> np.ndarray:
+    """The plan (B, T+1, 7) moved so that its last keypoints are goals (B, K*3) m; its start is kept.
+    ``calibration``: the goal's IK through that arm's chain (``keypoint_ik``)."""
     joints = np.asarray(joints, dtype=np.float64)
     w = weights(joints, weighting, backend)
-    delta = keypoint_ik(joints[:, -1], goals, backend) - joints[:, -1]
+    delta = keypoint_ik(joints[:, -1], goals, backend, calibration=calibration) - joints[:, -1]
     arm = robot.arm(backend)
     return np.clip(joints + w[..., None] * delta[:, None, :], arm.joint_lower, arm.joint_upper)

@@ -239,13 +239,14 @@ def plan(
         )
     joints = qs.detach().numpy().astype(np.float64)
     if finish == "goal-exact":
-        joints = pin_to_goal(joints, g, backend, weighting or DEFAULT_WEIGHTING)
+        joints = pin_to_goal(joints, g, backend, weighting or DEFAULT_WEIGHTING, getattr(model, "calibration", None))
     if obstacles is not None and any(o is not None for o in obstacles):
         from tirl_irl.avoid import clear_post
 
         joints = clear_post(joints, list(obstacles), backend)
     if finish == "goal-exact" or obstacles is not None and any(o is not None for o in obstacles):
-        kp = kinematics.keypoints_np(joints, backend)
+        cal = getattr(model, "calibration", None)
+        kp = kinematics.keypoints_np(joints, backend) if cal is None else cal.keypoints(joints, backend)
         return Plan(joints, kp, np.diff(joints, axis=1).astype(u.detach().numpy().dtype))
     kp = z.detach().numpy().astype(np.float64) / UNITS_PER_METRE
     return Plan(joints, kp.reshape(B, T + 1, -1, 3), u.detach().numpy())

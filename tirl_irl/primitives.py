@@ -197,15 +197,14 @@ class Primitive:
     env_id: str | None = None  # the env of the training demos
 
     # -- goals --------------------------------------------------------------------------------------
-    def goal_state(self, goal, backend: str, seed_q: np.ndarray | None = None) -> np.ndarray:
-        """The primitive's goal for goal keypoints: the tip (cartesian), or the IK of the tip's flange pose."""
+    def goal_state(self, goal, backend: str, seed_q: np.ndarray | None = None, calibration=None) -> np.ndarray:
+        """The primitive's goal for goal keypoints: the tip (cartesian), or the IK of the tip's flange pose
+        (through the ``calibration``'s chain where given: ``tirl_irl.calibration``)."""
         tip = np.asarray(goal, dtype=np.float64).reshape(-1, 3)[-1]
         if self.kind == "dmp-cartesian":
             return tip
         start = robot.arm(backend).start_q
-        return kinematics.solve_ik(
-            _flange(tip)[None], robot.EE_DOWN, start if seed_q is None else seed_q, backend=backend
-        )[0]
+        return _ik(_flange(tip)[None], start if seed_q is None else seed_q, backend, calibration)[0]
 
     def start_state(self, backend: str, start_q: np.ndarray | None = None) -> np.ndarray:
         q = robot.arm(backend).start_q if start_q is None else np.asarray(start_q, dtype=np.float64)
@@ -235,15 +234,16 @@ class Primitive:
         start_q=None,
         obstacle=None,
         obstacle_gain: float = DEFAULT_OBSTACLE_GAIN,
+        calibration=None,
     ):
         """The primitive's states at the control steps (T+1, dims), open loop: its own space. ``start_q``: the
         episode's start joints (default: the arm's start pose). ``obstacle``: a post's (x, y) m, which the DMPs
         steer around by the library's obstacle coupling term at gain ``obstacle_gain`` (``obstacle_coupling``);
-        the ProMP has none."""
+        the ProMP has none. ``calibration``: the goal's IK through that arm's chain."""
         backend = backend or self.backend
         hz, _ = check_control_hz(control_hz)
         T = horizon_for(check_duration(duration), hz)
-        g, y0 = self.goal_state(goal, backend), self.start_state(backend, start_q)
+        g, y0 = self.goal_state(goal, backend, calibration=calibration), self.start_state(backend, start_q)
         if self.kind == "promp":
             return self.promp(y0, g).mean_trajectory(np.linspace(0.0, 1.0, T + 1))
         state = DMPState(self.forcing_term(T / hz), y0, self.settings.int_dt)
@@ -262,12 +262,14 @@ class Primitive:
         start_q=None,
         obstacle=None,
         obstacle_gain: float = DEFAULT_OBSTACLE_GAIN,
+        calibration=None,
     ):
         """An open-loop joint plan (T+1, 7) for ``protocol.execute``, from ``start_q`` (default: the start pose);
-        ``obstacle``, ``obstacle_gain``: as ``targets``."""
+        ``obstacle``, ``obstacle_gain``, ``calibration``: as ``targets`` (and the cartesian DMP's IK each step
+        through the calibration's chain)."""
         backend = backend or self.backend
-        y = self.targets(goal, duration, control_hz, backend, start_q, obstacle, obstacle_gain)
-        q = to_joints(self.kind, y, backend, start_q)
+        y = self.targets(goal, duration, control_hz, backend, start_q, obstacle, obstacle_gain, calibration)
+        q = to_joints(self.kind, y, backend, start_q, calibration)
         q[0] = robot.arm(backend).start_q if start_q is None else start_q
         return q
 
@@ -316,13 +318,25 @@ def _flange(tip: np.ndarray) -> np.ndarray:
     return np.asarray(tip) - robot.EE_DOWN @ robot.KEYPOINT_OFFSETS[-1]
 
 
-def to_joints(kind: str, y: np.ndarray, backend: str, seed_q: np.ndarray | None = None) -> np.ndarray:
+def to_joints(kind: str, y: np.ndarray, backend: str, seed_q: np.ndarray | None = None, calibration=None) -> np.ndarray:
     """Joint configurations (N, 7) for primitive states (N, dims): IK of the tip's flange for the cartesian
-    DMP (seeded at the start configuration, as the expert), else the states themselves."""
+    DMP (seeded at the start configuration, as the expert; through the ``calibration``'s chain where given),
+    else the states themselves."""
     if kind != "dmp-cartesian":
         return np.array(y, dtype=np.float64)
     seed = robot.arm(backend).start_q if seed_q is None else seed_q
-    return kinematics.solve_ik(_flange(y), robot.EE_DOWN, seed, backend=backend)
+    return _ik(_flange(y), seed, backend, calibration)
+
+
+def _ik(flange: np.ndarray, seed_q: np.ndarray, backend: str, calibration=None) -> np.ndarray:
+    """IK of flange positions (N, 3) pointing down, in the encoders' frame of a calibrated arm where given."""
+    if calibration is None:
+        return kinematics.solve_ik(flange, robot.EE_DOWN, seed_q, backend=backend)
+    off = np.asarray(calibration.joint_offset, dtype=np.float64)
+    true = kinematics.solve_ik(
+        flange, robot.EE_DOWN, np.asarray(seed_q) - off, backend=backend, link_change=calibration.link_change
+    )
+    return true + off
 
 
 # -- fitting -------------------------------------------------------------------------------------------
