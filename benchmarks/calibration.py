@@ -8,9 +8,11 @@ settings by leave-one-demo-out; its goal's IK through the model) fitted to the s
 the ``model-mismatch`` split (``tirl_envs.splits``) with
 
 * the **known** model (the description file's arm, as every method plans today);
-* the **calibrated** model (``tirl_irl.calibration``), fitted on k = 1, 2, 3, 5 calibration rollouts: the
+* the **calibrated** model (``tirl_irl.calibration``), fitted on k = 1, 2, 5 calibration rollouts: the
   first k training demos' commanded joints replayed on the task's own arm (the same reset seed, so the same
   drawn mismatch), recording the commands, the encoders' readings and the keypoints;
+* the **residual** model (``tirl_irl.residual_model``, λ-RBF only): the known chain plus an affine keypoint
+  correction fitted on the same rollouts;
 * the **true** model: the drawn offsets, links and lag (the ceiling, as the privileged expert).
 
 Each plan runs through its model's lag inversion (``calibration.commands_for``; none for the known model).
@@ -32,7 +34,7 @@ from tirl_envs.demos import atomic_write_bytes
 from tirl_envs.tasks import task_for
 from tirl_envs.version import provenance
 
-COUNTS = (1, 2, 3, 5)
+COUNTS = (1, 2, 5)
 
 
 def run_env(env_id: str, goals_per_bin: int, epochs: int | None) -> dict:
@@ -44,6 +46,7 @@ def run_env(env_id: str, goals_per_bin: int, epochs: int | None) -> dict:
     from tirl_irl.dynamics import KinematicModel
     from tirl_irl.fit import fit
     from tirl_irl.plan import plan
+    from tirl_irl.residual_model import fit_residual_model
     from tirl_irl.rules import settings_for
 
     torch.set_num_threads(1)
@@ -55,7 +58,7 @@ def run_env(env_id: str, goals_per_bin: int, epochs: int | None) -> dict:
     task = task_for(env_id)
 
     def lam(goal, duration, cal):
-        model = KinematicModel(dtype=dtype, calibration=cal)
+        model = cal if hasattr(cal, "rollout") else KinematicModel(dtype=dtype, calibration=cal)
         return plan(cost, model, goal=goal[None], duration=duration, finish="goal-exact").joint_positions[0]
 
     planners = {"lambda-rbf": lam, "dmp": lambda goal, duration, cal: dmp.plan(goal, duration, calibration=cal)}
@@ -74,8 +77,9 @@ def run_env(env_id: str, goals_per_bin: int, epochs: int | None) -> dict:
                 models[f"calibrated-{k}"] = fitted[k]
             goal = task.desired_keypoints(t.goal_offset)
             row = {"duration": t.duration, "bin_cm": t.bin_cm}
+            residual = {f"residual-{k}": fit_residual_model(rollouts[:k], 5.0, dtype=dtype) for k in COUNTS}
             for method, planner in planners.items():
-                for name, cal in models.items():
+                for name, cal in {**models, **(residual if method == "lambda-rbf" else {})}.items():
                     joints = planner(goal, t.duration, cal)
                     commands = joints if cal is None else commands_for(joints, cal, env.unwrapped.control_hz)
                     r = protocol.execute(env_id, t, commands, env=env, seed=i)
@@ -91,7 +95,16 @@ def run_env(env_id: str, goals_per_bin: int, epochs: int | None) -> dict:
             rows.append(row)
     finally:
         env.close()
-    names = [f"{m}/{n}" for m in planners for n in ["known", *[f"calibrated-{k}" for k in COUNTS], "true"]]
+    kinds = ["calibrated", "residual"]
+    names = [
+        f"{m}/{n}"
+        for m in planners
+        for n in [
+            "known",
+            *[f"{c}-{k}" for c in kinds for k in COUNTS if m == "lambda-rbf" or c == "calibrated"],
+            "true",
+        ]
+    ]
     summary = {
         n: {
             "success_pct": 100 * float(np.mean([r[n]["success"] for r in rows])),
@@ -157,6 +170,14 @@ def plot(results: list[dict], path: Path) -> None:
         key, unit = ("final_cm", "final distance (cm)") if "Place" in res["env"] else ("success_pct", "success (%)")
         for c, method in enumerate(sorted({n.split("/")[0] for n in s})):
             ax.plot(COUNTS, [s[f"{method}/calibrated-{k}"][key] for k in COUNTS], "o-", color=f"C{c}", label=method)
+            if f"{method}/residual-1" in s:
+                ax.plot(
+                    COUNTS,
+                    [s[f"{method}/residual-{k}"][key] for k in COUNTS],
+                    "s-.",
+                    color=f"C{c}",
+                    label=f"{method}, residual",
+                )
             ax.axhline(s[f"{method}/known"][key], color=f"C{c}", ls="--", lw=0.8)
             ax.axhline(s[f"{method}/true"][key], color=f"C{c}", ls=":", lw=0.8)
         ax.plot([], [], "k--", lw=0.8, label="known model")

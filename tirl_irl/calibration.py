@@ -107,9 +107,22 @@ def replay(env, demo, seed: int, perturbations=()) -> Rollout:
     return Rollout(np.stack(cmd), np.stack(reads), np.stack(kps))
 
 
+def fit_lag(rollouts, control_hz: float) -> float:
+    """The servo lag (s) that best explains the readings of ``rollouts`` given their commands (0: none)."""
+    from scipy.optimize import minimize_scalar
+
+    pairs = [(np.asarray(r.commands, dtype=np.float64), np.asarray(r.readings, dtype=np.float64)) for r in rollouts]
+
+    def lag_error(tau):
+        return sum(float(np.sum((lagged(c, tau, control_hz)[1:] - q[1:]) ** 2)) for c, q in pairs)
+
+    lag = minimize_scalar(lag_error, bounds=(0.0, 1.0), method="bounded", options={"xatol": 1e-4}).x
+    return 0.0 if lag_error(0.0) <= lag_error(lag) else float(lag)
+
+
 def fit_calibration(rollouts, control_hz: float, backend: str = "pybullet") -> Calibration:
     """The calibration that best explains ``rollouts`` (a non-empty list of ``Rollout``)."""
-    from scipy.optimize import least_squares, minimize_scalar
+    from scipy.optimize import least_squares
 
     rollouts = list(rollouts)
     if not rollouts:
@@ -121,11 +134,7 @@ def fit_calibration(rollouts, control_hz: float, backend: str = "pybullet") -> C
         if c.shape != q.shape or c.ndim != 2 or c.shape[1] != robot.N_JOINTS or len(r.keypoints) != len(c):
             raise ValueError("a rollout needs commands and readings (T+1, 7) and keypoints (T+1, K, 3) of one length")
 
-    def lag_error(tau):
-        return sum(float(np.sum((lagged(c, tau, control_hz)[1:] - q[1:]) ** 2)) for c, q in zip(cmd, read))
-
-    lag = minimize_scalar(lag_error, bounds=(0.0, 1.0), method="bounded", options={"xatol": 1e-4}).x
-    lag = 0.0 if lag_error(0.0) <= lag_error(lag) else float(lag)
+    lag = fit_lag(rollouts, control_hz)
     q_all = np.concatenate(read)
     n_links = len(CHANGEABLE)
 

@@ -35,11 +35,19 @@ def check_finish(finish: str) -> str:
 
 
 def keypoint_ik(
-    q: np.ndarray, goals: np.ndarray, backend: str, *, iters: int = 30, damping: float = 1e-6, calibration=None
+    q: np.ndarray,
+    goals: np.ndarray,
+    backend: str,
+    *,
+    iters: int = 30,
+    damping: float = 1e-6,
+    calibration=None,
+    fk=None,
 ):
     """Joints (B, 7) near q (B, 7) whose keypoints are goals (B, K*3) m: damped least squares from q, within
     the joint limits. The keypoints lie on the held object's axis, so the turn about it stays q's.
-    ``calibration`` (``tirl_irl.calibration.Calibration``): through that arm's chain, q as its encoders read."""
+    ``calibration`` (``tirl_irl.calibration.Calibration``): through that arm's chain, q as its encoders read.
+    ``fk``: another model's keypoints and Jacobians, ``fk(q (B, 7)) -> ((B, K, 3), (B, K, 3, 7))`` in m."""
     off = 0.0 if calibration is None else np.asarray(calibration.joint_offset, dtype=np.float64)
     link = None if calibration is None else calibration.link_change
     arm = robot.arm(backend)
@@ -48,7 +56,7 @@ def keypoint_ik(
     g = torch.as_tensor(np.asarray(goals, dtype=np.float64)).reshape(len(qt), -1)
     eye = torch.eye(g.shape[1], dtype=torch.float64)
     for _ in range(iters):
-        kp, jac = kinematics.keypoints_and_jacobian(qt, backend, link_change=link)
+        kp, jac = kinematics.keypoints_and_jacobian(qt, backend, link_change=link) if fk is None else fk(qt)
         err = g - kp.reshape(len(qt), -1)
         if float(err.abs().max()) < 1e-9:
             break
@@ -77,12 +85,17 @@ def weights(joints: np.ndarray, weighting: str, backend: str) -> np.ndarray:
 
 
 def pin_to_goal(
-    joints: np.ndarray, goals: np.ndarray, backend: str, weighting: str = DEFAULT_WEIGHTING, calibration=None
+    joints: np.ndarray,
+    goals: np.ndarray,
+    backend: str,
+    weighting: str = DEFAULT_WEIGHTING,
+    calibration=None,
+    fk=None,
 ) -> np.ndarray:
     """The plan (B, T+1, 7) moved so that its last keypoints are goals (B, K*3) m; its start is kept.
-    ``calibration``: the goal's IK through that arm's chain (``keypoint_ik``)."""
+    ``calibration``, ``fk``: the goal's IK through that arm's chain or that model (``keypoint_ik``)."""
     joints = np.asarray(joints, dtype=np.float64)
     w = weights(joints, weighting, backend)
-    delta = keypoint_ik(joints[:, -1], goals, backend, calibration=calibration) - joints[:, -1]
+    delta = keypoint_ik(joints[:, -1], goals, backend, calibration=calibration, fk=fk) - joints[:, -1]
     arm = robot.arm(backend)
     return np.clip(joints + w[..., None] * delta[:, None, :], arm.joint_lower, arm.joint_upper)

@@ -239,14 +239,19 @@ def plan(
         )
     joints = qs.detach().numpy().astype(np.float64)
     if finish == "goal-exact":
-        joints = pin_to_goal(joints, g, backend, weighting or DEFAULT_WEIGHTING, getattr(model, "calibration", None))
+        cal, fk = getattr(model, "calibration", None), getattr(model, "keypoints_and_jacobian_m", None)
+        joints = pin_to_goal(joints, g, backend, weighting or DEFAULT_WEIGHTING, cal, fk)
     if obstacles is not None and any(o is not None for o in obstacles):
         from tirl_irl.avoid import clear_post
 
         joints = clear_post(joints, list(obstacles), backend)
     if finish == "goal-exact" or obstacles is not None and any(o is not None for o in obstacles):
-        cal = getattr(model, "calibration", None)
-        kp = kinematics.keypoints_np(joints, backend) if cal is None else cal.keypoints(joints, backend)
+        if own_model:
+            kp = kinematics.keypoints_np(joints, backend)
+        else:  # the plan's keypoints in its own model, in float64
+            with torch.no_grad():
+                kp = model.keypoints(torch.as_tensor(joints)).numpy() / UNITS_PER_METRE
+            kp = kp.reshape(*joints.shape[:2], -1, 3)
         return Plan(joints, kp, np.diff(joints, axis=1).astype(u.detach().numpy().dtype))
     kp = z.detach().numpy().astype(np.float64) / UNITS_PER_METRE
     return Plan(joints, kp.reshape(B, T + 1, -1, 3), u.detach().numpy())

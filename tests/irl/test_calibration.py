@@ -81,3 +81,22 @@ def test_calibrating_on_one_replayed_demo_puts_a_plan_on_a_mismatched_arms_goal(
     finally:
         env.close()
     assert results["fitted"] < 0.25 * results["known"] and results["fitted"] < 2 * results["true"] + 0.001
+
+
+def test_the_residual_model_corrects_the_chain_near_its_rollouts_and_plans_like_any_model():
+    from tirl_irl.residual_model import fit_residual_model
+
+    rollouts = _synthetic(3, 0)
+    model = fit_residual_model(rollouts, 5.0, dtype=torch.float64)
+    assert model.lag_s == pytest.approx(TRUTH.lag_s, abs=1e-3)
+    near = np.concatenate([r.readings for r in _synthetic(2, 1)])
+    seen = TRUTH.keypoints(near).reshape(len(near), -1)
+    pred = model.keypoints(torch.as_tensor(near)).numpy() / 100
+    known = kinematics.keypoints_np(near).reshape(len(near), -1)
+    assert np.abs(pred - seen).max() < 0.5 * np.abs(known - seen).max()
+    q = torch.as_tensor(near[:2])
+    z, jac = model.linearise_joints(q)
+    auto = torch.autograd.functional.jacobian(lambda x: model.keypoints(x).sum(0), q).permute(1, 0, 2)
+    np.testing.assert_allclose(jac.numpy(), auto.numpy(), atol=1e-9)
+    kp, jac_m = model.keypoints_and_jacobian_m(q)
+    np.testing.assert_allclose(kp.reshape(2, -1).numpy(), z.numpy() / 100, atol=1e-12)
