@@ -239,7 +239,7 @@ class Expert:
         from tirl_envs.expert import ExpertPolicy, expert_plan
         from tirl_irl.evaluate import execute_plans, execute_policies
 
-        if any(t.start_offset is not None or t.perturbations for t in tasks):  # the splits: plan per episode
+        if any(t.start_offset is not None or t.perturbations or t.obstacle is not None for t in tasks):  # splits
             policy = ExpertPolicy(env_id)
             return execute_policies(env_id, tasks, lambda d: policy, env_kwargs=env_kwargs, perturbations=perturbations)
         hz, backend = env_kwargs.get("control_hz", 5.0), env_kwargs.get("backend", "pybullet")

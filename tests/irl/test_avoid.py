@@ -95,3 +95,5 @@ def test_the_headroom_grid_runs_the_obstacle_split_on_place_only():
     hard = PRESETS["hard"]
     assert ["obstacle", "open-loop"] in split_runs(hard, Expert(), "TIRL-Place-v0")
     assert all(s != "obstacle" for s, _ in split_runs(hard, Expert(), "TIRL-PegHole-v1"))
+    tasks = splits.split_tasks(ENV, "obstacle", 0, goals_per_bin=1)[:2]
+    assert all(r.success for r in Expert().act(ENV, tasks, {}))  # the ceiling plans around the post
