@@ -458,7 +458,7 @@ def obstacle_gain_from_demos(primitive: "Primitive", demos: Sequence) -> float:
             clear = obstacles.path_clearance(tip, post) >= obstacles.CLEAR_RADIUS
             good += bool(clear and np.linalg.norm(tip[-1] - np.asarray(d.goal)[-1]) <= radius)
         scores.append(good)
-    return float(OBSTACLE_GAINS[int(np.argmax(scores))])  # argmax: the first (smallest) of the best
+    return float(min(g for g, n in zip(OBSTACLE_GAINS, scores) if n == max(scores)))
 
 
 PHASE_STOP_RULE = "time slows by at most 5% at the 95th percentile of the demos' own tracking error"

@@ -55,7 +55,7 @@ def test_a_planned_path_through_the_post_is_moved_just_clear_of_it(cost):
 
 
 @pytest.mark.parametrize("kind", ["dmp", "dmp-cartesian"])
-def test_the_dmps_coupling_term_steers_around_the_post_and_its_gain_comes_from_the_demos(train, kind):
+def test_the_dmps_coupling_term_steers_around_the_post_and_its_gain_comes_from_the_demos(train, kind, monkeypatch):
     prim = P.fit_primitive(kind, train, P.PrimitiveSettings())
     task = splits.split_tasks(ENV, "obstacle", 0, goals_per_bin=1)[3]
     goal = task_for(ENV).desired_keypoints(task.goal_offset)
@@ -68,10 +68,13 @@ def test_the_dmps_coupling_term_steers_around_the_post_and_its_gain_comes_from_t
     blind = clearance()
     steered = clearance(obstacle=task.obstacle, obstacle_gain=1e6)
     assert steered > blind + 0.02
-    gain = P.obstacle_gain_from_demos(prim, train[:4])
-    assert gain in P.OBSTACLE_GAINS and gain == P.obstacle_gain_from_demos(prim, train[:4])
+    monkeypatch.setattr(P, "OBSTACLE_GAINS", (1e6, 1e3))  # two candidates: the rule, at a test's size
+    gain = P.obstacle_gain_from_demos(prim, train[:2])
+    assert gain in (1e3, 1e6) and gain == P.obstacle_gain_from_demos(prim, train[:2])
+    monkeypatch.setattr(P, "OBSTACLE_GAINS", (3e3, 1e3))  # neither clears a post: a tie, the smaller wins
+    assert P.obstacle_gain_from_demos(prim, train[:2]) == 1e3
     promp = P.fit_primitive("promp", train, P.PrimitiveSettings())
-    assert P.obstacle_gain_from_demos(promp, train[:4]) == 0.0
+    assert P.obstacle_gain_from_demos(promp, train[:2]) == 0.0
 
 
 def test_bc_sees_the_post_though_its_demos_had_none(train):
