@@ -287,7 +287,8 @@ PRESETS: dict[str, Preset] = {
             splits=SPLITS,
             about="headroom: the lambda costs (gn/tuned, plain and goal-exact; open loop and replanning), BC, the "
             "primitives (open loop and online), the naive floor and the expert on every split of tirl_envs.splits "
-            "(5 goals per duration and bin: 230 tasks; 2 goals: 11.4 min), both envs, context c, 3 seeds",
+            "(5 goals per duration and bin: 305 tasks on Place, 230 on PegHole), both envs, context c, 3 seeds; "
+            "54 cells, 43.7 min on 2 cores (2026-12-22)",
         ),
         Preset(
             name="micro",
