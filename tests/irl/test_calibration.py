@@ -100,3 +100,18 @@ def test_the_residual_model_corrects_the_chain_near_its_rollouts_and_plans_like_
     np.testing.assert_allclose(jac.numpy(), auto.numpy(), atol=1e-9)
     kp, jac_m = model.keypoints_and_jacobian_m(q)
     np.testing.assert_allclose(kp.reshape(2, -1).numpy(), z.numpy() / 100, atol=1e-12)
+
+
+def test_the_trainer_takes_a_calibrated_model_as_it_is():
+    from dataclasses import replace
+
+    from tirl_irl.fit import prepare
+    from tirl_irl.rules import settings_for
+
+    train = demos.collect(ENV, "c", 0)[:4]
+    runs = {}
+    for name, cal in (("known", None), ("calibrated", TRUTH)):
+        run = prepare("lambda-rbf", train, settings_for("lambda-rbf", epochs=3), seed=0)
+        run = replace(run, model=KinematicModel(dtype=run.model.dtype, calibration=cal))
+        runs[name] = run.run()[1].train_loss
+    assert all(np.isfinite(runs["calibrated"])) and runs["calibrated"] != runs["known"]
