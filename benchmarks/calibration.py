@@ -15,6 +15,9 @@ the ``model-mismatch`` split (``tirl_envs.splits``) with
   correction fitted on the same rollouts;
 * the **true** model: the drawn offsets, links and lag (the ceiling, as the privileged expert).
 
+λ-RBF also replans every step (``tirl_irl.closed_loop.Replanner``, acting from the measured joints, without
+the lag's inversion) through the known, the one-rollout calibrated and the true model.
+
 Each plan runs through its model's lag inversion (``calibration.commands_for``; none for the known model).
 Recovered = (known - calibrated) / (known - true), in cm of final distance on Place and in points of success
 on PegHole. Writes ``calibration.md``, ``calibration.json`` and ``calibration.png`` to ``--out``.
@@ -35,6 +38,7 @@ from tirl_envs.tasks import task_for
 from tirl_envs.version import provenance
 
 COUNTS = (1, 2, 5)
+REPLANNED = ("known", "calibrated-1", "true")
 
 
 def run_env(env_id: str, goals_per_bin: int, epochs: int | None) -> dict:
@@ -43,6 +47,7 @@ def run_env(env_id: str, goals_per_bin: int, epochs: int | None) -> dict:
 
     from tirl_irl import primitives
     from tirl_irl.calibration import Calibration, commands_for, fit_calibration, replay
+    from tirl_irl.closed_loop import Replanner
     from tirl_irl.dynamics import KinematicModel
     from tirl_irl.fit import fit
     from tirl_irl.plan import plan
@@ -62,6 +67,12 @@ def run_env(env_id: str, goals_per_bin: int, epochs: int | None) -> dict:
         return plan(cost, model, goal=goal[None], duration=duration, finish="goal-exact").joint_positions[0]
 
     planners = {"lambda-rbf": lam, "dmp": lambda goal, duration, cal: dmp.plan(goal, duration, calibration=cal)}
+
+    def replanned(t, seed, cal):  # λ-RBF replanning every step through the model, from the measured joints
+        model = cal if hasattr(cal, "rollout") or cal is None else KinematicModel(dtype=dtype, calibration=cal)
+        policy = Replanner(cost, finish="goal-exact", model=model)
+        return protocol.execute(env_id, t, policy=policy, env=env, seed=seed)
+
     tasks = splits.split_tasks(env_id, "model-mismatch", 0, goals_per_bin=goals_per_bin)
     env = gym.make(env_id)
     rows = []
@@ -84,6 +95,9 @@ def run_env(env_id: str, goals_per_bin: int, epochs: int | None) -> dict:
                     commands = joints if cal is None else commands_for(joints, cal, env.unwrapped.control_hz)
                     r = protocol.execute(env_id, t, commands, env=env, seed=i)
                     row[f"{method}/{name}"] = {"success": r.success, "final_cm": 100 * r.final_distance}
+            for name in REPLANNED:
+                r = replanned(t, i, models[name])
+                row[f"lambda-rbf-replan/{name}"] = {"success": r.success, "final_cm": 100 * r.final_distance}
             row["fit_error"] = {
                 str(k): {
                     "offset_deg": float(np.degrees(np.abs(c.joint_offset - truth.joint_offset).max())),
@@ -104,7 +118,7 @@ def run_env(env_id: str, goals_per_bin: int, epochs: int | None) -> dict:
             *[f"{c}-{k}" for c in kinds for k in COUNTS if m == "lambda-rbf" or c == "calibrated"],
             "true",
         ]
-    ]
+    ] + [f"lambda-rbf-replan/{n}" for n in REPLANNED]
     summary = {
         n: {
             "success_pct": 100 * float(np.mean([r[n]["success"] for r in rows])),
@@ -135,6 +149,8 @@ def to_markdown(results: list[dict], command: str) -> str:
         "replayed on that arm), *residual-k* (`tirl_irl.residual_model`: the chain plus an affine keypoint",
         "correction, λ-RBF only), *true* (the drawn parameters: the ceiling). Recovered: the share of what the",
         "mismatch costs the method with the known model that the model wins back (cm on Place, points on PegHole).",
+        "*lambda-rbf-replan*: λ-RBF goal-exact replanning every step through the model, acting from the measured",
+        "joints (no lag inversion).",
         "",
         "| env | tasks | method | model | success % | final cm | recovered |",
         "|---|---|---|---|---|---|---|",
@@ -171,7 +187,7 @@ def plot(results: list[dict], path: Path) -> None:
     for ax, res in zip(np.atleast_1d(axes), results, strict=True):
         s = res["summary"]
         key, unit = ("final_cm", "final distance (cm)") if "Place" in res["env"] else ("success_pct", "success (%)")
-        for c, method in enumerate(sorted({n.split("/")[0] for n in s})):
+        for c, method in enumerate(sorted({n.split("/")[0] for n in s} - {"lambda-rbf-replan"})):
             ax.plot(COUNTS, [s[f"{method}/calibrated-{k}"][key] for k in COUNTS], "o-", color=f"C{c}", label=method)
             if f"{method}/residual-1" in s:
                 ax.plot(

@@ -45,11 +45,14 @@ class Replanner:
         force_inner: bool = False,
         threads: int = DEFAULT_THREADS,
         finish: str = "plain",
+        model=None,
     ) -> None:
+        """``model``: the dynamics model to plan with (``tirl_irl.dynamics``; default the known one), e.g. a
+        calibrated arm's (``KinematicModel(calibration=...)``)."""
         if not isinstance(every, int) or isinstance(every, bool) or every < 1:
             raise ValueError(f"every (replan every K control steps) must be a whole number >= 1, got {every!r}")
         planning_settings(cost, inner=inner, force_inner=force_inner)  # refuse a bad rule before any episode
-        self.cost, self.every = cost, every
+        self.cost, self.every, self.model = cost, every, model
         self._plan_kwargs = {
             "inner": inner,
             "force_inner": force_inner,
@@ -96,6 +99,7 @@ class Replanner:
             t0 = time.perf_counter()
             self._joints = plan(
                 self.cost,
+                self.model,
                 goal=goal[None],
                 duration=steps / env.control_hz,
                 control_hz=env.control_hz,

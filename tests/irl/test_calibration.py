@@ -115,3 +115,22 @@ def test_the_trainer_takes_a_calibrated_model_as_it_is():
         run = replace(run, model=KinematicModel(dtype=run.model.dtype, calibration=cal))
         runs[name] = run.run()[1].train_loss
     assert all(np.isfinite(runs["calibrated"])) and runs["calibrated"] != runs["known"]
+
+
+def test_the_replanner_plans_through_the_model_it_is_given():
+    from tirl_irl.closed_loop import Replanner
+    from tirl_irl.fit import fit
+    from tirl_irl.plan import plan
+    from tirl_irl.rules import settings_for
+
+    cost, _ = fit("lambda-rbf", demos.collect(ENV, "c", 0)[:4], settings_for("lambda-rbf", epochs=3))
+    model = KinematicModel(dtype=next(cost.parameters()).dtype, calibration=TRUTH)
+    env = gym.make(ENV, duration=3.0)
+    obs, info = env.reset(seed=0)
+    policy = Replanner(cost, model=model)
+    policy.begin(env, obs, info)
+    expected = plan(cost, model, goal=obs["desired_goal"][None], duration=3.0).joint_positions[0]
+    np.testing.assert_array_equal(policy._joints, expected)
+    known = plan(cost, goal=obs["desired_goal"][None], duration=3.0).joint_positions[0]
+    assert np.abs(expected - known).max() > 1e-3
+    env.close()
