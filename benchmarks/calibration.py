@@ -1,6 +1,6 @@
 """Learned dynamics on the model-mismatch split: does a grey-box calibration win back what the mismatch costs?
 
-    python -m benchmarks.calibration                       # both envs, 5 goals per duration and bin, ~15 min
+    python -m benchmarks.calibration --workers 2           # both envs, 5 goals per duration and bin, ~6 min
     python -m benchmarks.calibration --goals-per-bin 1     # a quick look
 
 For each env: a λ-RBF cost (gn/tuned, context c, seed 0; goal-exact, open loop) and a joint-space DMP (its
