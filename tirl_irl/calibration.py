@@ -38,13 +38,6 @@ class Calibration:
     link_change: np.ndarray = field(default_factory=lambda: np.zeros(robot.N_JOINTS))
     lag_s: float = 0.0
 
-    def to_dict(self) -> dict:
-        return {
-            "joint_offset_rad": [float(v) for v in self.joint_offset],
-            "link_change_m": [float(v) for v in self.link_change],
-            "lag_s": float(self.lag_s),
-        }
-
     @classmethod
     def from_perturbations(cls, drawn: dict) -> "Calibration":
         """The true parameters of an episode (``env.unwrapped.perturbations``): the ceiling's model."""
