@@ -133,6 +133,13 @@ def cells_of(preset: Preset) -> list[Cell]:
     return cells
 
 
+def _runs_obstacle(cell: Cell, preset: Preset) -> bool:
+    """Whether the cell runs the obstacle split (its BC then sees the post, its DMPs set their coupling gain)."""
+    from tirl_envs.splits import applies
+
+    return "obstacle" in preset.splits and applies(cell.env, "obstacle")
+
+
 def method_for(cell: Cell, preset: Preset):
     """The method a cell runs (``tirl_bench.methods``), with the preset's settings applied."""
     from tirl_bench import methods
@@ -142,16 +149,13 @@ def method_for(cell: Cell, preset: Preset):
     if cell.cost == "expert":
         return methods.Expert()
     if cell.cost in PRIMITIVE_NAMES:
-        from tirl_envs.splits import applies
-
-        return methods.MovementPrimitive(cell.cost, "obstacle" in preset.splits and applies(cell.env, "obstacle"))
+        return methods.MovementPrimitive(cell.cost, _runs_obstacle(cell, preset))
     if cell.cost in BASELINE_NAMES:
-        from tirl_envs.splits import applies
         from tirl_irl.bc import DEFAULT_SETTINGS
 
         return methods.BehaviourCloning(
             {**DEFAULT_SETTINGS, **({} if preset.bc_epochs is None else {"epochs": preset.bc_epochs})},
-            sees_obstacle="obstacle" in preset.splits and applies(cell.env, "obstacle"),
+            sees_obstacle=_runs_obstacle(cell, preset),
         )
     return methods.LearnedCost(
         cell.cost,

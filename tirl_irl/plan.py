@@ -241,11 +241,12 @@ def plan(
     if finish == "goal-exact":
         cal, fk = getattr(model, "calibration", None), getattr(model, "keypoints_and_jacobian_m", None)
         joints = pin_to_goal(joints, g, backend, weighting or DEFAULT_WEIGHTING, cal, fk)
-    if obstacles is not None and any(o is not None for o in obstacles):
+    posts = None if obstacles is None or all(o is None for o in obstacles) else list(obstacles)
+    if posts is not None:
         from tirl_irl.avoid import clear_post
 
-        joints = clear_post(joints, list(obstacles), backend)
-    if finish == "goal-exact" or obstacles is not None and any(o is not None for o in obstacles):
+        joints = clear_post(joints, posts, backend)
+    if finish == "goal-exact" or posts is not None:
         if own_model:
             kp = kinematics.keypoints_np(joints, backend)
         else:  # the plan's keypoints in its own model, in float64
